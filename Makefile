@@ -1,0 +1,50 @@
+# The two commands of the README: `make sim` and `make test`. Both start from nothing.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+HOST := firmware_esp32/host
+
+.PHONY: sim test venv firmware firmware-test firmware-cross pytest lint format bench-link clean
+
+sim: $(STAMP)
+	$(VENV)/bin/tombo-gs sim
+
+test: $(STAMP) firmware-test lint pytest
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+firmware:
+	$(MAKE) -C $(HOST) all
+
+firmware-test: firmware
+	$(MAKE) -C $(HOST) test
+
+# The core for a 32-bit freestanding target like the ESP32's; installs the cross compiler if missing.
+firmware-cross:
+	command -v riscv64-linux-gnu-gcc >/dev/null || (apt-get update -qq && apt-get install -y -qq gcc-riscv64-linux-gnu)
+	$(MAKE) -C $(HOST) cross-rv32
+
+pytest: $(STAMP) firmware
+	RERUN_ANALYTICS=0 $(PY) -m pytest -q
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check groundstation emulators tests bench
+	$(VENV)/bin/ruff format --check groundstation emulators tests bench
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format groundstation emulators tests bench
+	$(VENV)/bin/ruff check --fix groundstation emulators tests bench
+
+bench-link: $(STAMP)
+	$(PY) bench/encoder_link.py --duration 60
+
+clean:
+	$(MAKE) -C $(HOST) clean
+	rm -rf $(VENV) .pytest_cache

@@ -1,0 +1,1 @@
+"""Emulated hardware: the encoder board (and, later, the PX4-compatible drone)."""

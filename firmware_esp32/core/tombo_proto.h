@@ -1,0 +1,185 @@
+/*
+ * Tombo encoder board wire format, version 1 (see DESIGN.md, "Encoder wire format").
+ *
+ * Portable C11: only <stdint.h>, <stddef.h> and <stdbool.h>, no libc calls, no
+ * ESP-IDF headers, so the same file builds for the ESP32, for a 32-bit
+ * freestanding target, and on the host where the unit tests run.
+ *
+ * Every frame is: header (version u8, type u8, seq u16, t_us u32), a body that
+ * depends on the type, and a CRC-16/CCITT-FALSE (u16) over header and body.
+ * All multi-byte fields are little-endian. The whole payload is COBS-encoded
+ * and followed by one 0x00 delimiter, so a reader resynchronises on the next
+ * zero after any garbage.
+ */
+#ifndef TOMBO_PROTO_H
+#define TOMBO_PROTO_H
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define TOMBO_PROTO_VERSION 1u
+#define TOMBO_NUM_ROTORS 4u
+
+/* Frame types. Board -> station below 0x10, station -> board from 0x10. */
+enum tombo_frame_type {
+    TOMBO_TYPE_COUNTS = 1,
+    TOMBO_TYPE_HELLO = 2,
+    TOMBO_TYPE_STATUS = 3,
+    TOMBO_CMD_SET_RATE = 0x10,
+    TOMBO_CMD_SET_PPR = 0x11,
+    TOMBO_CMD_PING = 0x12,
+    TOMBO_CMD_HELLO = 0x13
+};
+
+/* Per-rotor error bits 0..3, then frame-wide bits (counts.flags). */
+#define TOMBO_FLAG_ROTOR_ERROR(i) ((uint8_t)(1u << (i)))
+#define TOMBO_FLAG_OVERFLOW ((uint8_t)0x10u)       /* a hardware counter overflowed and was accumulated */
+#define TOMBO_FLAG_CONFIG_CHANGED ((uint8_t)0x20u) /* rate or PPR changed since the previous frame */
+#define TOMBO_FLAG_SAMPLE_LATE ((uint8_t)0x40u)    /* the sample timer fired late (missed deadline) */
+
+/* Status codes (status.code). */
+enum tombo_status_code {
+    TOMBO_STATUS_OK = 0,
+    TOMBO_STATUS_PONG = 1,        /* value = the ping token */
+    TOMBO_STATUS_ACK = 2,         /* arg = command type accepted */
+    TOMBO_STATUS_NACK = 3,        /* arg = command type refused, value = tombo_error */
+    TOMBO_STATUS_ENCODER_FAULT = 4, /* arg = rotor index */
+    TOMBO_STATUS_TX_OVERRUN = 5   /* value = frames dropped because the UART was busy */
+};
+
+/* Errors returned by the decoder and the command handler. */
+enum tombo_error {
+    TOMBO_OK = 0,
+    TOMBO_ERR_COBS = 1,      /* malformed COBS block */
+    TOMBO_ERR_LENGTH = 2,    /* payload length does not match the type */
+    TOMBO_ERR_CRC = 3,       /* CRC mismatch */
+    TOMBO_ERR_VERSION = 4,   /* unknown protocol version */
+    TOMBO_ERR_TYPE = 5,      /* unknown frame type */
+    TOMBO_ERR_RANGE = 6,     /* a field is out of its allowed range */
+    TOMBO_ERR_BUFFER = 7     /* output buffer too small */
+};
+
+#define TOMBO_HEADER_LEN 8u
+#define TOMBO_CRC_LEN 2u
+#define TOMBO_MAX_PAYLOAD 64u
+/* COBS adds at most one byte per 254 plus one; plus the delimiter. */
+#define TOMBO_MAX_WIRE (TOMBO_MAX_PAYLOAD + TOMBO_MAX_PAYLOAD / 254u + 2u)
+
+#define TOMBO_RATE_MIN_HZ 1u
+#define TOMBO_RATE_MAX_HZ 5000u
+#define TOMBO_DEFAULT_RATE_HZ 50u
+#define TOMBO_DEFAULT_PPR 2048u
+
+struct tombo_counts {
+    int32_t counts[TOMBO_NUM_ROTORS]; /* cumulative quadrature counts, wrap modulo 2^32 */
+    uint8_t flags;
+};
+
+struct tombo_hello {
+    uint8_t fw_major;
+    uint8_t fw_minor;
+    uint16_t ppr;      /* pulses per revolution per channel; counts/rev = 4 * ppr */
+    uint16_t rate_hz;  /* sample rate of counts frames */
+    uint8_t n_rotors;
+    uint8_t flags;
+};
+
+struct tombo_status {
+    uint8_t code;  /* enum tombo_status_code */
+    uint8_t arg;
+    uint32_t value;
+};
+
+struct tombo_frame {
+    uint8_t version;
+    uint8_t type;
+    uint16_t seq;
+    uint32_t t_us;
+    union {
+        struct tombo_counts counts;
+        struct tombo_hello hello;
+        struct tombo_status status;
+        uint16_t rate_hz; /* TOMBO_CMD_SET_RATE */
+        uint16_t ppr;     /* TOMBO_CMD_SET_PPR */
+        uint32_t token;   /* TOMBO_CMD_PING */
+    } body;
+};
+
+/* CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no final xor. */
+uint16_t tombo_crc16(const uint8_t *data, size_t len);
+
+/* COBS without the trailing delimiter. Return bytes written, or 0 on error. */
+size_t tombo_cobs_encode(const uint8_t *in, size_t len, uint8_t *out, size_t out_cap);
+size_t tombo_cobs_decode(const uint8_t *in, size_t len, uint8_t *out, size_t out_cap, int *err);
+
+/* Body length for a frame type, or -1 if the type is unknown. */
+int tombo_body_len(uint8_t type);
+
+/* Serialise a frame to wire bytes (COBS + trailing 0x00). Returns bytes written, 0 on error. */
+size_t tombo_encode_frame(const struct tombo_frame *frame, uint8_t *out, size_t out_cap);
+
+/*
+ * Parse one wire frame: COBS bytes with or without the trailing zero.
+ * Returns TOMBO_OK and fills *frame, or an error and leaves *frame untouched.
+ */
+int tombo_decode_frame(const uint8_t *wire, size_t len, struct tombo_frame *frame);
+
+/* True if ppr is one of the AMT10E3 DIP-switch settings. */
+bool tombo_ppr_valid(uint16_t ppr);
+
+/*
+ * Accumulate a 16-bit signed hardware counter into a 32-bit count that wraps
+ * modulo 2^32. Correct as long as the counter moves less than 32768 counts
+ * between two samples; faster counters must also report overflow through
+ * tombo_accum_overflow() from the watch-point interrupt.
+ */
+struct tombo_accum {
+    uint32_t total;   /* unsigned so that wrap-around is defined behaviour */
+    int16_t last_raw;
+};
+
+void tombo_accum_init(struct tombo_accum *acc, int16_t raw);
+/* raw is the counter value now; returns the new cumulative count. */
+int32_t tombo_accum_sample(struct tombo_accum *acc, int16_t raw);
+/* The hardware counter hit limit (+limit or -limit) and was reset to 0. */
+void tombo_accum_overflow(struct tombo_accum *acc, int32_t limit);
+
+/* Board configuration that station commands change. */
+struct tombo_board {
+    uint16_t rate_hz;
+    uint16_t ppr;
+    uint16_t tx_seq;
+    bool config_changed;
+    bool hello_requested;
+};
+
+void tombo_board_init(struct tombo_board *board);
+
+/*
+ * Handle one wire frame received from the station. On success the board
+ * config may change and *reply holds the frame to send back (ack, pong or
+ * hello). A bad frame leaves the board untouched and produces a NACK reply
+ * when the frame could at least be decoded. Returns TOMBO_OK or an error.
+ */
+int tombo_board_handle_command(struct tombo_board *board, const uint8_t *wire, size_t len,
+                               uint32_t now_us, struct tombo_frame *reply, bool *has_reply);
+
+/* Fill a counts/hello frame with the next sequence number. */
+void tombo_board_counts_frame(struct tombo_board *board, uint32_t t_us,
+                              const int32_t counts[TOMBO_NUM_ROTORS], uint8_t flags,
+                              struct tombo_frame *out);
+void tombo_board_hello_frame(struct tombo_board *board, uint32_t t_us, struct tombo_frame *out);
+
+#define TOMBO_FW_MAJOR 1u
+#define TOMBO_FW_MINOR 0u
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* TOMBO_PROTO_H */

@@ -1,0 +1,33 @@
+# Host build of the firmware core: unit tests and the SIL binary (gcc, no ESP-IDF).
+CC ?= gcc
+CFLAGS ?= -std=c11 -Wall -Wextra -Werror -pedantic -Wconversion -Wsign-conversion -O2 -g
+CORE := ../core
+BUILD := build
+VECTORS := $(CORE)/vectors/frames.txt
+
+.PHONY: all test clean cross-rv32
+
+all: $(BUILD)/test_core $(BUILD)/tombo_sil
+
+$(BUILD):
+	mkdir -p $(BUILD)
+
+$(BUILD)/test_core: test_core.c $(CORE)/tombo_proto.c $(CORE)/tombo_proto.h | $(BUILD)
+	$(CC) $(CFLAGS) -I$(CORE) test_core.c $(CORE)/tombo_proto.c -o $@
+
+$(BUILD)/tombo_sil: sil.c $(CORE)/tombo_proto.c $(CORE)/tombo_proto.h | $(BUILD)
+	$(CC) $(CFLAGS) -I$(CORE) sil.c $(CORE)/tombo_proto.c -o $@
+
+test: $(BUILD)/test_core
+	./$(BUILD)/test_core $(VECTORS)
+
+# The core alone for a 32-bit freestanding RISC-V target (ESP32-C3 class):
+# catches int-width assumptions. Needs Debian's gcc-riscv64-linux-gnu.
+RV32_CC ?= riscv64-linux-gnu-gcc
+cross-rv32: | $(BUILD)
+	$(RV32_CC) -std=c11 -Wall -Wextra -Werror -pedantic -Wconversion -Wsign-conversion \
+	  -march=rv32imac -mabi=ilp32 -ffreestanding -nostdlib -O2 -c $(CORE)/tombo_proto.c -o $(BUILD)/tombo_proto.rv32.o
+	@echo "rv32 build OK: $(BUILD)/tombo_proto.rv32.o"
+
+clean:
+	rm -rf $(BUILD)

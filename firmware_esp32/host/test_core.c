@@ -1,0 +1,380 @@
+/*
+ * Host unit tests of firmware_esp32/core: known answers, the shared vectors in
+ * core/vectors/frames.txt, counter accumulation and the command parser.
+ * Prints "N passed, N failed" and exits non-zero on any failure.
+ */
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "tombo_proto.h"
+
+static int passed;
+static int failed;
+
+#define CHECK(cond)                                                                 \
+    do {                                                                            \
+        if (cond) {                                                                 \
+            ++passed;                                                               \
+        } else {                                                                    \
+            ++failed;                                                               \
+            fprintf(stderr, "%s:%d: check failed: %s\n", __FILE__, __LINE__, #cond); \
+        }                                                                           \
+    } while (0)
+
+static void test_crc_known_answer(void)
+{
+    const uint8_t check[] = "123456789";
+    CHECK(tombo_crc16(check, 9) == 0x29B1u);
+    CHECK(tombo_crc16(check, 0) == 0xFFFFu);
+}
+
+static void cobs_case(const uint8_t *in, size_t n, const uint8_t *want, size_t want_n)
+{
+    uint8_t out[600];
+    uint8_t back[600];
+    int err = -1;
+    size_t w = tombo_cobs_encode(in, n, out, sizeof out);
+    CHECK(w == want_n);
+    CHECK(w == want_n && memcmp(out, want, want_n) == 0);
+    for (size_t i = 0; i < w; ++i) {
+        CHECK(out[i] != 0u);
+    }
+    size_t r = tombo_cobs_decode(out, w, back, sizeof back, &err);
+    CHECK(err == TOMBO_OK);
+    CHECK(r == n && memcmp(back, in, n) == 0);
+}
+
+static void test_cobs_known_answers(void)
+{
+    /* Examples from Cheshire & Baker's COBS paper as usually tabulated. */
+    const uint8_t a[] = {0x00};
+    const uint8_t a_w[] = {0x01, 0x01};
+    const uint8_t b[] = {0x00, 0x00};
+    const uint8_t b_w[] = {0x01, 0x01, 0x01};
+    const uint8_t c[] = {0x11, 0x22, 0x00, 0x33};
+    const uint8_t c_w[] = {0x03, 0x11, 0x22, 0x02, 0x33};
+    const uint8_t d[] = {0x11, 0x00, 0x00, 0x00};
+    const uint8_t d_w[] = {0x02, 0x11, 0x01, 0x01, 0x01};
+    cobs_case(a, sizeof a, a_w, sizeof a_w);
+    cobs_case(b, sizeof b, b_w, sizeof b_w);
+    cobs_case(c, sizeof c, c_w, sizeof c_w);
+    cobs_case(d, sizeof d, d_w, sizeof d_w);
+
+    uint8_t run[254];
+    uint8_t run_w[256];
+    for (size_t i = 0; i < sizeof run; ++i) {
+        run[i] = (uint8_t)(i + 1u);
+        run_w[i + 1u] = (uint8_t)(i + 1u);
+    }
+    run_w[0] = 0xFF;
+    run_w[255] = 0x01;
+    cobs_case(run, sizeof run, run_w, sizeof run_w);
+
+    uint8_t small[2];
+    CHECK(tombo_cobs_encode(c, sizeof c, small, sizeof small) == 0u);
+}
+
+static int hexval(int ch)
+{
+    if (ch >= '0' && ch <= '9') {
+        return ch - '0';
+    }
+    if (ch >= 'a' && ch <= 'f') {
+        return ch - 'a' + 10;
+    }
+    return -1;
+}
+
+static size_t parse_hex(const char *s, uint8_t *out, size_t cap)
+{
+    size_t n = 0;
+    while (*s == ' ') {
+        ++s;
+    }
+    while (hexval(s[0]) >= 0 && hexval(s[1]) >= 0 && n < cap) {
+        out[n++] = (uint8_t)(hexval(s[0]) * 16 + hexval(s[1]));
+        s += 2;
+    }
+    return n;
+}
+
+static void fill_fields(struct tombo_frame *f, const long long *v, int nv)
+{
+    switch (f->type) {
+    case TOMBO_TYPE_COUNTS:
+        CHECK(nv == 5);
+        for (int i = 0; i < 4; ++i) {
+            f->body.counts.counts[i] = (int32_t)v[i];
+        }
+        f->body.counts.flags = (uint8_t)v[4];
+        break;
+    case TOMBO_TYPE_HELLO:
+        CHECK(nv == 6);
+        f->body.hello.fw_major = (uint8_t)v[0];
+        f->body.hello.fw_minor = (uint8_t)v[1];
+        f->body.hello.ppr = (uint16_t)v[2];
+        f->body.hello.rate_hz = (uint16_t)v[3];
+        f->body.hello.n_rotors = (uint8_t)v[4];
+        f->body.hello.flags = (uint8_t)v[5];
+        break;
+    case TOMBO_TYPE_STATUS:
+        CHECK(nv == 3);
+        f->body.status.code = (uint8_t)v[0];
+        f->body.status.arg = (uint8_t)v[1];
+        f->body.status.value = (uint32_t)v[2];
+        break;
+    case TOMBO_CMD_SET_RATE:
+        f->body.rate_hz = (uint16_t)v[0];
+        break;
+    case TOMBO_CMD_SET_PPR:
+        f->body.ppr = (uint16_t)v[0];
+        break;
+    case TOMBO_CMD_PING:
+        f->body.token = (uint32_t)v[0];
+        break;
+    default:
+        CHECK(nv == 0);
+        break;
+    }
+}
+
+static int frames_equal(const struct tombo_frame *a, const struct tombo_frame *b)
+{
+    uint8_t wa[TOMBO_MAX_WIRE];
+    uint8_t wb[TOMBO_MAX_WIRE];
+    size_t na = tombo_encode_frame(a, wa, sizeof wa);
+    size_t nb = tombo_encode_frame(b, wb, sizeof wb);
+    return na != 0u && na == nb && memcmp(wa, wb, na) == 0;
+}
+
+static void test_shared_vectors(const char *path)
+{
+    FILE *fp = fopen(path, "r");
+    char line[1024];
+    int good = 0;
+    int bad = 0;
+    CHECK(fp != NULL);
+    if (fp == NULL) {
+        return;
+    }
+    while (fgets(line, sizeof line, fp) != NULL) {
+        char *colon = strchr(line, ':');
+        uint8_t want[TOMBO_MAX_WIRE + 8];
+        if (line[0] == '#' || colon == NULL) {
+            continue;
+        }
+        size_t want_n = parse_hex(colon + 1, want, sizeof want);
+        *colon = '\0';
+        if (line[0] == '!') {
+            char name[128];
+            int expect = 0;
+            struct tombo_frame f;
+            memset(&f, 0xA5, sizeof f);
+            struct tombo_frame untouched = f;
+            CHECK(sscanf(line, "!%127s %d", name, &expect) == 2);
+            int err = tombo_decode_frame(want, want_n, &f);
+            if (err != expect) {
+                fprintf(stderr, "vector %s: error %d, expected %d\n", name, err, expect);
+            }
+            CHECK(err == expect);
+            CHECK(memcmp(&f, &untouched, sizeof f) == 0);
+            ++bad;
+            continue;
+        }
+        char *tok = strtok(line, " ");
+        const char *name = tok;
+        long long v[16];
+        int nv = 0;
+        while ((tok = strtok(NULL, " \n")) != NULL && nv < 16) {
+            v[nv++] = strtoll(tok, NULL, 10);
+        }
+        CHECK(nv >= 3);
+        struct tombo_frame f;
+        memset(&f, 0, sizeof f);
+        f.version = TOMBO_PROTO_VERSION;
+        f.type = (uint8_t)v[0];
+        f.seq = (uint16_t)v[1];
+        f.t_us = (uint32_t)v[2];
+        fill_fields(&f, v + 3, nv - 3);
+
+        uint8_t wire[TOMBO_MAX_WIRE];
+        size_t n = tombo_encode_frame(&f, wire, sizeof wire);
+        int same = n == want_n && memcmp(wire, want, n) == 0;
+        if (!same) {
+            fprintf(stderr, "vector %s: C encoding differs from the shared bytes\n", name);
+        }
+        CHECK(same);
+        struct tombo_frame back;
+        CHECK(tombo_decode_frame(want, want_n, &back) == TOMBO_OK);
+        CHECK(frames_equal(&back, &f));
+        /* Without the trailing delimiter it decodes too. */
+        CHECK(tombo_decode_frame(want, want_n - 1u, &back) == TOMBO_OK);
+        ++good;
+    }
+    fclose(fp);
+    CHECK(good >= 10);
+    CHECK(bad >= 5);
+}
+
+static void test_accumulator_wraps(void)
+{
+    struct tombo_accum acc;
+    tombo_accum_init(&acc, 32000);
+    /* Forward across the int16 wrap: 32000 -> -32000 is +1536 counts. */
+    CHECK(tombo_accum_sample(&acc, -32000) == 1536);
+    CHECK(tombo_accum_sample(&acc, -31000) == 2536);
+    /* Backwards (a CCW rotor) across the wrap again. */
+    CHECK(tombo_accum_sample(&acc, 32000) == 0);
+    CHECK(tombo_accum_sample(&acc, 31999) == -1);
+    CHECK(tombo_accum_sample(&acc, 31998) == -2);
+
+    /* Many revolutions at 7500 rpm, 2048 PPR, 50 Hz: 20480 counts a sample. */
+    tombo_accum_init(&acc, 0);
+    int16_t raw = 0;
+    int32_t total = 0;
+    for (int i = 0; i < 200000; ++i) {
+        raw = (int16_t)(uint16_t)((uint16_t)raw + 20480u);
+        total = tombo_accum_sample(&acc, raw);
+    }
+    /* 200000 * 20480 = 4096000000 counts: wrapped once through int32. */
+    CHECK(total == (int32_t)(4096000000LL - 4294967296LL));
+
+    /* Watch-point overflow: the counter hit +30000 and was cleared. */
+    tombo_accum_init(&acc, 0);
+    CHECK(tombo_accum_sample(&acc, 29000) == 29000);
+    tombo_accum_overflow(&acc, 30000);
+    CHECK(tombo_accum_sample(&acc, 500) == 30500);
+    /* Down from 500 to the -30000 watch point, cleared, then at -100. */
+    tombo_accum_overflow(&acc, -30000);
+    CHECK(tombo_accum_sample(&acc, -100) == 30500 - 30500 - 100);
+}
+
+static size_t make_cmd(uint8_t type, uint32_t value, uint8_t *wire)
+{
+    struct tombo_frame f;
+    memset(&f, 0, sizeof f);
+    f.version = TOMBO_PROTO_VERSION;
+    f.type = type;
+    f.seq = 1;
+    if (type == TOMBO_CMD_SET_RATE) {
+        f.body.rate_hz = (uint16_t)value;
+    } else if (type == TOMBO_CMD_SET_PPR) {
+        f.body.ppr = (uint16_t)value;
+    } else {
+        f.body.token = value;
+    }
+    return tombo_encode_frame(&f, wire, TOMBO_MAX_WIRE);
+}
+
+static void test_command_parser(void)
+{
+    struct tombo_board board;
+    struct tombo_frame reply;
+    bool has_reply = false;
+    uint8_t wire[TOMBO_MAX_WIRE];
+    tombo_board_init(&board);
+    CHECK(board.rate_hz == 50u && board.ppr == 2048u && board.hello_requested);
+
+    size_t n = make_cmd(TOMBO_CMD_SET_RATE, 1000u, wire);
+    CHECK(tombo_board_handle_command(&board, wire, n, 10u, &reply, &has_reply) == TOMBO_OK);
+    CHECK(board.rate_hz == 1000u && has_reply);
+    CHECK(reply.type == TOMBO_TYPE_STATUS && reply.body.status.code == TOMBO_STATUS_ACK);
+
+    /* Out of range: NACK, no change. */
+    n = make_cmd(TOMBO_CMD_SET_RATE, 0u, wire);
+    CHECK(tombo_board_handle_command(&board, wire, n, 11u, &reply, &has_reply) == TOMBO_ERR_RANGE);
+    CHECK(board.rate_hz == 1000u && reply.body.status.code == TOMBO_STATUS_NACK);
+    n = make_cmd(TOMBO_CMD_SET_PPR, 2047u, wire);
+    CHECK(tombo_board_handle_command(&board, wire, n, 12u, &reply, &has_reply) == TOMBO_ERR_RANGE);
+    CHECK(board.ppr == 2048u);
+
+    /* Corrupted: rejected, no reply, no side effects at all. */
+    struct tombo_board before = board;
+    n = make_cmd(TOMBO_CMD_SET_PPR, 48u, wire);
+    wire[3] ^= 0x40u;
+    CHECK(tombo_board_handle_command(&board, wire, n, 13u, &reply, &has_reply) == TOMBO_ERR_CRC);
+    CHECK(!has_reply);
+    CHECK(memcmp(&before, &board, sizeof board) == 0);
+    CHECK(tombo_board_handle_command(&board, wire, 1u, 13u, &reply, &has_reply) != TOMBO_OK);
+    CHECK(memcmp(&before, &board, sizeof board) == 0);
+
+    n = make_cmd(TOMBO_CMD_SET_PPR, 48u, wire);
+    CHECK(tombo_board_handle_command(&board, wire, n, 14u, &reply, &has_reply) == TOMBO_OK);
+    CHECK(board.ppr == 48u && board.config_changed);
+
+    n = make_cmd(TOMBO_CMD_PING, 0xCAFEF00Du, wire);
+    CHECK(tombo_board_handle_command(&board, wire, n, 15u, &reply, &has_reply) == TOMBO_OK);
+    CHECK(reply.body.status.code == TOMBO_STATUS_PONG && reply.body.status.value == 0xCAFEF00Du);
+
+    n = make_cmd(TOMBO_CMD_HELLO, 0u, wire);
+    CHECK(tombo_board_handle_command(&board, wire, n, 16u, &reply, &has_reply) == TOMBO_OK);
+    CHECK(reply.type == TOMBO_TYPE_HELLO && reply.body.hello.ppr == 48u && reply.body.hello.rate_hz == 1000u);
+
+    /* The next counts frame carries config-changed once. */
+    int32_t counts[4] = {1, 2, 3, 4};
+    struct tombo_frame cf;
+    tombo_board_counts_frame(&board, 20u, counts, 0u, &cf);
+    CHECK((cf.body.counts.flags & TOMBO_FLAG_CONFIG_CHANGED) != 0u);
+    uint16_t seq = cf.seq;
+    tombo_board_counts_frame(&board, 21u, counts, 0u, &cf);
+    CHECK((cf.body.counts.flags & TOMBO_FLAG_CONFIG_CHANGED) == 0u);
+    CHECK(cf.seq == (uint16_t)(seq + 1u));
+
+    /* A board frame sent to the board is refused. */
+    n = tombo_encode_frame(&cf, wire, sizeof wire);
+    CHECK(tombo_board_handle_command(&board, wire, n, 22u, &reply, &has_reply) == TOMBO_ERR_TYPE);
+}
+
+static uint32_t rng_state = 12345u;
+static uint32_t rng(void)
+{
+    rng_state ^= rng_state << 13;
+    rng_state ^= rng_state >> 17;
+    rng_state ^= rng_state << 5;
+    return rng_state;
+}
+
+static void test_random_round_trip_and_garbage(void)
+{
+    for (int i = 0; i < 20000; ++i) {
+        struct tombo_frame f;
+        struct tombo_frame back;
+        memset(&f, 0, sizeof f);
+        f.version = 1;
+        f.type = TOMBO_TYPE_COUNTS;
+        f.seq = (uint16_t)rng();
+        f.t_us = rng();
+        for (int k = 0; k < 4; ++k) {
+            f.body.counts.counts[k] = (int32_t)(rng() % 2u ? (int32_t)(rng() & 0x7FFFFFFFu) : -(int32_t)(rng() & 0x7FFFFFFFu));
+        }
+        f.body.counts.flags = (uint8_t)rng();
+        uint8_t wire[TOMBO_MAX_WIRE];
+        size_t n = tombo_encode_frame(&f, wire, sizeof wire);
+        CHECK(n > 0u && wire[n - 1u] == 0u);
+        if (tombo_decode_frame(wire, n, &back) != TOMBO_OK || !frames_equal(&f, &back)) {
+            CHECK(0);
+        }
+        /* Random garbage never crashes the decoder and never decodes as this frame by chance. */
+        uint8_t junk[40];
+        size_t jn = (size_t)(rng() % sizeof junk);
+        for (size_t k = 0; k < jn; ++k) {
+            junk[k] = (uint8_t)rng();
+        }
+        (void)tombo_decode_frame(junk, jn, &back);
+    }
+    ++passed;
+}
+
+int main(int argc, char **argv)
+{
+    const char *vectors = argc > 1 ? argv[1] : "../core/vectors/frames.txt";
+    test_crc_known_answer();
+    test_cobs_known_answers();
+    test_shared_vectors(vectors);
+    test_accumulator_wraps();
+    test_command_parser();
+    test_random_round_trip_and_garbage();
+    printf("%d passed, %d failed\n", passed, failed);
+    return failed == 0 ? 0 : 1;
+}

@@ -1,0 +1,1 @@
+"""Benchmarks that print figures (link throughput now; the chapter-5 collision benchmark later)."""

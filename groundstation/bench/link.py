@@ -1,0 +1,102 @@
+"""Link benchmark: frames from the emulated board in another process, through a real pty, into the service.
+
+Prints frames sent / received / lost, the service's processing time per frame
+(decode + speed + detect, p50/p99) and the service process's CPU share.
+Targets (foundation issue): 0 lost, p99 <= 100 µs, <= 10 % of a core at 1 kHz.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from groundstation.config import Config
+from groundstation.service import EncoderService
+
+
+@dataclass
+class LinkBenchResult:
+    rate_hz: int
+    duration_s: float
+    frames_sent: int
+    frames_received: int
+    frames_lost: int
+    bad_frames: int
+    p50_us: float
+    p99_us: float
+    max_us: float
+    cpu_share: float
+
+    def render(self) -> str:
+        return (
+            f"link bench: {self.rate_hz} Hz for {self.duration_s:.0f} s through a pty\n"
+            f"  frames sent {self.frames_sent}, received {self.frames_received}, lost {self.frames_lost}, "
+            f"bad {self.bad_frames}\n"
+            f"  decode+speed+detect per frame: p50 {self.p50_us:.1f} µs, p99 {self.p99_us:.1f} µs, "
+            f"max {self.max_us:.0f} µs\n"
+            f"  service CPU: {self.cpu_share * 100:.1f} % of one core"
+        )
+
+    def as_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+
+def _cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
+
+
+def run_link_bench(cfg: Config, duration_s: float = 60.0, rate_hz: int = 1000) -> LinkBenchResult:
+    with tempfile.TemporaryDirectory(prefix="tombo-bench-") as tmp:
+        link = Path(tmp) / "board"
+        cmd = [
+            sys.executable, "-m", "groundstation.cli", "emulate", "encoder",
+            "--rate", str(rate_hz), "--profile", "collision", "--duration", str(duration_s + 1.0),
+            "--link", str(link), "--log-level", "WARNING",
+        ]  # fmt: skip
+        board = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        assert board.stdout is not None
+        first = json.loads(board.stdout.readline())
+        service = EncoderService(cfg.replace(serial=first["encoder_board"]), keep_timings=True)
+
+        async def go() -> tuple[float, float]:
+            stop = asyncio.Event()
+            cpu0, wall0 = _cpu_s(), time.monotonic()
+            loop = asyncio.get_running_loop()
+            loop.call_later(duration_s + 1.5, stop.set)
+            await service.run(stop)
+            return _cpu_s() - cpu0, time.monotonic() - wall0
+
+        cpu, wall = asyncio.run(go())
+        out, _ = board.communicate(timeout=30)
+    stats = json.loads(out.strip().splitlines()[-1])["stats"]
+    ns = np.asarray(service.stats.frame_ns, dtype=float) / 1000.0
+    dec = service.pipeline.decoder.stats
+    # Count from the first frame the service saw (pyserial flushes what arrived before the port was open)
+    # to the last one the board wrote; everything in between that did not arrive is lost.
+    last = service.last_seq
+    received = dec.frames
+    tail = 0 if last is None else (stats["last_seq"] - last) & 0xFFFF
+    expected = received + dec.frames_lost + tail
+    return LinkBenchResult(
+        rate_hz=rate_hz,
+        duration_s=duration_s,
+        frames_sent=expected,
+        frames_received=received,
+        frames_lost=expected - received,
+        bad_frames=dec.errors,
+        p50_us=float(np.percentile(ns, 50)) if ns.size else float("nan"),
+        p99_us=float(np.percentile(ns, 99)) if ns.size else float("nan"),
+        max_us=float(ns.max()) if ns.size else float("nan"),
+        cpu_share=cpu / wall,
+    )

@@ -1,0 +1,346 @@
+"""``tombo-gs``: the one entry point. Builds the Config once and turns errors into one line and an exit status."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import os
+import sys
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+from groundstation import __version__, config, logs
+from groundstation.errors import ConfigError, GroundStationError
+
+log = logging.getLogger("tombo.cli")
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE", help="TOML config file (section [groundstation] or top level)")
+    p.add_argument("--vehicle-id", help="vehicle id used in logs, keys and files (default tombo1)")
+    p.add_argument("--log-level", choices=["DEBUG", "INFO", "WARNING", "ERROR"], help="log level (default INFO)")
+    p.add_argument("--log-json", action="store_true", default=None, help="logs as JSON lines on stderr")
+
+
+def _add_pipeline(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--detector", choices=["seed", "ours"], help="collision detector (default seed: Algorithm 4.1)")
+    p.add_argument("--window-ms", type=float, help="speed window in ms (default 20, the seed's 50 Hz windows)")
+    p.add_argument("--ppr", type=int, help="encoder PPR if the board sends no hello (default 2048)")
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="detector parameter, e.g. --param r_collision=0.85 (repeatable)",
+    )
+
+
+def _build_config(args: argparse.Namespace, **extra: object) -> config.Config:
+    params: dict[str, float] = {}
+    for item in getattr(args, "param", []) or []:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise ConfigError(f"--param {item!r}: expected NAME=VALUE")
+        try:
+            params[name.strip()] = float(value)
+        except ValueError:
+            raise ConfigError(f"--param {item!r}: {value!r} is not a number") from None
+    overrides = {
+        "vehicle_id": getattr(args, "vehicle_id", None),
+        "log_level": getattr(args, "log_level", None),
+        "log_json": getattr(args, "log_json", None),
+        "detector": getattr(args, "detector", None),
+        "window_ms": getattr(args, "window_ms", None),
+        "ppr": getattr(args, "ppr", None),
+        "detector_params": params or None,
+        **extra,
+    }
+    cfg = config.load(getattr(args, "config", None), os.environ, overrides)
+    logs.setup(cfg.log_level, cfg.log_json)
+    logs.set_context(vehicle_id=cfg.vehicle_id)
+    return cfg
+
+
+# --- run / monitor ----------------------------------------------------------------
+
+
+async def _serve(cfg: config.Config, sinks: list, duration_s: float | None) -> object:  # type: ignore[type-arg]
+    from groundstation.service import EncoderService, install_signal_handlers
+
+    service = EncoderService(cfg, sinks)
+    stop = asyncio.Event()
+    install_signal_handlers(stop)
+    if duration_s is not None:
+        asyncio.get_running_loop().call_later(duration_s, stop.set)
+    return await service.run(stop), service
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from groundstation.sinks import ConsoleSink
+
+    cfg = _build_config(args, serial=args.serial, baud=args.baud, raw_log=args.raw_log)
+    if not cfg.serial:
+        raise ConfigError("no serial port: pass --serial /dev/ttyUSB0 (or set TOMBO_GS_SERIAL)")
+    logs.set_context(flight_id=_flight_id())
+    log.info("running encoder path on %s", cfg.serial)
+    stats, _ = asyncio.run(_serve(cfg, [ConsoleSink()], args.duration))  # type: ignore[misc]
+    log.info("stopped: %d frames, %d detections", stats.frames, len(stats.events))
+    return 0
+
+
+def cmd_monitor(args: argparse.Namespace) -> int:
+    from groundstation.sinks import JsonLinesSink, TableSink
+
+    cfg = _build_config(args, serial=args.url, baud=args.baud, raw_log=args.raw_log)
+    table = None
+    if args.json:
+        sinks = [JsonLinesSink()]
+    else:
+        holder: dict[str, object] = {}
+        table = TableSink(lambda: holder["service"].pipeline.decoder.stats)  # type: ignore[attr-defined]
+        sinks = [table]
+
+    async def go() -> None:
+        from groundstation.service import EncoderService, install_signal_handlers
+
+        service = EncoderService(cfg, sinks)
+        if table is not None:
+            holder["service"] = service
+        stop = asyncio.Event()
+        install_signal_handlers(stop)
+        if args.duration is not None:
+            asyncio.get_running_loop().call_later(args.duration, stop.set)
+        await service.run(stop)
+        log.info("decoder: %s", json.dumps(service.pipeline.decoder.stats.as_dict()))
+
+    try:
+        asyncio.run(go())
+    finally:
+        if table is not None:
+            table.close()
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from groundstation.detector import make_detector
+    from groundstation.pipeline import EncoderPipeline
+    from groundstation.rawlog import read_raw_log
+    from groundstation.sinks import event_json
+
+    cfg = _build_config(args)
+    path = Path(args.log)
+    if not path.exists():
+        raise ConfigError(f"raw frame log {path} not found")
+    pipe = EncoderPipeline(make_detector(cfg.detector, **cfg.detector_params), cfg.window_ms / 1000.0, cfg.ppr)
+    events = []
+    try:
+        for _, data in read_raw_log(path):
+            for result in pipe.feed(data):
+                if result.event is not None:
+                    events.append(result.event)
+                    if args.json:
+                        print(json.dumps(event_json(result.event)))
+                    else:
+                        e = result.event
+                        print(f"t={e.t_s:.3f} s  collision on propeller {e.propeller}  ratio {e.ratio:.3f}")
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    dec = pipe.decoder.stats
+    summary = {"frames": dec.frames, "detections": len(events), "frames_lost": dec.frames_lost, "errors": dec.errors}
+    print(
+        json.dumps({"summary": summary})
+        if args.json
+        else f"{dec.frames} frames, {len(events)} detections, {dec.frames_lost} lost, {dec.errors} bad frames"
+    )
+    return 0
+
+
+# --- emulate ---------------------------------------------------------------------------
+
+
+def _pair(text: str | None, flag: str) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    a, sep, b = text.partition(":")
+    try:
+        return float(a), float(b) if sep else 1.0
+    except ValueError:
+        raise ConfigError(f"{flag} {text!r}: expected START_S:DURATION_S") from None
+
+
+def cmd_emulate_encoder(args: argparse.Namespace) -> int:
+    from emulators.encoder_board import (
+        BoardSim,
+        EncoderBoardServer,
+        FaultPlan,
+        ProfileAngles,
+        PtyPort,
+        TcpPort,
+        make_profile,
+    )
+
+    _build_config(args)
+    try:
+        profile = make_profile(args.profile, args.duration)
+        sim = BoardSim(ProfileAngles(profile, seed=args.seed), rate_hz=args.rate, ppr=args.ppr, seed=args.seed)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    stall = _pair(args.stall, "--stall")
+    unplug = _pair(args.disconnect, "--disconnect")
+    faults = FaultPlan(
+        drop_prob=args.drop,
+        corrupt_prob=args.corrupt,
+        stall_at_s=stall[0] if stall else None,
+        stall_s=stall[1] if stall else 0.0,
+        disconnect_at_s=unplug[0] if unplug else None,
+        disconnect_s=unplug[1] if unplug else 1.0,
+        seed=args.seed,
+    )
+    link = args.link
+    if args.tcp is not None:
+        port = TcpPort("127.0.0.1", args.tcp)
+    else:
+        if link is None and unplug is not None:
+            link = str(Path(tempfile.mkdtemp(prefix="tombo-enc-")) / "board")
+        port = PtyPort(link)
+    server = EncoderBoardServer(sim, port, faults=faults, duration_s=profile.duration_s, speed=args.speed)
+    server.start()
+    print(json.dumps({"encoder_board": server.path, "rate_hz": args.rate, "ppr": args.ppr, "profile": profile.name}))
+    sys.stdout.flush()
+    try:
+        server.wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
+    print(json.dumps({"stats": server.stats.as_dict(), "impacts": [[i.t_s, i.propeller] for i in profile.impacts]}))
+    return 0
+
+
+# --- sim ----------------------------------------------------------------------------------
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from groundstation.sim import SimOptions, run_sim
+
+    cfg = _build_config(args)
+    opts = SimOptions.from_scenario(args.scenario) if args.scenario else SimOptions()
+    if args.duration is not None:
+        opts.duration_s = args.duration
+    if args.rate is not None:
+        opts.rate_hz = args.rate
+    logs.set_context(flight_id=_flight_id())
+    summary = asyncio.run(run_sim(cfg, opts, quiet=args.quiet))
+    print(summary.render())
+    return 0 if summary.ok else 1
+
+
+# --- bench --------------------------------------------------------------------------------
+
+
+def cmd_bench_link(args: argparse.Namespace) -> int:
+    from groundstation.bench.link import run_link_bench
+
+    cfg = _build_config(args)
+    result = run_link_bench(cfg, duration_s=args.duration, rate_hz=args.rate)
+    print(result.render())
+    if args.json:
+        print(json.dumps(result.as_dict()))
+    return 0
+
+
+def _flight_id() -> str:
+    import time
+
+    return time.strftime("%Y%m%d-%H%M%S")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="tombo-gs",
+        description="Ground station for the collision-tolerant Tombo quadrotor.",
+    )
+    parser.add_argument("--version", action="version", version=f"tombo-gs {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("run", help="run the service beside a real drone (encoder board on serial)")
+    _add_common(p)
+    _add_pipeline(p)
+    p.add_argument("--serial", help="board URL: /dev/ttyUSB0, a pty path, socket://HOST:PORT, loop://")
+    p.add_argument("--baud", type=int, default=921600, help="serial baud rate (default 921600)")
+    p.add_argument("--raw-log", metavar="FILE", help="write the exact received bytes here for replay")
+    p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("monitor", help="live rotor speeds, ratios and link errors of a board (--json for scripts)")
+    _add_common(p)
+    _add_pipeline(p)
+    p.add_argument("url", help="board URL: /dev/ttyUSB0, a pty path, socket://HOST:PORT")
+    p.add_argument("--baud", type=int, default=921600, help="serial baud rate (default 921600)")
+    p.add_argument("--json", action="store_true", help="one JSON object per frame and per detection on stdout")
+    p.add_argument("--raw-log", metavar="FILE", help="write the exact received bytes here for replay")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.set_defaults(func=cmd_monitor)
+
+    p = sub.add_parser("replay", help="feed a raw frame log through decoder, speed and detector")
+    _add_common(p)
+    _add_pipeline(p)
+    p.add_argument("log", help="raw frame log written by run/monitor/sim (--raw-log)")
+    p.add_argument("--json", action="store_true", help="JSON lines instead of text")
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("sim", help="emulated hardware-in-the-loop session, end to end")
+    _add_common(p)
+    _add_pipeline(p)
+    p.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: built-in hover with impacts)")
+    p.add_argument("--duration", type=float, help="flight length in seconds")
+    p.add_argument("--rate", type=int, help="encoder frame rate in Hz")
+    p.add_argument("--quiet", action="store_true", help="summary only")
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("emulate", help="run one emulator on its own")
+    esub = p.add_subparsers(dest="device", metavar="DEVICE", required=True)
+    e = esub.add_parser("encoder", help="emulated ESP32 encoder board on a pty or TCP")
+    _add_common(e)
+    e.add_argument("--rate", type=int, default=50, help="frame rate in Hz (default 50, up to 5000)")
+    e.add_argument("--ppr", type=int, default=2048, help="AMT10E3 PPR (DIP setting, 48..2048; default 2048)")
+    e.add_argument("--profile", default="collision", help="hover | collision | seed-hover | arming (default collision)")
+    e.add_argument("--duration", type=float, help="seconds to run (default: the profile's length)")
+    e.add_argument("--tcp", type=int, metavar="PORT", help="serve on socket://127.0.0.1:PORT instead of a pty")
+    e.add_argument("--link", metavar="PATH", help="stable symlink to the pty that survives unplug/replug")
+    e.add_argument("--drop", type=float, default=0.0, help="probability of dropping each frame")
+    e.add_argument("--corrupt", type=float, default=0.0, help="probability of flipping a bit in each frame")
+    e.add_argument("--stall", metavar="T:D", help="send nothing from T for D seconds")
+    e.add_argument("--disconnect", metavar="T:D", help="unplug at T for D seconds, then come back")
+    e.add_argument("--speed", type=float, default=1.0, help="time factor (2 = twice real time)")
+    e.add_argument("--seed", type=int, default=0, help="random seed (encoder phase, jitter, faults)")
+    e.set_defaults(func=cmd_emulate_encoder)
+
+    p = sub.add_parser("bench", help="benchmarks that print figures")
+    bsub = p.add_subparsers(dest="bench", metavar="BENCH", required=True)
+    b = bsub.add_parser("link", help="1 kHz frames through a real pty into the service: loss, latency, CPU")
+    _add_common(b)
+    b.add_argument("--duration", type=float, default=60.0, help="seconds to stream (default 60)")
+    b.add_argument("--rate", type=int, default=1000, help="frame rate in Hz (default 1000)")
+    b.add_argument("--json", action="store_true", help="also print the figures as JSON")
+    b.set_defaults(func=cmd_bench_link)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except GroundStationError as exc:
+        print(f"tombo-gs {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

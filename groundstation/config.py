@@ -1,0 +1,86 @@
+"""Configuration in layers, built once: defaults -> TOML file -> environment -> CLI flags.
+
+``cli.py`` builds one ``Config`` and passes it down; no other module reads the
+environment. Environment variables are ``TOMBO_GS_<FIELD>`` (upper case), e.g.
+``TOMBO_GS_SERIAL=/dev/ttyUSB0``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from groundstation.errors import ConfigError
+
+ENV_PREFIX = "TOMBO_GS_"
+
+
+@dataclass
+class Config:
+    vehicle_id: str = "tombo1"
+    serial: str = ""
+    baud: int = 921600
+    detector: str = "seed"
+    detector_params: dict[str, float] = field(default_factory=dict)
+    window_ms: float = 20.0
+    ppr: int | None = None  # None: from the board's hello frame (2048 until one arrives)
+    raw_log: str | None = None
+    data_dir: str = "runs"
+    log_level: str = "INFO"
+    log_json: bool = False
+
+    def replace(self, **changes: Any) -> Config:
+        return dataclasses.replace(self, **changes)
+
+
+def _coerce(name: str, value: Any, current: Any) -> Any:
+    if isinstance(current, bool):
+        if isinstance(value, str):
+            return value.strip().lower() in ("1", "true", "yes", "on")
+        return bool(value)
+    if isinstance(current, int) and not isinstance(current, bool):
+        try:
+            return int(value)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{name} must be an integer, got {value!r}") from None
+    if isinstance(current, float):
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{name} must be a number, got {value!r}") from None
+    return value
+
+
+def load(
+    file: str | Path | None = None, env: Mapping[str, str] | None = None, overrides: Mapping[str, Any] | None = None
+) -> Config:
+    cfg = Config()
+    names = {f.name for f in fields(Config)}
+    layers: list[tuple[str, Mapping[str, Any]]] = []
+    if file:
+        path = Path(file)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file {path} not found") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config file {path}: {exc}") from None
+        layers.append((str(path), data.get("groundstation", data)))
+    if env:
+        layers.append(
+            ("environment", {k[len(ENV_PREFIX) :].lower(): v for k, v in env.items() if k.startswith(ENV_PREFIX)})
+        )
+    if overrides:
+        layers.append(("command line", {k: v for k, v in overrides.items() if v is not None}))
+    for origin, layer in layers:
+        for key, value in layer.items():
+            if key not in names:
+                if origin == "environment":
+                    continue  # unrelated TOMBO_GS_* variables (e.g. the API token) belong to other parts
+                raise ConfigError(f"{origin}: unknown setting {key!r}; known: {sorted(names)}")
+            cfg = cfg.replace(**{key: _coerce(key, value, getattr(cfg, key))})
+    return cfg

@@ -1,0 +1,152 @@
+"""The asyncio service: owns the loop, the port, the clock and the sinks, and wires the pure stages.
+
+For now it runs the encoder path (link -> decoder -> speed -> detector) and
+hands every result to sinks (console, JSON lines, live table). Sinks are null
+objects when off, never ``if enabled`` checks in the hot path. The first
+SIGINT/SIGTERM drains (stops reading, flushes the raw log, closes the port);
+the second forces exit.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import os
+import signal
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from groundstation.config import Config
+from groundstation.detector import CollisionEvent, make_detector
+from groundstation.link import Chunk, LinkEvent, SerialLink
+from groundstation.pipeline import EncoderPipeline, FrameResult
+from groundstation.protocol import Frame, HelloRequest, encode_frame
+from groundstation.rawlog import RawLogWriter
+
+log = logging.getLogger("tombo.service")
+
+
+class Sink(Protocol):
+    def on_frame(self, result: FrameResult) -> None: ...
+
+    def on_event(self, event: CollisionEvent) -> None: ...
+
+    def on_link(self, event: LinkEvent) -> None: ...
+
+
+class NullSink:
+    def on_frame(self, result: FrameResult) -> None:
+        pass
+
+    def on_event(self, event: CollisionEvent) -> None:
+        pass
+
+    def on_link(self, event: LinkEvent) -> None:
+        pass
+
+
+@dataclass
+class ServiceStats:
+    chunks: int = 0
+    frames: int = 0
+    events: list[CollisionEvent] = field(default_factory=list)
+    #: processing time per frame in ns (decode + speed + detect), for the link benchmark
+    frame_ns: list[int] = field(default_factory=list)
+    reconnects: int = 0
+    started_wall_s: float = field(default_factory=time.time)
+
+
+class EncoderService:
+    """Link + pipeline + sinks for one vehicle's encoder board."""
+
+    def __init__(self, cfg: Config, sinks: Sequence[Sink] = (), *, keep_timings: bool = False) -> None:
+        self.cfg = cfg
+        self.pipeline = EncoderPipeline(
+            make_detector(cfg.detector, **cfg.detector_params), window_s=cfg.window_ms / 1000.0, ppr=cfg.ppr
+        )
+        raw_log = RawLogWriter(cfg.raw_log) if cfg.raw_log else None
+        self.link = SerialLink(cfg.serial, cfg.baud, raw_log=raw_log)
+        self.sinks = list(sinks) or [NullSink()]
+        self.stats = ServiceStats()
+        self.keep_timings = keep_timings
+        self._seq = 0
+        self.first_seq: int | None = None  # board seq of the first and last frame seen (benchmarks count loss)
+        self.last_seq: int | None = None
+
+    def send(self, body: HelloRequest) -> bool:
+        self._seq = (self._seq + 1) & 0xFFFF
+        return self.link.write(encode_frame(Frame(self._seq, 0, body)))
+
+    def _handle_chunk(self, chunk: Chunk) -> None:
+        t0 = time.perf_counter_ns()
+        results = self.pipeline.feed(chunk.data)
+        if results and self.keep_timings:
+            per = (time.perf_counter_ns() - t0) // len(results)
+            self.stats.frame_ns.extend([per] * len(results))
+        self.stats.chunks += 1
+        self.stats.frames += len(results)
+        for result in results:
+            if self.first_seq is None:
+                self.first_seq = result.frame.seq
+            self.last_seq = result.frame.seq
+            for sink in self.sinks:
+                sink.on_frame(result)
+            if result.event is not None:
+                self.stats.events.append(result.event)
+                log.info(
+                    "collision on propeller %d (ratio %.3f)",
+                    result.event.propeller,
+                    result.event.ratio,
+                    extra={"t_s": round(result.event.t_s, 4), "detector": result.event.detector},
+                )
+                for sink in self.sinks:
+                    sink.on_event(result.event)
+
+    def _handle_link(self, event: LinkEvent) -> None:
+        if event.kind == "connected":
+            if self.link.stats.connects > 1:
+                self.stats.reconnects += 1
+                self.pipeline.reset_stream()
+                log.info("link back: speed windows restarted", extra={"url": self.link.url})
+            self.send(HelloRequest())  # learn the board's PPR and rate
+        for sink in self.sinks:
+            sink.on_link(event)
+
+    async def run(self, stop: asyncio.Event) -> ServiceStats:
+        async with self.link:
+            reader = asyncio.create_task(self._read())
+            stopper = asyncio.create_task(stop.wait())
+            done, _ = await asyncio.wait({reader, stopper}, return_when=asyncio.FIRST_COMPLETED)
+            for task in (reader, stopper):
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+            if reader in done and reader.exception() is not None:
+                raise reader.exception()  # type: ignore[misc]
+        return self.stats
+
+    async def _read(self) -> None:
+        async for item in self.link.events():
+            if isinstance(item, Chunk):
+                self._handle_chunk(item)
+            else:
+                self._handle_link(item)
+
+
+def install_signal_handlers(stop: asyncio.Event) -> None:
+    """First signal drains, second forces exit (like uvicorn)."""
+    loop = asyncio.get_running_loop()
+
+    def handler(signum: int) -> None:
+        if stop.is_set():
+            log.warning("second signal: forcing exit")
+            os._exit(128 + signum)
+        log.info("signal %s: shutting down (again to force)", signal.Signals(signum).name)
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, handler, sig)

@@ -1,0 +1,170 @@
+"""``tombo-gs sim``: an emulated hardware-in-the-loop session in one process tree.
+
+Today: the emulated encoder board on a real pty (opened through the same
+serial code as ``/dev/ttyUSB0``) streaming a profile with scripted impacts
+into the service, which prints live rotor speeds and detections, writes the
+raw frame log, and ends with a summary that matches detections to impacts.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import tempfile
+import time
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+from emulators.encoder_board import BoardSim, EncoderBoardServer, FaultPlan, ProfileAngles, PtyPort, make_profile
+from groundstation.config import Config
+from groundstation.detector import CollisionEvent
+from groundstation.errors import ConfigError
+from groundstation.service import EncoderService, install_signal_handlers
+from groundstation.sinks import ConsoleSink
+
+#: A detection counts for an impact if it comes this soon after it, on the same propeller.
+MATCH_WINDOW_S = 0.15
+
+
+@dataclass
+class SimOptions:
+    profile: str = "collision"
+    rate_hz: int = 1000
+    ppr: int = 2048
+    duration_s: float = 12.0
+    seed: int = 0
+    drop_prob: float = 0.0
+    corrupt_prob: float = 0.0
+
+    @classmethod
+    def from_scenario(cls, path: str | Path) -> SimOptions:
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"scenario file {path} not found") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"scenario {path}: {exc}") from None
+        section = data.get("encoder", {})
+        known = {f.name for f in fields(cls)}
+        unknown = set(section) - known
+        if unknown:
+            raise ConfigError(f"scenario {path}: unknown [encoder] keys {sorted(unknown)}; known: {sorted(known)}")
+        return cls(**section)
+
+
+@dataclass
+class SimSummary:
+    profile: str
+    duration_s: float
+    impacts: list[tuple[float, int]]
+    detections: list[CollisionEvent]
+    matched: list[tuple[float, int, float]] = field(default_factory=list)  # impact t, propeller, latency
+    missed: list[tuple[float, int]] = field(default_factory=list)
+    false_detections: list[CollisionEvent] = field(default_factory=list)
+    frames_sent: int = 0
+    frames_received: int = 0
+    frames_lost: int = 0
+    bad_frames: int = 0
+    raw_log: str = ""
+    wall_s: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return not self.missed and not self.false_detections
+
+    def render(self) -> str:
+        lines = [
+            "",
+            f"=== tombo-gs sim summary: profile {self.profile}, "
+            f"{self.duration_s:.1f} s emulated in {self.wall_s:.1f} s ===",
+            f"encoder frames: sent {self.frames_sent}, received {self.frames_received}, lost {self.frames_lost}, "
+            f"bad {self.bad_frames}",
+            f"collisions (scripted impacts): {len(self.impacts)}",
+            f"detections: {len(self.detections)}",
+        ]
+        for t, prop, latency in self.matched:
+            lines.append(
+                f"  impact t={t:7.3f} s on propeller {prop}: detected on propeller {prop} after {latency * 1e3:5.1f} ms"
+            )
+        for t, prop in self.missed:
+            lines.append(f"  impact t={t:7.3f} s on propeller {prop}: MISSED")
+        for e in self.false_detections:
+            lines.append(f"  detection t={e.t_s:7.3f} s on propeller {e.propeller} matches no impact")
+        lines.append("reactions sent: none yet (the autopilot bridge is not part of this session)")
+        lines.append(f"raw frame log: {self.raw_log}  (tombo-gs replay {self.raw_log})")
+        lines.append(f"result: {'all impacts detected on the right propeller' if self.ok else 'MISMATCH'}")
+        return "\n".join(lines)
+
+
+def match_detections(
+    impacts: list[tuple[float, int]], detections: list[CollisionEvent], window_s: float = MATCH_WINDOW_S
+) -> tuple[list[tuple[float, int, float]], list[tuple[float, int]], list[CollisionEvent]]:
+    """Pair each impact with the first detection on its propeller within ``window_s`` after it."""
+    unused = list(detections)
+    matched: list[tuple[float, int, float]] = []
+    missed: list[tuple[float, int]] = []
+    for t, prop in impacts:
+        hit = next((e for e in unused if e.propeller == prop and t <= e.t_s <= t + window_s), None)
+        if hit is None:
+            missed.append((t, prop))
+        else:
+            unused.remove(hit)
+            matched.append((t, prop, hit.t_s - t))
+    return matched, missed, unused
+
+
+async def run_sim(cfg: Config, opts: SimOptions, *, quiet: bool = False) -> SimSummary:
+    try:
+        profile = make_profile(opts.profile, opts.duration_s)
+        sim = BoardSim(ProfileAngles(profile, seed=opts.seed), rate_hz=opts.rate_hz, ppr=opts.ppr, seed=opts.seed)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    flight_dir = Path(cfg.data_dir) / cfg.vehicle_id / time.strftime("%Y%m%d-%H%M%S")
+    flight_dir.mkdir(parents=True, exist_ok=True)
+    raw_log = flight_dir / "frames.tomboraw"
+    with tempfile.TemporaryDirectory(prefix="tombo-sim-") as tmp:
+        port = PtyPort(Path(tmp) / "encoder-board")
+        board = EncoderBoardServer(
+            sim,
+            port,
+            faults=FaultPlan(drop_prob=opts.drop_prob, corrupt_prob=opts.corrupt_prob, seed=opts.seed),
+            duration_s=profile.duration_s,
+        )
+        board.start()
+        service = EncoderService(cfg.replace(serial=board.path, raw_log=str(raw_log)), [] if quiet else [ConsoleSink()])
+        stop = asyncio.Event()
+        install_signal_handlers(stop)
+        loop = asyncio.get_running_loop()
+        t0 = time.monotonic()
+
+        async def stop_when_board_done() -> None:
+            await loop.run_in_executor(None, board.wait)
+            await asyncio.sleep(0.3)  # let the last bytes arrive
+            stop.set()
+
+        watcher = asyncio.create_task(stop_when_board_done())
+        try:
+            stats = await service.run(stop)
+        finally:
+            board.stop()
+            watcher.cancel()
+        wall = time.monotonic() - t0
+    boot_s = sim.boot_t_us / 1e6
+    impacts = [(imp.t_s + boot_s, imp.propeller) for imp in profile.impacts]
+    matched, missed, false = match_detections(impacts, stats.events)
+    dec = service.pipeline.decoder.stats
+    return SimSummary(
+        profile=profile.name,
+        duration_s=profile.duration_s,
+        impacts=impacts,
+        detections=stats.events,
+        matched=matched,
+        missed=missed,
+        false_detections=false,
+        frames_sent=board.stats.frames_written,
+        frames_received=dec.frames,
+        frames_lost=dec.frames_lost,
+        bad_frames=dec.errors,
+        raw_log=str(raw_log),
+        wall_s=wall,
+    )

@@ -1,0 +1,209 @@
+"""SeedDetector against the seed's own recorded sequences (sections 4.3.1.2, 4.3.2.2) and eq. 4.40."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from groundstation.detector import RotorResidualDetector, SeedDetector, make_detector
+from groundstation.pipeline import EncoderPipeline
+from tests.seedframes import (
+    HOVER_P1_MILD,
+    HOVER_P1_STRONG,
+    HOVER_P3,
+    RIGID_P1,
+    TOMBO_P3,
+    steady,
+    wire_for_rpm,
+    with_rotor,
+)
+
+DT = 0.02  # the seed's 50 Hz speed samples
+
+
+def run(detector, rows, t0=0.0):  # type: ignore[no-untyped-def]
+    """Feed rows at 50 Hz; return [(sample index, event)]."""
+    hits = []
+    for k, row in enumerate(rows):
+        event = detector.update(t0 + k * DT, row)
+        if event is not None:
+            hits.append((k, event))
+    return hits
+
+
+def impact(rotor: int, sequence: list[int], before: int = 10, after: int = 10) -> list[list[float]]:
+    base = float(sequence[0])
+    rows = steady(base, before) + with_rotor(steady(base, len(sequence)), rotor, sequence) + steady(base, after)
+    return rows
+
+
+def test_hover_impact_on_propeller_3_is_detected_at_the_first_drop() -> None:
+    rows = impact(3, HOVER_P3)
+    hits = run(SeedDetector(), rows)
+    assert len(hits) == 1
+    k, event = hits[0]
+    assert rows[k][2] == 3975  # the first drop, 4600 -> 3975
+    assert event.propeller == 3
+    assert event.ratio == pytest.approx(3975 / 4600)
+    assert event.ratio == pytest.approx(0.86, abs=0.005)
+
+
+def test_mild_hover_impact_on_propeller_1_goes_undetected_like_the_seeds() -> None:
+    assert run(SeedDetector(), impact(1, HOVER_P1_MILD)) == []
+
+
+def test_strong_hover_impact_on_propeller_1_is_detected_on_the_second_drop() -> None:
+    rows = impact(1, HOVER_P1_STRONG)
+    hits = run(SeedDetector(), rows)
+    assert len(hits) == 1
+    k, event = hits[0]
+    assert rows[k][0] == 3925  # 4475/4775 = 0.94 does not fire, 3925/4475 = 0.88 does
+    assert event.propeller == 1
+    assert event.ratio == pytest.approx(0.877, abs=0.001)
+
+
+def test_the_three_hover_impacts_of_one_flight_give_two_detections() -> None:
+    rows = impact(3, HOVER_P3, after=60) + impact(1, HOVER_P1_MILD, after=60) + impact(1, HOVER_P1_STRONG)
+    hits = run(SeedDetector(), rows)
+    assert [e.propeller for _, e in hits] == [3, 1]
+
+
+def test_rigid_propeller_fracture_is_detected_on_propeller_1() -> None:
+    rows = impact(1, RIGID_P1)
+    hits = run(SeedDetector(), rows)
+    assert len(hits) == 1
+    k, event = hits[0]
+    # 5000/5550 = 0.9009 is just above r = 0.9 (the seed prints it rounded to 0.9); 1425/5000 fires.
+    assert rows[k][0] == 1425
+    assert event.propeller == 1
+    assert event.ratio == pytest.approx(0.285, abs=0.001)
+
+
+def test_tombo_impact_in_flight_is_detected_on_propeller_3_at_the_first_drop() -> None:
+    rows = impact(3, TOMBO_P3)
+    hits = run(SeedDetector(), rows)
+    assert len(hits) == 1
+    k, event = hits[0]
+    assert rows[k][2] == 3900
+    assert event.propeller == 3
+    assert event.ratio == pytest.approx(0.876, abs=0.001)
+
+
+def test_no_detection_while_mean_speed_is_at_or_below_3800_rpm() -> None:
+    # Disarming: large drops, but the mean is under n_QuadrotorWeight (eq. 4.40).
+    rows = [[3700.0] * 4, [3000.0] * 4, [2000.0] * 4, [500.0] * 4, [0.0] * 4]
+    assert run(SeedDetector(), rows) == []
+    # Spin-up from rest passes through 0 -> ratios are infinite, never a detection.
+    assert run(SeedDetector(), [[v] * 4 for v in (0, 500, 1500, 3000, 4500, 4600)]) == []
+    # One rotor drops hard, but the mean of the current speeds is 3775 (not above 3800).
+    assert run(SeedDetector(), [[3900.0] * 4, [3400.0, 3900.0, 3900.0, 3900.0]]) == []
+    # Exactly 3800 is not above it either; a little more is.
+    assert run(SeedDetector(), [[4000.0] * 4, [3400.0, 4000.0, 4000.0, 3800.0]]) == []
+    hits = run(SeedDetector(), [[4000.0] * 4, [3400.0, 4000.0, 4000.0, 3801.0]])
+    assert len(hits) == 1 and hits[0][1].propeller == 1
+
+
+def test_holdoff_blinds_the_detector_for_one_second() -> None:
+    det = SeedDetector()
+    assert det.update(0.00, [4600] * 4) is None
+    assert det.update(0.02, [4000, 4600, 4600, 4600]).propeller == 1  # type: ignore[union-attr]
+    assert det.update(0.04, [4600] * 4) is None
+    assert det.update(0.50, [4600, 4600, 3000, 4600]) is None  # inside the hold-off
+    assert det.update(1.00, [4600] * 4) is None
+    event = det.update(1.04, [4600, 3900, 4600, 4600])
+    assert event is not None and event.propeller == 2
+
+
+def test_ratio_equal_to_threshold_fires() -> None:
+    det = SeedDetector()
+    det.update(0.0, [5000.0] * 4)
+    event = det.update(0.02, [4500.0, 5000.0, 5000.0, 5000.0])  # 4500/5000 == 0.9 exactly
+    assert event is not None and event.ratio == pytest.approx(0.9)
+
+
+def test_smallest_ratio_names_the_propeller_when_several_fire() -> None:
+    det = SeedDetector()
+    det.update(0.0, [5000.0] * 4)
+    event = det.update(0.02, [4400.0, 5000.0, 4000.0, 4450.0])
+    assert event is not None and event.propeller == 3
+    assert event.ratios == pytest.approx((0.88, 1.0, 0.8, 0.89))
+
+
+def test_event_carries_its_reasons() -> None:
+    det = SeedDetector(n_min_rpm=3000, r_collision=0.8, holdoff_s=0.5)
+    det.update(0.0, [5000.0] * 4)
+    event = det.update(0.02, [3900.0, 5000.0, 5000.0, 5000.0])
+    assert event is not None
+    assert event.thresholds == {"n_min_rpm": 3000.0, "r_collision": 0.8, "holdoff_s": 0.5}
+    assert event.mean_rpm == pytest.approx(4725.0)
+    assert event.detector == "seed"
+    d = event.as_dict()
+    assert d["propeller"] == 1 and d["rpm"] == [3900.0, 5000.0, 5000.0, 5000.0]
+
+
+def test_parameters_are_checked_against_their_bounds() -> None:
+    with pytest.raises(ValueError, match="r_collision"):
+        SeedDetector(r_collision=1.5)
+    with pytest.raises(ValueError, match="holdoff_s"):
+        SeedDetector(holdoff_s=-1)
+    det = SeedDetector()
+    with pytest.raises(ValueError):
+        det.reconfigure(r_collision=0.8, holdoff_s=float("nan"))
+    assert det.config()["r_collision"] == 0.9  # nothing applied when one value is bad
+    with pytest.raises(ValueError, match="unknown"):
+        det.reconfigure(bogus=1.0)
+    with pytest.raises(ValueError, match="unknown detector"):
+        make_detector("nope")
+
+
+@pytest.mark.parametrize(
+    ("rotor", "sequence", "expected"),
+    [(3, HOVER_P3, [3]), (1, HOVER_P1_MILD, []), (1, HOVER_P1_STRONG, [1]), (1, RIGID_P1, [1]), (3, TOMBO_P3, [3])],
+)
+def test_seed_sequences_through_the_wire_give_the_same_detections(rotor, sequence, expected) -> None:  # type: ignore[no-untyped-def]
+    """Counts on the wire -> decoder -> 20 ms speeds -> SeedDetector: quantisation changes nothing."""
+    pipe = EncoderPipeline(SeedDetector())
+    results = pipe.feed(wire_for_rpm(impact(rotor, sequence)))
+    assert [r.event.propeller for r in results if r.event is not None] == expected
+
+
+@pytest.mark.parametrize(("rotor", "sequence"), [(3, HOVER_P3), (1, HOVER_P1_STRONG), (1, RIGID_P1), (3, TOMBO_P3)])
+def test_our_detector_still_catches_the_seeds_recorded_impacts(rotor, sequence) -> None:  # type: ignore[no-untyped-def]
+    hits = run(RotorResidualDetector(), impact(rotor, sequence))
+    assert hits, "missed"
+    assert hits[0][1].propeller == rotor
+
+
+def test_our_detector_sees_a_second_collision_on_another_rotor_during_recovery() -> None:
+    rows = impact(3, TOMBO_P3, after=0)
+    second = with_rotor(steady(4450.0, 12), 1, [4450, 3900, 3300, 2900, 3500, 4450])
+    rows = rows[:14] + second + steady(4450.0, 10)
+    seed_hits = run(SeedDetector(), rows)
+    ours = run(RotorResidualDetector(), rows)
+    assert [e.propeller for _, e in seed_hits] == [3]  # blind for 1 s
+    assert [e.propeller for _, e in ours] == [3, 1]
+
+
+def test_our_detector_ignores_a_collective_thrust_change() -> None:
+    # The controller drops all four rotors by 12 % in 20 ms (a descent command): not an impact.
+    rows = steady(4600.0, 10) + steady(4050.0, 10)
+    assert run(RotorResidualDetector(), rows) == []
+
+
+@given(st.lists(st.floats(min_value=0, max_value=9000, allow_nan=False), min_size=4, max_size=4), st.integers(1, 50))
+def test_detectors_never_fire_on_constant_speeds(row, n) -> None:  # type: ignore[no-untyped-def]
+    for det in (SeedDetector(), RotorResidualDetector()):
+        assert run(det, [row] * n) == []
+
+
+def test_ratio_for_a_stopped_rotor_is_not_a_number_error() -> None:
+    det = SeedDetector()
+    det.update(0.0, [0.0, 5000.0, 5000.0, 5000.0])
+    assert det.update(0.02, [0.0, 5000.0, 5000.0, 5000.0]) is None
+    det2 = SeedDetector()
+    det2.update(0.0, [0.0, 6000.0, 6000.0, 6000.0])
+    e = det2.update(0.02, [0.0, 6000.0, 5000.0, 6000.0])
+    assert e is not None and e.propeller == 3 and math.isinf(e.ratios[0])
