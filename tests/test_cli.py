@@ -1,0 +1,121 @@
+"""End-to-end: the user-facing commands as processes, over a real pty."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import ROOT
+
+SUBCOMMANDS = [
+    ["run"],
+    ["monitor"],
+    ["replay"],
+    ["sim"],
+    ["emulate"],
+    ["emulate", "encoder"],
+    ["bench"],
+    ["bench", "link"],
+]
+
+
+def test_help_lists_every_subcommand(tombo_gs: list[str]) -> None:
+    out = subprocess.run([*tombo_gs, "--help"], capture_output=True, text=True, check=True).stdout
+    for name in ("run", "monitor", "replay", "sim", "emulate", "bench"):
+        assert name in out
+
+
+@pytest.mark.parametrize("sub", SUBCOMMANDS, ids=" ".join)
+def test_every_subcommand_has_help(tombo_gs: list[str], sub: list[str]) -> None:
+    out = subprocess.run([*tombo_gs, *sub, "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "usage:" in out.stdout
+
+
+def start_board(tombo_gs: list[str], *args: str) -> tuple[subprocess.Popen[str], str]:
+    proc = subprocess.Popen([*tombo_gs, "emulate", "encoder", *args], stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    assert proc.stdout is not None
+    first = json.loads(proc.stdout.readline())
+    return proc, first["encoder_board"]
+
+
+def test_monitor_json_prints_frames_and_the_seeds_detections_then_replay_agrees(
+    tombo_gs: list[str], tmp_path: Path
+) -> None:
+    board, path = start_board(tombo_gs, "--profile", "seed-hover", "--rate", "50", "--speed", "3")
+    raw = tmp_path / "frames.tomboraw"
+    try:
+        mon = subprocess.run(
+            [*tombo_gs, "monitor", path, "--json", "--duration", "3.3", "--raw-log", str(raw)],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+    finally:
+        board.wait(timeout=30)
+        board.stdout.close()  # type: ignore[union-attr]
+    assert mon.returncode == 0, mon.stderr
+    lines = [json.loads(line) for line in mon.stdout.splitlines()]
+    frames = [x for x in lines if "seq" in x]
+    events = [x for x in lines if x.get("event") == "collision"]
+    assert len(frames) > 300
+    assert all(len(f["rpm"]) == 4 and isinstance(f["t_us"], int) for f in frames)
+    assert any(f["rpm"] == pytest.approx([4600.0] * 4, abs=1.0) for f in frames)
+    seqs = [f["seq"] for f in frames]
+    assert seqs == sorted(seqs)
+    assert [e["propeller"] for e in events] == [3, 1]
+    assert events[0]["ratio"] == pytest.approx(0.864, abs=0.003)
+    assert {"t_s", "ratio", "propeller"} <= set(events[0])
+
+    rep = subprocess.run([*tombo_gs, "replay", str(raw), "--json"], capture_output=True, text=True, check=True)
+    replayed = [json.loads(line) for line in rep.stdout.splitlines()]
+    assert [(e["propeller"], e["t_s"]) for e in replayed if e.get("event") == "collision"] == [
+        (e["propeller"], e["t_s"]) for e in events
+    ]
+
+
+def test_monitor_rejects_an_unknown_url_scheme(tombo_gs: list[str]) -> None:
+    out = subprocess.run([*tombo_gs, "monitor", "bogus://x", "--json"], capture_output=True, text=True)
+    assert out.returncode == 2
+    assert "'bogus'" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_monitor_survives_corrupt_bytes_and_dropped_frames(tombo_gs: list[str]) -> None:
+    board, path = start_board(
+        tombo_gs, "--profile", "collision", "--rate", "200", "--corrupt", "0.05", "--drop", "0.02", "--speed", "2"
+    )
+    try:
+        mon = subprocess.run(
+            [*tombo_gs, "monitor", path, "--json", "--duration", "3.0"], capture_output=True, text=True, timeout=30
+        )
+    finally:
+        board.terminate()
+        board.wait(timeout=10)
+        board.stdout.close()  # type: ignore[union-attr]
+    assert mon.returncode == 0, mon.stderr
+    frames = [json.loads(line) for line in mon.stdout.splitlines() if '"seq"' in line]
+    assert len(frames) > 500
+    assert "crc_errors" in mon.stderr  # the decoder's error counts are reported at the end
+
+
+def test_replay_of_a_missing_log_is_a_clear_error(tombo_gs: list[str], tmp_path: Path) -> None:
+    out = subprocess.run([*tombo_gs, "replay", str(tmp_path / "nope.tomboraw")], capture_output=True, text=True)
+    assert out.returncode == 2 and "not found" in out.stderr
+
+
+def test_sim_runs_the_encoder_session_and_prints_the_summary(tombo_gs: list[str], tmp_path: Path) -> None:
+    out = subprocess.run(
+        [*tombo_gs, "sim", "--duration", "7", "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "detected on propeller 3" in out.stdout
+    assert "detected on propeller 1" in out.stdout
+    assert "all impacts detected on the right propeller" in out.stdout
+    logs = list(tmp_path.glob("runs/tombo1/*/frames.tomboraw"))
+    assert len(logs) == 1 and logs[0].stat().st_size > 10_000

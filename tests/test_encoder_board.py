@@ -1,0 +1,121 @@
+"""The emulated board: AMT10E3 quantisation, firmware-identical frames, commands, profiles."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from emulators.encoder_board import BoardSim, ProfileAngles, make_profile, quantise
+from groundstation.detector import SeedDetector
+from groundstation.pipeline import EncoderPipeline
+from groundstation.protocol import (
+    Counts,
+    Flag,
+    Frame,
+    FrameDecoder,
+    Hello,
+    HelloRequest,
+    Ping,
+    SetPpr,
+    SetRate,
+    Status,
+    StatusCode,
+    encode_frame,
+)
+
+
+class Spin:
+    def __init__(self, rpm: float) -> None:
+        self.rpm = rpm
+
+    def angles_at(self, t_s: float) -> np.ndarray:
+        return np.full(4, self.rpm / 60.0 * 2 * math.pi * t_s)
+
+
+def test_quantisation_is_4_ppr_counts_per_revolution() -> None:
+    assert quantise(np.array([2 * math.pi]), 2048)[0] == 8192
+    assert quantise(np.array([2 * math.pi]), 48)[0] == 192
+    assert quantise(np.array([-1e-9]), 2048)[0] == -1  # floor, like a counter that just ticked back
+
+
+def test_board_frames_decode_and_give_the_spun_speed() -> None:
+    sim = BoardSim(Spin(4600.0), rate_hz=50, ppr=2048)
+    wire = encode_frame(sim.hello()) + b"".join(encode_frame(sim.step()) for _ in range(20))
+    pipe = EncoderPipeline()
+    results = pipe.feed(wire)
+    assert isinstance(results[0].frame.body, Hello)
+    assert results[-1].speed.rpm == pytest.approx((4600,) * 4, abs=0.5)  # type: ignore[union-attr]
+    assert [r.frame.seq for r in results] == list(range(21))
+
+
+def test_low_ppr_setting_is_coarser_but_still_right_on_average() -> None:
+    sim = BoardSim(Spin(4600.0), rate_hz=50, ppr=48)
+    pipe = EncoderPipeline()
+    results = pipe.feed(encode_frame(sim.hello()) + b"".join(encode_frame(sim.step()) for _ in range(100)))
+    rpm = np.array([r.speed.rpm for r in results if r.speed is not None and r.speed.rpm])
+    assert rpm.mean() == pytest.approx(4600, rel=0.01)
+    assert rpm.std() > 1.0  # 192 counts/rev at 20 ms: 15.6 rpm per count
+
+
+def test_commands_change_rate_and_ppr_and_bad_ones_are_refused() -> None:
+    sim = BoardSim(Spin(3000.0), rate_hz=50)
+    ack = sim.handle(Frame(1, 0, SetRate(1000)))
+    assert isinstance(ack.body, Status) and ack.body.code == StatusCode.ACK  # type: ignore[union-attr]
+    assert sim.period_s == pytest.approx(0.001)
+    nack = sim.handle(Frame(2, 0, SetPpr(333)))
+    assert nack.body.code == StatusCode.NACK and sim.ppr == 2048  # type: ignore[union-attr]
+    pong = sim.handle(Frame(3, 0, Ping(99)))
+    assert pong.body.code == StatusCode.PONG and pong.body.value == 99  # type: ignore[union-attr]
+    hello = sim.handle(Frame(4, 0, HelloRequest()))
+    assert isinstance(hello.body, Hello) and hello.body.rate_hz == 1000  # type: ignore[union-attr]
+    frame = sim.step()
+    assert isinstance(frame.body, Counts) and frame.body.flags & Flag.CONFIG_CHANGED
+
+
+def test_ppr_change_keeps_the_speed_continuous() -> None:
+    sim = BoardSim(Spin(4000.0), rate_hz=50, ppr=2048)
+    pipe = EncoderPipeline()
+    pipe.feed(encode_frame(sim.hello()) + b"".join(encode_frame(sim.step()) for _ in range(5)))
+    sim.handle(Frame(1, 0, SetPpr(1024)))
+    results = pipe.feed(encode_frame(sim.hello()) + b"".join(encode_frame(sim.step()) for _ in range(5)))
+    speeds = [r.speed.rpm for r in results if r.speed is not None and r.speed.rpm]
+    assert speeds[-1] == pytest.approx((4000,) * 4, abs=2)
+
+
+def test_invalid_ppr_and_rate_are_named() -> None:
+    with pytest.raises(ValueError, match="AMT10E3"):
+        BoardSim(Spin(0), ppr=1234)
+    with pytest.raises(ValueError, match="rate_hz"):
+        BoardSim(Spin(0), rate_hz=0)
+    with pytest.raises(ValueError, match="unknown profile"):
+        make_profile("nope")
+
+
+def test_seed_hover_profile_reproduces_the_seeds_detections() -> None:
+    prof = make_profile("seed-hover")
+    sim = BoardSim(ProfileAngles(prof), rate_hz=50)
+    pipe = EncoderPipeline(SeedDetector())
+    n = int(prof.duration_s * 50)
+    results = pipe.feed(b"".join(encode_frame(sim.step()) for _ in range(n)))
+    events = [r.event for r in results if r.event is not None]
+    assert [e.propeller for e in events] == [3, 1]  # the mild P1 impact stays undetected
+    assert events[0].ratio == pytest.approx(3975 / 4600, abs=0.002)
+    assert events[1].ratio == pytest.approx(3925 / 4475, abs=0.002)
+
+
+@pytest.mark.parametrize("rate_hz", [50, 1000])
+def test_collision_profile_is_detected_on_every_impact_and_arming_never(rate_hz: int) -> None:
+    for name, expect_all in (("collision", True), ("arming", False)):
+        prof = make_profile(name)
+        sim = BoardSim(ProfileAngles(prof, seed=3), rate_hz=rate_hz)
+        pipe = EncoderPipeline(SeedDetector())
+        n = int(prof.duration_s * rate_hz)
+        dec = FrameDecoder()
+        frames = dec.feed(b"".join(encode_frame(sim.step()) for _ in range(n)))
+        events = [r.event for r in map(pipe.process, frames) if r.event is not None]
+        if expect_all:
+            assert [e.propeller for e in events] == [i.propeller for i in prof.impacts]
+        else:
+            assert events == []
