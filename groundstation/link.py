@@ -2,12 +2,10 @@
 
 ``/dev/ttyUSB0`` (a real board), a pty path (the emulated board),
 ``socket://127.0.0.1:5760`` (the emulator over TCP), ``loop://`` (tests),
-``rfc2217://host:port``. A reader thread does the blocking reads with
-``read(max(1, in_waiting))`` (a plain large read with a timeout batches bytes
-and adds ~100 ms), writes each chunk to the raw frame log, and hands it to
-asyncio with ``call_soon_threadsafe``. When the port goes away the thread
-reports it and reopens the same URL with exponential back-off, so an
-unplugged board comes back without restarting the service.
+``rfc2217://host:port``. Each received chunk is written to the raw frame log
+and queued for the service as it arrives. When the port goes away the
+supervisor reports it and reopens the same URL with exponential back-off, so
+an unplugged board comes back without restarting the service.
 """
 
 from __future__ import annotations
@@ -16,6 +14,7 @@ import asyncio
 import contextlib
 import errno
 import logging
+import os
 import threading
 import time
 from collections.abc import AsyncIterator
@@ -104,8 +103,25 @@ class LinkStats:
         return asdict(self)
 
 
+def _fileno(port: serial.SerialBase) -> int | None:
+    """The port's file descriptor, if it has one asyncio can watch (tty, pty, socket://)."""
+    try:
+        fd = port.fileno()
+    except (AttributeError, NotImplementedError, OSError, serial.SerialException):
+        return None
+    return fd if isinstance(fd, int) and fd >= 0 else None
+
+
 class SerialLink:
-    """Async reader of one serial URL with reconnects; use as ``async with``."""
+    """Async reader of one serial URL with reconnects; use as ``async with``.
+
+    Ports with a file descriptor (device paths, ptys, ``socket://``) are read
+    on the event loop itself (``add_reader`` + one non-blocking ``os.read`` per
+    readiness): no thread, no GIL hand-off, one chunk per wake-up. Ports
+    without one (``loop://``, ``rfc2217://``) are read by a thread with
+    ``read(max(1, in_waiting))``, whose chunks reach the loop through
+    ``call_soon_threadsafe``.
+    """
 
     def __init__(
         self,
@@ -126,8 +142,9 @@ class SerialLink:
         self.stats = LinkStats(url=url)
         self._queue: asyncio.Queue[Chunk | LinkEvent | BaseException] = asyncio.Queue()
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._closing: asyncio.Future[str] | None = None
+        self._supervisor: asyncio.Task[None] | None = None
         self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._port: serial.SerialBase | None = None
         self._port_lock = threading.Lock()
 
@@ -140,21 +157,27 @@ class SerialLink:
 
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
+        self._closing = self._loop.create_future()
+        first: serial.SerialBase | None = None
         if not self.reconnect:
             # Without reconnects the first open must work, and its error goes to the caller.
-            port = await asyncio.to_thread(open_port, self.url, self.baudrate)
-            self._attach(port)
-        self._thread = threading.Thread(target=self._run, name=f"link:{self.url}", daemon=True)
-        self._thread.start()
+            first = await asyncio.to_thread(open_port, self.url, self.baudrate)
+            self._attach(first)
+        self._supervisor = asyncio.create_task(self._supervise(first), name=f"link:{self.url}")
 
     async def close(self) -> None:
         self._stop.set()
+        if self._closing is not None and not self._closing.done():
+            self._closing.set_result("closed")
         with self._port_lock:
             if self._port is not None:
                 with contextlib.suppress(AttributeError, OSError, serial.SerialException):
                     self._port.cancel_read()
-        if self._thread is not None:
-            await asyncio.to_thread(self._thread.join, 2.0)
+        if self._supervisor is not None:
+            try:
+                await asyncio.wait_for(self._supervisor, 3.0)
+            except (TimeoutError, asyncio.CancelledError):
+                self._supervisor.cancel()
         if self.raw_log is not None:
             self.raw_log.close()
 
@@ -180,14 +203,15 @@ class SerialLink:
                 raise item
             yield item
 
-    # --- reader thread -------------------------------------------------------
+    # --- connection supervisor ---------------------------------------------------
 
-    def _post(self, item: Chunk | LinkEvent | BaseException) -> None:
-        assert self._loop is not None
-        try:
-            self._loop.call_soon_threadsafe(self._queue.put_nowait, item)
-        except RuntimeError:
-            self._stop.set()  # the loop is gone: nobody is listening any more
+    def _received(self, data: bytes) -> Chunk:
+        t = time.time_ns()
+        self.stats.bytes_rx += len(data)
+        self.stats.chunks_rx += 1
+        if self.raw_log is not None:
+            self.raw_log.write(t, data)
+        return Chunk(t, data)
 
     def _attach(self, port: serial.SerialBase) -> None:
         with self._port_lock:
@@ -195,59 +219,105 @@ class SerialLink:
         self.stats.connected = True
         self.stats.connects += 1
         log.info("link %s connected", self.url, extra={"url": self.url})
+        self._queue.put_nowait(LinkEvent("connected", self.url, time.time_ns()))
 
-    def _run(self) -> None:
+    async def _sleep_unless_closed(self, seconds: float) -> bool:
+        """Sleep; True if the link was closed meanwhile."""
+        assert self._closing is not None
+        try:
+            await asyncio.wait_for(asyncio.shield(self._closing), seconds)
+        except TimeoutError:
+            return False
+        return True
+
+    async def _supervise(self, first: serial.SerialBase | None) -> None:
         backoff = self.backoff_min_s
+        port = first
+        attached = first is not None
         while not self._stop.is_set():
-            if self._port is None:
+            if port is None:
                 try:
-                    port = open_port(self.url, self.baudrate)
+                    port = await asyncio.to_thread(open_port, self.url, self.baudrate)
                 except UnavailableError as exc:
                     self.stats.open_failures += 1
                     self.stats.last_error = str(exc)
                     if self.stats.open_failures == 1 or self.stats.open_failures % 20 == 0:
                         log.warning("%s (retrying every %.2f s at most)", exc, self.backoff_max_s)
-                    self._post(LinkEvent("open_failed", str(exc), time.time_ns()))
-                    if not self.reconnect:
-                        self._post(exc)
+                    self._queue.put_nowait(LinkEvent("open_failed", str(exc), time.time_ns()))
+                    if await self._sleep_unless_closed(backoff):
                         return
-                    self._stop.wait(backoff)
                     backoff = min(backoff * 2.0, self.backoff_max_s)
                     continue
+            if not attached:
                 self._attach(port)
+            attached = False
             backoff = self.backoff_min_s
-            self._post(LinkEvent("connected", self.url, time.time_ns()))
-            reason = self._read_until_error()
+            fd = _fileno(port)
+            if fd is None:
+                reason = await asyncio.to_thread(self._read_in_thread, port)
+            else:
+                reason = await self._read_on_loop(fd)
             with self._port_lock:
-                port, self._port = self._port, None
-            if port is not None:
-                with contextlib.suppress(OSError, serial.SerialException):
-                    port.close()
+                self._port = None
+            with contextlib.suppress(OSError, serial.SerialException):
+                port.close()
+            port = None
             self.stats.connected = False
             if self._stop.is_set():
                 return
             self.stats.disconnects += 1
             self.stats.last_error = reason
             log.warning("link %s lost: %s — reconnecting", self.url, reason, extra={"url": self.url})
-            self._post(LinkEvent("disconnected", reason, time.time_ns()))
+            self._queue.put_nowait(LinkEvent("disconnected", reason, time.time_ns()))
             if not self.reconnect:
-                self._post(LinkIOError(f"link {self.url} lost: {reason}"))
+                self._queue.put_nowait(LinkIOError(f"link {self.url} lost: {reason}"))
                 return
-            self._stop.wait(self.backoff_min_s)
+            if await self._sleep_unless_closed(self.backoff_min_s):
+                return
 
-    def _read_until_error(self) -> str:
-        port = self._port
-        assert port is not None
+    async def _read_on_loop(self, fd: int) -> str:
+        loop = asyncio.get_running_loop()
+        lost: asyncio.Future[str] = loop.create_future()
+        os.set_blocking(fd, False)
+        put = self._queue.put_nowait
+
+        def on_readable() -> None:
+            try:
+                data = os.read(fd, 65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                if not lost.done():
+                    lost.set_result(exc.strerror or str(exc))
+                return
+            if not data:
+                if not lost.done():
+                    lost.set_result("end of file: the device or peer closed the connection")
+                return
+            put(self._received(data))
+
+        loop.add_reader(fd, on_readable)
+        try:
+            assert self._closing is not None
+            done, _ = await asyncio.wait({lost, self._closing}, return_when=asyncio.FIRST_COMPLETED)
+            return lost.result() if lost in done else "closed"
+        finally:
+            loop.remove_reader(fd)
+            if not lost.done():
+                lost.cancel()
+
+    def _read_in_thread(self, port: serial.SerialBase) -> str:
+        assert self._loop is not None
+        loop = self._loop
         while not self._stop.is_set():
             try:
                 data = port.read(max(1, port.in_waiting))
             except (serial.SerialException, OSError, TypeError) as exc:
                 return str(exc) or type(exc).__name__
             if data:
-                t = time.time_ns()
-                self.stats.bytes_rx += len(data)
-                self.stats.chunks_rx += 1
-                if self.raw_log is not None:
-                    self.raw_log.write(t, data)
-                self._post(Chunk(t, data))
+                chunk = self._received(data)
+                try:
+                    loop.call_soon_threadsafe(self._queue.put_nowait, chunk)
+                except RuntimeError:
+                    return "event loop closed"
         return "closed"

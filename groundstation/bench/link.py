@@ -73,7 +73,7 @@ def run_link_bench(cfg: Config, duration_s: float = 60.0, rate_hz: int = 1000) -
             stop = asyncio.Event()
             cpu0, wall0 = _cpu_s(), time.monotonic()
             loop = asyncio.get_running_loop()
-            loop.call_later(duration_s + 1.5, stop.set)
+            loop.call_later(duration_s + 0.5, stop.set)
             await service.run(stop)
             return _cpu_s() - cpu0, time.monotonic() - wall0
 
