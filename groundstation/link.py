@@ -17,7 +17,7 @@ import logging
 import os
 import threading
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from dataclasses import asdict, dataclass
 from typing import Literal
 from urllib.parse import urlsplit
@@ -132,8 +132,12 @@ class SerialLink:
         backoff_min_s: float = 0.05,
         backoff_max_s: float = 2.0,
         raw_log: RawLogWriter | None = None,
+        on_chunk: Callable[[Chunk], None] | None = None,
     ) -> None:
+        """``on_chunk``, if given, is called on the event loop with each chunk as it arrives (the
+        service's hot path: no queue hop); otherwise chunks come out of ``events()`` too."""
         self.url = check_url(url)
+        self.on_chunk = on_chunk
         self.baudrate = baudrate
         self.reconnect = reconnect
         self.backoff_min_s = backoff_min_s
@@ -279,7 +283,7 @@ class SerialLink:
         loop = asyncio.get_running_loop()
         lost: asyncio.Future[str] = loop.create_future()
         os.set_blocking(fd, False)
-        put = self._queue.put_nowait
+        put = self.on_chunk or self._queue.put_nowait
 
         def on_readable() -> None:
             try:
@@ -317,7 +321,7 @@ class SerialLink:
             if data:
                 chunk = self._received(data)
                 try:
-                    loop.call_soon_threadsafe(self._queue.put_nowait, chunk)
+                    loop.call_soon_threadsafe(self.on_chunk or self._queue.put_nowait, chunk)
                 except RuntimeError:
                     return "event loop closed"
         return "closed"

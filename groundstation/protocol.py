@@ -194,9 +194,15 @@ def cobs_encode(data: bytes) -> bytes:
 
 
 def cobs_decode(data: bytes) -> bytes:
+    n = len(data)
+    if n and data[0] == n and n < 0xFF:
+        # One block, no zero inside the payload: the common case, a single slice.
+        block = data[1:]
+        if 0 in block:
+            raise FrameError(DecodeError.COBS, "zero inside a COBS block")
+        return block
     out = bytearray()
     i = 0
-    n = len(data)
     while i < n:
         code = data[i]
         i += 1
@@ -249,7 +255,17 @@ def encode_frame(frame: Frame) -> bytes:
     return cobs_encode(encode_payload(frame)) + b"\x00"
 
 
+#: A whole counts payload in one unpack: the frame that arrives 50-1000+ times a second.
+_COUNTS_PAYLOAD = struct.Struct("<BBHI4iBH")
+_BOARD_TYPES = frozenset({FrameType.COUNTS, FrameType.HELLO, FrameType.STATUS})
+
+
 def decode_payload(payload: bytes) -> Frame:
+    if len(payload) == _COUNTS_PAYLOAD.size and payload[1] == FrameType.COUNTS and payload[0] == PROTOCOL_VERSION:
+        _, _, seq, t_us, c0, c1, c2, c3, flags, crc = _COUNTS_PAYLOAD.unpack(payload)
+        if crc16(payload[:-2]) != crc:
+            raise FrameError(DecodeError.CRC, "CRC mismatch")
+        return Frame(seq, t_us, Counts((c0, c1, c2, c3), flags))
     if len(payload) < HEADER.size + CRC.size:
         raise FrameError(DecodeError.LENGTH, f"payload of {len(payload)} bytes is shorter than a header")
     (crc,) = CRC.unpack_from(payload, len(payload) - CRC.size)
@@ -356,16 +372,25 @@ class FrameDecoder:
             if end < 0:
                 self._append(data[start:])
                 return frames
-            self._append(data[start:end])
-            start = end + 1
-            if self._discarding:
-                self._discarding = False
+            if not self._buf and not self._discarding:
+                # A whole frame inside this chunk: decode it in place, no buffering.
+                wire = data[start:end]
+                start = end + 1
+                if not wire:
+                    continue  # back-to-back delimiters: an idle line, not an error
+                if len(wire) > MAX_WIRE:
+                    self.stats.overlong += 1
+                    continue
+            else:
+                self._append(data[start:end])
+                start = end + 1
+                if self._discarding:
+                    self._discarding = False
+                    self._buf.clear()
+                    continue
+                wire = bytes(self._buf)
                 self._buf.clear()
-                continue
-            if not self._buf:
-                continue  # back-to-back delimiters: an idle line, not an error
-            frame = self._decode(bytes(self._buf))
-            self._buf.clear()
+            frame = self._decode(wire)
             if frame is not None:
                 frames.append(frame)
 
@@ -386,7 +411,7 @@ class FrameDecoder:
             self.last_error = exc
             return None
         self.stats.frames += 1
-        if frame.type < FrameType.SET_RATE:
+        if isinstance(frame.body, Counts | Hello | Status):
             self._track_seq(frame.seq)
         return frame
 

@@ -68,7 +68,7 @@ class EncoderService:
             make_detector(cfg.detector, **cfg.detector_params), window_s=cfg.window_ms / 1000.0, ppr=cfg.ppr
         )
         raw_log = RawLogWriter(cfg.raw_log) if cfg.raw_log else None
-        self.link = SerialLink(cfg.serial, cfg.baud, raw_log=raw_log)
+        self.link = SerialLink(cfg.serial, cfg.baud, raw_log=raw_log, on_chunk=self._handle_chunk)
         self.sinks = list(sinks) or [NullSink()]
         self.stats = ServiceStats()
         self.keep_timings = keep_timings

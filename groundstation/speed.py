@@ -20,6 +20,8 @@ from groundstation.protocol import DEFAULT_PPR, counts_per_rev
 
 U32 = 1 << 32
 NUM_ROTORS = 4
+_HALF = 1 << 31
+_MASK = U32 - 1
 
 
 def wrap_delta(now: int, before: int, bits: int = 32) -> int:
@@ -82,10 +84,17 @@ class SpeedEstimator:
             return self._start(t_us, counts)
         self._t_us += dt
         self._raw_t = t_us
-        self._counts = tuple(
-            c + wrap_delta(r, p) for c, r, p in zip(self._counts, counts, self._raw_counts, strict=True)
+        prev_raw = self._raw_counts
+        acc = self._counts
+        # Unrolled for the four rotors: this runs for every frame (1 kHz and more).
+        c0, c1, c2, c3 = counts
+        self._counts = (
+            acc[0] + ((c0 - prev_raw[0] + _HALF) & _MASK) - _HALF,
+            acc[1] + ((c1 - prev_raw[1] + _HALF) & _MASK) - _HALF,
+            acc[2] + ((c2 - prev_raw[2] + _HALF) & _MASK) - _HALF,
+            acc[3] + ((c3 - prev_raw[3] + _HALF) & _MASK) - _HALF,
         )
-        self._raw_counts = tuple(counts)
+        self._raw_counts = (c0, c1, c2, c3)
         self._last_dt_us = dt
         now = (self._t_us, self._counts)
         self._history.append(now)
@@ -121,4 +130,5 @@ class SpeedEstimator:
         if dt_us <= 0:
             return tuple(0.0 for _ in new[1])
         scale = 60e6 / (self.counts_per_revolution * dt_us)
-        return tuple(abs(n - o) * scale for n, o in zip(new[1], old[1], strict=True))
+        n, o = new[1], old[1]
+        return (abs(n[0] - o[0]) * scale, abs(n[1] - o[1]) * scale, abs(n[2] - o[2]) * scale, abs(n[3] - o[3]) * scale)

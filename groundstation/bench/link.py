@@ -61,7 +61,7 @@ def run_link_bench(cfg: Config, duration_s: float = 60.0, rate_hz: int = 1000) -
         link = Path(tmp) / "board"
         cmd = [
             sys.executable, "-m", "groundstation.cli", "emulate", "encoder",
-            "--rate", str(rate_hz), "--profile", "collision", "--duration", str(duration_s + 1.0),
+            "--rate", str(rate_hz), "--profile", "collision", "--duration", str(duration_s),
             "--link", str(link), "--log-level", "WARNING",
         ]  # fmt: skip
         board = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
@@ -73,12 +73,20 @@ def run_link_bench(cfg: Config, duration_s: float = 60.0, rate_hz: int = 1000) -
             stop = asyncio.Event()
             cpu0, wall0 = _cpu_s(), time.monotonic()
             loop = asyncio.get_running_loop()
-            loop.call_later(duration_s + 0.5, stop.set)
+
+            async def stop_after_board() -> None:
+                await loop.run_in_executor(None, board.wait)
+                await asyncio.sleep(0.3)  # drain what is still in the pty
+                stop.set()
+
+            waiter = asyncio.create_task(stop_after_board())
             await service.run(stop)
+            await waiter
             return _cpu_s() - cpu0, time.monotonic() - wall0
 
         cpu, wall = asyncio.run(go())
-        out, _ = board.communicate(timeout=30)
+        out = board.stdout.read()
+        board.stdout.close()
     stats = json.loads(out.strip().splitlines()[-1])["stats"]
     ns = np.asarray(service.stats.frame_ns, dtype=float) / 1000.0
     dec = service.pipeline.decoder.stats
