@@ -78,7 +78,12 @@ class SimSummary:
             f"=== tombo-gs sim summary: profile {self.profile}, "
             f"{self.duration_s:.1f} s emulated in {self.wall_s:.1f} s ===",
             f"encoder frames: sent {self.frames_sent}, received {self.frames_received}, lost {self.frames_lost}, "
-            f"bad {self.bad_frames}",
+            f"bad {self.bad_frames}"
+            + (
+                f" ({self.frames_sent - self.frames_received - self.frames_lost} sent before the port was opened)"
+                if self.frames_sent > self.frames_received + self.frames_lost
+                else ""
+            ),
             f"collisions (scripted impacts): {len(self.impacts)}",
             f"detections: {len(self.detections)}",
         ]
