@@ -120,7 +120,7 @@ class TableSink:
         from rich.table import Table
 
         dec = self._get()
-        t = Table(title=f"tombo-gs monitor — {self._link}")
+        t = Table(title=f"tombo-gs monitor — {self._link}", min_width=90)
         t.add_column("rotor")
         t.add_column("rpm", justify="right")
         t.add_column("ratio", justify="right")
