@@ -1,0 +1,114 @@
+"""Lock-step flight: vehicle physics and flight controller on one simulated clock, no I/O.
+
+The controller runs at T_s (400 Hz, Table 3.4) and the physics at twice that.
+``tombo-gs emulate drone`` wraps this in MAVLink and paces it in real time; tests
+and benchmarks step it as fast as the CPU allows.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from emulators.control import FlightController, Reference
+from emulators.vehicle import Vehicle, VehicleState
+from groundstation.frames import euler_from_rot
+from groundstation.params import VehicleConfig
+
+
+@dataclass
+class Setpoint:
+    """What the flight controller tracks: a position and/or velocity (NED) and yaw, or an attitude."""
+
+    p: np.ndarray | None = None
+    v: np.ndarray | None = None
+    yaw: float = 0.0
+    attitude: np.ndarray | None = None  # body->NED rotation, with thrust_n
+    thrust_n: float = 0.0
+    reference: Reference | None = None  # a full trajectory point (p, v, a) bypassing the smoother
+
+
+@dataclass
+class FlightLog:
+    t: list[float] = field(default_factory=list)
+    p: list[np.ndarray] = field(default_factory=list)
+    p_ref: list[np.ndarray] = field(default_factory=list)
+    rpm: list[np.ndarray] = field(default_factory=list)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return np.array(self.t), np.array(self.p), np.array(self.p_ref)
+
+
+class Flight:
+    def __init__(self, config: VehicleConfig | None = None, physics_substeps: int = 2, log: bool = False) -> None:
+        self.config = config or VehicleConfig()
+        self.vehicle = Vehicle(self.config)
+        self.controller = FlightController(self.config)
+        self.ts = self.config.gains.ts_s
+        self.substeps = physics_substeps
+        self.armed = False
+        self.setpoint = Setpoint()
+        self.log = FlightLog() if log else None
+        self.t_s = 0.0
+
+    @property
+    def state(self) -> VehicleState:
+        return self.vehicle.state
+
+    @property
+    def yaw(self) -> float:
+        return euler_from_rot(self.state.r)[2]
+
+    def arm(self) -> None:
+        if not self.armed:
+            self.armed = True
+            self.controller.reset(self.state.p.copy(), self.yaw)
+            self.setpoint = Setpoint(p=self.state.p.copy(), yaw=self.yaw)
+
+    def disarm(self) -> None:
+        self.armed = False
+
+    def hold_here(self) -> None:
+        self.setpoint = Setpoint(p=self.state.p.copy(), yaw=self.yaw)
+
+    def step(self) -> VehicleState:
+        s = self.state
+        sp = self.setpoint
+        if not self.armed:
+            throttle = np.zeros(4)
+        elif sp.attitude is not None:
+            throttle = self.controller.attitude_step(s.v, s.r, s.omega, sp.attitude, sp.thrust_n)
+        else:
+            throttle = self.controller.position_step(s.p, s.v, s.r, s.omega, sp.p, sp.v, sp.yaw, sp.reference)
+            if s.on_ground and sp.p is not None and sp.p[2] >= s.p[2] - 0.02 and sp.v is None:
+                throttle = np.full(4, 8.0)  # idle spin on the ground (PX4's MPC_IDLE-like)
+        dt = self.ts / self.substeps
+        for _ in range(self.substeps):
+            self.vehicle.step(dt, throttle)
+        self.t_s += self.ts
+        if self.log is not None:
+            ref = self.controller.smoother.ref if sp.reference is None else sp.reference
+            self.log.t.append(self.t_s)
+            self.log.p.append(s.p.copy())
+            self.log.p_ref.append(ref.p.copy())
+            self.log.rpm.append(s.rotor_rpm.copy())
+        return s
+
+    def run(self, seconds: float) -> VehicleState:
+        for _ in range(int(round(seconds / self.ts))):
+            self.step()
+        return self.state
+
+
+def circle_reference(t: float, radius_m: float, speed_mps: float, altitude_m: float, center=(0.0, 0.0)) -> Reference:  # type: ignore[no-untyped-def]
+    """A horizontal circle in NED at constant speed (section 3.4.1's trajectory)."""
+    w = speed_mps / radius_m
+    c, s = math.cos(w * t), math.sin(w * t)
+    return Reference(
+        p=np.array([center[0] + radius_m * c, center[1] + radius_m * s, -altitude_m]),
+        v=np.array([-radius_m * w * s, radius_m * w * c, 0.0]),
+        a=np.array([-radius_m * w * w * c, -radius_m * w * w * s, 0.0]),
+        yaw=0.0,
+    )

@@ -1,0 +1,141 @@
+"""Frames and geometry: the only place that converts between ENU and NED, body and world.
+
+Conventions. World: the seed's chapter 4 (and ROS) uses ENU; PX4, MAVSDK and
+the emulator's physics use NED. Body: FRD (x forward, y right, z down) with
+PX4, FLU (x forward, y left, z up) with ROS. Yaw in NED is measured from north
+towards east; yaw in ENU from east towards north; ``yaw_enu = pi/2 - yaw_ned``.
+
+Propellers: PX4 quad-X numbering, one table.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+# ENU <-> NED swaps the first two axes and flips the third; it is its own inverse.
+_SWAP = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+
+
+def enu_to_ned(v: np.ndarray | list[float] | tuple[float, ...]) -> np.ndarray:
+    return np.asarray(v, dtype=float) @ _SWAP.T
+
+
+def ned_to_enu(v: np.ndarray | list[float] | tuple[float, ...]) -> np.ndarray:
+    return np.asarray(v, dtype=float) @ _SWAP.T
+
+
+def yaw_ned_to_enu(yaw_ned: float) -> float:
+    return wrap_pi(math.pi / 2.0 - yaw_ned)
+
+
+def yaw_enu_to_ned(yaw_enu: float) -> float:
+    return wrap_pi(math.pi / 2.0 - yaw_enu)
+
+
+def wrap_pi(angle: float) -> float:
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True, slots=True)
+class Propeller:
+    number: int  # PX4 motor number 1..4
+    name: str
+    #: unit direction of the arm in body FRD (x forward, y right)
+    x_sign: float
+    y_sign: float
+    #: +1 counter-clockwise seen from above, -1 clockwise (eq. 3.8: 1, 2 CCW; 3, 4 CW)
+    spin: float
+
+
+PROPELLERS: tuple[Propeller, ...] = (
+    Propeller(1, "front-right", +1.0, +1.0, +1.0),
+    Propeller(2, "rear-left", -1.0, -1.0, +1.0),
+    Propeller(3, "front-left", +1.0, -1.0, -1.0),
+    Propeller(4, "rear-right", -1.0, +1.0, -1.0),
+)
+SPIN = np.array([p.spin for p in PROPELLERS])
+
+
+def rotor_positions_frd(l_m: float, d_m: float) -> np.ndarray:
+    """(4, 3) rotor hub positions in body FRD for lateral spacing l and longitudinal spacing d (eq. 3.8)."""
+    return np.array([[p.x_sign * d_m / 2.0, p.y_sign * l_m / 2.0, 0.0] for p in PROPELLERS])
+
+
+def mixer_matrix(l_m: float, d_m: float, c_mf: float) -> np.ndarray:
+    """Eq. 3.8: [T, M1, M2, M3] = A f, body FRD, T along -b3."""
+    pos = rotor_positions_frd(l_m, d_m)
+    return np.vstack([np.ones(4), -pos[:, 1], pos[:, 0], c_mf * SPIN])
+
+
+# --- rotations ----------------------------------------------------------------------
+
+
+def hat(v: np.ndarray) -> np.ndarray:
+    """Eq. 3.7."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def vee(m: np.ndarray) -> np.ndarray:
+    return np.array([m[2, 1], m[0, 2], m[1, 0]])
+
+
+def expm_so3(w: np.ndarray) -> np.ndarray:
+    """Rotation exp(w^) by Rodrigues' formula."""
+    theta = float(np.linalg.norm(w))
+    k = hat(w)
+    if theta < 1e-9:
+        return np.eye(3) + k
+    return np.eye(3) + math.sin(theta) / theta * k + (1.0 - math.cos(theta)) / theta**2 * (k @ k)
+
+
+def rot_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Body FRD -> world NED, ZYX (yaw, pitch, roll) as PX4."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def euler_from_rot(r: np.ndarray) -> tuple[float, float, float]:
+    pitch = -math.asin(max(-1.0, min(1.0, r[2, 0])))
+    roll = math.atan2(r[2, 1], r[2, 2])
+    yaw = math.atan2(r[1, 0], r[0, 0])
+    return roll, pitch, yaw
+
+
+def quat_from_rot(r: np.ndarray) -> tuple[float, float, float, float]:
+    """(w, x, y, z), the MAVLink ATTITUDE_QUATERNION order."""
+    tr = r[0, 0] + r[1, 1] + r[2, 2]
+    if tr > 0.0:
+        s = math.sqrt(tr + 1.0) * 2.0
+        return (0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s)
+    if r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+        s = math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2]) * 2.0
+        return ((r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s)
+    if r[1, 1] > r[2, 2]:
+        s = math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2]) * 2.0
+        return ((r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s)
+    s = math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1]) * 2.0
+    return ((r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s)
+
+
+def rot_from_quat(q: tuple[float, float, float, float] | list[float] | np.ndarray) -> np.ndarray:
+    w, x, y, z = (float(c) for c in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )

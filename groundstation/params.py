@@ -1,0 +1,153 @@
+"""Vehicle parameters, each with the seed table (or section) it comes from. The one place for these facts.
+
+Two airframes appear in the seed: chapter 3's 1.18 kg QAV-RXL quadrotor (Tables
+3.1-3.4), flown by the emulator, and chapter 4's 1.28 kg S5 quadrotor with the
+encoders (section 4.2.1), whose arm length l_a is what the reactions of 4.3 use.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+G = 9.81  # m/s^2, Table 3.4
+
+
+@dataclass(frozen=True)
+class ThrustCurve:
+    """Steady thrust f(x) = a x^2 + b x of throttle x in % (eq. 3.2), two fits split at 22.5 % (Table 3.3)."""
+
+    low: tuple[float, float]  # (a, b) for 0-22.5 %
+    high: tuple[float, float]  # (a, b) for 22.5-100 %
+    split_pct: float = 22.5
+
+    def thrust_n(self, throttle_pct: np.ndarray | float) -> np.ndarray:
+        x = np.clip(np.asarray(throttle_pct, dtype=float), 0.0, 100.0)
+        a = np.where(x < self.split_pct, self.low[0], self.high[0])
+        b = np.where(x < self.split_pct, self.low[1], self.high[1])
+        return a * x * x + b * x
+
+    def throttle_pct(self, thrust_n: np.ndarray | float) -> np.ndarray:
+        """Inverse of thrust_n (positive root of each quadratic), clamped to 0..100 %."""
+        t = np.maximum(np.asarray(thrust_n, dtype=float), 0.0)
+        t_split = self.low[0] * self.split_pct**2 + self.low[1] * self.split_pct
+        a = np.where(t < t_split, self.low[0], self.high[0])
+        b = np.where(t < t_split, self.low[1], self.high[1])
+        return np.clip((-b + np.sqrt(b * b + 4.0 * a * t)) / (2.0 * a), 0.0, 100.0)
+
+    @property
+    def max_thrust_n(self) -> float:
+        return float(self.thrust_n(100.0))
+
+
+#: Table 3.3, fitted from the 4-cell LiPo measurements of Table 3.2.
+THRUST_RIGID = ThrustCurve(low=(0.003969, 0.01729), high=(0.0006009, 0.09529))
+THRUST_TOMBO = ThrustCurve(low=(0.00206, 0.02944), high=(0.0007729, 0.05808))
+
+
+@dataclass(frozen=True)
+class PropellerType:
+    name: str
+    thrust: ThrustCurve
+    c_mf: float  # reaction torque / thrust, m (section 3.2.1, below eq. 3.8)
+    #: thrust per squared speed, N/(rad/s)^2. Section 4.2.5.1: a Tombo propeller makes
+    #: 2.56 N at 3800 rpm, so k_F = 2.56 / (3800 * 2π/60)^2; the rigid APC 9x3.8 is taken
+    #: as making the same thrust at 10 % lower speed (it is the more efficient blade).
+    k_f: float
+    mass_kg: float  # section 3.1.1: rigid 9 g, Tombo 18 g
+
+
+K_F_TOMBO = 2.56 / (3800.0 * 2.0 * np.pi / 60.0) ** 2
+TOMBO = PropellerType("tombo", THRUST_TOMBO, c_mf=0.035923, k_f=K_F_TOMBO, mass_kg=0.018)
+RIGID = PropellerType("rigid", THRUST_RIGID, c_mf=0.015711, k_f=K_F_TOMBO / 0.9**2, mass_kg=0.009)
+PROPELLERS = {"tombo": TOMBO, "rigid": RIGID}
+
+
+@dataclass(frozen=True)
+class Airframe:
+    mass_kg: float = 1.18  # Table 3.4
+    inertia_kgm2: tuple[float, float, float] = (0.0126, 0.0081, 0.0181)  # Table 3.1 / 3.4
+    #: section 3.1.1: l between the two front motors, d between front and rear motors (eq. 3.8)
+    l_m: float = 0.345
+    d_m: float = 0.26
+    v_nom: float = 16.8  # 4S LiPo fully charged, as for the Table 3.2 measurements
+    battery_r_ohm: float = 0.025  # internal resistance of the 1500 mAh 95C pack (estimate)
+    battery_capacity_ah: float = 1.5  # section 3.1.1
+    motor_tau_s: float = 0.03  # first-order motor time constant (2216 1120 KV, 9-inch prop: estimate)
+    drag_coeff: float = 0.08  # N/(m/s)^2, body drag (estimate), optional in the model
+
+    @property
+    def arm_m(self) -> float:
+        return float(np.hypot(self.l_m / 2.0, self.d_m / 2.0))
+
+
+AIRFRAME = Airframe()
+
+#: Section 4.2.1: arm length of the encoder-equipped S5 quadrotor, l_a in eqs. 4.42-4.47.
+ARM_LENGTH_M = 0.233
+#: Section 4.2.1: mass of the encoder-equipped quadrotor (n_QuadrotorWeight, eq. 4.40).
+ENCODER_QUAD_MASS_KG = 1.28
+
+
+@dataclass(frozen=True)
+class ControlGains:
+    """Geometric SE(3) controller gains (eqs. 3.10, 3.15) and L1 parameters (Table 3.4).
+
+    K_p and every L1 parameter are Table 3.4's. K_v is not: Table 3.4's diag(2.5, 1.3, 3.2) with its
+    K_p and m = 1.18 kg gives damping ratios 0.27 / 0.15 / 0.37, and without the autopilot's own rate
+    loops underneath (which the seed's ArduPilot had) the y axis of our model rings and diverges on the
+    1 m/s circle; ours is K_v = 1.4 sqrt(K_p m) per axis (damping 0.7), which leaves the steady-state
+    errors that L1 removes (set by K_p alone) as they were. The rotational gains are not Table 3.4's either:
+    read in SI units, Table 3.4's K_R = 0.1 diag(8.8, 1.6, 10) and K_Ω = 0.01 diag(45, 39, 3.28) leave
+    the pitch axis with a 0.41 rad/s pole (J_yy = 0.0081), which cannot hold a hover; they were tuned
+    for the L1Quad ArduPilot firmware, whose moment scaling the seed does not print. Ours place the
+    attitude poles at 16 rad/s (yaw 6 rad/s), damping 0.8-0.9, which is what a tuned 10-inch quad has.
+    """
+
+    k_p: tuple[float, float, float] = (18.5, 15.0, 16.0)  # Table 3.4
+    k_v: tuple[float, float, float] = (6.5, 5.9, 6.1)  # Table 3.4 has (2.5, 1.3, 3.2): see above
+    k_r: tuple[float, float, float] = (3.2, 2.1, 0.65)
+    k_omega: tuple[float, float, float] = (0.32, 0.21, 0.195)
+    ts_s: float = 0.0025  # Table 3.4: 400 Hz
+    a_s: float = -20.0  # Table 3.4: A_s = -diag(20, ..., 20)
+    beta_t: float = 30.0  # rad/s, Table 3.4
+    beta_m: tuple[float, float] = (2.0, 4.0)  # rad/s, Table 3.4: two first-order stages on the moments
+
+
+GAINS = ControlGains()
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """One emulated vehicle: airframe, propellers, controller, and the chapter-3 uncertainty knobs."""
+
+    propeller: str = "tombo"
+    l1: bool = True
+    airframe: Airframe = field(default_factory=Airframe)
+    gains: ControlGains = field(default_factory=ControlGains)
+    #: true mass / nominal (the controller believes Table 3.4's value)
+    mass_scale: float = 1.0
+    inertia_scale: float = 1.0
+    #: per-rotor thrust coefficient error: k_F,i = k_F (1 + bias_i + slope_i (ω/ω_hover - 1)), eq. 3.20
+    k_f_bias: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    k_f_slope: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    #: model the battery sag (V/V_nom)^2 of section 3.3.3
+    battery_sag: bool = True
+    drag: bool = True
+
+    @property
+    def prop(self) -> PropellerType:
+        return PROPELLERS[self.propeller]
+
+
+def uncertain_tombo(l1: bool) -> VehicleConfig:
+    """The chapter-3 uncertainties of a hand-made Tombo set (section 3.3.3): weaker, uneven, speed-dependent."""
+    return VehicleConfig(
+        propeller="tombo",
+        l1=l1,
+        mass_scale=1.06,
+        inertia_scale=1.1,
+        k_f_bias=(-0.10, -0.04, -0.12, -0.06),
+        k_f_slope=(0.25, 0.15, 0.3, 0.2),
+    )
