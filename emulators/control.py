@@ -46,11 +46,15 @@ class SetpointSmoother:
     def step(self, dt: float, target_p: np.ndarray | None, target_v: np.ndarray | None, yaw: float) -> Reference:
         r = self.ref
         wn = self.omega_n
-        # p'' = 2 wn (wn/2 (target - p) - p'): critically damped, time constant 1/wn.
+        # p'' = 2 wn (wn/2 (target - p) - p'): critically damped, time constant 1/wn. Axes whose
+        # position is NaN (or absent) follow the velocity setpoint instead, as PX4's type_mask allows.
+        vel = np.zeros(3) if target_v is None else np.nan_to_num(np.asarray(target_v, dtype=float))
         if target_p is not None:
-            v_des = 0.5 * wn * (np.asarray(target_p) - r.p) + (target_v if target_v is not None else 0.0)
+            tp = np.asarray(target_p, dtype=float)
+            free = np.isnan(tp)
+            v_des = np.where(free, vel, 0.5 * wn * (np.where(free, 0.0, tp) - r.p) + vel)
         else:
-            v_des = np.asarray(target_v if target_v is not None else np.zeros(3), dtype=float)
+            v_des = vel.copy()
         xy = np.linalg.norm(v_des[:2])
         if xy > self.v_max_xy:
             v_des[:2] *= self.v_max_xy / xy

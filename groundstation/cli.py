@@ -220,6 +220,30 @@ def cmd_emulate_encoder(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_emulate_drone(args: argparse.Namespace) -> int:
+    from emulators.px4 import PX4Emulator
+    from groundstation.params import VehicleConfig
+
+    _build_config(args)
+    if args.props not in ("tombo", "rigid"):
+        raise ConfigError(f"--props {args.props!r}: choose tombo or rigid")
+    config = VehicleConfig(propeller=args.props, l1=args.l1 == "on")
+    emu = PX4Emulator(config, target_port=args.udp, bind_port=args.bind_port, speed=args.speed)
+    print(
+        json.dumps(
+            {"px4_emulator": f"udp://127.0.0.1:{emu.port}", "sends_to": args.udp, "props": args.props, "l1": args.l1}
+        )
+    )
+    sys.stdout.flush()
+    try:
+        emu.run(duration_s=args.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emu.stop()
+    return 0
+
+
 # --- sim ----------------------------------------------------------------------------------
 
 
@@ -318,6 +342,16 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--speed", type=float, default=1.0, help="time factor (2 = twice real time)")
     e.add_argument("--seed", type=int, default=0, help="random seed (encoder phase, jitter, faults)")
     e.set_defaults(func=cmd_emulate_encoder)
+
+    e = esub.add_parser("drone", help="PX4-compatible MAVLink vehicle with flight physics (UDP, like PX4 SITL)")
+    _add_common(e)
+    e.add_argument("--udp", type=int, default=14540, help="send to 127.0.0.1:PORT, as PX4 SITL does (default 14540)")
+    e.add_argument("--bind-port", type=int, default=0, help="local UDP port (default: any free one)")
+    e.add_argument("--props", default="tombo", help="tombo | rigid (default tombo)")
+    e.add_argument("--l1", choices=["on", "off"], default="on", help="L1 adaptive augmentation (default on)")
+    e.add_argument("--speed", type=float, default=1.0, help="time factor (2 = twice real time)")
+    e.add_argument("--duration", type=float, help="stop after this many emulated seconds")
+    e.set_defaults(func=cmd_emulate_drone)
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
     bsub = p.add_subparsers(dest="bench", metavar="BENCH", required=True)

@@ -1,0 +1,726 @@
+"""A MAVLink 2 endpoint over UDP that behaves like PX4 to MAVSDK, MAVProxy and QGroundControl.
+
+It flies ``emulators.flight.Flight`` (real physics, the chapter-3 controller)
+and speaks the parts of PX4's MAVLink interface that ground stations rely on:
+HEARTBEAT with PX4 custom modes, SYS_STATUS health bits, EXTENDED_SYS_STATE,
+positions, attitude, battery, AUTOPILOT_VERSION, the parameter protocol,
+COMMAND_LONG/INT with ACKs, message intervals and requests, and offboard
+control with PX4's rules (a setpoint stream before the switch; Hold when it
+stops for COM_OF_LOSS_T).
+
+Like PX4 SITL it sends to 127.0.0.1:14540 and answers wherever peers write
+from. The core (``PX4Core``) is pure: messages and a simulated clock in,
+messages out; ``PX4Emulator`` owns the socket and the real-time pacing.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import socket
+import struct
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink
+
+from emulators.flight import Flight, Setpoint
+from groundstation.frames import euler_from_rot, expm_so3, quat_from_rot, rot_from_quat
+from groundstation.params import VehicleConfig
+
+log = logging.getLogger("tombo.emulator.px4")
+
+# PX4 custom mode: main mode in bits 16-23, sub mode in bits 24-31 (px4_custom_mode.h).
+MAIN_POSCTL = 3
+MAIN_AUTO = 4
+MAIN_OFFBOARD = 6
+SUB_AUTO_READY = 1
+SUB_AUTO_TAKEOFF = 2
+SUB_AUTO_LOITER = 3
+SUB_AUTO_RTL = 5
+SUB_AUTO_LAND = 6
+
+MODES: dict[str, tuple[int, int]] = {
+    "POSCTL": (MAIN_POSCTL, 0),
+    "HOLD": (MAIN_AUTO, SUB_AUTO_LOITER),
+    "TAKEOFF": (MAIN_AUTO, SUB_AUTO_TAKEOFF),
+    "LAND": (MAIN_AUTO, SUB_AUTO_LAND),
+    "RTL": (MAIN_AUTO, SUB_AUTO_RTL),
+    "OFFBOARD": (MAIN_OFFBOARD, 0),
+}
+MODE_BY_CUSTOM = {v: k for k, v in MODES.items()}
+
+
+def custom_mode(name: str) -> int:
+    main, sub = MODES[name]
+    return (main << 16) | (sub << 24)
+
+
+def _mode_from_custom(main: int, sub: int) -> str | None:
+    if main == MAIN_AUTO and sub == SUB_AUTO_READY:
+        return "HOLD"
+    return MODE_BY_CUSTOM.get((main, sub)) or MODE_BY_CUSTOM.get((main, 0))
+
+
+# Sensors that MAVSDK's health and PX4's pre-flight checks look at, all present, enabled and healthy.
+SENSORS = (
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink.MAV_SYS_STATUS_AHRS
+    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+    | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+)
+
+
+@dataclass
+class Param:
+    value: float
+    kind: int  # MAV_PARAM_TYPE_REAL32 or _INT32
+
+
+def _params() -> dict[str, Param]:
+    f, i = mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32
+    return {
+        "COM_DISARM_LAND": Param(2.0, f),
+        "COM_DISARM_PRFLT": Param(10.0, f),
+        "COM_OBL_RC_ACT": Param(5, i),  # 5 = Hold on offboard loss (PX4 enum)
+        "COM_OF_LOSS_T": Param(1.0, f),
+        "COM_RC_IN_MODE": Param(4, i),  # stick input disabled: this vehicle flies from a ground station
+        "MAV_SYS_ID": Param(1, i),
+        "MIS_TAKEOFF_ALT": Param(2.5, f),
+        "MPC_LAND_SPEED": Param(0.7, f),
+        "MPC_XY_VEL_MAX": Param(2.0, f),
+        "MPC_Z_VEL_MAX_DN": Param(1.0, f),
+        "MPC_Z_VEL_MAX_UP": Param(1.0, f),
+        "NAV_ACC_RAD": Param(0.3, f),
+        "RTL_RETURN_ALT": Param(10.0, f),
+        "SYS_AUTOSTART": Param(4001, i),
+        "TOMBO_L1_EN": Param(1, i),
+    }
+
+
+def _to_wire(p: Param) -> float:
+    """INT32 parameters travel bit-packed in the float field (PX4's and MAVSDK's convention)."""
+    if p.kind == mavlink.MAV_PARAM_TYPE_INT32:
+        return struct.unpack("<f", struct.pack("<i", int(p.value)))[0]
+    return float(p.value)
+
+
+def _from_wire(value: float, kind: int) -> float:
+    if kind == mavlink.MAV_PARAM_TYPE_INT32:
+        return float(struct.unpack("<i", struct.pack("<f", value))[0])
+    return float(value)
+
+
+def _nan_to(value: float, default: float) -> float:
+    return default if value is None or math.isnan(value) else float(value)
+
+
+@dataclass
+class Stream:
+    msg_id: int
+    default_hz: float
+    hz: float = -1.0
+    next_t: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.hz < 0:
+            self.hz = self.default_hz
+
+
+@dataclass
+class OffboardTarget:
+    p: np.ndarray | None = None
+    v: np.ndarray | None = None
+    yaw: float | None = None
+    attitude: np.ndarray | None = None
+    thrust: float = 0.0
+    t_s: float = -1e9
+
+
+HOME_LAT = 47.397742  # PX4 SITL's default home (Zurich)
+HOME_LON = 8.545594
+HOME_ALT_M = 488.0
+EARTH_R = 6_378_137.0
+
+
+@dataclass
+class PX4Core:
+    """PX4's behaviour on a simulated clock: ``handle(msg)`` and ``tick()`` return messages to send."""
+
+    flight: Flight
+    sysid: int = 1
+    compid: int = 1
+    params: dict[str, Param] = field(default_factory=_params)
+    mode: str = "HOLD"
+    landed_since_s: float | None = None
+    offboard: OffboardTarget = field(default_factory=OffboardTarget)
+    streams: dict[int, Stream] = field(default_factory=dict)
+    outbox: list[Any] = field(default_factory=list)
+    events: list[str] = field(default_factory=list)
+    _takeoff_alt: float = 0.0
+    _was_armed: bool = False
+    _heartbeat_now: bool = False
+
+    def __post_init__(self) -> None:
+        self.mav = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
+        self.params["TOMBO_L1_EN"].value = 1 if self.flight.controller.l1_enabled else 0
+        for msg_id, hz in (
+            (mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1.0),
+            (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2.0),
+            (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0),
+            (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50.0),
+            (mavlink.MAVLINK_MSG_ID_ATTITUDE, 50.0),
+            (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 50.0),
+            (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 20.0),
+            (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 5.0),
+            (mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, 1.0),
+            (mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0.5),
+            (mavlink.MAVLINK_MSG_ID_ALTITUDE, 10.0),
+            (mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, 20.0),
+            (mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 1.0),
+        ):
+            self.streams[msg_id] = Stream(msg_id, hz)
+
+    # --- state helpers -------------------------------------------------------------
+
+    @property
+    def t_s(self) -> float:
+        return self.flight.t_s
+
+    @property
+    def boot_ms(self) -> int:
+        return int(self.t_s * 1000) & 0xFFFFFFFF
+
+    @property
+    def armed(self) -> bool:
+        return self.flight.armed
+
+    def set_mode(self, name: str) -> None:
+        if name != self.mode:
+            log.info("mode %s -> %s", self.mode, name)
+            self.events.append(f"mode {name}")
+            self.mode = name
+            self._heartbeat_now = True
+
+    def landed_state(self) -> int:
+        s = self.flight.state
+        if not self.armed or (s.on_ground and self.mode != "TAKEOFF"):
+            return mavlink.MAV_LANDED_STATE_ON_GROUND
+        if self.mode == "TAKEOFF":
+            return mavlink.MAV_LANDED_STATE_TAKEOFF
+        if self.mode == "LAND":
+            return mavlink.MAV_LANDED_STATE_LANDING
+        return mavlink.MAV_LANDED_STATE_IN_AIR
+
+    # --- outgoing messages -------------------------------------------------------------
+
+    def heartbeat(self) -> Any:
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if self.mode in ("HOLD", "TAKEOFF", "LAND", "RTL", "OFFBOARD"):
+            base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+        if self.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+        return self.mav.heartbeat_encode(
+            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, custom_mode(self.mode), status
+        )
+
+    def message(self, msg_id: int) -> Any | None:
+        s = self.flight.state
+        m = self.mav
+        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            return self.heartbeat()
+        if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+            remaining = max(0, min(100, int(100 * (1.0 - s.charge_used_ah / 1.5))))
+            return m.sys_status_encode(
+                SENSORS,
+                SENSORS,
+                SENSORS,
+                250,
+                int(s.voltage * 1000),
+                int(s.current_a * 100),
+                remaining,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return m.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, self.landed_state())
+        if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return m.local_position_ned_encode(self.boot_ms, *s.p.tolist(), *s.v.tolist())
+        if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+            roll, pitch, yaw = euler_from_rot(s.r)
+            return m.attitude_encode(self.boot_ms, roll, pitch, yaw, *s.omega.tolist())
+        if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            return m.attitude_quaternion_encode(self.boot_ms, *quat_from_rot(s.r), *s.omega.tolist())
+        if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            lat, lon, alt = self.global_position()
+            yaw = euler_from_rot(s.r)[2]
+            hdg = int((math.degrees(yaw) % 360.0) * 100)
+            v = (s.v * 100).astype(int).tolist()
+            return m.global_position_int_encode(
+                self.boot_ms, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), int(-s.p[2] * 1000), *v, hdg
+            )
+        if msg_id == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
+            lat, lon, alt = self.global_position()
+            return m.gps_raw_int_encode(
+                int(self.t_s * 1e6), mavlink.GPS_FIX_TYPE_3D_FIX, int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
+                80, 120, int(np.linalg.norm(s.v[:2]) * 100), 65535, 12,
+            )  # fmt: skip
+        if msg_id == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
+            cells = [int(s.voltage * 1000 / 4)] * 4 + [65535] * 6
+            remaining = max(0, min(100, int(100 * (1.0 - s.charge_used_ah / 1.5))))
+            return m.battery_status_encode(
+                0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500, cells,
+                int(s.current_a * 100), int(s.charge_used_ah * 1000), -1, remaining,
+            )  # fmt: skip
+        if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+            return m.home_position_encode(
+                int(HOME_LAT * 1e7), int(HOME_LON * 1e7), int(HOME_ALT_M * 1000), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+                0.0, 0.0, 0.0, int(self.t_s * 1e6),
+            )  # fmt: skip
+        if msg_id == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
+            return m.gps_global_origin_encode(int(HOME_LAT * 1e7), int(HOME_LON * 1e7), int(HOME_ALT_M * 1000), 0)
+        if msg_id == mavlink.MAVLINK_MSG_ID_ALTITUDE:
+            alt = HOME_ALT_M - s.p[2]
+            return m.altitude_encode(int(self.t_s * 1e6), alt, alt, -s.p[2], -s.p[2], -s.p[2], 10.0)
+        if msg_id == mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS:
+            rpm = s.rotor_rpm.tolist() + [0.0] * 28
+            return m.actuator_output_status_encode(int(self.t_s * 1e6), 4, rpm[:32])
+        if msg_id == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
+            return m.system_time_encode(int(time.time() * 1e6), self.boot_ms)
+        if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            caps = (
+                mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            )
+            flight_sw = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0 release, like the seed's PX4
+            return m.autopilot_version_encode(
+                caps, flight_sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x0001, 0x5450_4D42_4F4D_4F54, [0] * 18
+            )
+        if msg_id == mavlink.MAVLINK_MSG_ID_PROTOCOL_VERSION:
+            return m.protocol_version_encode(200, 100, 200, [0] * 8, [0] * 8)
+        return None
+
+    def global_position(self) -> tuple[float, float, float]:
+        p = self.flight.state.p
+        lat = HOME_LAT + math.degrees(p[0] / EARTH_R)
+        lon = HOME_LON + math.degrees(p[1] / (EARTH_R * math.cos(math.radians(HOME_LAT))))
+        return lat, lon, HOME_ALT_M - p[2]
+
+    def param_value(self, name: str) -> Any:
+        names = sorted(self.params)
+        p = self.params[name]
+        return self.mav.param_value_encode(name.encode(), _to_wire(p), p.kind, len(names), names.index(name))
+
+    def _hash_check(self) -> Any:
+        crc = 0
+        for name in sorted(self.params):
+            crc = (crc * 31 + hash((name, self.params[name].value))) & 0x7FFFFFFF
+        return self.mav.param_value_encode(
+            b"_HASH_CHECK", _to_wire(Param(crc, mavlink.MAV_PARAM_TYPE_INT32)), mavlink.MAV_PARAM_TYPE_INT32,
+            len(self.params), 65535,
+        )  # fmt: skip
+
+    # --- incoming messages ----------------------------------------------------------------
+
+    def _ack(self, command: int, result: int) -> None:
+        self.outbox.append(self.mav.command_ack_encode(command, result, 0, 0, 0, 0))
+
+    def handle(self, msg: Any) -> list[Any]:
+        """React to one received message; returns what to send back (ACK before the heartbeat it causes)."""
+        self.outbox = []
+        kind = msg.get_type()
+        target = getattr(msg, "target_system", self.sysid)
+        if target not in (0, self.sysid):
+            return []
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            self._command(msg, kind)
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            self._position_target(msg)
+        elif kind == "SET_ATTITUDE_TARGET":
+            self._attitude_target(msg)
+        elif kind == "PARAM_REQUEST_LIST":
+            self.outbox.append(self._hash_check())
+            self.outbox.extend(self.param_value(n) for n in sorted(self.params))
+        elif kind == "PARAM_REQUEST_READ":
+            name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id.decode()
+            if msg.param_index == -1 and name in self.params:
+                self.outbox.append(self.param_value(name))
+            elif msg.param_index == 65535 or name == "_HASH_CHECK":
+                self.outbox.append(self._hash_check())
+            elif 0 <= msg.param_index < len(self.params):
+                self.outbox.append(self.param_value(sorted(self.params)[msg.param_index]))
+        elif kind == "PARAM_SET":
+            name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id.decode()
+            if name in self.params:
+                p = self.params[name]
+                p.value = _from_wire(msg.param_value, p.kind)
+                self._param_changed(name)
+                self.outbox.append(self.param_value(name))
+        elif kind == "SET_MODE":
+            self._set_mode_custom(msg.custom_mode, mavlink.MAV_CMD_DO_SET_MODE, ack=False)
+        elif kind == "TIMESYNC":
+            if msg.tc1 == 0:
+                self.outbox.append(self.mav.timesync_encode(int(self.t_s * 1e9), msg.ts1))
+        elif kind == "PING" and msg.target_system == 0:
+            self.outbox.append(self.mav.ping_encode(msg.time_usec, msg.seq, 0, 0))
+        self._flush_heartbeat()
+        return self.outbox
+
+    def _flush_heartbeat(self) -> None:
+        if self._heartbeat_now:
+            self._heartbeat_now = False
+            self.outbox.append(self.heartbeat())
+
+    def _param_changed(self, name: str) -> None:
+        if name == "TOMBO_L1_EN":
+            self.flight.controller.l1_enabled = bool(self.params[name].value)
+        elif name in ("MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP"):
+            self.flight.controller.smoother.v_max_xy = self.params["MPC_XY_VEL_MAX"].value
+            self.flight.controller.smoother.v_max_z = self.params["MPC_Z_VEL_MAX_UP"].value
+
+    def _command(self, msg: Any, kind: str) -> None:
+        cmd = msg.command
+        p = [msg.param1, msg.param2, msg.param3, msg.param4]
+        p7 = msg.param7 if kind == "COMMAND_LONG" else msg.z
+        accepted = mavlink.MAV_RESULT_ACCEPTED
+        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            arm = _nan_to(p[0], 0.0) >= 0.5
+            force = int(_nan_to(p[1], 0.0)) == 21196
+            if arm:
+                if self.mode not in ("HOLD", "POSCTL", "OFFBOARD", "TAKEOFF") or (
+                    not self.flight.state.on_ground and not force
+                ):
+                    self._ack(cmd, mavlink.MAV_RESULT_DENIED)
+                    return
+                self._ack(cmd, accepted)
+                self.flight.arm()
+                self.landed_since_s = None
+                self._arm_t = self.t_s
+                self.events.append("armed")
+            else:
+                if not self.flight.state.on_ground and not force:
+                    self._ack(cmd, mavlink.MAV_RESULT_DENIED)
+                    return
+                self._ack(cmd, accepted)
+                self.flight.disarm()
+                self.events.append("disarmed")
+            self._heartbeat_now = True
+        elif cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
+            if not self.armed:
+                self._ack(cmd, mavlink.MAV_RESULT_DENIED)
+                return
+            alt = _nan_to(p7, self.params["MIS_TAKEOFF_ALT"].value)
+            if kind == "COMMAND_LONG" and not math.isnan(p7 if p7 is not None else math.nan):
+                alt = alt - HOME_ALT_M if alt > HOME_ALT_M * 0.5 else alt  # AMSL from a GCS, relative from scripts
+            self._ack(cmd, accepted)
+            self._takeoff_alt = max(0.5, alt)
+            s = self.flight.state
+            self.flight.setpoint = Setpoint(p=np.array([s.p[0], s.p[1], -self._takeoff_alt]), yaw=self.flight.yaw)
+            self.set_mode("TAKEOFF")
+        elif cmd == mavlink.MAV_CMD_NAV_LAND:
+            self._ack(cmd, accepted)
+            self._start_land()
+        elif cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            self._ack(cmd, accepted)
+            self.set_mode("RTL")
+            alt = max(-self.flight.state.p[2], 1.0)
+            self.flight.setpoint = Setpoint(p=np.array([0.0, 0.0, -alt]), yaw=self.flight.yaw)
+        elif cmd == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
+            self._ack(cmd, accepted)
+            self._hold()
+        elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
+            base = int(_nan_to(p[0], 0))
+            if not base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                self._ack(cmd, mavlink.MAV_RESULT_UNSUPPORTED)
+                return
+            main, sub = int(_nan_to(p[1], 0)), int(_nan_to(p[2], 0))
+            self._set_mode_custom((main << 16) | (sub << 24), cmd, ack=True)
+        elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id, interval = int(_nan_to(p[0], 0)), _nan_to(p[1], 0.0)
+            stream = self.streams.get(msg_id)
+            if stream is None:
+                if self.message(msg_id) is None:
+                    self._ack(cmd, mavlink.MAV_RESULT_UNSUPPORTED)
+                    return
+                stream = self.streams[msg_id] = Stream(msg_id, 0.0)
+            stream.hz = stream.default_hz if interval == 0 else (0.0 if interval < 0 else 1e6 / interval)
+            stream.next_t = self.t_s
+            self._ack(cmd, accepted)
+        elif cmd in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            msg_id = (
+                mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+                if cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES
+                else int(_nan_to(p[0], 0))
+            )
+            reply = self.message(msg_id)
+            self._ack(cmd, accepted if reply is not None else mavlink.MAV_RESULT_UNSUPPORTED)
+            if reply is not None:
+                self.outbox.append(reply)
+        elif cmd == mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION:
+            self._ack(cmd, accepted)
+            self.outbox.append(self.message(mavlink.MAVLINK_MSG_ID_PROTOCOL_VERSION))
+        elif cmd in (mavlink.MAV_CMD_DO_SET_HOME, mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN):
+            self._ack(cmd, accepted)
+        else:
+            self._ack(cmd, mavlink.MAV_RESULT_UNSUPPORTED)
+
+    def _set_mode_custom(self, custom: int, cmd: int, ack: bool) -> None:
+        main, sub = (custom >> 16) & 0xFF, (custom >> 24) & 0xFF
+        name = _mode_from_custom(main, sub)
+        result = mavlink.MAV_RESULT_ACCEPTED
+        if name is None:
+            result = mavlink.MAV_RESULT_UNSUPPORTED
+        elif name == "OFFBOARD":
+            if self.t_s - self.offboard.t_s > self.params["COM_OF_LOSS_T"].value:
+                result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # PX4: no setpoint stream yet
+        elif name == "TAKEOFF" and not self.armed:
+            result = mavlink.MAV_RESULT_DENIED
+        if ack:
+            self._ack(cmd, result)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            return
+        if name == "HOLD":
+            self._hold()
+        elif name == "LAND":
+            self._start_land()
+        elif name == "OFFBOARD":
+            self.set_mode("OFFBOARD")
+            self._apply_offboard()
+        elif name == "POSCTL":
+            self.set_mode("POSCTL")
+            self.flight.hold_here()
+        else:
+            self.set_mode(name)
+
+    def _hold(self) -> None:
+        self.set_mode("HOLD")
+        self.flight.hold_here()
+
+    def _start_land(self) -> None:
+        self.set_mode("LAND")
+        s = self.flight.state
+        speed = self.params["MPC_LAND_SPEED"].value
+        self.flight.setpoint = Setpoint(
+            p=np.array([s.p[0], s.p[1], math.nan]), v=np.array([0.0, 0.0, speed]), yaw=self.flight.yaw
+        )
+
+    def _position_target(self, msg: Any) -> None:
+        mask = msg.type_mask
+        frame = msg.coordinate_frame
+        t = self.offboard
+        pos = np.array([msg.x, msg.y, msg.z], dtype=float)
+        vel = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+        pos_ignored = [bool(mask & b) for b in (1, 2, 4)]
+        vel_ignored = [bool(mask & b) for b in (8, 16, 32)]
+        if frame in (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED, mavlink.MAV_FRAME_BODY_FRD):
+            yaw = self.flight.yaw
+            c, s = math.cos(yaw), math.sin(yaw)
+            rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+            vel = rot @ vel
+            if frame == mavlink.MAV_FRAME_BODY_OFFSET_NED:
+                pos = self.flight.state.p + rot @ pos
+        t.p = None if all(pos_ignored) else np.where(pos_ignored, math.nan, pos)
+        t.v = None if all(vel_ignored) else np.where(vel_ignored, 0.0, vel)
+        t.yaw = None if mask & 1024 else float(msg.yaw)
+        t.attitude = None
+        t.t_s = self.t_s
+        if self.mode == "OFFBOARD":
+            self._apply_offboard()
+
+    def _attitude_target(self, msg: Any) -> None:
+        t = self.offboard
+        if not msg.type_mask & 128:
+            t.attitude = rot_from_quat(msg.q)
+        elif t.attitude is None:
+            t.attitude = self.flight.state.r.copy()
+        if not msg.type_mask & 7:
+            # Body rates only: integrate the attitude target from them over one stream period.
+            from groundstation.frames import expm_so3
+
+            t.attitude = t.attitude @ expm_so3(
+                np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate]) * 0.02
+            )
+        if not msg.type_mask & 64:
+            t.thrust = float(np.clip(msg.thrust, 0.0, 1.0))
+        t.p = t.v = None
+        t.t_s = self.t_s
+        if self.mode == "OFFBOARD":
+            self._apply_offboard()
+
+    def _apply_offboard(self) -> None:
+        t = self.offboard
+        fl = self.flight
+        if t.attitude is not None:
+            f_max = fl.controller.allocator.f_max
+            fl.setpoint = Setpoint(attitude=t.attitude, thrust_n=4.0 * f_max * t.thrust)
+            return
+        yaw = fl.yaw if t.yaw is None or math.isnan(t.yaw) else t.yaw
+        fl.setpoint = Setpoint(p=None if t.p is None else t.p.copy(), v=None if t.v is None else t.v.copy(), yaw=yaw)
+
+    # --- clock ---------------------------------------------------------------------------------
+
+    def step(self) -> None:
+        """One controller period of physics and PX4 logic."""
+        self.flight.step()
+        s = self.flight.state
+        if self.mode == "TAKEOFF" and -s.p[2] >= self._takeoff_alt - 0.1:
+            self._hold()  # PX4 switches to Hold when the takeoff altitude is reached
+        if self.mode == "RTL" and np.linalg.norm(s.p[:2]) < 0.3 and np.linalg.norm(s.v) < 0.3:
+            self._start_land()
+        if self.mode == "OFFBOARD" and self.t_s - self.offboard.t_s > self.params["COM_OF_LOSS_T"].value:
+            log.warning("offboard setpoints stopped for more than COM_OF_LOSS_T: Hold")
+            self.events.append("offboard lost")
+            self._hold()
+        if self.armed and s.on_ground and self.mode in ("LAND", "HOLD", "POSCTL", "RTL"):
+            if self.landed_since_s is None:
+                self.landed_since_s = self.t_s
+            limit = (
+                self.params["COM_DISARM_LAND"].value if self.mode == "LAND" else self.params["COM_DISARM_PRFLT"].value
+            )
+            if self.t_s - self.landed_since_s >= limit and self.t_s - getattr(self, "_arm_t", 0.0) >= limit:
+                self.flight.disarm()
+                self.events.append("auto-disarmed")
+                self._heartbeat_now = True
+        else:
+            self.landed_since_s = None
+
+    def due(self) -> list[Any]:
+        """Streamed messages due at the current simulated time (and a heartbeat after any change)."""
+        out = []
+        if self._heartbeat_now:
+            self._heartbeat_now = False
+            out.append(self.heartbeat())
+            self.streams[mavlink.MAVLINK_MSG_ID_HEARTBEAT].next_t = self.t_s + 1.0
+        for stream in self.streams.values():
+            if stream.hz <= 0.0 or self.t_s < stream.next_t:
+                continue
+            stream.next_t = max(stream.next_t + 1.0 / stream.hz, self.t_s)
+            m = self.message(stream.msg_id)
+            if m is not None:
+                out.append(m)
+        return out
+
+
+class PX4Emulator:
+    """The UDP endpoint: real-time (times ``speed``) pacing of a ``PX4Core`` in a thread."""
+
+    def __init__(
+        self,
+        config: VehicleConfig | None = None,
+        *,
+        target_port: int = 14540,
+        target_host: str = "127.0.0.1",
+        bind_port: int = 0,
+        speed: float = 1.0,
+        flight: Flight | None = None,
+    ) -> None:
+        self.core = PX4Core(flight or Flight(config or VehicleConfig()))
+        self.speed = speed
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", bind_port))
+        self.sock.setblocking(False)
+        self.peers: set[tuple[str, int]] = {(target_host, target_port)}
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.lock = threading.Lock()  # hold it to touch the core from another thread (e.g. the world)
+        self.packets_rx = 0
+        self.packets_tx = 0
+        self.hooks: list[Any] = []  # callables run after every physics step (encoder board, world)
+
+    @property
+    def port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def start(self) -> PX4Emulator:
+        self._thread = threading.Thread(target=self.run, name="px4-emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(3.0)
+        self.sock.close()
+
+    def _send(self, msgs: list[Any]) -> None:
+        for msg in msgs:
+            buf = msg.pack(self.core.mav)
+            for peer in tuple(self.peers):
+                try:
+                    self.sock.sendto(buf, peer)
+                    self.packets_tx += 1
+                except OSError:
+                    pass  # nobody listening there yet, as with PX4 SITL
+
+    def _receive(self) -> None:
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(4096)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return  # e.g. ICMP port unreachable surfaced as ECONNREFUSED
+            self.peers.add(addr)
+            try:
+                msgs = self._parser.parse_buffer(data) or []
+            except mavlink.MAVError as exc:
+                log.debug("bad MAVLink from %s: %s", addr, exc)
+                continue
+            for msg in msgs:
+                if msg.get_type() == "BAD_DATA":
+                    continue
+                self.packets_rx += 1
+                with self.lock:
+                    replies = self.core.handle(msg)
+                self._send(replies)
+
+    def run(self, duration_s: float | None = None) -> None:
+        core = self.core
+        ts = core.flight.ts
+        t0 = time.monotonic()
+        sim0 = core.t_s
+        while not self._stop.is_set():
+            wall = time.monotonic() - t0
+            if duration_s is not None and wall * self.speed >= duration_s:
+                return
+            target = sim0 + wall * self.speed
+            steps = 0
+            while core.t_s < target and steps < 400:
+                with self.lock:
+                    core.step()
+                    for hook in self.hooks:
+                        hook(core)
+                    out = core.due()
+                self._send(out)
+                steps += 1
+            if steps >= 400:
+                t0 += (target - core.t_s) / self.speed  # far behind: slow down instead of bursting
+            self._receive()
+            time.sleep(max(0.0, ts / self.speed - 0.0002))
