@@ -97,7 +97,7 @@ class Flight:
         return s
 
     def run(self, seconds: float) -> VehicleState:
-        for _ in range(int(round(seconds / self.ts))):
+        for _ in range(round(seconds / self.ts)):
             self.step()
         return self.state
 

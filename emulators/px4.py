@@ -560,8 +560,6 @@ class PX4Core:
             t.attitude = self.flight.state.r.copy()
         if not msg.type_mask & 7:
             # Body rates only: integrate the attitude target from them over one stream period.
-            from groundstation.frames import expm_so3
-
             t.attitude = t.attitude @ expm_so3(
                 np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate]) * 0.02
             )
