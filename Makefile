@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 HOST := firmware_esp32/host
 
-.PHONY: sim test venv firmware firmware-test firmware-cross pytest lint format bench-link clean
+.PHONY: sim test venv firmware firmware-test firmware-cross pytest lint format bench-link mavproxy-check clean
 
 sim: $(STAMP)
 	$(VENV)/bin/tombo-gs sim
@@ -41,6 +41,11 @@ lint: $(STAMP)
 format: $(STAMP)
 	$(VENV)/bin/ruff format groundstation emulators tests bench
 	$(VENV)/bin/ruff check --fix groundstation emulators tests bench
+
+# MAVProxy is heavy (OpenCV, VTK): not a test dependency. This installs it and runs its check.
+mavproxy-check: $(STAMP)
+	$(PY) -m pip install --quiet MAVProxy
+	$(PY) -m pytest -q tests/test_px4.py -k mavproxy
 
 bench-link: $(STAMP)
 	$(PY) bench/encoder_link.py --duration 60

@@ -173,6 +173,7 @@ class PX4Core:
     streams: dict[int, Stream] = field(default_factory=dict)
     outbox: list[Any] = field(default_factory=list)
     events: list[str] = field(default_factory=list)
+    offboard_lost_t_s: float | None = None
     _takeoff_alt: float = 0.0
     _was_armed: bool = False
     _heartbeat_now: bool = False
@@ -405,6 +406,7 @@ class PX4Core:
 
     def _command(self, msg: Any, kind: str) -> None:
         cmd = msg.command
+        log.debug("command %s %s", cmd, msg)
         p = [msg.param1, msg.param2, msg.param3, msg.param4]
         p7 = msg.param7 if kind == "COMMAND_LONG" else msg.z
         accepted = mavlink.MAV_RESULT_ACCEPTED
@@ -593,6 +595,7 @@ class PX4Core:
         if self.mode == "OFFBOARD" and self.t_s - self.offboard.t_s > self.params["COM_OF_LOSS_T"].value:
             log.warning("offboard setpoints stopped for more than COM_OF_LOSS_T: Hold")
             self.events.append("offboard lost")
+            self.offboard_lost_t_s = self.t_s
             self._hold()
         if self.armed and s.on_ground and self.mode in ("LAND", "HOLD", "POSCTL", "RTL"):
             if self.landed_since_s is None:

@@ -1,0 +1,124 @@
+"""The emulated drone's physics and controller, lock-step: hover, steps, L1 under chapter-3 uncertainties."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from emulators.control import Allocator
+from emulators.flight import Flight, Setpoint, circle_reference
+from emulators.vehicle import Vehicle
+from groundstation.frames import mixer_matrix
+from groundstation.params import AIRFRAME, THRUST_RIGID, THRUST_TOMBO, TOMBO, VehicleConfig, uncertain_tombo
+
+
+def hover(config: VehicleConfig | None = None, seconds: float = 8.0) -> Flight:
+    f = Flight(config or VehicleConfig(), log=True)
+    f.arm()
+    f.setpoint = Setpoint(p=np.array([0.0, 0.0, -1.0]))
+    f.run(seconds)
+    return f
+
+
+def test_thrust_curve_is_table_3_3_and_inverts() -> None:
+    assert float(THRUST_TOMBO.thrust_n(30.0)) == pytest.approx(0.0007729 * 900 + 0.05808 * 30)
+    assert float(THRUST_RIGID.thrust_n(10.0)) == pytest.approx(0.003969 * 100 + 0.01729 * 10)
+    for curve in (THRUST_TOMBO, THRUST_RIGID):
+        x = np.linspace(0.0, 100.0, 41)
+        # The two fits of Table 3.3 do not meet exactly at 22.5 % (Tombo: 1.705 N vs 1.698 N), so the
+        # inverse is exact everywhere but within 0.1 % of throttle around the split.
+        assert curve.throttle_pct(curve.thrust_n(x)) == pytest.approx(x, abs=0.1)
+    # Close to Table 3.2's measured points (Tombo at 30 % made 2.45 N, rigid at 30 % 3.46 N).
+    assert float(THRUST_TOMBO.thrust_n(30.0)) == pytest.approx(2.45, rel=0.05)
+    assert float(THRUST_RIGID.thrust_n(30.0)) == pytest.approx(3.46, rel=0.05)
+
+
+def test_mixer_follows_eq_3_8() -> None:
+    a = mixer_matrix(0.345, 0.26, TOMBO.c_mf)
+    assert a[0].tolist() == [1, 1, 1, 1]
+    assert a[1] == pytest.approx([-0.1725, 0.1725, 0.1725, -0.1725])
+    assert a[2] == pytest.approx([0.13, -0.13, 0.13, -0.13])
+    assert a[3] == pytest.approx([TOMBO.c_mf, TOMBO.c_mf, -TOMBO.c_mf, -TOMBO.c_mf])
+
+
+def test_allocation_reproduces_the_commanded_thrust_and_moment() -> None:
+    alloc = Allocator(VehicleConfig())
+    throttle, f = alloc.throttle(12.0, np.array([0.05, -0.03, 0.01]))
+    a = mixer_matrix(AIRFRAME.l_m, AIRFRAME.d_m, TOMBO.c_mf)
+    assert a @ f == pytest.approx([12.0, 0.05, -0.03, 0.01])
+    assert THRUST_TOMBO.thrust_n(throttle) == pytest.approx(f)
+
+
+def test_disarmed_vehicle_rests_on_the_ground_and_never_falls_through() -> None:
+    v = Vehicle()
+    for _ in range(2000):
+        v.step(0.00125, np.zeros(4))
+    assert v.state.p[2] == 0.0 and v.state.on_ground
+    assert np.all(v.state.rotor_w == 0.0)
+
+
+def test_hover_holds_the_setpoint_within_2_cm_rms() -> None:
+    f = hover(seconds=10.0)
+    t, p, _ = f.log.arrays()  # type: ignore[union-attr]
+    err = p[t > 5.0] - np.array([0.0, 0.0, -1.0])
+    rms = math.sqrt(float(np.mean(np.sum(err**2, axis=1))))
+    assert rms < 0.02
+    assert not f.state.on_ground
+    # Rotor speeds near the seed's hover speeds (~4000-4700 rpm) and the motors spin the right way.
+    assert np.all((f.state.rotor_rpm > 3500) & (f.state.rotor_rpm < 5000))
+    assert np.sign(np.diff(f.vehicle.state.rotor_angle[[0, 2]])) != 0
+
+
+def test_step_response_settles_without_large_overshoot() -> None:
+    f = hover(seconds=6.0)
+    f.log = None
+    f.setpoint = Setpoint(p=np.array([2.0, 0.0, -1.0]))
+    xs = []
+    for _ in range(int(6.0 / f.ts)):
+        f.step()
+        xs.append(f.state.p[0])
+    xs_arr = np.array(xs)
+    assert xs_arr.max() < 2.0 * 1.1  # < 10 % overshoot
+    assert abs(xs_arr[-1] - 2.0) < 0.03
+    rise = np.argmax(xs_arr > 1.8) * f.ts
+    assert 0.5 < rise < 3.0
+
+
+def circle_rmse(config: VehicleConfig) -> np.ndarray:
+    f = Flight(config)
+    f.arm()
+    f.setpoint = Setpoint(p=np.array([1.0, 0.0, -1.0]))
+    f.run(6.0)
+    err = []
+    for k in range(int(16.0 / f.ts)):
+        ref = circle_reference(k * f.ts, 1.0, 1.0, 1.0)
+        f.setpoint = Setpoint(reference=ref)
+        f.step()
+        if k * f.ts > 4.0:
+            err.append(f.state.p - ref.p)
+    return np.sqrt(np.mean(np.array(err) ** 2, axis=0))
+
+
+def test_l1_cuts_z_error_by_five_times_under_tombo_uncertainties_like_table_3_5() -> None:
+    off = circle_rmse(uncertain_tombo(l1=False))
+    on = circle_rmse(uncertain_tombo(l1=True))
+    assert off[2] / on[2] >= 5.0
+    assert on[0] <= off[0] * 1.05 and on[1] <= off[1] * 1.05
+
+
+def test_battery_sags_under_load() -> None:
+    f = hover(seconds=5.0)
+    assert f.state.voltage < AIRFRAME.v_nom - 0.1
+    assert f.state.current_a > 5.0
+
+
+def test_external_force_is_rejected_better_with_l1() -> None:
+    errs = []
+    for l1 in (False, True):
+        f = hover(VehicleConfig(l1=l1), seconds=4.0)
+        f.vehicle.external_force_ned = np.array([0.0, 0.0, 2.0])  # 2 N pushing down
+        f.run(4.0)
+        errs.append(abs(f.state.p[2] + 1.0))
+    assert errs[1] < errs[0] / 3

@@ -1,0 +1,270 @@
+"""The PX4 emulator over real UDP: MAVSDK drives it unmodified; PX4's protocol rules hold."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import shutil
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from emulators.px4 import PX4Emulator
+from tests.mavclient import MavClient, free_udp_port, mavlink
+
+
+@pytest.fixture
+def emulator():  # type: ignore[no-untyped-def]
+    port = free_udp_port()
+    client = MavClient(port)
+    emu = PX4Emulator(target_port=port, speed=2.0).start()
+    client.wait("HEARTBEAT")
+    yield emu, client
+    emu.stop()
+    client.close()
+
+
+def test_heartbeat_looks_like_px4(emulator) -> None:  # type: ignore[no-untyped-def]
+    _, c = emulator
+    hb = c.wait("HEARTBEAT")
+    assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    sys_status = c.wait("SYS_STATUS")
+    prearm = 1 << 28
+    for bits in (sys_status.onboard_control_sensors_present, sys_status.onboard_control_sensors_health):
+        assert (
+            bits & prearm and bits & mavlink.MAV_SYS_STATUS_SENSOR_GPS and bits & mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+        )
+    assert c.wait("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+
+
+def test_position_and_attitude_stream_at_30_hz_or_more(emulator) -> None:  # type: ignore[no-untyped-def]
+    emu, c = emulator
+    counts = {"LOCAL_POSITION_NED": 0, "ATTITUDE": 0}
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 2.0:
+        for m in c.recv(0.2):
+            if m.get_type() in counts:
+                counts[m.get_type()] += 1
+    elapsed_sim = 2.0 * emu.speed
+    assert all(n / elapsed_sim >= 30 for n in counts.values()), counts
+
+
+def test_parameter_list_starts_with_hash_check_then_alphabetical_and_ints_are_bit_packed(emulator) -> None:  # type: ignore[no-untyped-def]
+    _, c = emulator
+    c.send(c.mav.param_request_list_encode(1, 1))
+    values = []
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline:
+        values += [m for m in c.recv(0.2) if m.get_type() == "PARAM_VALUE"]
+        if values and len(values) > values[0].param_count:
+            break
+    assert values[0].param_id == "_HASH_CHECK" and values[0].param_index == 65535
+    names = [v.param_id for v in values[1:]]
+    assert names == sorted(names) and "COM_OF_LOSS_T" in names and "MIS_TAKEOFF_ALT" in names
+    assert [v.param_index for v in values[1:]] == list(range(len(names)))
+    sysid = next(v for v in values if v.param_id == "MAV_SYS_ID")
+    assert sysid.param_type == mavlink.MAV_PARAM_TYPE_INT32
+    assert struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == 1
+    c.send(c.mav.param_set_encode(1, 1, b"MIS_TAKEOFF_ALT", 3.0, mavlink.MAV_PARAM_TYPE_REAL32))
+    echoed = c.wait("PARAM_VALUE", cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
+    assert echoed.param_value == pytest.approx(3.0)
+
+
+def test_commands_are_acknowledged_and_nan_parameters_are_tolerated(emulator) -> None:  # type: ignore[no-untyped-def]
+    _, c = emulator
+    assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, math.nan) == mavlink.MAV_RESULT_DENIED  # not armed
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, math.nan) == mavlink.MAV_RESULT_ACCEPTED
+    assert c.mode()[2] is True
+    assert c.command(31337) == mavlink.MAV_RESULT_UNSUPPORTED
+    assert c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == 0
+    assert c.wait("AUTOPILOT_VERSION").capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    # SET_MESSAGE_INTERVAL: -1 disables a stream, 0 restores the default.
+    assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ALTITUDE, -1) == 0
+    time.sleep(0.3)
+    c.last.pop("ALTITUDE", None)
+    c.recv(1.0)
+    c.recv(1.0)
+    assert "ALTITUDE" not in c.last
+    assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ALTITUDE, 0) == 0
+    c.wait("ALTITUDE", 3.0)
+
+
+def _offboard_mode(c: MavClient) -> int:
+    return c.command(mavlink.MAV_CMD_DO_SET_MODE, 129, 6, 0)
+
+
+def test_offboard_needs_a_setpoint_stream_and_falls_back_to_hold_when_it_stops(emulator) -> None:  # type: ignore[no-untyped-def]
+    emu, c = emulator
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == 0
+    assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, 1.5) == 0
+    c.wait("HEARTBEAT", 15.0, lambda m: (m.custom_mode >> 24) & 0xFF == 3)  # Hold after takeoff
+    assert _offboard_mode(c) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # no setpoints yet
+
+    def setpoint() -> None:
+        c.send(
+            c.mav.set_position_target_local_ned_encode(
+                0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, 1.0, 0.0, -1.5, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
+
+    for _ in range(10):
+        setpoint()
+        time.sleep(0.05)
+    assert _offboard_mode(c) == mavlink.MAV_RESULT_ACCEPTED
+    assert c.mode()[0] == 6
+    for _ in range(40):
+        setpoint()
+        time.sleep(0.05)
+    # Stop streaming: after COM_OF_LOSS_T (1 s emulated) PX4 leaves offboard for Hold.
+    hold = c.wait("HEARTBEAT", 5.0, lambda m: (m.custom_mode >> 16) & 0xFF == 4 and (m.custom_mode >> 24) & 0xFF == 3)
+    assert hold is not None
+    assert "offboard lost" in emu.core.events
+    lost_after = emu.core.offboard_lost_t_s - emu.core.offboard.t_s  # type: ignore[operator]
+    assert 1.0 <= lost_after <= 1.0 + 3 * emu.core.flight.ts
+    assert emu.core.flight.state.p[0] == pytest.approx(1.0, abs=0.25)  # it had flown towards the setpoint
+
+
+MAVSDK_SQUARE = r"""
+import asyncio, json, sys
+from mavsdk.asyncio import Mavsdk, Configuration, ComponentType
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw
+
+async def main(port):
+    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    await m.add_any_connection(f"udpin://0.0.0.0:{port}")
+    system = await m.first_autopilot(timeout_s=15)
+    tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+    async for ok in tel.subscribe_health_all_ok():
+        if ok:
+            break
+    await act.set_takeoff_altitude(2.0)
+    await act.arm()
+    await act.takeoff()
+    async for pv in tel.subscribe_position_velocity_ned():
+        if pv.position.down_m < -1.85:
+            break
+    await off.set_position_ned(PositionNedYaw(0.0, 0.0, -2.0, 0.0))
+    await off.start()
+    corners = []
+    for n, e in [(2, 0), (2, 2), (0, 2), (0, 0)]:
+        await off.set_position_ned(PositionNedYaw(n, e, -2.0, 0.0))
+        await asyncio.sleep(2.0)  # 4 s of flight: the emulator runs at twice real time
+        async for pv in tel.subscribe_position_velocity_ned():
+            corners.append([pv.position.north_m, pv.position.east_m, pv.position.down_m])
+            break
+    await off.stop()
+    await act.land()
+    async for armed in tel.subscribe_armed():
+        if not armed:
+            break
+    async for landed in tel.subscribe_landed_state():
+        print(json.dumps({"corners": corners, "landed": int(landed)}))
+        break
+
+asyncio.run(main(int(sys.argv[1])))
+"""
+
+
+def test_mavsdk_flies_a_square_against_the_emulator_as_a_separate_process(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    port = free_udp_port()
+    emu = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "groundstation.cli",
+            "emulate",
+            "drone",
+            "--udp",
+            str(port),
+            "--speed",
+            "2",
+            "--log-level",
+            "WARNING",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert emu.stdout is not None
+        assert "px4_emulator" in json.loads(emu.stdout.readline())
+        script = tmp_path / "square.py"
+        script.write_text(MAVSDK_SQUARE)
+        out = subprocess.run([sys.executable, str(script), str(port)], capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr[-2000:]
+        result = json.loads(out.stdout.strip().splitlines()[-1])
+    finally:
+        emu.terminate()
+        emu.wait(10)
+        emu.stdout.close()  # type: ignore[union-attr]
+    for got, want in zip(result["corners"], [(2, 0), (2, 2), (0, 2), (0, 0)], strict=True):
+        assert got[0] == pytest.approx(want[0], abs=0.15) and got[1] == pytest.approx(want[1], abs=0.15)
+        assert got[2] == pytest.approx(-2.0, abs=0.15)
+    assert result["landed"] == 1  # LandedState.ON_GROUND
+
+
+MAVPROXY = shutil.which("mavproxy.py") or shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
+
+
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed: `make mavproxy-check` installs it and runs this")
+def test_mavproxy_connects_shows_the_mode_and_arms(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """MAVProxy at its prompt: arm, change mode, disarm. Its prompt shows the PX4 mode it decodes.
+
+    (MAVProxy 1.8.75's ``mode POSCTL`` sends nothing to a PX4 vehicle: it hands pymavlink's PX4 mode
+    tuple to ``set_mode`` as if it were a number. ``long DO_SET_MODE 1 3 0`` is the same request by hand.)
+    """
+    port = free_udp_port()
+    emu = PX4Emulator(target_port=port).start()
+    run = subprocess.Popen(
+        [str(MAVPROXY), "--master", f"udpin:127.0.0.1:{port}", "--state-basedir", str(tmp_path)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        assert run.stdin is not None
+        time.sleep(5.0)
+        for line in ("arm throttle", "long DO_SET_MODE 1 3 0", "disarm"):
+            run.stdin.write(line + "\n")
+            run.stdin.flush()
+            time.sleep(2.0)
+        try:
+            out, _ = run.communicate("exit\n", timeout=10)
+        except subprocess.TimeoutExpired:
+            run.kill()
+            out, _ = run.communicate()
+    finally:
+        emu.stop()
+    assert "POSCTL>" in out  # MAVProxy decoded the PX4 custom mode from our heartbeat
+    assert emu.core.events[:3] == ["armed", "mode POSCTL", "disarmed"]
+
+
+def test_headless_lockstep_runs_faster_than_real_time() -> None:
+    from emulators.flight import Flight
+
+    f = Flight()
+    f.arm()
+    t0 = time.perf_counter()
+    f.run(2.0)
+    assert time.perf_counter() - t0 < 2.0  # the figure itself is printed by `tombo-gs bench drone`
+
+
+async def test_asyncio_loop_is_not_needed_by_the_emulator() -> None:
+    # The emulator runs in its own thread: an asyncio program (the service) shares the process safely.
+    port = free_udp_port()
+    client = MavClient(port)
+    emu = PX4Emulator(target_port=port).start()
+    try:
+        await asyncio.sleep(1.2)
+        assert await asyncio.to_thread(client.wait, "HEARTBEAT", 3.0)
+    finally:
+        emu.stop()
+        client.close()
