@@ -11,9 +11,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import expm
 
-from groundstation.frames import hat, mixer_matrix, vee
+from groundstation.frames import hat, mixer_matrix
 from groundstation.params import G, VehicleConfig
 
 E3 = np.array([0.0, 0.0, 1.0])
@@ -31,7 +30,10 @@ class Reference:
 
 class SetpointSmoother:
     """Second-order, critically damped tracking of a (possibly jumping) position setpoint, with velocity and
-    acceleration limits, like PX4's trajectory generator: offboard steps become flyable references."""
+    acceleration limits, like PX4's trajectory generator: offboard steps become flyable references.
+
+    The control-rate classes below are written in scalars: at 400 Hz, numpy's per-call overhead on
+    3-vectors would cost more than all the arithmetic (the emulator must run 50x real time)."""
 
     def __init__(self, omega_n: float = 2.2, v_max_xy: float = 2.0, v_max_z: float = 1.0, a_max: float = 3.0) -> None:
         self.omega_n = omega_n
@@ -39,35 +41,46 @@ class SetpointSmoother:
         self.v_max_z = v_max_z
         self.a_max = a_max
         self.ref = Reference()
+        self._p = [0.0, 0.0, 0.0]
+        self._v = [0.0, 0.0, 0.0]
 
     def reset(self, p: np.ndarray, yaw: float) -> None:
-        self.ref = Reference(p=np.array(p, dtype=float), yaw=yaw)
+        self._p = [float(x) for x in p]
+        self._v = [0.0, 0.0, 0.0]
+        self.ref = Reference(p=np.array(self._p), yaw=yaw)
 
     def step(self, dt: float, target_p: np.ndarray | None, target_v: np.ndarray | None, yaw: float) -> Reference:
-        r = self.ref
         wn = self.omega_n
+        p, v = self._p, self._v
         # p'' = 2 wn (wn/2 (target - p) - p'): critically damped, time constant 1/wn. Axes whose
         # position is NaN (or absent) follow the velocity setpoint instead, as PX4's type_mask allows.
-        vel = np.zeros(3) if target_v is None else np.nan_to_num(np.asarray(target_v, dtype=float))
+        vel = [0.0, 0.0, 0.0] if target_v is None else [0.0 if math.isnan(x) else float(x) for x in target_v]
+        v_des = list(vel)
         if target_p is not None:
-            tp = np.asarray(target_p, dtype=float)
-            free = np.isnan(tp)
-            v_des = np.where(free, vel, 0.5 * wn * (np.where(free, 0.0, tp) - r.p) + vel)
-        else:
-            v_des = vel.copy()
-        xy = np.linalg.norm(v_des[:2])
+            for i in range(3):
+                tp = float(target_p[i])
+                if not math.isnan(tp):
+                    v_des[i] = 0.5 * wn * (tp - p[i]) + vel[i]
+        xy = math.hypot(v_des[0], v_des[1])
         if xy > self.v_max_xy:
-            v_des[:2] *= self.v_max_xy / xy
-        v_des[2] = float(np.clip(v_des[2], -self.v_max_z, self.v_max_z))
-        a = 2.0 * wn * (v_des - r.v)
-        na = np.linalg.norm(a)
+            k = self.v_max_xy / xy
+            v_des[0] *= k
+            v_des[1] *= k
+        v_des[2] = min(self.v_max_z, max(-self.v_max_z, v_des[2]))
+        a = [2.0 * wn * (v_des[i] - v[i]) for i in range(3)]
+        na = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
         if na > self.a_max:
-            a *= self.a_max / na
-        r.a = a
-        r.v = r.v + a * dt
-        r.p = r.p + r.v * dt
-        r.yaw = yaw
-        return r
+            k = self.a_max / na
+            a = [a[0] * k, a[1] * k, a[2] * k]
+        for i in range(3):
+            v[i] += a[i] * dt
+            p[i] += v[i] * dt
+        self.ref = Reference(p=np.array(p), v=np.array(v), a=np.array(a), yaw=yaw)
+        return self.ref
+
+
+def _mat(r: np.ndarray) -> tuple[float, ...]:
+    return tuple(r.ravel().tolist())
 
 
 class GeometricController:
@@ -77,103 +90,145 @@ class GeometricController:
         g = config.gains
         self.mass = config.airframe.mass_kg  # nominal: the controller does not know the real mass
         self.inertia = np.diag(config.airframe.inertia_kgm2)
-        self.k_p = np.diag(g.k_p)
-        self.k_v = np.diag(g.k_v)
-        self.k_r = np.diag(g.k_r)
-        self.k_omega = np.diag(g.k_omega)
+        self.j = tuple(float(x) for x in config.airframe.inertia_kgm2)
+        self.k_p = tuple(g.k_p)
+        self.k_v = tuple(g.k_v)
+        self.k_r = tuple(g.k_r)
+        self.k_omega = tuple(g.k_omega)
         self.max_tilt = math.radians(35.0)
 
-    def desired_rotation(self, f_d: np.ndarray, yaw: float) -> np.ndarray:
-        b3 = -f_d / max(np.linalg.norm(f_d), 1e-6)
-        # Limit tilt so that a large error does not flip the vehicle.
-        tilt = math.acos(max(-1.0, min(1.0, b3[2])))
-        if tilt > self.max_tilt:
-            horiz = b3[:2] / max(np.linalg.norm(b3[:2]), 1e-9)
-            b3 = np.array([*(math.sin(self.max_tilt) * horiz), math.cos(self.max_tilt)])
-        b1c = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-        b2 = np.cross(b3, b1c)
-        b2 /= max(np.linalg.norm(b2), 1e-9)
-        b1 = np.cross(b2, b3)
-        return np.column_stack([b1, b2, b3])
+    def desired_rotation(self, f_d: tuple[float, float, float], yaw: float) -> tuple[float, ...]:
+        """R_d = [b1 b2 b3] with b3 = -F_d/|F_d| (tilt-limited) and b1 from the yaw (row-major 9-tuple)."""
+        n = math.sqrt(f_d[0] ** 2 + f_d[1] ** 2 + f_d[2] ** 2) or 1e-6
+        b3x, b3y, b3z = -f_d[0] / n, -f_d[1] / n, -f_d[2] / n
+        if b3z < math.cos(self.max_tilt):  # limit tilt so that a large error does not flip the vehicle
+            h = math.hypot(b3x, b3y) or 1e-9
+            st = math.sin(self.max_tilt)
+            b3x, b3y, b3z = st * b3x / h, st * b3y / h, math.cos(self.max_tilt)
+        cx, cy = math.cos(yaw), math.sin(yaw)
+        # b2 = b3 x b1c / |.| ; b1 = b2 x b3
+        b2x, b2y, b2z = b3y * 0.0 - b3z * cy, b3z * cx - b3x * 0.0, b3x * cy - b3y * cx
+        n2 = math.sqrt(b2x * b2x + b2y * b2y + b2z * b2z) or 1e-9
+        b2x, b2y, b2z = b2x / n2, b2y / n2, b2z / n2
+        b1x, b1y, b1z = b2y * b3z - b2z * b3y, b2z * b3x - b2x * b3z, b2x * b3y - b2y * b3x
+        return (b1x, b2x, b3x, b1y, b2y, b3y, b1z, b2z, b3z)
 
     def update(
         self, p: np.ndarray, v: np.ndarray, r: np.ndarray, omega: np.ndarray, ref: Reference
-    ) -> tuple[float, np.ndarray, np.ndarray]:
-        e_p = p - ref.p  # eq. 3.11
-        e_v = v - ref.v  # eq. 3.12
-        f_d = self.mass * ref.a - self.mass * G * E3 - self.k_p @ e_p - self.k_v @ e_v  # eq. 3.10
+    ) -> tuple[float, np.ndarray, tuple[float, ...]]:
+        m = self.mass
+        kp, kv = self.k_p, self.k_v
+        pl, vl, rp, rv, ra = p.tolist(), v.tolist(), ref.p.tolist(), ref.v.tolist(), ref.a.tolist()
+        # eqs. 3.10-3.12: F_d = m a_d - m g e3 - K_p e_p - K_v e_v
+        f_d = (
+            m * ra[0] - kp[0] * (pl[0] - rp[0]) - kv[0] * (vl[0] - rv[0]),
+            m * ra[1] - kp[1] * (pl[1] - rp[1]) - kv[1] * (vl[1] - rv[1]),
+            m * ra[2] - m * G - kp[2] * (pl[2] - rp[2]) - kv[2] * (vl[2] - rv[2]),
+        )
+        rm = _mat(r)
         r_d = self.desired_rotation(f_d, ref.yaw)
-        thrust = float(-f_d @ (r @ E3))  # eq. 3.9
-        return (thrust, *self.attitude(r, omega, r_d))
+        thrust = -(f_d[0] * rm[2] + f_d[1] * rm[5] + f_d[2] * rm[8])  # eq. 3.9: -F_d . R e3
+        moment = self._attitude(rm, omega.tolist(), r_d)
+        return thrust, moment, r_d
 
     def attitude(self, r: np.ndarray, omega: np.ndarray, r_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        e_r = 0.5 * vee(r_d.T @ r - r.T @ r_d)  # eq. 3.13
-        e_omega = omega  # eq. 3.14 with Ω_d = 0
-        moment = np.cross(omega, self.inertia @ omega) - self.k_r @ e_r - self.k_omega @ e_omega  # eq. 3.15
-        return moment, r_d
+        return self._attitude(_mat(r), omega.tolist(), _mat(r_d)), r_d
+
+    def _attitude(self, r: tuple[float, ...], w: list[float], d: tuple[float, ...]) -> np.ndarray:
+        # E = R_d^T R (row-major 3x3); e_R = 1/2 vee(E - E^T)  (eq. 3.13)
+        def e(i: int, j: int) -> float:
+            return d[i] * r[j] + d[3 + i] * r[3 + j] + d[6 + i] * r[6 + j]
+
+        e_r = (0.5 * (e(2, 1) - e(1, 2)), 0.5 * (e(0, 2) - e(2, 0)), 0.5 * (e(1, 0) - e(0, 1)))
+        jx, jy, jz = self.j
+        wx, wy, wz = w
+        kr, kw = self.k_r, self.k_omega
+        # eq. 3.15 with Ω_d = 0: M = Ω x JΩ - K_R e_R - K_Ω e_Ω (e_Ω = Ω, eq. 3.14)
+        return np.array(
+            [
+                wy * jz * wz - wz * jy * wy - kr[0] * e_r[0] - kw[0] * wx,
+                wz * jx * wx - wx * jz * wz - kr[1] * e_r[1] - kw[1] * wy,
+                wx * jy * wy - wy * jx * wx - kr[2] * e_r[2] - kw[2] * wz,
+            ]
+        )
 
 
 class L1Adaptive:
     """Algorithm 3.1: state predictor on z = [v, Ω], piecewise-constant adaptation, two-stage LPFs.
 
     The seed's B(R) = [-R e3/m, 0; 0, J^-1] in NED with thrust along -b3, B⊥ = [R e1/m, R e2/m; 0, 0].
+    A_s = a I (Table 3.4), so (exp(A_s T_s) - I)^-1 A_s exp(A_s T_s) is a scalar gain, and B̄^-1 has a
+    closed form (the velocity block of B̄ is R with its columns reordered, over m; the rate block J^-1).
     """
 
     def __init__(self, config: VehicleConfig) -> None:
         g = config.gains
         self.ts = g.ts_s
         self.mass = config.airframe.mass_kg
-        self.inertia = np.diag(config.airframe.inertia_kgm2)
-        self.inertia_inv = np.linalg.inv(self.inertia)
-        a_s = g.a_s * np.eye(6)
-        e = expm(a_s * self.ts)
-        # Step 3: h = (exp(A_s T_s) - I)^-1 A_s exp(A_s T_s) z~ ; A_s is diagonal so this is cheap.
-        self.gain = np.linalg.solve(e - np.eye(6), a_s @ e)
-        self.a_s = a_s
+        self.j = tuple(float(x) for x in config.airframe.inertia_kgm2)
+        a = g.a_s
+        e = math.exp(a * self.ts)
+        self.a_s = a
+        self.gain = a * e / (e - 1.0)  # step 3
         self.alpha_t = math.exp(-g.beta_t * self.ts)
         self.alpha_m1 = math.exp(-g.beta_m[0] * self.ts)
         self.alpha_m2 = math.exp(-g.beta_m[1] * self.ts)
         self.reset()
 
     def reset(self) -> None:
-        self.z_hat: np.ndarray | None = None
-        self.z_hat_dot = np.zeros(6)
+        self.z_hat: list[float] | None = None
+        self.z_hat_dot = [0.0] * 6
         self.u_t = 0.0
-        self.u_m1 = np.zeros(3)
-        self.u_m = np.zeros(3)
+        self.u_m1 = [0.0, 0.0, 0.0]
+        self.u_m = [0.0, 0.0, 0.0]
         self.sigma = np.zeros(6)
-
-    def _b_bar(self, r: np.ndarray) -> np.ndarray:
-        b = np.zeros((6, 6))
-        b[0:3, 0] = -r[:, 2] / self.mass
-        b[3:6, 1:4] = self.inertia_inv
-        b[0:3, 4] = r[:, 0] / self.mass
-        b[0:3, 5] = r[:, 1] / self.mass
-        return b
 
     def update(
         self, v: np.ndarray, r: np.ndarray, omega: np.ndarray, u_c: np.ndarray, u_ad_prev: np.ndarray
     ) -> np.ndarray:
-        z = np.concatenate([v, omega])
+        z = v.tolist() + omega.tolist()
         if self.z_hat is None:
-            self.z_hat = z.copy()
-        # Step 1: predictor (Euler); step 2: prediction error.
-        self.z_hat = self.z_hat + self.ts * self.z_hat_dot
-        z_err = self.z_hat - z
-        # Step 3-4: piecewise-constant adaptation.
-        h = self.gain @ z_err
-        b_bar = self._b_bar(r)
-        self.sigma = -np.linalg.solve(b_bar, h)
+            self.z_hat = list(z)
+        ts = self.ts
+        zh = [self.z_hat[i] + ts * self.z_hat_dot[i] for i in range(6)]  # step 1: predictor (Euler)
+        self.z_hat = zh
+        zt = [zh[i] - z[i] for i in range(6)]  # step 2: prediction error
+        g = self.gain
+        h = [g * x for x in zt]  # step 3
+        rm = _mat(r)
+        m = self.mass
+        jx, jy, jz = self.j
+        # step 4: σ̂ = -B̄^-1 h in closed form
+        rt0 = rm[0] * h[0] + rm[3] * h[1] + rm[6] * h[2]  # (R^T h_v)
+        rt1 = rm[1] * h[0] + rm[4] * h[1] + rm[7] * h[2]
+        rt2 = rm[2] * h[0] + rm[5] * h[1] + rm[8] * h[2]
+        sig = (m * rt2, -jx * h[3], -jy * h[4], -jz * h[5], -m * rt0, -m * rt1)
+        self.sigma = np.array(sig)
         # Steps 5-6: low-pass filters on the matched part (thrust: one stage; moments: two).
-        self.u_t = self.alpha_t * self.u_t + (1.0 - self.alpha_t) * self.sigma[0]
-        self.u_m1 = self.alpha_m1 * self.u_m1 + (1.0 - self.alpha_m1) * self.sigma[1:4]
-        self.u_m = self.alpha_m2 * self.u_m + (1.0 - self.alpha_m2) * self.u_m1
-        u_ad = np.concatenate([[-self.u_t], -self.u_m])  # step 7
+        at, a1, a2 = self.alpha_t, self.alpha_m1, self.alpha_m2
+        self.u_t = at * self.u_t + (1.0 - at) * sig[0]
+        u_m1 = [a1 * self.u_m1[i] + (1.0 - a1) * sig[1 + i] for i in range(3)]
+        u_m = [a2 * self.u_m[i] + (1.0 - a2) * u_m1[i] for i in range(3)]
+        self.u_m1, self.u_m = u_m1, u_m
+        u_ad = (-self.u_t, -u_m[0], -u_m[1], -u_m[2])  # step 7
         # Predictor derivative for the next step (eq. 3.26) with h = B̄ σ̂.
-        f = np.concatenate([G * E3, -self.inertia_inv @ np.cross(omega, self.inertia @ omega)])
-        b = b_bar[:, 0:4]
-        self.z_hat_dot = f + b @ (u_c + u_ad) + b_bar @ self.sigma + self.a_s @ z_err
-        return u_ad
+        uc = u_c.tolist()
+        t_all = uc[0] + u_ad[0] + sig[0]
+        acc_v = [
+            (-rm[2 + 3 * k] * t_all + rm[3 * k] * sig[4] + rm[1 + 3 * k] * sig[5]) / m + (G if k == 2 else 0.0)
+            for k in range(3)
+        ]
+        wx, wy, wz = z[3], z[4], z[5]
+        acc_w = [
+            (uc[1] + u_ad[1] + sig[1] - (wy * jz * wz - wz * jy * wy)) / jx,
+            (uc[2] + u_ad[2] + sig[2] - (wz * jx * wx - wx * jz * wz)) / jy,
+            (uc[3] + u_ad[3] + sig[3] - (wx * jy * wy - wy * jx * wx)) / jz,
+        ]
+        a = self.a_s
+        self.z_hat_dot = [acc_v[0] + a * zt[0], acc_v[1] + a * zt[1], acc_v[2] + a * zt[2]] + [
+            acc_w[i] + a * zt[3 + i] for i in range(3)
+        ]
+        return np.array(u_ad)
 
 
 class Allocator:
@@ -183,16 +238,28 @@ class Allocator:
         af = config.airframe
         prop = config.prop
         self.a_inv = np.linalg.inv(mixer_matrix(af.l_m, af.d_m, prop.c_mf))
+        self._a_inv = [tuple(row) for row in self.a_inv.tolist()]
         self.curve = prop.thrust
         self.f_max = prop.thrust.max_thrust_n
+        c = self.curve
+        self._t_split = c.low[0] * c.split_pct**2 + c.low[1] * c.split_pct
 
-    def throttle(self, thrust: float, moment: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        f = self.a_inv @ np.concatenate([[thrust], moment])
-        if f.max() > self.f_max or f.min() < 0.0:
+    def throttle(self, thrust: float, moment: np.ndarray) -> tuple[list[float], list[float]]:
+        u = (float(thrust), float(moment[0]), float(moment[1]), float(moment[2]))
+        f = [row[0] * u[0] + row[1] * u[1] + row[2] * u[2] + row[3] * u[3] for row in self._a_inv]
+        lo, hi = min(f), max(f)
+        fmax = self.f_max
+        if hi > fmax or lo < 0.0:
             # Keep attitude authority first: shift, then clip (a simple desaturation).
-            f = f + max(0.0, -f.min()) - max(0.0, f.max() - self.f_max)
-            f = np.clip(f, 0.0, self.f_max)
-        return self.curve.throttle_pct(f), f
+            shift = max(0.0, -lo) - max(0.0, hi - fmax)
+            f = [min(fmax, max(0.0, x + shift)) for x in f]
+        c = self.curve
+        out = []
+        for t in f:
+            a, b = c.low if t < self._t_split else c.high
+            x = (-b + math.sqrt(b * b + 4.0 * a * max(t, 0.0))) / (2.0 * a)
+            out.append(min(100.0, max(0.0, x)))
+        return out, f
 
 
 class FlightController:
@@ -236,14 +303,17 @@ class FlightController:
         moment, _ = self.geometric.attitude(r, omega, r_d)
         return self._finish(thrust_n, moment, v, r, omega)
 
-    def _finish(self, thrust: float, moment: np.ndarray, v: np.ndarray, r: np.ndarray, omega: np.ndarray) -> np.ndarray:
-        u_c = np.concatenate([[thrust], moment])
+    def _finish(
+        self, thrust: float, moment: np.ndarray, v: np.ndarray, r: np.ndarray, omega: np.ndarray
+    ) -> list[float]:
+        u_c = np.array([thrust, moment[0], moment[1], moment[2]])
         if self.l1_enabled:
             self.u_ad = self.l1.update(v, r, omega, u_c, self.u_ad)
+            u = u_c + self.u_ad
         else:
             self.u_ad = np.zeros(4)
+            u = u_c
         self.u_c = u_c
-        u = u_c + self.u_ad
         throttle, _ = self.allocator.throttle(float(u[0]), u[1:])
         return throttle
 

@@ -1,6 +1,7 @@
 """Lock-step flight: vehicle physics and flight controller on one simulated clock, no I/O.
 
-The controller runs at T_s (400 Hz, Table 3.4) and the physics at twice that.
+The controller runs at T_s (400 Hz, Table 3.4) and the physics at the same rate
+by default (``physics_substeps`` raises it; collisions will want more).
 ``tombo-gs emulate drone`` wraps this in MAVLink and paces it in real time; tests
 and benchmarks step it as fast as the CPU allows.
 """
@@ -42,7 +43,7 @@ class FlightLog:
 
 
 class Flight:
-    def __init__(self, config: VehicleConfig | None = None, physics_substeps: int = 2, log: bool = False) -> None:
+    def __init__(self, config: VehicleConfig | None = None, physics_substeps: int = 1, log: bool = False) -> None:
         self.config = config or VehicleConfig()
         self.vehicle = Vehicle(self.config)
         self.controller = FlightController(self.config)
@@ -84,6 +85,10 @@ class Flight:
             throttle = self.controller.position_step(s.p, s.v, s.r, s.omega, sp.p, sp.v, sp.yaw, sp.reference)
             if s.on_ground and sp.p is not None and sp.p[2] >= s.p[2] - 0.02 and sp.v is None:
                 throttle = np.full(4, 8.0)  # idle spin on the ground (PX4's MPC_IDLE-like)
+        if s.in_contact:
+            # No adaptation on the ground: the ground's reaction is not an uncertainty to cancel, and an
+            # L1 estimate wound up against it would launch the vehicle (L1Quad does the same).
+            self.controller.l1.reset()
         dt = self.ts / self.substeps
         for _ in range(self.substeps):
             self.vehicle.step(dt, throttle)

@@ -597,7 +597,7 @@ class PX4Core:
             self.events.append("offboard lost")
             self.offboard_lost_t_s = self.t_s
             self._hold()
-        if self.armed and s.on_ground and self.mode in ("LAND", "HOLD", "POSCTL", "RTL"):
+        if self.armed and s.in_contact and self.mode in ("LAND", "HOLD", "POSCTL", "RTL"):
             if self.landed_since_s is None:
                 self.landed_since_s = self.t_s
             limit = (

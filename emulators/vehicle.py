@@ -23,6 +23,8 @@ E3 = np.array([0.0, 0.0, 1.0])
 RHO_AIR = 1.225
 PROP_DISC_AREA_M2 = math.pi * (0.1143**2)  # 9-inch propellers (section 3.1.1)
 PROP_EFFICIENCY = 0.55  # figure of merit x motor efficiency (estimate)
+ROTOR_INERTIA_KGM2 = 6e-5  # rotor + propeller, the order of Table 4.1's
+SPIN_F = tuple(float(x) for x in SPIN)
 
 
 @dataclass
@@ -36,7 +38,8 @@ class VehicleState:
     voltage: float = 16.8
     charge_used_ah: float = 0.0
     current_a: float = 0.0
-    on_ground: bool = True
+    on_ground: bool = True  # resting on the ground (contact and not lifting off)
+    in_contact: bool = True  # touching the ground at all
     accel_body: np.ndarray = field(default_factory=lambda: np.zeros(3))  # specific force (IMU), m/s^2
     t_s: float = 0.0
 
@@ -69,6 +72,14 @@ class Vehicle:
         self.rotor_brake_torque = np.zeros(4)  # collision torque opposing each rotor (N m), for chapter 4
         self.rotor_failed = np.zeros(4, dtype=bool)
         self.last_thrust = np.zeros(4)
+        self._rx = tuple(float(x) for x in self.rotor_pos[:, 0])
+        self._ry = tuple(float(y) for y in self.rotor_pos[:, 1])
+        self._j = tuple(float(j) for j in np.diag(self.inertia))
+        # Ideal induced power T^1.5 / sqrt(2 rho A), over an overall efficiency; the Tombo blade's
+        # higher drag drains more current (section 3.3.3).
+        self._power_scale = (1.35 if self.config.propeller == "tombo" else 1.0) / (
+            math.sqrt(2.0 * RHO_AIR * PROP_DISC_AREA_M2) * PROP_EFFICIENCY
+        )
 
     # --- models ------------------------------------------------------------------
 
@@ -84,65 +95,104 @@ class Vehicle:
             w_nom = w_nom * (self.state.voltage / self.config.airframe.v_nom)
         return np.where(self.rotor_failed, 0.0, w_nom)
 
-    def _battery(self, thrust: np.ndarray, dt: float) -> None:
-        af = self.config.airframe
-        s = self.state
-        # Ideal induced power per rotor T^1.5 / sqrt(2 rho A), over an overall efficiency.
-        power_w = float(np.sum(np.maximum(thrust, 0.0) ** 1.5)) / math.sqrt(2.0 * RHO_AIR * PROP_DISC_AREA_M2)
-        power_w /= PROP_EFFICIENCY
-        if self.config.propeller == "tombo":
-            power_w *= 1.35  # section 3.3.3: the Tombo blade's higher drag drains more current
-        v_oc = af.v_nom - 2.0 * min(1.0, s.charge_used_ah / af.battery_capacity_ah)  # 16.8 V -> 14.8 V
-        current = power_w / max(s.voltage, 1.0)
-        s.current_a = current
-        s.charge_used_ah += current * dt / 3600.0
-        s.voltage = v_oc - current * af.battery_r_ohm if self.config.battery_sag else af.v_nom
-
     # --- step ------------------------------------------------------------------------
 
-    def step(self, dt: float, throttle_pct: np.ndarray) -> VehicleState:
+    def step(self, dt: float, throttle_pct: np.ndarray | list[float] | tuple[float, ...]) -> VehicleState:
+        """One explicit step. Written out in scalars: numpy's per-call cost on 3-vectors would make
+        the emulator slower than real time by itself (this runs 400-800 times per emulated second)."""
         s = self.state
         af = self.config.airframe
-        # Motors: first-order lag to the ESC's target, minus collision braking.
-        w_cmd = self.commanded_speed(np.asarray(throttle_pct, dtype=float))
-        w = s.rotor_w + (w_cmd - s.rotor_w) * (dt / af.motor_tau_s)
-        if np.any(self.rotor_brake_torque):
-            j_rotor = 6e-5  # kg m^2, rotor + propeller (order of Table 4.1's)
-            w = w - self.rotor_brake_torque / j_rotor * dt
-        w = np.maximum(w, 0.0)
-        s.rotor_w = w
-        s.rotor_angle = s.rotor_angle + SPIN * w * dt
-        thrust = self.k_f(w) * w * w
-        self.last_thrust = thrust
-        self._battery(thrust, dt)
+        curve = self.thrust_curve
+        lo_a, lo_b = curve.low
+        hi_a, hi_b = curve.high
+        split = curve.split_pct
+        sag = s.voltage / af.v_nom if self.config.battery_sag else 1.0
+        kfn = self.k_f_nominal
+        inv_tau = dt / af.motor_tau_s
+        w_hover = self.w_hover
+        brake = self.rotor_brake_torque
+        failed = self.rotor_failed
+        bias = self.k_f_bias
+        slope = self.k_f_slope
+        w_old = s.rotor_w
+        ang = s.rotor_angle
+        w_new = [0.0, 0.0, 0.0, 0.0]
+        ang_new = [0.0, 0.0, 0.0, 0.0]
+        thrust = [0.0, 0.0, 0.0, 0.0]
+        for i in range(4):  # four scalars: cheaper than any array call
+            x = min(100.0, max(0.0, float(throttle_pct[i])))
+            t_nom = (lo_a * x + lo_b) * x if x < split else (hi_a * x + hi_b) * x
+            w_cmd = 0.0 if failed[i] else math.sqrt(t_nom / kfn) * sag
+            w = float(w_old[i])
+            w += (w_cmd - w) * inv_tau
+            if brake[i]:
+                w -= float(brake[i]) / ROTOR_INERTIA_KGM2 * dt
+            w = max(w, 0.0)
+            w_new[i] = w
+            ang_new[i] = float(ang[i]) + SPIN_F[i] * w * dt
+            k = kfn * (1.0 + float(bias[i]) + float(slope[i]) * (w / w_hover - 1.0))
+            thrust[i] = k * w * w
+        s.rotor_w = np.array(w_new)
+        s.rotor_angle = np.array(ang_new)
+        self.last_thrust = np.array(thrust)
+        self._battery_scalar(thrust, dt)
 
         # Forces and moments (eq. 3.8 geometry: M = r x F with F = -T b3).
-        t_total = float(thrust.sum())
-        m_roll = float(-(self.rotor_pos[:, 1] * thrust).sum())
-        m_pitch = float((self.rotor_pos[:, 0] * thrust).sum())
-        m_yaw = float((self.c_mf * SPIN * thrust).sum())
-        moment = np.array([m_roll, m_pitch, m_yaw]) + self.external_torque_frd
-        force = -t_total * (s.r @ E3) + self.mass * G * E3 + self.external_force_ned
-        if self.config.drag:
-            force = force - af.drag_coeff * np.linalg.norm(s.v) * s.v
+        t0, t1, t2, t3 = thrust
+        x0, x1, x2, x3 = self._rx
+        y0, y1, y2, y3 = self._ry
+        t_total = t0 + t1 + t2 + t3
+        ext_t = self.external_torque_frd
+        m_x = -(y0 * t0 + y1 * t1 + y2 * t2 + y3 * t3) + float(ext_t[0])
+        m_y = x0 * t0 + x1 * t1 + x2 * t2 + x3 * t3 + float(ext_t[1])
+        m_z = self.c_mf * (t0 + t1 - t2 - t3) + float(ext_t[2])
 
-        # Translational (eqs. 3.3, 3.4) and rotational (eqs. 3.5, 3.6) dynamics, semi-implicit Euler.
-        acc = force / self.mass
-        s.accel_body = s.r.T @ (acc - G * E3)
-        omega_dot = self.inertia_inv @ (moment - np.cross(s.omega, self.inertia @ s.omega))
-        s.omega = s.omega + omega_dot * dt
-        s.v = s.v + acc * dt
-        s.p = s.p + s.v * dt
-        s.r = s.r @ expm_so3(s.omega * dt)
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = s.r.tolist()
+        vx, vy, vz = s.v.tolist()
+        px, py, pz = s.p.tolist()
+        wx, wy, wz = s.omega.tolist()
+        m = self.mass
+        ext_f = self.external_force_ned
+        fx = -t_total * r02 + float(ext_f[0])
+        fy = -t_total * r12 + float(ext_f[1])
+        fz = -t_total * r22 + m * G + float(ext_f[2])
+        if self.config.drag:
+            c = af.drag_coeff * math.sqrt(vx * vx + vy * vy + vz * vz)
+            fx -= c * vx
+            fy -= c * vy
+            fz -= c * vz
+        ax, ay, az = fx / m, fy / m, fz / m
+        # IMU specific force in the body frame: R^T (a - g e3).
+        sx, sy, sz = ax, ay, az - G
+        s.accel_body = np.array(
+            [r00 * sx + r10 * sy + r20 * sz, r01 * sx + r11 * sy + r21 * sz, r02 * sx + r12 * sy + r22 * sz]
+        )
+        jx, jy, jz = self._j
+        # Eq. 3.6 with a diagonal J: Ω̇ = J^-1 (M - Ω x JΩ).
+        wx_new = wx + (m_x - (wy * jz * wz - wz * jy * wy)) / jx * dt
+        wy_new = wy + (m_y - (wz * jx * wx - wx * jz * wz)) / jy * dt
+        wz_new = wz + (m_z - (wx * jy * wy - wy * jx * wx)) / jz * dt
+        vx += ax * dt
+        vy += ay * dt
+        vz += az * dt
+        px += vx * dt
+        py += vy * dt
+        pz += vz * dt
+        rot = s.r @ expm_so3((wx_new * dt, wy_new * dt, wz_new * dt))
+        s.omega = np.array([wx_new, wy_new, wz_new])
+        s.v = np.array([vx, vy, vz])
+        s.p = np.array([px, py, pz])
+        s.r = rot
 
         # Ground: no falling through the floor; resting on it holds the vehicle level.
-        if s.p[2] >= self.ground_z:
+        s.in_contact = pz >= self.ground_z
+        if s.in_contact:
             s.p[2] = self.ground_z
-            pushing_down = t_total < self.mass * G
-            if s.v[2] > 0.0 or pushing_down:
+            pushing_down = t_total < m * G
+            if vz > 0.0 or pushing_down:
                 s.v = np.zeros(3)
                 s.omega = np.zeros(3)
-                yaw = math.atan2(s.r[1, 0], s.r[0, 0])
+                yaw = math.atan2(rot[1, 0], rot[0, 0])
                 c, sn = math.cos(yaw), math.sin(yaw)
                 s.r = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
                 s.accel_body = np.array([0.0, 0.0, -G])
@@ -151,3 +201,13 @@ class Vehicle:
             s.on_ground = False
         s.t_s += dt
         return s
+
+    def _battery_scalar(self, thrust: list[float], dt: float) -> None:
+        af = self.config.airframe
+        s = self.state
+        power_w = sum(t**1.5 for t in thrust if t > 0.0) * self._power_scale
+        v_oc = af.v_nom - 2.0 * min(1.0, s.charge_used_ah / af.battery_capacity_ah)  # 16.8 V -> 14.8 V
+        current = power_w / max(s.voltage, 1.0)
+        s.current_a = current
+        s.charge_used_ah += current * dt / 3600.0
+        s.voltage = v_oc - current * af.battery_r_ohm if self.config.battery_sag else af.v_nom

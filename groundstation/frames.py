@@ -73,6 +73,17 @@ def mixer_matrix(l_m: float, d_m: float, c_mf: float) -> np.ndarray:
 # --- rotations ----------------------------------------------------------------------
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """3-vector cross product; ten times faster than np.cross on single vectors (the physics hot path)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
+def norm(v: np.ndarray) -> float:
+    return math.sqrt(float(v @ v))
+
+
 def hat(v: np.ndarray) -> np.ndarray:
     """Eq. 3.7."""
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
@@ -84,11 +95,21 @@ def vee(m: np.ndarray) -> np.ndarray:
 
 def expm_so3(w: np.ndarray) -> np.ndarray:
     """Rotation exp(w^) by Rodrigues' formula."""
-    theta = float(np.linalg.norm(w))
-    k = hat(w)
-    if theta < 1e-9:
-        return np.eye(3) + k
-    return np.eye(3) + math.sin(theta) / theta * k + (1.0 - math.cos(theta)) / theta**2 * (k @ k)
+    x, y, z = float(w[0]), float(w[1]), float(w[2])
+    theta2 = x * x + y * y + z * z
+    if theta2 < 1e-18:
+        return np.array([[1.0, -z, y], [z, 1.0, -x], [-y, x, 1.0]])
+    theta = math.sqrt(theta2)
+    a = math.sin(theta) / theta
+    b = (1.0 - math.cos(theta)) / theta2
+    # I + a K + b K^2, written out (K = hat(w)).
+    return np.array(
+        [
+            [1.0 - b * (y * y + z * z), -a * z + b * x * y, a * y + b * x * z],
+            [a * z + b * x * y, 1.0 - b * (x * x + z * z), -a * x + b * y * z],
+            [-a * y + b * x * z, a * x + b * y * z, 1.0 - b * (x * x + y * y)],
+        ]
+    )
 
 
 def rot_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
