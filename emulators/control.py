@@ -75,8 +75,13 @@ class SetpointSmoother:
         for i in range(3):
             v[i] += a[i] * dt
             p[i] += v[i] * dt
-        self.ref = Reference(p=np.array(p), v=np.array(v), a=np.array(a), yaw=yaw)
+        # Lists, not arrays: the geometric controller reads them as scalars right away.
+        self.ref = Reference(p=list(p), v=list(v), a=a, yaw=yaw)  # type: ignore[arg-type]
         return self.ref
+
+
+def _as_list(x: np.ndarray | list[float]) -> list[float]:
+    return x.tolist() if isinstance(x, np.ndarray) else x
 
 
 def _mat(r: np.ndarray) -> tuple[float, ...]:
@@ -118,7 +123,8 @@ class GeometricController:
     ) -> tuple[float, np.ndarray, tuple[float, ...]]:
         m = self.mass
         kp, kv = self.k_p, self.k_v
-        pl, vl, rp, rv, ra = p.tolist(), v.tolist(), ref.p.tolist(), ref.v.tolist(), ref.a.tolist()
+        pl, vl = p.tolist(), v.tolist()
+        rp, rv, ra = _as_list(ref.p), _as_list(ref.v), _as_list(ref.a)
         # eqs. 3.10-3.12: F_d = m a_d - m g e3 - K_p e_p - K_v e_v
         f_d = (
             m * ra[0] - kp[0] * (pl[0] - rp[0]) - kv[0] * (vl[0] - rv[0]),
@@ -181,7 +187,7 @@ class L1Adaptive:
         self.u_t = 0.0
         self.u_m1 = [0.0, 0.0, 0.0]
         self.u_m = [0.0, 0.0, 0.0]
-        self.sigma = np.zeros(6)
+        self.sigma: tuple[float, ...] = (0.0,) * 6
 
     def update(
         self, v: np.ndarray, r: np.ndarray, omega: np.ndarray, u_c: np.ndarray, u_ad_prev: np.ndarray
@@ -203,7 +209,7 @@ class L1Adaptive:
         rt1 = rm[1] * h[0] + rm[4] * h[1] + rm[7] * h[2]
         rt2 = rm[2] * h[0] + rm[5] * h[1] + rm[8] * h[2]
         sig = (m * rt2, -jx * h[3], -jy * h[4], -jz * h[5], -m * rt0, -m * rt1)
-        self.sigma = np.array(sig)
+        self.sigma = sig
         # Steps 5-6: low-pass filters on the matched part (thrust: one stage; moments: two).
         at, a1, a2 = self.alpha_t, self.alpha_m1, self.alpha_m2
         self.u_t = at * self.u_t + (1.0 - at) * sig[0]
@@ -212,7 +218,7 @@ class L1Adaptive:
         self.u_m1, self.u_m = u_m1, u_m
         u_ad = (-self.u_t, -u_m[0], -u_m[1], -u_m[2])  # step 7
         # Predictor derivative for the next step (eq. 3.26) with h = B̄ σ̂.
-        uc = u_c.tolist()
+        uc = u_c
         t_all = uc[0] + u_ad[0] + sig[0]
         acc_v = [
             (-rm[2 + 3 * k] * t_all + rm[3 * k] * sig[4] + rm[1 + 3 * k] * sig[5]) / m + (G if k == 2 else 0.0)
@@ -228,7 +234,7 @@ class L1Adaptive:
         self.z_hat_dot = [acc_v[0] + a * zt[0], acc_v[1] + a * zt[1], acc_v[2] + a * zt[2]] + [
             acc_w[i] + a * zt[3 + i] for i in range(3)
         ]
-        return np.array(u_ad)
+        return u_ad
 
 
 class Allocator:
@@ -244,7 +250,7 @@ class Allocator:
         c = self.curve
         self._t_split = c.low[0] * c.split_pct**2 + c.low[1] * c.split_pct
 
-    def throttle(self, thrust: float, moment: np.ndarray) -> tuple[list[float], list[float]]:
+    def throttle(self, thrust: float, moment: np.ndarray | tuple[float, ...]) -> tuple[list[float], list[float]]:
         u = (float(thrust), float(moment[0]), float(moment[1]), float(moment[2]))
         f = [row[0] * u[0] + row[1] * u[1] + row[2] * u[2] + row[3] * u[3] for row in self._a_inv]
         lo, hi = min(f), max(f)
@@ -272,13 +278,13 @@ class FlightController:
         self.allocator = Allocator(config)
         self.smoother = SetpointSmoother()
         self.l1_enabled = config.l1
-        self.u_ad = np.zeros(4)
-        self.u_c = np.zeros(4)
+        self.u_ad: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+        self.u_c: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
 
     def reset(self, p: np.ndarray, yaw: float) -> None:
         self.smoother.reset(p, yaw)
         self.l1.reset()
-        self.u_ad = np.zeros(4)
+        self.u_ad = (0.0, 0.0, 0.0, 0.0)
 
     def position_step(
         self,

@@ -117,3 +117,17 @@ def circle_reference(t: float, radius_m: float, speed_mps: float, altitude_m: fl
         a=np.array([-radius_m * w * w * c, -radius_m * w * w * s, 0.0]),
         yaw=0.0,
     )
+
+
+def lemniscate_reference(t: float, size_m: float, max_speed_mps: float, altitude_m: float) -> Reference:
+    """Gerono lemniscate x = a sin(wt), y = a/2 sin(2wt); the fastest point (the crossing) at max_speed."""
+    w = max_speed_mps / (size_m * math.sqrt(2.0))
+    a = size_m
+    s1, c1 = math.sin(w * t), math.cos(w * t)
+    s2, c2 = math.sin(2 * w * t), math.cos(2 * w * t)
+    return Reference(
+        p=np.array([a * s1, 0.5 * a * s2, -altitude_m]),
+        v=np.array([a * w * c1, a * w * c2, 0.0]),
+        a=np.array([-a * w * w * s1, -2.0 * a * w * w * s2, 0.0]),
+        yaw=0.0,
+    )

@@ -72,6 +72,8 @@ class Vehicle:
         self.rotor_brake_torque = np.zeros(4)  # collision torque opposing each rotor (N m), for chapter 4
         self.rotor_failed = np.zeros(4, dtype=bool)
         self.last_thrust = np.zeros(4)
+        self._bias = tuple(float(b) for b in self.k_f_bias)
+        self._slope = tuple(float(x) for x in self.k_f_slope)
         self._rx = tuple(float(x) for x in self.rotor_pos[:, 0])
         self._ry = tuple(float(y) for y in self.rotor_pos[:, 1])
         self._j = tuple(float(j) for j in np.diag(self.inertia))
@@ -110,27 +112,30 @@ class Vehicle:
         kfn = self.k_f_nominal
         inv_tau = dt / af.motor_tau_s
         w_hover = self.w_hover
-        brake = self.rotor_brake_torque
-        failed = self.rotor_failed
-        bias = self.k_f_bias
-        slope = self.k_f_slope
-        w_old = s.rotor_w
-        ang = s.rotor_angle
+        brake = self.rotor_brake_torque.tolist()
+        failed = self.rotor_failed.tolist()
+        bias = self._bias
+        slope = self._slope
+        w_old = s.rotor_w.tolist()
+        ang = s.rotor_angle.tolist()
+        throttle = throttle_pct.tolist() if isinstance(throttle_pct, np.ndarray) else throttle_pct
         w_new = [0.0, 0.0, 0.0, 0.0]
         ang_new = [0.0, 0.0, 0.0, 0.0]
         thrust = [0.0, 0.0, 0.0, 0.0]
         for i in range(4):  # four scalars: cheaper than any array call
-            x = min(100.0, max(0.0, float(throttle_pct[i])))
+            x = throttle[i]
+            x = 0.0 if x < 0.0 else (100.0 if x > 100.0 else x)
             t_nom = (lo_a * x + lo_b) * x if x < split else (hi_a * x + hi_b) * x
             w_cmd = 0.0 if failed[i] else math.sqrt(t_nom / kfn) * sag
-            w = float(w_old[i])
+            w = w_old[i]
             w += (w_cmd - w) * inv_tau
             if brake[i]:
-                w -= float(brake[i]) / ROTOR_INERTIA_KGM2 * dt
-            w = max(w, 0.0)
+                w -= brake[i] / ROTOR_INERTIA_KGM2 * dt
+            if w < 0.0:
+                w = 0.0
             w_new[i] = w
-            ang_new[i] = float(ang[i]) + SPIN_F[i] * w * dt
-            k = kfn * (1.0 + float(bias[i]) + float(slope[i]) * (w / w_hover - 1.0))
+            ang_new[i] = ang[i] + SPIN_F[i] * w * dt
+            k = kfn * (1.0 + bias[i] + slope[i] * (w / w_hover - 1.0))
             thrust[i] = k * w * w
         s.rotor_w = np.array(w_new)
         s.rotor_angle = np.array(ang_new)
@@ -142,20 +147,20 @@ class Vehicle:
         x0, x1, x2, x3 = self._rx
         y0, y1, y2, y3 = self._ry
         t_total = t0 + t1 + t2 + t3
-        ext_t = self.external_torque_frd
-        m_x = -(y0 * t0 + y1 * t1 + y2 * t2 + y3 * t3) + float(ext_t[0])
-        m_y = x0 * t0 + x1 * t1 + x2 * t2 + x3 * t3 + float(ext_t[1])
-        m_z = self.c_mf * (t0 + t1 - t2 - t3) + float(ext_t[2])
+        ext_t = self.external_torque_frd.tolist()
+        m_x = -(y0 * t0 + y1 * t1 + y2 * t2 + y3 * t3) + ext_t[0]
+        m_y = x0 * t0 + x1 * t1 + x2 * t2 + x3 * t3 + ext_t[1]
+        m_z = self.c_mf * (t0 + t1 - t2 - t3) + ext_t[2]
 
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = s.r.tolist()
         vx, vy, vz = s.v.tolist()
         px, py, pz = s.p.tolist()
         wx, wy, wz = s.omega.tolist()
         m = self.mass
-        ext_f = self.external_force_ned
-        fx = -t_total * r02 + float(ext_f[0])
-        fy = -t_total * r12 + float(ext_f[1])
-        fz = -t_total * r22 + m * G + float(ext_f[2])
+        ext_f = self.external_force_ned.tolist()
+        fx = -t_total * r02 + ext_f[0]
+        fy = -t_total * r12 + ext_f[1]
+        fz = -t_total * r22 + m * G + ext_f[2]
         if self.config.drag:
             c = af.drag_coeff * math.sqrt(vx * vx + vy * vy + vz * vz)
             fx -= c * vx

@@ -276,6 +276,32 @@ def cmd_bench_link(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_drone(args: argparse.Namespace) -> int:
+    from groundstation.bench.drone import speed_bench
+
+    _build_config(args)
+    print(speed_bench(args.duration).render())
+    return 0
+
+
+def cmd_bench_l1(args: argparse.Namespace) -> int:
+    from groundstation.bench.drone import l1_table
+
+    _build_config(args)
+    print(l1_table())
+    return 0
+
+
+def cmd_bench_step(args: argparse.Namespace) -> int:
+    from groundstation.bench.drone import step_responses
+
+    _build_config(args)
+    Path(args.png).parent.mkdir(parents=True, exist_ok=True)
+    print(step_responses(args.png))
+    print(f"plot: {args.png}")
+    return 0
+
+
 def _flight_id() -> str:
     import time
 
@@ -361,6 +387,17 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--rate", type=int, default=1000, help="frame rate in Hz (default 1000)")
     b.add_argument("--json", action="store_true", help="also print the figures as JSON")
     b.set_defaults(func=cmd_bench_link)
+    b = bsub.add_parser("drone", help="emulated seconds per wall second of a headless flight")
+    _add_common(b)
+    b.add_argument("--duration", type=float, default=60.0, help="emulated seconds (default 60)")
+    b.set_defaults(func=cmd_bench_drone)
+    b = bsub.add_parser("l1", help="Table 3.5 (L1 off/on tracking RMSE) beside the emulator's")
+    _add_common(b)
+    b.set_defaults(func=cmd_bench_l1)
+    b = bsub.add_parser("step", help="step responses of the emulated drone, plotted")
+    _add_common(b)
+    b.add_argument("--png", default="docs/step_response.png", help="where to save the plot")
+    b.set_defaults(func=cmd_bench_step)
     return parser
 
 
