@@ -151,3 +151,61 @@ def uncertain_tombo(l1: bool) -> VehicleConfig:
         k_f_bias=(-0.10, -0.04, -0.12, -0.06),
         k_f_slope=(0.25, 0.15, 0.3, 0.2),
     )
+
+
+# --- chapter 4.1: motor and Tombo propeller --------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    """SURPASS C2216-1120 KV, Table 4.1."""
+
+    k_t: float = 0.00853  # N m / A
+    k_b: float = 0.00853  # V s / rad
+    r_a: float = 0.18  # ohm (Table 4.1; see r_eff)
+    l_a: float = 0.000085  # H
+    b_m: float = 0.000049  # N m s / rad
+    j_r: float = 0.00000395108  # kg m^2
+    m_r: float = 0.03213  # kg
+    #: Circuit resistance used in the simulation. Table 4.1's 0.18 ohm is the only value that, with a
+    #: quadratic wing drag, puts the free-running speed at both of the seed's operating points (157 rad/s
+    #: at 1.83 V and 313 rad/s at 4.3 V): fitting R and kappa to those two points gives R = 0.180 ohm.
+    #: The price: speed recovers from an impact in 0.3-0.4 s, against the seed's 0.6-0.7 s (a higher
+    #: 0.38 ohm matches that, but then 4.3 V free-runs at 338 rad/s, 8 % high). We keep Table 4.1.
+    r_eff: float = 0.18
+
+
+@dataclass(frozen=True)
+class TomboLinks:
+    """Tombo propeller as three links (Table 4.2)."""
+
+    m_hub: float = 0.00449  # kg, link 1 (the table's first "m_1" row)
+    j1: float = 0.00000112684  # kg m^2, link 1
+    l1: float = 0.029  # m, half-length of link 1
+    m2: float = 0.00644  # kg, links 2 and 3
+    j2: float = 0.00000275997  # kg m^2, links 2 and 3 about their CoM
+    l2: float = 0.03537  # m, joint to CoM of links 2, 3
+    b: float = 0.005  # N m s / rad, joint damping
+    k: float = 0.1  # N m / rad, joint stiffness
+    link_length: float = 0.086  # m, joint to wing tip (230 mm overall, section 4.1.1.2)
+    #: Quadratic drag per wing F = kappa v|v| at l_d from the wing joint. Calibrated so that the
+    #: free-running speed matches the seed's voltages: 157 rad/s at 1.83 V and ~313 rad/s at 4.3 V.
+    kappa: float = 6.4e-4  # N s^2 / m^2
+    l_d: float = 0.05  # m
+
+
+@dataclass(frozen=True)
+class ContactParams:
+    """Maxwell contact (section 4.1.1.4): spring k_c in series with dashpot b_c, at l_c on the wing."""
+
+    b_c: float = 200.0  # N s / m (seed)
+    #: The seed's 18 000 N/m gives peak forces 1.5-1.8x Table 4.3's; 6 500 N/m matches them.
+    k_c: float = 6500.0  # N / m
+    l_c: float = 0.071  # m from the wing joint (seed)
+
+
+MOTOR = MotorParams()
+TOMBO_LINKS = TomboLinks()
+CONTACT = ContactParams()
+#: A rigid APC 9x3.8 blade breaks above this contact force (estimate; the seed's broke on a carbon bar).
+RIGID_BREAK_FORCE_N = 60.0

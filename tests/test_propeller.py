@@ -1,0 +1,130 @@
+"""The chapter-4.1 propeller model: free run, energy, contact, hand-over, and the seed's own numbers."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from emulators.propeller import (
+    PlanarObstacle,
+    PropellerLog,
+    RigidPropeller,
+    TomboPropeller,
+    impact_experiment,
+    window_speeds,
+)
+
+RPM = 60.0 / (2.0 * math.pi)
+
+
+@pytest.mark.parametrize(("voltage", "speed"), [(1.83, 157.0), (4.3, 313.0)])
+def test_free_run_speed_matches_the_seeds_operating_points(voltage: float, speed: float) -> None:
+    p = TomboPropeller()
+    assert p.free_run_speed(voltage) == pytest.approx(speed, rel=0.03)
+    p.spin_up(voltage)
+    w_start = p.w1
+    p.step(0.5, voltage)
+    assert p.w1 == pytest.approx(w_start, rel=1e-3)  # it is a steady state
+    assert p.voltage_for_speed(p.free_run_speed(voltage)) == pytest.approx(voltage)
+
+
+def test_without_contact_the_spring_holds_only_the_drag_deflection_and_gains_no_energy() -> None:
+    p = TomboPropeller()
+    p.spin_up(4.3)
+    p._to_full()  # force the full three-link model, starting at the drag equilibrium
+    start = p.spring_energy()
+    energies = []
+    for _ in range(5000):
+        p._rk4_full(p.FULL_DT, 4.3, None)
+        energies.append(p.spring_energy())
+    assert abs(p.th2) < 0.05  # a 1.5 degree lag under drag at 313 rad/s
+    assert max(energies) <= start * 1.001
+    assert abs(p.w2) < 1e-3
+
+
+def test_wing_released_from_a_deflection_returns_and_loses_energy() -> None:
+    p = TomboPropeller()
+    p.spin_up(1.83)
+    p.rigid = False
+    p.th2 = 0.8
+    e0 = p.spring_energy()
+    p.step(0.3, 1.83)
+    assert p.spring_energy() < 0.01 * e0
+    assert p.rigid  # handed back to the rigid integrator once the shape recovered
+
+
+def test_hand_over_between_integrators_is_continuous() -> None:
+    a, b = TomboPropeller(), TomboPropeller()
+    for p in (a, b):
+        p.spin_up(1.0)
+    va, vb = 3.0, 3.0
+    a.step(0.2, va)  # rigid all the way
+    b._to_full()
+    for _ in range(5000):  # 0.1 s in the full model, then back to rigid for the rest
+        b._rk4_full(b.FULL_DT, vb, None)
+    b.rigid = True
+    b.step(0.1, vb)
+    # The full model lets the wings lag while the hub accelerates: a 0.1 % difference, no jump.
+    assert b.w1 == pytest.approx(a.w1, rel=1e-3)
+    assert b.i == pytest.approx(a.i, rel=1e-2)
+    assert b.angle_total == pytest.approx(a.angle_total, rel=1e-3)
+
+
+def test_contact_force_only_pushes_and_only_while_touching() -> None:
+    p = TomboPropeller()
+    v = p.voltage_for_speed(200.0)
+    p.spin_up(v)
+    p.log = PropellerLog()
+    p.step(0.2, v, PlanarObstacle(0.1, 0.6, lambda t: 0.0005 <= t < 0.02))
+    forces = p.log.force
+    assert min(forces) >= 0.0
+    touching = [t for t, f in zip(p.log.t, forces, strict=True) if f > 0.0]
+    assert touching and touching[0] >= p.impact_times[0] - 1e-9
+    assert touching[-1] - p.impact_times[-1] < 0.003  # a pulse lasts about 2 ms
+    assert p.peak_force_n > 10.0
+
+
+def test_effective_mass_is_a_few_grams() -> None:
+    m = TomboPropeller().effective_mass(0)
+    assert 0.001 < m < 0.01
+
+
+@pytest.mark.parametrize(
+    ("fraction", "seed"),
+    [(0.1, [4500, 4366, 1710, 1624]), (0.5, [4500, 3487, 1357]), (1.0, [4500, 1901, 1557])],
+)
+def test_section_4_2_3_sequences_within_five_percent(fraction: float, seed: list[int]) -> None:
+    ours = window_speeds(4500.0 / RPM, fraction, windows_after=len(seed) - 1)
+    for o, s in zip(ours, seed, strict=True):
+        assert o == pytest.approx(s, rel=0.05)
+
+
+@pytest.mark.parametrize(("w0", "seed_min"), [(105.0, 41.0), (157.0, 70.0), (209.0, 85.0), (262.0, 62.0)])
+def test_table_4_3_minimum_speed_within_fifteen_percent(w0: float, seed_min: float) -> None:
+    assert impact_experiment(w0).min_w == pytest.approx(seed_min, rel=0.15)
+
+
+def test_faster_impacts_hit_harder_and_come_twice() -> None:
+    slow, fast = impact_experiment(105.0), impact_experiment(314.0)
+    assert fast.peak_force_n > 2.0 * slow.peak_force_n
+    assert slow.impacts == 1 and fast.impacts == 2
+
+
+def test_rigid_propeller_breaks_and_stops_like_the_seeds() -> None:
+    p = RigidPropeller()
+    w0 = 5550.0 / RPM
+    v = p.voltage_for_speed(w0)
+    p.spin_up(v)
+    p.log = PropellerLog()
+    speeds = []
+    for _ in range(10):
+        p.step(0.02, v, PlanarObstacle(0.1, 0.6, lambda t: 0.0005 <= t < 0.03))
+        speeds.append(p.w1 * RPM)
+    assert p.broken and p.thrust_scale == 0.0
+    assert min(speeds[:4]) < 300.0  # 5550 -> ~0 rpm within 0.04-0.06 s
+    tombo = TomboPropeller()
+    tombo.spin_up(tombo.voltage_for_speed(w0))
+    tombo.step(0.2, tombo.voltage_for_speed(w0), PlanarObstacle(0.1, 0.6, lambda t: 0.0005 <= t < 0.03))
+    assert tombo.impacts >= 1  # the Tombo blade takes the same hit and keeps turning
+    assert tombo.w1 * RPM > 2000.0
