@@ -208,6 +208,26 @@ class ProfileAngles:
         return self._angle.copy()
 
 
+class FlightAngles:
+    """Rotor angles from the flight emulator, on the same clock: the encoders see the simulated rotors.
+
+    ``angles_at(t)`` steps the flight up to t (lock-step), so a board sampling at 50 Hz or 1 kHz reads
+    exactly what the physics did in between, collisions included.
+    """
+
+    def __init__(self, flight, before_step=None) -> None:  # type: ignore[no-untyped-def]
+        self.flight = flight
+        self.before_step = before_step  # e.g. the mission: a callable(flight) run before each control step
+
+    def angles_at(self, t_s: float) -> np.ndarray:
+        f = self.flight
+        while f.t_s < t_s - 1e-9:
+            if self.before_step is not None:
+                self.before_step(f)
+            f.step()
+        return f.state.rotor_angle.copy()
+
+
 # --- the board ---------------------------------------------------------------------
 
 

@@ -15,7 +15,8 @@ import numpy as np
 
 from emulators.control import FlightController, Reference
 from emulators.vehicle import Vehicle, VehicleState
-from groundstation.frames import euler_from_rot
+from emulators.world import Bar, World
+from groundstation.frames import SPIN, euler_from_rot
 from groundstation.params import VehicleConfig
 
 
@@ -43,8 +44,15 @@ class FlightLog:
 
 
 class Flight:
-    def __init__(self, config: VehicleConfig | None = None, physics_substeps: int = 1, log: bool = False) -> None:
+    def __init__(
+        self,
+        config: VehicleConfig | None = None,
+        physics_substeps: int = 1,
+        log: bool = False,
+        world: World | None = None,
+    ) -> None:
         self.config = config or VehicleConfig()
+        self.world = world
         self.vehicle = Vehicle(self.config)
         self.controller = FlightController(self.config)
         self.ts = self.config.gains.ts_s
@@ -91,7 +99,14 @@ class Flight:
             self.controller.l1.reset()
         dt = self.ts / self.substeps
         for _ in range(self.substeps):
+            if self.world is not None:
+                self.vehicle.disc_hits = self.world.disc_hits(s.p, s.r, SPIN, self.vehicle.rotor_pos)
             self.vehicle.step(dt, throttle)
+            if self.world is not None:
+                for hit, impulse in self.vehicle.contact_impulses:
+                    if isinstance(hit.source, Bar):
+                        hit.source.push(impulse, hit.distance_along_m)
+                self.world.step(dt)
         self.t_s += self.ts
         if self.log is not None:
             ref = self.controller.smoother.ref if sp.reference is None else sp.reference

@@ -20,7 +20,7 @@ touches; the force only pushes (it ends when it would pull, or when the point sl
 Hybrid integration: while nothing touches and the wings rest at their drag equilibrium (a 1-2
 degree lag, held by the joint spring and the centrifugal stiffening), the propeller is one rigid
 body with state (i, θ1, θ̇1), stepped with RK4 at up to 0.25 ms; during contact and shape recovery
-the full model runs with RK4 at 20 µs. The hand-over keeps (i, θ1, θ̇1) and puts the wings at that
+the full model runs with RK4 at 50 µs (20 kHz). The hand-over keeps (i, θ1, θ̇1) and puts the wings at that
 equilibrium at rest, and the full model hands back only once they are within 2e-3 rad and
 0.05 rad/s of it.
 """
@@ -57,6 +57,7 @@ class PlanarObstacle:
     radius_m: float
     angle_rad: float
     present: Callable[[float], bool] = lambda t: True
+    contact: ContactParams | None = None  # the obstacle's own stiffness (foam is softer than carbon)
 
 
 @dataclass
@@ -70,6 +71,7 @@ class ContactState:
     w_d: float = 0.0
     force_n: float = 0.0
     prev_rel: float | None = None  # wing angle relative to the obstacle at the previous step
+    lever: float = 0.071  # where on the wing it strikes, from the joint (l_c)
 
     def pulse(self, tau: float) -> float:
         if tau < 0.0 or tau * self.w_d > math.pi:
@@ -94,7 +96,7 @@ class TomboPropeller:
     """One BLDC motor + Tombo propeller, stepped in time with a supply voltage and optional obstacle."""
 
     RIGID_DT = 0.00025
-    FULL_DT = 0.00002
+    FULL_DT = 0.00005
     STRIKE_TOLERANCE_M = 0.004
 
     def __init__(
@@ -154,10 +156,11 @@ class TomboPropeller:
         return (self.a0 + 2.0 * mll * (math.cos(th2) + math.cos(th3)), self.d + mll * math.cos(th2),
                 self.d + mll * math.cos(th3), self.d)  # fmt: skip
 
-    def effective_mass(self, wing: int) -> float:
+    def effective_mass(self, wing: int, lever: float | None = None) -> float:
         """Eq. 4.1: m_eff = 1 / (b^T M^-1 b), b from eq. 4.7 (the impact direction at l_c on that wing)."""
         a, b, c, d = self._mass_matrix(self.th2, self.th3)
-        lk, lc = self.links, self.contact_params.l_c
+        lk = self.links
+        lc = self.contact_params.l_c if lever is None else lever
         th = self.th2 if wing == 0 else self.th3
         bv = [-(lk.l1 * math.cos(th) + lc), -lc if wing == 0 else 0.0, -lc if wing == 1 else 0.0]
         # M^-1 bv via the same closed form as the dynamics.
@@ -166,28 +169,29 @@ class TomboPropeller:
         x3 = (bv[2] - c * x1) / d
         return 1.0 / (bv[0] * x1 + bv[1] * x2 + bv[2] * x3)
 
-    def _strike_point(self, wing: int) -> tuple[float, float]:
-        """Polar (angle, radius) of the wing point at l_c from its joint: where an obstacle strikes it."""
-        lk, lc = self.links, self.contact_params.l_c
+    def _strike_point(self, wing: int, lever: float | None = None) -> tuple[float, float]:
+        """Polar (angle, radius) of the wing point ``lever`` from its joint: where an obstacle strikes it."""
+        lk = self.links
+        lc = self.contact_params.l_c if lever is None else lever
         sign = 1.0 if wing == 0 else -1.0
         a = self.th1 + (self.th2 if wing == 0 else self.th3)
         x = sign * (lk.l1 * math.cos(self.th1) + lc * math.cos(a))
         y = sign * (lk.l1 * math.sin(self.th1) + lc * math.sin(a))
         return math.atan2(y, x), math.hypot(x, y)
 
-    def _contact_point_speed(self, wing: int) -> float:
-        lk, lc = self.links, self.contact_params.l_c
+    def _contact_point_speed(self, wing: int, lever: float | None = None) -> float:
+        lk = self.links
+        lc = self.contact_params.l_c if lever is None else lever
         th, w = (self.th2, self.w2) if wing == 0 else (self.th3, self.w3)
         return lk.l1 * self.w1 * math.cos(th) + lc * (self.w1 + w)
 
     def _contact_forces(self, t: float) -> tuple[list[float], list[float]]:
         """Force (>= 0, opposing the motion) on each wing at time t, and its lever l_c."""
         f = [0.0, 0.0]
-        lc = self.contact_params.l_c
         for j, c in enumerate(self.contacts):
             if c.active:
                 f[j] = max(0.0, c.pulse(t - c.t0))
-        return f, [lc, lc]
+        return f, [self.contacts[0].lever, self.contacts[1].lever]
 
     def _deriv_full(self, y: list[float], voltage: float, f: list[float], s: list[float]) -> list[float]:
         m, lk = self.motor, self.links
@@ -235,7 +239,8 @@ class TomboPropeller:
             if obs is None:
                 c.prev_rel = None
                 continue
-            angle, radius = self._strike_point(j)
+            lever = self.lever_for(obs)
+            angle, radius = self._strike_point(j, lever)
             rel = (angle - obs.angle_rad + math.pi) % TWO_PI - math.pi
             # A folded wing (strike point pulled inwards) passes under the obstacle: no contact.
             reaches = radius >= obs.radius_m - self.STRIKE_TOLERANCE_M
@@ -244,20 +249,25 @@ class TomboPropeller:
             swept = abs(self.w1) * self.RIGID_DT * 1.5
             crossed = c.prev_rel < 0.0 <= rel < 0.5 if c.prev_rel is not None else 0.0 <= rel < swept
             if crossed and reaches and not c.active:
-                self._impact(j)
+                self._impact(j, lever, obs)
             c.prev_rel = rel
 
-    def _impact(self, wing: int) -> None:
+    def lever_for(self, obs: PlanarObstacle) -> float:
+        """The wing is struck where the obstacle stands: its radius minus the hub half-length."""
+        return min(self.links.link_length, max(0.01, obs.radius_m - self.links.l1))
+
+    def _impact(self, wing: int, lever: float, obs: PlanarObstacle) -> None:
         """Start eq. 4.8's pulse: m_eff from eq. 4.1, v0 the normal speed of the struck point."""
-        cp = self.contact_params
-        v0 = self._contact_point_speed(wing)
+        cp = obs.contact or self.contact_params
+        v0 = self._contact_point_speed(wing, lever)
         if v0 <= 0.0:
             return
-        m_eff = self.effective_mass(wing)
+        m_eff = self.effective_mass(wing, lever)
         w0 = math.sqrt(cp.k_c / m_eff)  # eq. 4.10 with the contact stiffness
         zeta = min(0.99, m_eff * w0 / (2.0 * cp.b_c))  # eq. 4.9
         c = self.contacts[wing]
         c.active = True
+        c.lever = lever
         c.t0 = self.t
         c.amplitude = m_eff * w0 * v0 / math.sqrt(1.0 - zeta * zeta)
         c.zeta_w0 = zeta * w0
@@ -317,11 +327,31 @@ class TomboPropeller:
     def _close_to_contact(self, obs: PlanarObstacle) -> bool:
         """A wing will reach the obstacle within two rigid steps: switch to the fine integrator first."""
         reach = abs(self.w1) * self.RIGID_DT * 2.0 + 1e-3
+        lever = self.lever_for(obs)
         for j in range(2):
-            rel = (self._strike_point(j)[0] - obs.angle_rad + math.pi) % TWO_PI - math.pi
+            rel = (self._strike_point(j, lever)[0] - obs.angle_rad + math.pi) % TWO_PI - math.pi
             if -reach < rel < 0.0:
                 return True
         return False
+
+    def free_step(self, dt: float, voltage: float) -> None:
+        """Rigid free run with the current taken as quasi-static (L/R = 0.5 ms is far below the rotor's
+        ~0.1 s mechanical time constant): one implicit-in-speed step per call, so a flight emulator
+        can carry four motors at 400 Hz for almost nothing. Same steady state as ``step``."""
+        m = self.motor
+        j = self.rigid_inertia
+        w = self.w1
+        # Linearise drag about w: torque(w') ~ drag(w) + 2 c |w| (w' - w); solve for w' implicitly.
+        c = 2.0 * self.links.kappa * (self.links.l1 + self.links.l_d) ** 3
+        k_lin = m.b_m + m.k_t * m.k_b / m.r_eff + 2.0 * c * abs(w)
+        drive = m.k_t * voltage / m.r_eff - self.drag_torque_rigid(w) + 2.0 * c * abs(w) * w
+        w_new = (j * w + dt * drive) / (j + dt * k_lin)
+        inc = 0.5 * dt * (w + w_new)
+        self.angle_total += inc
+        self.th1 = (self.th1 + inc) % TWO_PI
+        self.w1 = w_new
+        self.i = (voltage - m.k_b * w_new) / m.r_eff
+        self.t += dt
 
     def _rk4_rigid(self, h: float, v: float) -> None:
         i, w = self.i, self.w1

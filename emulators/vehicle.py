@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from emulators.propeller import RigidPropeller, TomboPropeller
+from emulators.world import DiscHit
 from groundstation.frames import SPIN, expm_so3, rotor_positions_frd
 from groundstation.params import G, VehicleConfig
 
@@ -72,6 +74,13 @@ class Vehicle:
         self.rotor_brake_torque = np.zeros(4)  # collision torque opposing each rotor (N m), for chapter 4
         self.rotor_failed = np.zeros(4, dtype=bool)
         self.last_thrust = np.zeros(4)
+        # Chapter-4.1 rotors (rotor_model = "bldc"): obstacles set per step by the world.
+        self.props: list[TomboPropeller] = []
+        if self.config.rotor_model == "bldc":
+            cls = RigidPropeller if self.config.propeller == "rigid" else TomboPropeller
+            self.props = [cls() for _ in range(4)]
+        self.disc_hits: list[DiscHit | None] = [None] * 4
+        self.contact_impulses: list[tuple[DiscHit, np.ndarray]] = []  # (hit, impulse on the obstacle, NED)
         self._bias = tuple(float(b) for b in self.k_f_bias)
         self._slope = tuple(float(x) for x in self.k_f_slope)
         self._rx = tuple(float(x) for x in self.rotor_pos[:, 0])
@@ -122,7 +131,10 @@ class Vehicle:
         w_new = [0.0, 0.0, 0.0, 0.0]
         ang_new = [0.0, 0.0, 0.0, 0.0]
         thrust = [0.0, 0.0, 0.0, 0.0]
-        for i in range(4):  # four scalars: cheaper than any array call
+        contact_force = [0.0, 0.0, 0.0]
+        contact_torque = [0.0, 0.0, 0.0]
+        self.contact_impulses = []
+        for i in range(4 if not self.props else 0):  # four scalars: cheaper than any array call
             x = throttle[i]
             x = 0.0 if x < 0.0 else (100.0 if x > 100.0 else x)
             t_nom = (lo_a * x + lo_b) * x if x < split else (hi_a * x + hi_b) * x
@@ -137,6 +149,8 @@ class Vehicle:
             ang_new[i] = ang[i] + SPIN_F[i] * w * dt
             k = kfn * (1.0 + bias[i] + slope[i] * (w / w_hover - 1.0))
             thrust[i] = k * w * w
+        if self.props:
+            self._step_bldc(dt, throttle, sag, w_new, ang_new, thrust, contact_force, contact_torque)
         s.rotor_w = np.array(w_new)
         s.rotor_angle = np.array(ang_new)
         self.last_thrust = np.array(thrust)
@@ -148,9 +162,9 @@ class Vehicle:
         y0, y1, y2, y3 = self._ry
         t_total = t0 + t1 + t2 + t3
         ext_t = self.external_torque_frd.tolist()
-        m_x = -(y0 * t0 + y1 * t1 + y2 * t2 + y3 * t3) + ext_t[0]
-        m_y = x0 * t0 + x1 * t1 + x2 * t2 + x3 * t3 + ext_t[1]
-        m_z = self.c_mf * (t0 + t1 - t2 - t3) + ext_t[2]
+        m_x = -(y0 * t0 + y1 * t1 + y2 * t2 + y3 * t3) + ext_t[0] + contact_torque[0]
+        m_y = x0 * t0 + x1 * t1 + x2 * t2 + x3 * t3 + ext_t[1] + contact_torque[1]
+        m_z = self.c_mf * (t0 + t1 - t2 - t3) + ext_t[2] + contact_torque[2]
 
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = s.r.tolist()
         vx, vy, vz = s.v.tolist()
@@ -158,9 +172,10 @@ class Vehicle:
         wx, wy, wz = s.omega.tolist()
         m = self.mass
         ext_f = self.external_force_ned.tolist()
-        fx = -t_total * r02 + ext_f[0]
-        fy = -t_total * r12 + ext_f[1]
-        fz = -t_total * r22 + m * G + ext_f[2]
+        cfx, cfy, cfz = contact_force  # body frame -> NED below
+        fx = -t_total * r02 + ext_f[0] + r00 * cfx + r01 * cfy + r02 * cfz
+        fy = -t_total * r12 + ext_f[1] + r10 * cfx + r11 * cfy + r12 * cfz
+        fz = -t_total * r22 + m * G + ext_f[2] + r20 * cfx + r21 * cfy + r22 * cfz
         if self.config.drag:
             c = af.drag_coeff * math.sqrt(vx * vx + vy * vy + vz * vz)
             fx -= c * vx
@@ -206,6 +221,57 @@ class Vehicle:
             s.on_ground = False
         s.t_s += dt
         return s
+
+    def _step_bldc(
+        self,
+        dt: float,
+        throttle: list[float] | tuple[float, ...],
+        sag: float,
+        w_new: list[float],
+        ang_new: list[float],
+        thrust: list[float],
+        force: list[float],
+        torque: list[float],
+    ) -> None:
+        """Chapter-4.1 rotors: the ESC sets the voltage that gives the commanded speed at V_nom, scaled by
+        the battery; a rotor whose disc an obstacle crosses runs the full model and may be struck."""
+        curve = self.thrust_curve
+        v_batt = self.state.voltage
+        for i, prop in enumerate(self.props):
+            x = min(100.0, max(0.0, float(throttle[i])))
+            w_target = math.sqrt(float(curve.thrust_n(x)) / self.k_f_nominal)
+            v_motor = min(prop.voltage_for_speed(w_target) * sag, v_batt)
+            hit = self.disc_hits[i]
+            jammed = isinstance(prop, RigidPropeller) and prop.broken_t is not None
+            if prop.rigid and hit is None and not jammed:
+                prop.free_step(dt, v_motor)
+            else:
+                prop.step(dt, v_motor, hit.obstacle if hit is not None else None)
+            w = max(0.0, prop.w1)
+            w_new[i] = w
+            ang_new[i] = SPIN_F[i] * prop.angle_total
+            fold = 0.5 * (math.cos(prop.th2) ** 2 + math.cos(prop.th3) ** 2)  # a folded wing lifts less
+            scale = getattr(prop, "thrust_scale", 1.0) * max(0.0, fold)
+            k = self.k_f_nominal * (1.0 + self._bias[i] + self._slope[i] * (w / self.w_hover - 1.0))
+            thrust[i] = k * w * w * scale
+            if hit is None:
+                continue
+            for j, c in enumerate(prop.contacts):
+                if c.force_n <= 0.0:
+                    continue
+                # The struck point, in body FRD; the wing is pushed back, and so is the airframe.
+                beta, radius = prop._strike_point(j, c.lever)
+                spin = SPIN_F[i]
+                px = self._rx[i] + radius * math.cos(beta)
+                py = self._ry[i] - spin * radius * math.sin(beta)
+                fx, fy = c.force_n * math.sin(beta), spin * c.force_n * math.cos(beta)
+                force[0] += fx
+                force[1] += fy
+                torque[0] += -0.0 * fy  # the force lies in the rotor plane (z = 0 at the hub)
+                torque[1] += 0.0 * fx
+                torque[2] += px * fy - py * fx
+                r = self.state.r
+                self.contact_impulses.append((hit, -(r @ np.array([fx, fy, 0.0])) * dt))
 
     def _battery_scalar(self, thrust: list[float], dt: float) -> None:
         af = self.config.airframe

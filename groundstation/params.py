@@ -135,6 +135,9 @@ class VehicleConfig:
     #: model the battery sag (V/V_nom)^2 of section 3.3.3
     battery_sag: bool = True
     drag: bool = True
+    #: "first-order": motor speed follows the ESC with a time constant (fast, no collisions);
+    #: "bldc": each rotor is the chapter-4.1 motor + propeller model, which obstacles can strike.
+    rotor_model: str = "first-order"
 
     @property
     def prop(self) -> PropellerType:

@@ -61,7 +61,7 @@ def test_hand_over_between_integrators_is_continuous() -> None:
     va, vb = 3.0, 3.0
     a.step(0.2, va)  # rigid all the way
     b._to_full()
-    for _ in range(5000):  # 0.1 s in the full model, then back to rigid for the rest
+    for _ in range(round(0.1 / b.FULL_DT)):  # 0.1 s in the full model, then back to rigid for the rest
         b._rk4_full(b.FULL_DT, vb, None)
     b.rigid = True
     b.step(0.1, vb)

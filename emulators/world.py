@@ -1,0 +1,169 @@
+"""Obstacles and contact: where the world touches the four rotor discs of the emulated drone.
+
+Obstacles are line segments with a radius (a free-hanging foam or carbon bar swings as a pendulum;
+a rod is fixed) or a vertical wall plane. Each physics step the world intersects every obstacle with
+every rotor's disc (the body x-y plane through the hub) and hands each propeller model the point
+where the obstacle crosses its disc, in the propeller's own spin sense. The propeller decides when a
+wing strikes it; the impulse goes back to the obstacle (the bar swings away) and to the airframe.
+
+Pure: state in, state out; no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from emulators.propeller import PlanarObstacle
+from groundstation.params import ContactParams
+
+BLADE_TIP_M = 0.115  # 9-inch propellers (section 3.1.1)
+
+#: Contact of a wing with each material. Foam gives way: a soft spring and a dashpot that yields (in the
+#: Maxwell model a small b_c means a large damping ratio, eq. 4.9), so the impact is nearly plastic and
+#: passes about half the momentum of an elastic one. The carbon bar is wrapped in a thin foam layer in
+#: the seed's experiment (section 3.4.3): stiff and nearly elastic, the seed's own b_c and k_c.
+FOAM = ContactParams(b_c=1.2, k_c=2500.0, l_c=0.071)
+CARBON = ContactParams(b_c=200.0, k_c=18000.0, l_c=0.071)
+MATERIALS = {"foam": FOAM, "carbon": CARBON}
+
+
+@dataclass
+class Bar:
+    """A bar hanging from a pivot (NED), swinging as a pendulum about it; ``fixed`` makes it a rod.
+
+    Section 3.4.2's foam bar: 52 mm diameter, 1250 mm long; section 3.4.3's carbon bar: 8 mm x 8 mm,
+    1000 mm long (with a foam wrap where it is hit)."""
+
+    pivot: np.ndarray
+    length_m: float = 1.25
+    radius_m: float = 0.026
+    mass_kg: float = 0.05
+    material: str = "foam"
+    fixed: bool = False
+    damping: float = 0.3  # 1/s, air drag on the swing
+    swing: np.ndarray = field(default_factory=lambda: np.zeros(2))  # angles about north and east axes, rad
+    swing_rate: np.ndarray = field(default_factory=lambda: np.zeros(2))
+
+    @property
+    def contact(self) -> ContactParams:
+        return MATERIALS[self.material]
+
+    def direction(self) -> np.ndarray:
+        """Unit vector from the pivot along the bar (down when at rest)."""
+        ax, ay = self.swing
+        d = np.array([math.sin(ay), -math.sin(ax) * math.cos(ay), math.cos(ax) * math.cos(ay)])
+        return d / np.linalg.norm(d)
+
+    def endpoints(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.pivot, self.pivot + self.length_m * self.direction()
+
+    def step(self, dt: float, g: float = 9.81) -> None:
+        if self.fixed:
+            return
+        # Small-angle-free pendulum about two axes (a spherical pendulum, decoupled for these swings).
+        acc = -g / self.length_m * np.sin(self.swing) - self.damping * self.swing_rate
+        self.swing_rate = self.swing_rate + acc * dt
+        self.swing = self.swing + self.swing_rate * dt
+
+    def push(self, impulse_ned: np.ndarray, at_distance_m: float) -> None:
+        """An impulse at a distance down the bar changes its swing rate (rod about its end: I = m L^2 / 3)."""
+        if self.fixed:
+            return
+        inertia = self.mass_kg * self.length_m**2 / 3.0
+        lever = max(0.05, min(at_distance_m, self.length_m))
+        # North impulse swings about the east axis (ay), east impulse about the north axis (-ax).
+        self.swing_rate = self.swing_rate + np.array([-impulse_ned[1], impulse_ned[0]]) * lever / inertia
+
+
+@dataclass
+class Wall:
+    """A vertical wall: points p with n . (p - point) < 0 are inside it."""
+
+    point: np.ndarray
+    normal: np.ndarray  # unit, pointing out of the wall into free space (horizontal)
+    material: str = "carbon"
+
+    @property
+    def contact(self) -> ContactParams:
+        return MATERIALS[self.material]
+
+
+@dataclass
+class DiscHit:
+    """Where an obstacle crosses rotor ``rotor``'s disc (propeller spin sense), and on what."""
+
+    rotor: int
+    obstacle: PlanarObstacle
+    source: Bar | Wall
+    distance_along_m: float  # along the bar from its pivot (for the push back)
+
+
+class World:
+    def __init__(self, bars: list[Bar] | None = None, walls: list[Wall] | None = None) -> None:
+        self.bars = bars or []
+        self.walls = walls or []
+
+    def step(self, dt: float) -> None:
+        for bar in self.bars:
+            bar.step(dt)
+
+    def disc_hits(
+        self, hub_ned: np.ndarray, r: np.ndarray, spin: np.ndarray, rotor_pos_frd: np.ndarray
+    ) -> list[DiscHit | None]:
+        """For each rotor, the obstacle point in its disc (or None)."""
+        out: list[DiscHit | None] = [None] * 4
+        for i in range(4):
+            hub = hub_ned + r @ rotor_pos_frd[i]
+            for bar in self.bars:
+                hit = self._bar_in_disc(bar, hub, r, float(spin[i]))
+                if hit is not None:
+                    obs, along = hit
+                    out[i] = DiscHit(i, obs, bar, along)
+                    break
+            if out[i] is None:
+                for wall in self.walls:
+                    obs = self._wall_in_disc(wall, hub, r, float(spin[i]))
+                    if obs is not None:
+                        out[i] = DiscHit(i, obs, wall, 0.0)
+                        break
+        return out
+
+    @staticmethod
+    def _to_prop(rel_body: np.ndarray, spin: float) -> tuple[float, float]:
+        """(radius, angle) in the propeller's spin sense: CCW-from-above rotors turn from x towards -y (FRD)."""
+        x, y = float(rel_body[0]), float(rel_body[1])
+        return math.hypot(x, y), math.atan2(-spin * y, x)
+
+    def _bar_in_disc(
+        self, bar: Bar, hub: np.ndarray, r: np.ndarray, spin: float
+    ) -> tuple[PlanarObstacle, float] | None:
+        a, b = bar.endpoints()
+        a_b = r.T @ (a - hub)
+        b_b = r.T @ (b - hub)
+        za, zb = a_b[2], b_b[2]
+        if za * zb > 0.0 or za == zb:
+            return None  # the bar does not cross the disc plane
+        u = za / (za - zb)
+        p = a_b + u * (b_b - a_b)
+        radius, angle = self._to_prop(p, spin)
+        if radius > BLADE_TIP_M + bar.radius_m or radius < 0.03:
+            return None
+        # The wing meets the bar's near surface: strike radius is the centre distance (a thin bar).
+        return PlanarObstacle(radius, angle, contact=bar.contact), u * bar.length_m
+
+    def _wall_in_disc(self, wall: Wall, hub: np.ndarray, r: np.ndarray, spin: float) -> PlanarObstacle | None:
+        dist = float(wall.normal @ (hub - wall.point))
+        if dist > BLADE_TIP_M or dist < -BLADE_TIP_M:
+            return None
+        # The nearest wall point in the disc plane stands at `dist` from the hub, against the normal.
+        toward = r.T @ (-wall.normal)
+        toward[2] = 0.0
+        n = np.linalg.norm(toward)
+        if n < 1e-6:
+            return None
+        p = toward / n * max(dist, 0.03)
+        radius, angle = self._to_prop(p, spin)
+        return PlanarObstacle(radius, angle, contact=wall.contact)

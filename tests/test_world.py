@@ -1,0 +1,101 @@
+"""Collisions in flight: obstacles strike the emulated rotors, the encoder board sees it, the detector fires."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from emulators.encoder_board import BoardSim, FlightAngles
+from emulators.flight import Flight, Setpoint
+from emulators.world import Bar, Wall, World
+from groundstation.detector import SeedDetector
+from groundstation.frames import euler_from_rot
+from groundstation.params import VehicleConfig
+from groundstation.pipeline import EncoderPipeline
+from groundstation.protocol import encode_frame
+
+
+def fly_into_bar(propeller: str, material: str, seconds: float = 4.0):  # type: ignore[no-untyped-def]
+    """Hover at 1 m, then fly 1.2 m north past a bar hanging where propeller 3 (front-left) sweeps."""
+    world = World(bars=[Bar(pivot=np.array([0.6, -0.17, -2.2]), length_m=1.25, material=material, mass_kg=0.15)])
+    f = Flight(VehicleConfig(propeller=propeller, rotor_model="bldc"), world=world)
+    f.arm()
+    f.setpoint = Setpoint(p=np.array([0.0, 0.0, -1.0]))
+    f.run(5.0)
+    f.setpoint = Setpoint(p=np.array([1.2, 0.0, -1.0]))
+    rpm, z, tilt = [], [], []
+    for _ in range(round(seconds / f.ts)):
+        f.step()
+        rpm.append(f.state.rotor_rpm.copy())
+        z.append(-f.state.p[2])
+        roll, pitch, _ = euler_from_rot(f.state.r)
+        tilt.append(max(abs(roll), abs(pitch)))
+    return f, np.array(rpm), np.array(z), np.array(tilt)
+
+
+def test_bldc_rotors_hover_like_the_first_order_model() -> None:
+    f = Flight(VehicleConfig(rotor_model="bldc"))
+    f.arm()
+    f.setpoint = Setpoint(p=np.array([0.0, 0.0, -1.0]))
+    f.run(6.0)
+    assert f.state.p[2] == pytest.approx(-1.0, abs=0.02)
+    assert np.all(np.abs(f.state.rotor_rpm - f.state.rotor_rpm.mean()) < 30)
+
+
+def test_tombo_propeller_hitting_a_foam_bar_slows_recovers_and_the_drone_stays_up() -> None:
+    f, rpm, z, tilt = fly_into_bar("tombo", "foam")
+    p3 = rpm[:, 2]
+    before = p3[:40].mean()
+    k_min = int(np.argmin(p3))
+    assert f.vehicle.props[2].impacts >= 1
+    assert 0.2 * before < p3[k_min] < 0.8 * before  # a real drop, not a stop
+    recovered = np.argmax(p3[k_min:] > 0.9 * before) * f.ts
+    assert 0.0 < recovered < 0.3  # back within ~0.2 s, as in section 4.3.2.2
+    assert z.min() > 0.7 and tilt.max() < 0.6  # stays up and upright
+    assert f.vehicle.props[0].impacts == 0 and f.vehicle.props[1].impacts == 0
+
+
+def test_rigid_propeller_on_a_carbon_bar_breaks_and_the_drone_is_lost() -> None:
+    f, rpm, z, tilt = fly_into_bar("rigid", "carbon")
+    assert f.vehicle.props[2].broken
+    assert rpm[:, 2].min() < 50.0
+    assert z.min() < 0.05 or tilt.max() > 1.2  # on the ground or flipped
+
+
+def test_the_bar_swings_away_after_the_impact() -> None:
+    f, *_ = fly_into_bar("tombo", "foam", seconds=1.5)
+    bar = f.world.bars[0]  # type: ignore[union-attr]
+    assert np.abs(bar.swing).max() > 0.01 or np.abs(bar.swing_rate).max() > 0.05
+
+
+def test_wall_is_felt_by_the_rotors_facing_it() -> None:
+    world = World(walls=[Wall(point=np.array([0.3, 0.0, 0.0]), normal=np.array([-1.0, 0.0, 0.0]))])
+    f = Flight(VehicleConfig(rotor_model="bldc"), world=world)
+    f.arm()
+    f.setpoint = Setpoint(p=np.array([0.0, 0.0, -1.0]))
+    f.run(4.0)
+    f.setpoint = Setpoint(p=np.array([0.4, 0.0, -1.0]))
+    f.run(2.0)
+    front = f.vehicle.props[0].impacts + f.vehicle.props[2].impacts
+    rear = f.vehicle.props[1].impacts + f.vehicle.props[3].impacts
+    assert front >= 1 and front > rear
+
+
+def test_encoder_board_on_the_flight_clock_shows_the_impact_and_seed_detector_names_propeller_3() -> None:
+    world = World(bars=[Bar(pivot=np.array([0.6, -0.17, -2.2]), length_m=1.25, material="foam", mass_kg=0.15)])
+    f = Flight(VehicleConfig(rotor_model="bldc"), world=world)
+    f.arm()
+
+    def mission(fl: Flight) -> None:
+        fl.setpoint = Setpoint(p=np.array([0.0 if fl.t_s < 5.0 else 1.2, 0.0, -1.0]))
+
+    board = BoardSim(FlightAngles(f, mission), rate_hz=50)
+    pipe = EncoderPipeline(SeedDetector())
+    events = []
+    for _ in range(int(8.0 * 50)):
+        for r in pipe.feed(encode_frame(board.step())):
+            if r.event is not None:
+                events.append(r.event)
+    assert events, "no detection"
+    assert events[0].propeller == 3
+    assert 5.0 < events[0].t_s - board.boot_t_us / 1e6 < 7.0
