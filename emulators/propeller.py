@@ -19,8 +19,8 @@ touches; the force only pushes (it ends when it would pull, or when the point sl
 
 Hybrid integration: while nothing touches and the wings rest at their drag equilibrium (a 1-2
 degree lag, held by the joint spring and the centrifugal stiffening), the propeller is one rigid
-body with state (i, θ1, θ̇1), stepped with RK4 at up to 0.25 ms; during contact and shape recovery
-the full model runs with RK4 at 50 µs (20 kHz). The hand-over keeps (i, θ1, θ̇1) and puts the wings at that
+body with state (i, θ1, θ̇1), stepped with RK4 at up to 0.25 ms; during contact the full model runs with
+RK4 at 50 µs (20 kHz), and during the shape recovery that follows at 0.5 ms. The hand-over keeps (i, θ1, θ̇1) and puts the wings at that
 equilibrium at rest, and the full model hands back only once they are within 2e-3 rad and
 0.05 rad/s of it.
 """
@@ -97,6 +97,7 @@ class TomboPropeller:
 
     RIGID_DT = 0.00025
     FULL_DT = 0.00005
+    RECOVERY_DT = 0.0005  # well inside RK4's stability limit here (fastest poles: 460 and 2100 1/s)
     STRIKE_TOLERANCE_M = 0.004
 
     def __init__(
@@ -290,7 +291,10 @@ class TomboPropeller:
                 if any(c.active for c in self.contacts):
                     self._to_full()
             else:
-                h = min(self.FULL_DT, end - self.t)
+                # Fine steps while a force pulse acts or a wing is about to be struck; shape recovery
+                # alone is a smooth, overdamped motion that RK4 follows at 0.25 ms.
+                fine = any(c.active for c in self.contacts) or (obs is not None and self._close_to_contact(obs))
+                h = min(self.FULL_DT if fine else self.RECOVERY_DT, end - self.t)
                 self._rk4_full(h, voltage, obs)
                 self._start_contacts(obs)
                 if (
@@ -413,6 +417,7 @@ class RigidPropeller(TomboPropeller):
         super().__init__(motor, stiff, ContactParams(b_c=2000.0, k_c=60000.0, l_c=CONTACT.l_c))
         self.break_force_n = break_force_n
         self.jam_s = jam_s
+        self.RECOVERY_DT = self.FULL_DT  # the stiff blade has joint poles near 10^4 1/s: no coarse steps
         self.broken = False
         self.broken_t: float | None = None
         self.thrust_scale = 1.0

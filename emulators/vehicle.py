@@ -236,10 +236,12 @@ class Vehicle:
         """Chapter-4.1 rotors: the ESC sets the voltage that gives the commanded speed at V_nom, scaled by
         the battery; a rotor whose disc an obstacle crosses runs the full model and may be struck."""
         curve = self.thrust_curve
+        (lo_a, lo_b), (hi_a, hi_b) = curve.low, curve.high
         v_batt = self.state.voltage
         for i, prop in enumerate(self.props):
             x = min(100.0, max(0.0, float(throttle[i])))
-            w_target = math.sqrt(float(curve.thrust_n(x)) / self.k_f_nominal)
+            t_nom = (lo_a * x + lo_b) * x if x < curve.split_pct else (hi_a * x + hi_b) * x
+            w_target = math.sqrt(t_nom / self.k_f_nominal)
             v_motor = min(prop.voltage_for_speed(w_target) * sag, v_batt)
             hit = self.disc_hits[i]
             jammed = isinstance(prop, RigidPropeller) and prop.broken_t is not None

@@ -115,9 +115,12 @@ class World:
     ) -> list[DiscHit | None]:
         """For each rotor, the obstacle point in its disc (or None)."""
         out: list[DiscHit | None] = [None] * 4
+        near_bars = [bar for bar in self.bars if self._near(bar, hub_ned)]
+        if not near_bars and not self.walls:
+            return out
         for i in range(4):
             hub = hub_ned + r @ rotor_pos_frd[i]
-            for bar in self.bars:
+            for bar in near_bars:
                 hit = self._bar_in_disc(bar, hub, r, float(spin[i]))
                 if hit is not None:
                     obs, along = hit
@@ -130,6 +133,18 @@ class World:
                         out[i] = DiscHit(i, obs, wall, 0.0)
                         break
         return out
+
+    @staticmethod
+    def _near(bar: Bar, p: np.ndarray, reach_m: float = 0.45) -> bool:
+        """Cheap pre-check: could the bar be within a rotor's reach of the vehicle at all?"""
+        a, b = bar.endpoints()
+        lo, hi = min(a[2], b[2]) - reach_m, max(a[2], b[2]) + reach_m
+        if not lo <= p[2] <= hi:
+            return False
+        dz = b[2] - a[2]
+        u = 0.0 if abs(dz) < 1e-9 else min(1.0, max(0.0, (p[2] - a[2]) / dz))
+        q = a + u * (b - a)
+        return math.hypot(q[0] - p[0], q[1] - p[1]) < reach_m + bar.radius_m
 
     @staticmethod
     def _to_prop(rel_body: np.ndarray, spin: float) -> tuple[float, float]:
