@@ -252,11 +252,23 @@ class Allocator:
 
     def throttle(self, thrust: float, moment: np.ndarray | tuple[float, ...]) -> tuple[list[float], list[float]]:
         u = (float(thrust), float(moment[0]), float(moment[1]), float(moment[2]))
-        f = [row[0] * u[0] + row[1] * u[1] + row[2] * u[2] + row[3] * u[3] for row in self._a_inv]
-        lo, hi = min(f), max(f)
         fmax = self.f_max
+        ai = self._a_inv
+        # Like PX4's mixer, yaw has the lowest priority: first mix thrust, roll and pitch, then add
+        # only as much yaw as the motors' remaining headroom allows (a collision on one rotor must not
+        # make the mixer starve the opposite rotor to hold the heading).
+        base = [row[0] * u[0] + row[1] * u[1] + row[2] * u[2] for row in ai]
+        yaw = [row[3] * u[3] for row in ai]
+        scale = 1.0
+        for b, y in zip(base, yaw, strict=True):
+            if y > 0.0 and b + y > fmax:
+                scale = min(scale, max(0.0, (fmax - b) / y))
+            elif y < 0.0 and b + y < 0.0:
+                scale = min(scale, max(0.0, -b / y))
+        f = [b + scale * y for b, y in zip(base, yaw, strict=True)]
+        lo, hi = min(f), max(f)
         if hi > fmax or lo < 0.0:
-            # Keep attitude authority first: shift, then clip (a simple desaturation).
+            # Keep attitude authority over thrust: shift, then clip (a simple desaturation).
             shift = max(0.0, -lo) - max(0.0, hi - fmax)
             f = [min(fmax, max(0.0, x + shift)) for x in f]
         c = self.curve

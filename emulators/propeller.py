@@ -19,10 +19,11 @@ touches; the force only pushes (it ends when it would pull, or when the point sl
 
 Hybrid integration: while nothing touches and the wings rest at their drag equilibrium (a 1-2
 degree lag, held by the joint spring and the centrifugal stiffening), the propeller is one rigid
-body with state (i, θ1, θ̇1), stepped with RK4 at up to 0.25 ms; during contact the full model runs with
-RK4 at 50 µs (20 kHz), and during the shape recovery that follows at 0.5 ms. The hand-over keeps (i, θ1, θ̇1) and puts the wings at that
-equilibrium at rest, and the full model hands back only once they are within 2e-3 rad and
-0.05 rad/s of it.
+body with state (i, θ1, θ̇1), stepped with RK4 at up to 0.25 ms (in flight, ``free_step`` takes the
+current as quasi-static and makes one step per physics step); during contact the full model runs
+with RK4 at 50 µs (20 kHz), and during the shape recovery that follows at 0.5 ms. The hand-over
+keeps (i, θ1, θ̇1) and puts the wings at that equilibrium at rest, and the full model hands back
+only once they are within 2e-3 rad and 0.05 rad/s of it.
 """
 
 from __future__ import annotations

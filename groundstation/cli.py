@@ -248,18 +248,23 @@ def cmd_emulate_drone(args: argparse.Namespace) -> int:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
-    from groundstation.sim import SimOptions, run_sim
+    from groundstation.sim import SimOptions, is_profile_scenario, run_flight_sim, run_sim
 
     cfg = _build_config(args)
-    opts = SimOptions.from_scenario(args.scenario) if args.scenario else SimOptions()
-    if args.duration is not None:
-        opts.duration_s = args.duration
-    if args.rate is not None:
-        opts.rate_hz = args.rate
     logs.set_context(flight_id=_flight_id())
-    summary = asyncio.run(run_sim(cfg, opts, quiet=args.quiet))
+    if is_profile_scenario(args.scenario) or args.profile is not None:
+        opts = SimOptions.from_scenario(args.scenario) if args.scenario else SimOptions()
+        if args.profile is not None:
+            opts.profile = args.profile
+        if args.duration is not None:
+            opts.duration_s = args.duration
+        if args.rate is not None:
+            opts.rate_hz = args.rate
+        summary = asyncio.run(run_sim(cfg, opts, quiet=args.quiet))
+    else:
+        summary = asyncio.run(run_flight_sim(cfg, args.scenario, quiet=args.quiet, duration_s=args.duration))
     print(summary.render())
-    return 0 if summary.ok else 1
+    return 1 if args.check and not summary.ok else 0
 
 
 # --- bench --------------------------------------------------------------------------------
@@ -345,10 +350,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="emulated hardware-in-the-loop session, end to end")
     _add_common(p)
     _add_pipeline(p)
-    p.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: built-in hover with impacts)")
+    p.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: built-in hover, bar strike, flight)")
     p.add_argument("--duration", type=float, help="flight length in seconds")
     p.add_argument("--rate", type=int, help="encoder frame rate in Hz")
     p.add_argument("--quiet", action="store_true", help="summary only")
+    p.add_argument("--profile", help="encoder-only session with a scripted rpm profile (collision, seed-hover, ...)")
+    p.add_argument("--check", action="store_true", help="exit 1 unless every collision was detected on its propeller")
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("emulate", help="run one emulator on its own")

@@ -146,11 +146,15 @@ class SeedDetector(_Configurable):
 
 OURS_PARAMS: dict[str, Param] = {
     "n_min_rpm": Param(3800.0, "rpm", 0.0, 20000.0, "mean speed that must be exceeded (eq. 4.40)"),
-    "drop_threshold": Param(0.07, "1", 0.01, 0.9, "relative drop below the rotor's reference that fires"),
+    "drop_threshold": Param(0.10, "1", 0.01, 0.9, "relative drop below the rotor's reference that fires"),
     "horizon_s": Param(0.04, "s", 0.005, 0.5, "how far back the reference speed is taken"),
-    "rotor_holdoff_s": Param(0.25, "s", 0.0, 5.0, "per-rotor refractory time after a detection"),
+    "rotor_holdoff_s": Param(0.6, "s", 0.0, 5.0, "per-rotor refractory time after a detection"),
     "common_mode_gain": Param(1.0, "1", 0.0, 1.0, "how much of the other rotors' mean change is removed"),
+    "reaction_window_s": Param(0.5, "s", 0.0, 5.0, "after a detection, the diagonal rotor needs 3x the drop"),
 }
+
+#: PX4 quad-X: 1 front-right <-> 2 rear-left, 3 front-left <-> 4 rear-right (indices 0..3).
+DIAGONAL = (1, 0, 3, 2)
 
 
 class RotorResidualDetector(_Configurable):
@@ -171,12 +175,14 @@ class RotorResidualDetector(_Configurable):
     def __init__(
         self,
         n_min_rpm: float = 3800.0,
-        drop_threshold: float = 0.07,
+        drop_threshold: float = 0.10,
         horizon_s: float = 0.04,
-        rotor_holdoff_s: float = 0.25,
+        rotor_holdoff_s: float = 0.6,
         common_mode_gain: float = 1.0,
+        reaction_window_s: float = 0.5,
     ) -> None:
         self.n_min_rpm = self.drop_threshold = self.horizon_s = self.rotor_holdoff_s = self.common_mode_gain = 0.0
+        self.reaction_window_s = 0.0
         self._set(
             {
                 "n_min_rpm": n_min_rpm,
@@ -184,6 +190,7 @@ class RotorResidualDetector(_Configurable):
                 "horizon_s": horizon_s,
                 "rotor_holdoff_s": rotor_holdoff_s,
                 "common_mode_gain": common_mode_gain,
+                "reaction_window_s": reaction_window_s,
             }
         )
         self.reset()
@@ -214,10 +221,21 @@ class RotorResidualDetector(_Configurable):
         n = len(rel)
         # Common mode = median of the other three: robust to one rotor braking and another recovering.
         residual = [rel[i] - self.common_mode_gain * sorted(rel[:i] + rel[i + 1 :])[1] for i in range(n)]
+
+        # The rotor must itself have slowed (not only relative to the others): diagonal pairs trading
+        # speed are the attitude controller at work, not an impact. And for reaction_window_s after a
+        # detection, the diagonally opposite rotor (which the controller slows to rebalance, section
+        # 4.2.5.3) needs three times the drop to count as a collision of its own.
+        def threshold(i: int) -> float:
+            recent = t_s - self._last_fire[DIAGONAL[i]] < self.reaction_window_s
+            return self.drop_threshold * (3.0 if recent else 1.0)
+
         candidates = [
             i
             for i in range(n)
-            if -residual[i] >= self.drop_threshold and t_s - self._last_fire[i] >= self.rotor_holdoff_s
+            if -residual[i] >= threshold(i)
+            and -rel[i] >= threshold(i)
+            and t_s - self._last_fire[i] >= self.rotor_holdoff_s
         ]
         if not candidates:
             return None

@@ -83,6 +83,15 @@ class Airframe:
 
 
 AIRFRAME = Airframe()
+#: Chapter 4's encoder-equipped S5 quadrotor (section 4.2.1): 1.28 kg, 233 mm arms in an X. Its inertia
+#: is not given; Table 3.1's is scaled by the mass ratio. The HIL scenarios fly this airframe, since its
+#: hover speed (~4200 rpm) is what Algorithm 4.1's 3800 rpm gate was chosen for.
+S5_AIRFRAME = Airframe(
+    mass_kg=1.28,
+    inertia_kgm2=tuple(j * 1.28 / 1.18 for j in (0.0126, 0.0081, 0.0181)),  # type: ignore[arg-type]
+    l_m=0.233 * 2**0.5,
+    d_m=0.233 * 2**0.5,
+)
 
 #: Section 4.2.1: arm length of the encoder-equipped S5 quadrotor, l_a in eqs. 4.42-4.47.
 ARM_LENGTH_M = 0.233
@@ -102,13 +111,14 @@ class ControlGains:
     read in SI units, Table 3.4's K_R = 0.1 diag(8.8, 1.6, 10) and K_Ω = 0.01 diag(45, 39, 3.28) leave
     the pitch axis with a 0.41 rad/s pole (J_yy = 0.0081), which cannot hold a hover; they were tuned
     for the L1Quad ArduPilot firmware, whose moment scaling the seed does not print. Ours place the
-    attitude poles at 16 rad/s (yaw 6 rad/s), damping 0.8-0.9, which is what a tuned 10-inch quad has.
+    attitude poles at 16 rad/s (yaw ~3 rad/s, damping ~1: yaw is the axis a multicopter gives up first),
+    which is what a tuned 10-inch quad has.
     """
 
     k_p: tuple[float, float, float] = (18.5, 15.0, 16.0)  # Table 3.4
     k_v: tuple[float, float, float] = (6.5, 5.9, 6.1)  # Table 3.4 has (2.5, 1.3, 3.2): see above
-    k_r: tuple[float, float, float] = (3.2, 2.1, 0.65)
-    k_omega: tuple[float, float, float] = (0.32, 0.21, 0.195)
+    k_r: tuple[float, float, float] = (3.2, 2.1, 0.16)
+    k_omega: tuple[float, float, float] = (0.32, 0.21, 0.1)
     ts_s: float = 0.0025  # Table 3.4: 400 Hz
     a_s: float = -20.0  # Table 3.4: A_s = -diag(20, ..., 20)
     beta_t: float = 30.0  # rad/s, Table 3.4

@@ -28,6 +28,9 @@ MATCH_WINDOW_S = 0.15
 
 @dataclass
 class SimOptions:
+    """An encoder-profile session (scripted rpm, no flight): the ``[encoder]`` table of a scenario with
+    a ``profile`` key. Flight scenarios (world, vehicle, mission) go through ``run_flight_sim``."""
+
     profile: str = "collision"
     rate_hz: int = 1000
     ppr: int = 2048
@@ -44,7 +47,7 @@ class SimOptions:
             raise ConfigError(f"scenario file {path} not found") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"scenario {path}: {exc}") from None
-        section = data.get("encoder", {})
+        section = dict(data.get("encoder", {}))
         known = {f.name for f in fields(cls)}
         unknown = set(section) - known
         if unknown:
@@ -67,6 +70,7 @@ class SimSummary:
     bad_frames: int = 0
     raw_log: str = ""
     wall_s: float = 0.0
+    crashed: bool = False
 
     @property
     def ok(self) -> bool:
@@ -75,8 +79,7 @@ class SimSummary:
     def render(self) -> str:
         lines = [
             "",
-            f"=== tombo-gs sim summary: profile {self.profile}, "
-            f"{self.duration_s:.1f} s emulated in {self.wall_s:.1f} s ===",
+            f"=== tombo-gs sim summary: {self.profile}, {self.duration_s:.1f} s emulated in {self.wall_s:.1f} s ===",
             f"encoder frames: sent {self.frames_sent}, received {self.frames_received}, lost {self.frames_lost}, "
             f"bad {self.bad_frames}"
             + (
@@ -84,7 +87,7 @@ class SimSummary:
                 if self.frames_sent > self.frames_received + self.frames_lost
                 else ""
             ),
-            f"collisions (scripted impacts): {len(self.impacts)}",
+            f"collisions: {len(self.impacts)}",
             f"detections: {len(self.detections)}",
         ]
         for t, prop, latency in self.matched:
@@ -96,6 +99,8 @@ class SimSummary:
         for e in self.false_detections:
             lines.append(f"  detection t={e.t_s:7.3f} s on propeller {e.propeller} matches no impact")
         lines.append("reactions sent: none yet (the autopilot bridge is not part of this session)")
+        if self.crashed:
+            lines.append("vehicle: CRASHED (a propeller broke)")
         lines.append(f"raw frame log: {self.raw_log}  (tombo-gs replay {self.raw_log})")
         lines.append(f"result: {'all impacts detected on the right propeller' if self.ok else 'MISMATCH'}")
         return "\n".join(lines)
@@ -172,4 +177,78 @@ async def run_sim(cfg: Config, opts: SimOptions, *, quiet: bool = False) -> SimS
         bad_frames=dec.errors,
         raw_log=str(raw_log),
         wall_s=wall,
+    )
+
+
+def is_profile_scenario(path: str | Path | None) -> bool:
+    if path is None:
+        return False
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except (FileNotFoundError, tomllib.TOMLDecodeError):
+        return False
+    return "profile" in data.get("encoder", {})
+
+
+async def run_flight_sim(
+    cfg: Config, scenario_path: str | Path | None, *, quiet: bool = False, duration_s: float | None = None
+) -> SimSummary:
+    """A scenario flown by the emulated drone (physics, controller, world) whose rotors drive the emulated
+    encoder board on a pty, read by the service through the same serial code as a real board."""
+    from emulators.encoder_board import FlightAngles
+    from emulators.flight import Flight
+    from emulators.scenario import MissionRunner, collisions, load
+
+    sc = load(scenario_path)
+    if duration_s is not None:
+        sc.duration_s = duration_s
+    flight = Flight(sc.vehicle, world=sc.make_world())
+    try:
+        sim = BoardSim(FlightAngles(flight, MissionRunner(sc)), rate_hz=sc.rate_hz, ppr=sc.ppr, seed=sc.seed)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    flight_dir = Path(cfg.data_dir) / cfg.vehicle_id / time.strftime("%Y%m%d-%H%M%S")
+    flight_dir.mkdir(parents=True, exist_ok=True)
+    raw_log = flight_dir / "frames.tomboraw"
+    with tempfile.TemporaryDirectory(prefix="tombo-sim-") as tmp:
+        port = PtyPort(Path(tmp) / "encoder-board")
+        board = EncoderBoardServer(sim, port, duration_s=sc.duration_s)
+        board.start()
+        service = EncoderService(cfg.replace(serial=board.path, raw_log=str(raw_log)), [] if quiet else [ConsoleSink()])
+        stop = asyncio.Event()
+        install_signal_handlers(stop)
+        loop = asyncio.get_running_loop()
+        t0 = time.monotonic()
+
+        async def stop_when_board_done() -> None:
+            await loop.run_in_executor(None, board.wait)
+            await asyncio.sleep(0.3)
+            stop.set()
+
+        watcher = asyncio.create_task(stop_when_board_done())
+        try:
+            stats = await service.run(stop)
+        finally:
+            board.stop()
+            watcher.cancel()
+        wall = time.monotonic() - t0
+    boot_s = sim.boot_t_us / 1e6
+    impacts = [(t + boot_s, prop) for t, prop in collisions(flight)]
+    matched, missed, false = match_detections(impacts, stats.events)
+    dec = service.pipeline.decoder.stats
+    return SimSummary(
+        profile=sc.name,
+        duration_s=sc.duration_s,
+        impacts=impacts,
+        detections=stats.events,
+        matched=matched,
+        missed=missed,
+        false_detections=false,
+        frames_sent=board.stats.frames_written,
+        frames_received=dec.frames,
+        frames_lost=dec.frames_lost,
+        bad_frames=dec.errors,
+        raw_log=str(raw_log),
+        wall_s=wall,
+        crashed=bool(flight.state.in_contact and any(getattr(p, "broken", False) for p in flight.vehicle.props)),
     )

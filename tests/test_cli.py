@@ -105,9 +105,9 @@ def test_replay_of_a_missing_log_is_a_clear_error(tombo_gs: list[str], tmp_path:
     assert out.returncode == 2 and "not found" in out.stderr
 
 
-def test_sim_runs_the_encoder_session_and_prints_the_summary(tombo_gs: list[str], tmp_path: Path) -> None:
+def test_sim_with_an_rpm_profile_runs_the_encoder_session(tombo_gs: list[str], tmp_path: Path) -> None:
     out = subprocess.run(
-        [*tombo_gs, "sim", "--duration", "7", "--quiet"],
+        [*tombo_gs, "sim", "--profile", "collision", "--duration", "7", "--quiet", "--check"],
         capture_output=True,
         text=True,
         timeout=60,
@@ -119,3 +119,23 @@ def test_sim_runs_the_encoder_session_and_prints_the_summary(tombo_gs: list[str]
     assert "all impacts detected on the right propeller" in out.stdout
     logs = list(tmp_path.glob("runs/tombo1/*/frames.tomboraw"))
     assert len(logs) == 1 and logs[0].stat().st_size > 10_000
+
+
+def test_sim_flies_the_default_scenario_and_detects_the_physical_collisions(
+    tombo_gs: list[str], tmp_path: Path
+) -> None:
+    """The default scenario: the emulated drone's own rotors, struck by bars, drive the encoder board on a pty."""
+    out = subprocess.run(
+        [*tombo_gs, "sim", "--quiet", "--check"], capture_output=True, text=True, timeout=90, cwd=tmp_path
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "collisions: 3" in out.stdout
+    assert out.stdout.count("detected on propeller 3") == 3
+    assert "lost 0" in out.stdout
+
+
+def test_sim_rejects_a_broken_scenario_file(tombo_gs: list[str], tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[vehicle]\npropeller = "wooden"\n')
+    out = subprocess.run([*tombo_gs, "sim", "--scenario", str(bad)], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 2 and "propeller" in out.stderr and "Traceback" not in out.stderr

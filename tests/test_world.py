@@ -52,7 +52,9 @@ def test_tombo_propeller_hitting_a_foam_bar_slows_recovers_and_the_drone_stays_u
     recovered = np.argmax(p3[k_min:] > 0.9 * before) * f.ts
     assert 0.0 < recovered < 0.3  # back within ~0.2 s, as in section 4.3.2.2
     assert z.min() > 0.7 and tilt.max() < 0.6  # stays up and upright
-    assert f.vehicle.props[0].impacts == 0 and f.vehicle.props[1].impacts == 0
+    # The bar hangs on the left: the right-hand rotors (1 front-right, 4 rear-right) never touch it;
+    # the rear-left rotor 2 may meet it after propeller 3 has passed.
+    assert f.vehicle.props[0].impacts == 0 and f.vehicle.props[3].impacts == 0
 
 
 def test_rigid_propeller_on_a_carbon_bar_breaks_and_the_drone_is_lost() -> None:

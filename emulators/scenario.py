@@ -1,0 +1,274 @@
+"""Scenario files: a world, a vehicle configuration, a mission and noise seeds, in TOML.
+
+Positions are ENU metres (the seed's and ROS's convention; the emulator converts to NED through
+``groundstation.frames``). Example::
+
+    [scenario]
+    name = "hover, then a swinging bar"
+    duration_s = 12.0
+    seed = 1
+
+    [vehicle]
+    propeller = "tombo"      # or "rigid"
+    l1 = true
+    uncertain = false        # the chapter-3 uncertainties of a hand-made Tombo set
+
+    [encoder]
+    rate_hz = 1000
+    ppr = 2048
+
+    [[bars]]
+    pivot = [0.13, 0.17, 2.2]   # ENU, m
+    length_m = 1.25
+    material = "foam"           # or "carbon"
+    fixed = false
+    release_deg = [0.0, 25.0]   # initial swing (about north, about east), released at t = release_s
+    release_s = 4.0
+
+    [[mission]]
+    do = "takeoff"
+    altitude_m = 1.0
+    [[mission]]
+    do = "hover"
+    seconds = 6.0
+    [[mission]]
+    do = "goto"
+    position = [0.0, 3.0, 1.0]
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from emulators.flight import Flight, Setpoint
+from emulators.world import MATERIALS, Bar, Wall, World
+from groundstation.errors import ConfigError
+from groundstation.frames import enu_to_ned
+from groundstation.params import AIRFRAME, S5_AIRFRAME, VehicleConfig, uncertain_tombo
+
+DEFAULT_SCENARIO = """
+[scenario]
+name = "default: hover, a bar swings into propeller 3, then a flight along +y through a hanging bar"
+duration_s = 16.0
+seed = 1
+
+[vehicle]
+propeller = "tombo"
+l1 = true
+
+[encoder]
+rate_hz = 1000
+ppr = 2048
+
+# Hanging to the left of the hovering drone, pulled back and let go at t = 4 s: it swings into
+# the disc of propeller 3 (front-left).
+[[bars]]
+pivot = [-0.45, 0.13, 2.2]
+length_m = 1.25
+material = "foam"
+release_deg = [0.0, 0.0]
+release_s = 4.0
+swing_rate_dps = [-60.0, 0.0]
+
+# Hanging in the path of the +y flight, where propeller 3 (front-left) sweeps.
+[[bars]]
+pivot = [-0.17, 3.0, 2.2]
+length_m = 1.25
+material = "foam"
+
+[[mission]]
+do = "takeoff"
+altitude_m = 1.0
+[[mission]]
+do = "hover"
+seconds = 7.0
+[[mission]]
+do = "goto"
+position = [0.0, 4.5, 1.0]
+"""
+
+
+@dataclass
+class BarSpec:
+    bar: Bar
+    release_s: float | None = None
+    release_swing: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    release_rate: np.ndarray = field(default_factory=lambda: np.zeros(2))
+
+
+@dataclass
+class Scenario:
+    name: str
+    duration_s: float
+    seed: int
+    vehicle: VehicleConfig
+    rate_hz: int
+    ppr: int
+    bars: list[BarSpec]
+    walls: list[Wall]
+    mission: list[dict[str, Any]]
+
+    def make_world(self) -> World:
+        for spec in self.bars:
+            if spec.release_s is not None:
+                spec.bar.fixed = True  # held until released
+        return World(bars=[s.bar for s in self.bars], walls=self.walls)
+
+
+def _vec(value: Any, name: str) -> np.ndarray:
+    try:
+        v = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}: expected [x, y, z] in metres, got {value!r}") from None
+    if v.shape != (3,):
+        raise ConfigError(f"{name}: expected three numbers [x, y, z], got {value!r}")
+    return v
+
+
+def parse(text: str, origin: str = "scenario") -> Scenario:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{origin}: {exc}") from None
+    sc = data.get("scenario", {})
+    veh = data.get("vehicle", {})
+    enc = data.get("encoder", {})
+    prop = veh.get("propeller", "tombo")
+    if prop not in ("tombo", "rigid"):
+        raise ConfigError(f"{origin}: vehicle.propeller must be tombo or rigid, got {prop!r}")
+    l1 = bool(veh.get("l1", True))
+    base = uncertain_tombo(l1) if veh.get("uncertain", False) else VehicleConfig(l1=l1)
+    airframe = {"s5": S5_AIRFRAME, "qav": AIRFRAME}.get(str(veh.get("airframe", "s5")).lower())
+    if airframe is None:
+        raise ConfigError(f"{origin}: vehicle.airframe must be s5 (chapter 4, default) or qav (chapter 3)")
+    vehicle = VehicleConfig(**{**base.__dict__, "propeller": prop, "rotor_model": "bldc", "airframe": airframe})
+    bars = []
+    for k, b in enumerate(data.get("bars", [])):
+        material = b.get("material", "foam")
+        if material not in MATERIALS:
+            raise ConfigError(f"{origin}: bars[{k}].material must be one of {sorted(MATERIALS)}")
+        bar = Bar(
+            pivot=enu_to_ned(_vec(b.get("pivot"), f"{origin}: bars[{k}].pivot")),
+            length_m=float(b.get("length_m", 1.25)),
+            radius_m=float(b.get("radius_m", 0.026 if material == "foam" else 0.006)),
+            mass_kg=float(b.get("mass_kg", 0.15 if material == "foam" else 0.08)),
+            material=material,
+            fixed=bool(b.get("fixed", False)),
+        )
+        # ENU swing (about north/east) -> our (about north, about east) in NED keeps the same axes.
+        release = np.radians(np.asarray(b.get("release_deg", [0.0, 0.0]), dtype=float))
+        rate = np.radians(np.asarray(b.get("swing_rate_dps", [0.0, 0.0]), dtype=float))
+        bars.append(BarSpec(bar, b.get("release_s"), release, rate))
+    walls = [
+        Wall(
+            point=enu_to_ned(_vec(w.get("point"), f"{origin}: walls[{k}].point")),
+            normal=enu_to_ned(_vec(w.get("normal"), f"{origin}: walls[{k}].normal")),
+            material=w.get("material", "carbon"),
+        )
+        for k, w in enumerate(data.get("walls", []))
+    ]
+    mission = list(data.get("mission", []))
+    for k, step in enumerate(mission):
+        if step.get("do") not in ("takeoff", "hover", "goto", "circle", "land"):
+            raise ConfigError(f"{origin}: mission[{k}].do must be takeoff, hover, goto, circle or land")
+    return Scenario(
+        name=str(sc.get("name", origin)),
+        duration_s=float(sc.get("duration_s", 15.0)),
+        seed=int(sc.get("seed", 0)),
+        vehicle=vehicle,
+        rate_hz=int(enc.get("rate_hz", 1000)),
+        ppr=int(enc.get("ppr", 2048)),
+        bars=bars,
+        walls=walls,
+        mission=mission,
+    )
+
+
+def load(path: str | Path | None) -> Scenario:
+    if path is None:
+        return parse(DEFAULT_SCENARIO, "built-in default scenario")
+    p = Path(path)
+    try:
+        return parse(p.read_text(), str(p))
+    except FileNotFoundError:
+        raise ConfigError(f"scenario file {p} not found") from None
+
+
+class MissionRunner:
+    """Turns the mission list into setpoints on the flight clock (called before every control step)."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.index = 0
+        self.step_started_s: float | None = None
+        self.done = False
+        self._takeoff_xy = (0.0, 0.0)
+
+    def _arrived(self, f: Flight, target_ned: np.ndarray) -> bool:
+        return bool(np.linalg.norm(f.state.p - target_ned) < 0.15 and np.linalg.norm(f.state.v) < 0.3)
+
+    def __call__(self, f: Flight) -> None:
+        for spec in self.scenario.bars:
+            if spec.release_s is not None and f.t_s >= spec.release_s and spec.bar.fixed:
+                spec.bar.fixed = False
+                spec.bar.swing = spec.release_swing.copy()
+                spec.bar.swing_rate = spec.release_rate.copy()
+        if not f.armed and not self.done:
+            f.arm()
+        if self.index >= len(self.scenario.mission):
+            self.done = True
+            return
+        step = self.scenario.mission[self.index]
+        if self.step_started_s is None:
+            self.step_started_s = f.t_s
+        elapsed = f.t_s - self.step_started_s
+        kind = step["do"]
+        finished = False
+        if kind == "takeoff":
+            if elapsed == 0.0:
+                self._takeoff_xy = (float(f.state.p[0]), float(f.state.p[1]))
+            target = np.array([*self._takeoff_xy, -float(step.get("altitude_m", 1.0))])
+            f.setpoint = Setpoint(p=target)
+            finished = self._arrived(f, target)
+        elif kind == "hover":
+            finished = elapsed >= float(step.get("seconds", 5.0))
+        elif kind == "goto":
+            target = enu_to_ned(_vec(step.get("position"), "mission goto position"))
+            f.setpoint = Setpoint(p=target)
+            finished = self._arrived(f, target)
+        elif kind == "circle":
+            c = enu_to_ned(_vec(step.get("center", [0.0, 0.0, 1.0]), "mission circle center"))
+            radius, speed = float(step.get("radius_m", 1.0)), float(step.get("speed_mps", 1.0))
+            w = speed / radius
+            f.setpoint = Setpoint(
+                p=c + radius * np.array([math.cos(w * elapsed), math.sin(w * elapsed), 0.0]),
+                v=radius * w * np.array([-math.sin(w * elapsed), math.cos(w * elapsed), 0.0]),
+            )
+            finished = elapsed >= float(step.get("laps", 1.0)) * 2 * math.pi / w
+        elif kind == "land":
+            f.setpoint = Setpoint(p=np.array([f.state.p[0], f.state.p[1], math.nan]), v=np.array([0.0, 0.0, 0.7]))
+            finished = f.state.in_contact and elapsed > 1.0
+            if finished:
+                f.disarm()
+        if finished:
+            self.index += 1
+            self.step_started_s = None
+
+
+def collisions(flight: Flight, merge_s: float = 0.1) -> list[tuple[float, int]]:
+    """Ground truth: (flight time, propeller 1..4) of each collision; strikes closer than merge_s on the
+    same propeller (both wings, or a wing twice) are one collision."""
+    out: list[tuple[float, int]] = []
+    for i, prop in enumerate(flight.vehicle.props):
+        last = -1e9
+        for t in prop.impact_times:
+            if t - last > merge_s:
+                out.append((t, i + 1))
+            last = t
+    return sorted(out)
