@@ -251,32 +251,34 @@ class Allocator:
         self._t_split = c.low[0] * c.split_pct**2 + c.low[1] * c.split_pct
 
     def throttle(self, thrust: float, moment: np.ndarray | tuple[float, ...]) -> tuple[list[float], list[float]]:
-        u = (float(thrust), float(moment[0]), float(moment[1]), float(moment[2]))
+        u0, u1, u2, u3 = float(thrust), float(moment[0]), float(moment[1]), float(moment[2])
         fmax = self.f_max
-        ai = self._a_inv
         # Like PX4's mixer, yaw has the lowest priority: first mix thrust, roll and pitch, then add
         # only as much yaw as the motors' remaining headroom allows (a collision on one rotor must not
         # make the mixer starve the opposite rotor to hold the heading).
-        base = [row[0] * u[0] + row[1] * u[1] + row[2] * u[2] for row in ai]
-        yaw = [row[3] * u[3] for row in ai]
+        base = [r[0] * u0 + r[1] * u1 + r[2] * u2 for r in self._a_inv]
+        yaw = [r[3] * u3 for r in self._a_inv]
         scale = 1.0
-        for b, y in zip(base, yaw, strict=True):
+        for i in range(4):
+            b, y = base[i], yaw[i]
             if y > 0.0 and b + y > fmax:
                 scale = min(scale, max(0.0, (fmax - b) / y))
             elif y < 0.0 and b + y < 0.0:
                 scale = min(scale, max(0.0, -b / y))
-        f = [b + scale * y for b, y in zip(base, yaw, strict=True)]
+        f = [base[i] + scale * yaw[i] for i in range(4)]
         lo, hi = min(f), max(f)
         if hi > fmax or lo < 0.0:
             # Keep attitude authority over thrust: shift, then clip (a simple desaturation).
             shift = max(0.0, -lo) - max(0.0, hi - fmax)
             f = [min(fmax, max(0.0, x + shift)) for x in f]
         c = self.curve
+        (la, lb), (ha, hb) = c.low, c.high
+        split = self._t_split
         out = []
         for t in f:
-            a, b = c.low if t < self._t_split else c.high
-            x = (-b + math.sqrt(b * b + 4.0 * a * max(t, 0.0))) / (2.0 * a)
-            out.append(min(100.0, max(0.0, x)))
+            a, b = (la, lb) if t < split else (ha, hb)
+            x = (-b + math.sqrt(b * b + 4.0 * a * (t if t > 0.0 else 0.0))) / (2.0 * a)
+            out.append(100.0 if x > 100.0 else (0.0 if x < 0.0 else x))
         return out, f
 
 

@@ -417,6 +417,8 @@ class RigidPropeller(TomboPropeller):
         stiff = TomboLinks(**{**links.__dict__, "k": 200.0, "b": 0.05})
         super().__init__(motor, stiff, ContactParams(b_c=2000.0, k_c=60000.0, l_c=CONTACT.l_c))
         self.break_force_n = break_force_n
+        self.chip_force_n = 0.25 * break_force_n
+        self.chipped = False
         self.jam_s = jam_s
         self.RECOVERY_DT = self.FULL_DT  # the stiff blade has joint poles near 10^4 1/s: no coarse steps
         self.broken = False
@@ -427,21 +429,31 @@ class RigidPropeller(TomboPropeller):
         if self.broken_t is not None and self.t < self.broken_t + self.jam_s:
             self.w1 = self.w1 * math.exp(-dt / 0.006)  # jammed against the obstacle
             self.i = (voltage - self.motor.k_b * self.w1) / self.motor.r_eff
+            self.angle_total += self.w1 * dt
             self.t += dt
             return
+        peak_before = self.peak_force_n
         super().step(dt, voltage, obstacle)
-        if not self.broken and self.peak_force_n > self.break_force_n:
-            self.broken = True
-            self.broken_t = self.t
-            self.thrust_scale = 0.0
-            # What spins on is the hub and the stubs: a fifth of the inertia and of the drag.
-            self.links = TomboLinks(
-                **{**self.links.__dict__, "kappa": self.links.kappa * 0.2, "m2": self.links.m2 * 0.2}
-            )
-            self.d = self.links.j2 + self.links.m2 * self.links.l2**2
-            self.rigid_inertia *= 0.3
-            for c in self.contacts:
-                c.active = False
+        if self.broken or self.peak_force_n <= peak_before:
+            return
+        if self.peak_force_n > self.break_force_n:
+            self._fracture()
+        elif self.peak_force_n > self.chip_force_n and self.thrust_scale > 0.85:
+            # Section 3.4.3: a padded carbon bar chips the tip of a rigid blade; it flies on with a little
+            # less thrust (the L1 controller compensates).
+            self.thrust_scale = 0.9
+            self.chipped = True
+
+    def _fracture(self) -> None:
+        self.broken = True
+        self.broken_t = self.t
+        self.thrust_scale = 0.0
+        # What spins on is the hub and the stubs: a fifth of the inertia and of the drag.
+        self.links = TomboLinks(**{**self.links.__dict__, "kappa": self.links.kappa * 0.2, "m2": self.links.m2 * 0.2})
+        self.d = self.links.j2 + self.links.m2 * self.links.l2**2
+        self.rigid_inertia *= 0.3
+        for c in self.contacts:
+            c.active = False
 
 
 @dataclass

@@ -27,7 +27,9 @@ BLADE_TIP_M = 0.115  # 9-inch propellers (section 3.1.1)
 #: the seed's experiment (section 3.4.3): stiff and nearly elastic, the seed's own b_c and k_c.
 FOAM = ContactParams(b_c=1.2, k_c=2500.0, l_c=0.071)
 CARBON = ContactParams(b_c=200.0, k_c=18000.0, l_c=0.071)
-MATERIALS = {"foam": FOAM, "carbon": CARBON}
+#: A bare rod or pole (section 4.3.2.2's obstacle, section 3.4.4's rod): hard and elastic.
+ROD = ContactParams(b_c=2000.0, k_c=60000.0, l_c=0.071)
+MATERIALS = {"foam": FOAM, "carbon": CARBON, "rod": ROD}
 
 
 @dataclass

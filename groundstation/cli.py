@@ -282,10 +282,14 @@ def cmd_bench_link(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_drone(args: argparse.Namespace) -> int:
-    from groundstation.bench.drone import speed_bench
+    from groundstation.bench.drone import collision_speed_bench, speed_bench
 
     _build_config(args)
-    print(speed_bench(args.duration).render())
+    if args.collisions:
+        r = collision_speed_bench()
+        print(r.render().replace("(takeoff, square, circle, land)", "with two bar collisions, chapter-4.1 rotors"))
+    else:
+        print(speed_bench(args.duration).render())
     return 0
 
 
@@ -294,6 +298,14 @@ def cmd_bench_l1(args: argparse.Namespace) -> int:
 
     _build_config(args)
     print(l1_table())
+    return 0
+
+
+def cmd_bench_chapter3(args: argparse.Namespace) -> int:
+    from groundstation.bench.chapter3 import table
+
+    _build_config(args)
+    print(table(trials=args.trials))
     return 0
 
 
@@ -397,10 +409,15 @@ def build_parser() -> argparse.ArgumentParser:
     b = bsub.add_parser("drone", help="emulated seconds per wall second of a headless flight")
     _add_common(b)
     b.add_argument("--duration", type=float, default=60.0, help="emulated seconds (default 60)")
+    b.add_argument("--collisions", action="store_true", help="a 10 s flight through two bars with BLDC rotors")
     b.set_defaults(func=cmd_bench_drone)
     b = bsub.add_parser("l1", help="Table 3.5 (L1 off/on tracking RMSE) beside the emulator's")
     _add_common(b)
     b.set_defaults(func=cmd_bench_l1)
+    b = bsub.add_parser("chapter3", help="the chapter-3 bar collision experiment, four configurations, beside the seed")
+    _add_common(b)
+    b.add_argument("--trials", type=int, default=3, help="randomised trials per configuration (default 3)")
+    b.set_defaults(func=cmd_bench_chapter3)
     b = bsub.add_parser("step", help="step responses of the emulated drone, plotted")
     _add_common(b)
     b.add_argument("--png", default="docs/step_response.png", help="where to save the plot")

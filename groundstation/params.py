@@ -220,5 +220,7 @@ class ContactParams:
 MOTOR = MotorParams()
 TOMBO_LINKS = TomboLinks()
 CONTACT = ContactParams()
-#: A rigid APC 9x3.8 blade breaks above this contact force (estimate; the seed's broke on a carbon bar).
-RIGID_BREAK_FORCE_N = 60.0
+#: A rigid APC 9x3.8 blade breaks above this contact force, and loses a tip above a quarter of it
+#: (estimates: the seed's broke outright on a bare obstacle in flight, section 4.3.2.2, and lost tips on
+#: the foam-wrapped carbon bar, section 3.4.3).
+RIGID_BREAK_FORCE_N = 250.0

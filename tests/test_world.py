@@ -57,8 +57,8 @@ def test_tombo_propeller_hitting_a_foam_bar_slows_recovers_and_the_drone_stays_u
     assert f.vehicle.props[0].impacts == 0 and f.vehicle.props[3].impacts == 0
 
 
-def test_rigid_propeller_on_a_carbon_bar_breaks_and_the_drone_is_lost() -> None:
-    f, rpm, z, tilt = fly_into_bar("rigid", "carbon")
+def test_rigid_propeller_on_a_bare_rod_breaks_and_the_drone_is_lost() -> None:
+    f, rpm, z, tilt = fly_into_bar("rigid", "rod")
     assert f.vehicle.props[2].broken
     assert rpm[:, 2].min() < 50.0
     assert z.min() < 0.05 or tilt.max() > 1.2  # on the ground or flipped

@@ -69,6 +69,7 @@ def l1_table() -> str:
 class SpeedResult:
     emulated_s: float
     wall_s: float
+    note: str = ""
 
     @property
     def factor(self) -> float:
@@ -78,6 +79,7 @@ class SpeedResult:
         return (
             f"drone bench: {self.emulated_s:.0f} s flight (takeoff, square, circle, land), headless lock-step, "
             f"400 Hz physics + controller\n  {self.wall_s:.2f} s wall -> {self.factor:.0f} emulated s per wall s"
+            + (f"  ({self.note})" if self.note else "")
         )
 
 
@@ -142,3 +144,25 @@ def step_responses(png: str) -> str:
     fig.savefig(png, dpi=110)
     plt.close(fig)
     return "\n".join(summary)
+
+
+def collision_speed_bench() -> SpeedResult:
+    """Issue target: a 10 s flight with two collisions, four chapter-4.1 rotors, headless."""
+    from emulators.world import Bar, World
+
+    world = World(
+        bars=[
+            Bar(pivot=np.array([0.6, -0.17, -2.2]), material="foam", mass_kg=0.15),
+            Bar(pivot=np.array([1.8, 0.17, -2.2]), material="foam", mass_kg=0.15),
+        ]
+    )
+    f = Flight(VehicleConfig(rotor_model="bldc"), world=world)
+    f.arm()
+    t0 = time.perf_counter()
+    f.setpoint = Setpoint(p=np.array([0.0, 0.0, -1.0]))
+    f.run(3.0)
+    f.setpoint = Setpoint(p=np.array([2.4, 0.0, -1.0]))
+    f.run(7.0)
+    result = SpeedResult(emulated_s=f.t_s, wall_s=time.perf_counter() - t0)
+    result.note = f"rotor impacts {[p.impacts for p in f.vehicle.props]}"
+    return result

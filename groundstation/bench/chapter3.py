@@ -1,0 +1,133 @@
+"""Chapter 3's collision experiment (sections 3.4.2-3.4.3): a 1 m circle at 1 m/s through a free-hanging
+foam or carbon bar, four configurations (Tombo / rigid propellers x L1 off / on).
+
+Metrics as the seed defines them: the collision starts at the first impact (the seed reads it off the
+IMU's acceleration jump; the emulator knows it exactly and also reports the IMU estimate); recovery
+ends when the z error is back within 0.01 m (L1 on) or 0.02 m (L1 off) of its pre-collision mean and
+stays there; maximum deviation is the largest position error in between.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from emulators.flight import Flight, Setpoint, circle_reference
+from emulators.world import Bar, World
+from groundstation.params import AIRFRAME, VehicleConfig, uncertain_tombo
+
+#: Section 3.4.2-3.4.3 means: recovery time [s], maximum deviation [m].
+SEED = {
+    "foam": {
+        "tombo-off": (4.34, 0.324),
+        "rigid-off": (3.71, 0.199),
+        "rigid-on": (2.19, 0.146),
+        "tombo-on": (1.57, 0.133),
+    },
+    "carbon": {
+        "tombo-off": (4.5, 0.317),
+        "rigid-off": (3.00, 0.229),
+        "rigid-on": (2.52, 0.166),
+        "tombo-on": (2.08, 0.135),
+    },
+}
+CONFIGS = ("tombo-off", "rigid-off", "rigid-on", "tombo-on")
+
+
+def vehicle_for(config: str) -> VehicleConfig:
+    prop, l1 = config.split("-")
+    on = l1 == "on"
+    base = uncertain_tombo(on) if prop == "tombo" else VehicleConfig(l1=on)
+    return VehicleConfig(**{**base.__dict__, "propeller": prop, "rotor_model": "bldc", "airframe": AIRFRAME})
+
+
+@dataclass
+class TrialResult:
+    config: str
+    material: str
+    onset_s: float | None
+    imu_onset_s: float | None
+    recovery_s: float | None
+    max_deviation_m: float
+    crashed: bool
+
+
+def run_trial(config: str, material: str, seed: int = 0, lap_s: float | None = None) -> TrialResult:
+    rng = np.random.default_rng(seed)
+    radius, speed, alt = 1.0, 1.0, 1.0
+    # The bar hangs just outside the circle where the drone passes at t_hit, offset so an outer rotor meets it.
+    hit_angle = math.pi / 2 + rng.uniform(-0.1, 0.1)
+    offset = 0.2 + rng.uniform(-0.03, 0.03)
+    bx, by = (radius + offset) * math.cos(hit_angle), (radius + offset) * math.sin(hit_angle)
+    bar_len = 1.25 if material == "foam" else 1.0
+    bar = Bar(
+        pivot=np.array([bx, by, -(alt + bar_len - 0.15)]),
+        length_m=bar_len,
+        radius_m=0.026 if material == "foam" else 0.006,
+        mass_kg=0.12 if material == "foam" else 0.06,
+        material=material,
+    )
+    world = World()
+    f = Flight(vehicle_for(config), world=world)
+    f.arm()
+    start = circle_reference(0.0, radius, speed, alt)
+    f.setpoint = Setpoint(p=start.p)
+    f.run(6.0)
+    period = 2 * math.pi * radius / speed
+    # A warm-up lap without the bar, so the pre-collision mean is steady tracking, not the entry transient.
+    for k in range(round(period / f.ts)):
+        f.setpoint = Setpoint(reference=circle_reference(k * f.ts, radius, speed, alt))
+        f.step()
+    world.bars.append(bar)
+    # Then one lap: the drone meets the bar once (on the next lap the bar may have swung back).
+    n = round((lap_s or period * 0.95) / f.ts)
+    t_rel, z_err, err, acc = [], [], [], []
+    onset = None
+    for k in range(n):
+        t = k * f.ts
+        ref = circle_reference(t, radius, speed, alt)
+        f.setpoint = Setpoint(reference=ref)
+        f.step()
+        e = f.state.p - ref.p
+        t_rel.append(t)
+        z_err.append(e[2])
+        err.append(float(np.linalg.norm(e)))
+        acc.append(float(np.linalg.norm(f.state.accel_body)))
+        if onset is None and any(p.impacts for p in f.vehicle.props):
+            onset = t
+    crashed = bool(f.state.in_contact or any(getattr(p, "broken", False) for p in f.vehicle.props))
+    if onset is None:
+        return TrialResult(config, material, None, None, None, 0.0, crashed)
+    tt = np.array(t_rel)
+    z = np.array(z_err)
+    before = (tt > onset - 1.0) & (tt < onset)
+    z0 = float(z[before].mean())
+    thr = 0.01 if config.endswith("on") else 0.02
+    outside = np.where((tt >= onset) & (np.abs(z - z0) > thr))[0]
+    recovery_end = tt[outside[-1]] if outside.size else onset
+    rec = float(recovery_end - onset) if outside.size and outside[-1] < len(tt) - 1 else None
+    window = (tt >= onset) & (tt <= recovery_end)
+    max_dev = float(np.array(err)[window].max()) if window.any() else 0.0
+    a = np.array(acc)
+    jump = np.where((tt >= onset - 0.5) & (np.abs(a - np.median(a[before])) > 3.0))[0]
+    imu_onset = float(tt[jump[0]]) if jump.size else None
+    return TrialResult(config, material, onset, imu_onset, rec, max_dev, crashed)
+
+
+def table(trials: int = 1) -> str:
+    lines = [
+        "Chapter 3 collision experiment, circle r = 1 m at 1 m/s through a free-hanging bar",
+        f"{'bar':<7} {'configuration':<10} {'recovery seed':>13} {'ours':>7} {'max dev seed':>13} {'ours':>7}",
+    ]
+    for material in ("foam", "carbon"):
+        for cfg in CONFIGS:
+            results = [run_trial(cfg, material, seed) for seed in range(trials)]
+            recs = [r.recovery_s for r in results if r.recovery_s is not None]
+            rec = float(np.mean(recs)) if recs else float("nan")
+            dev = float(np.mean([r.max_deviation_m for r in results]))
+            s_rec, s_dev = SEED[material][cfg]
+            crash = " (crashed)" if any(r.crashed for r in results) else ""
+            lines.append(f"{material:<7} {cfg:<10} {s_rec:13.2f} {rec:7.2f} {s_dev:13.3f} {dev:7.3f}{crash}")
+    return "\n".join(lines)
