@@ -160,3 +160,20 @@ def rot_from_quat(q: tuple[float, float, float, float] | list[float] | np.ndarra
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+def propeller_direction_enu(propeller: int, yaw_enu: float = 0.0) -> np.ndarray:
+    """Unit direction (ENU, horizontal) from the body centre towards propeller 1..4, for a vehicle whose
+    body x axis points along ENU yaw (0 = east). Body FLU: front-right is (+x, -y)."""
+    p = PROPELLERS[propeller - 1]
+    x_flu, y_flu = p.x_sign, -p.y_sign
+    c, s = math.cos(yaw_enu), math.sin(yaw_enu)
+    v = np.array([c * x_flu - s * y_flu, s * x_flu + c * y_flu, 0.0])
+    return v / np.linalg.norm(v)
+
+
+def rotate_z(v: np.ndarray | list[float] | tuple[float, ...], angle: float) -> np.ndarray:
+    """Rotate a 3-vector about the vertical axis (ENU: counter-clockwise seen from above)."""
+    c, s = math.cos(angle), math.sin(angle)
+    x, y, z = (float(a) for a in v)
+    return np.array([c * x - s * y, s * x + c * y, z])

@@ -1,0 +1,104 @@
+"""Reactions of section 4.3 with the seed's own examples, and rotations that must stay consistent."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from groundstation.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
+from groundstation.reactions import (
+    hover_reaction,
+    obstacle_estimate,
+    obstacle_side,
+    trajectory_reaction,
+)
+
+
+def test_hover_example_of_section_4_3_1_2() -> None:
+    # Propeller 3 struck at x_c = [0, 0.014, 1.093] with d = 0.5 -> x_r = [-0.5, -0.486, 1.093].
+    assert hover_reaction([0.0, 0.014, 1.093], 3, d=0.5) == pytest.approx([-0.5, -0.486, 1.093])
+
+
+def test_hover_offsets_per_propeller() -> None:
+    x = np.array([1.0, 2.0, 1.0])
+    assert hover_reaction(x, 1, 0.5) == pytest.approx([0.5, 2.5, 1.0])
+    assert hover_reaction(x, 2, 0.5) == pytest.approx([1.5, 1.5, 1.0])
+    assert hover_reaction(x, 3, 0.5) == pytest.approx([0.5, 1.5, 1.0])
+    assert hover_reaction(x, 4, 0.5) == pytest.approx([1.5, 2.5, 1.0])
+    # The seed's second hover example prints x_r = [-1.025, 0.014, 1.131] for propeller 1 at
+    # x_c = [-0.525, -0.046, 1.131]; by its own rule (+[-d, d, 0]) y is 0.454: its y is a misprint.
+    assert hover_reaction([-0.525, -0.046, 1.131], 1, 0.5) == pytest.approx([-1.025, 0.454, 1.131])
+
+
+def test_trajectory_example_of_section_4_3_2_2() -> None:
+    # Tombo propeller 3 at x_c = [0.213, -0.337, 1.004], d = 0.6: first waypoint [-0.387, -0.337, 1.004].
+    wps = trajectory_reaction([0.213, -0.337, 1.004], 3, d=0.6, l_a=0.233)
+    assert wps[0] == pytest.approx([-0.387, -0.337, 1.004])
+    assert wps[1] == pytest.approx([0.213, 0.263, 1.004])
+
+
+def test_trajectory_waypoints_are_eqs_4_43_to_4_47_with_the_defaults() -> None:
+    x = np.array([0.0, 0.0, 1.0])
+    d, la = 0.6, 0.233
+    assert trajectory_reaction(x, 1, d, la) == []
+    p2 = np.array(trajectory_reaction(x, 2, d, la))
+    assert p2 == pytest.approx(np.array([[0, -d, 1], [d, la, 1], [0, d + la, 1]]))
+    assert np.array(trajectory_reaction(x, 3, d, la)) == pytest.approx(np.array([[-d, 0, 1], [0, d, 1]]))
+    assert np.array(trajectory_reaction(x, 4, d, la)) == pytest.approx(np.array([[d, 0, 1], [0, d, 1]]))
+    assert obstacle_estimate(x, 2, la) == pytest.approx([0, la, 1])  # eq. 4.42
+    assert obstacle_estimate(x, 3, la) == pytest.approx([la, 0, 1])  # eq. 4.44
+    assert obstacle_estimate(x, 4, la) == pytest.approx([-la, 0, 1])  # eq. 4.46
+    assert obstacle_estimate(x, 1, la) is None
+
+
+@given(st.integers(1, 4), st.floats(-math.pi, math.pi), st.floats(0.1, 2.0))
+def test_hover_reaction_rotates_with_the_vehicle(propeller: int, yaw: float, d: float) -> None:
+    x = np.array([0.3, -0.2, 1.0])
+    base = hover_reaction(x, propeller, d) - x
+    turned = hover_reaction(x, propeller, d, yaw=yaw) - x
+    c, s = math.cos(yaw), math.sin(yaw)
+    assert turned == pytest.approx([c * base[0] - s * base[1], s * base[0] + c * base[1], 0.0], abs=1e-9)
+    assert np.linalg.norm(turned) == pytest.approx(d * math.sqrt(2))
+
+
+@given(st.integers(1, 4), st.floats(-math.pi, math.pi))
+def test_turning_flight_and_vehicle_together_keeps_the_side_and_rotates_the_waypoints(
+    propeller: int, turn: float
+) -> None:
+    """Fly any heading with the body turned by the same angle: the same propeller meets the same side."""
+    x = np.array([1.0, 1.0, 1.0])
+    assert obstacle_side(propeller, math.pi / 2 + turn, turn) == obstacle_side(propeller)
+    base = [w - x for w in trajectory_reaction(x, propeller, 0.6, 0.233)]
+    turned = [w - x for w in trajectory_reaction(x, propeller, 0.6, 0.233, heading=math.pi / 2 + turn, yaw=turn)]
+    c, s = math.cos(turn), math.sin(turn)
+    for b, t in zip(base, turned, strict=True):
+        assert t == pytest.approx([c * b[0] - s * b[1], s * b[0] + c * b[1], b[2]], abs=1e-9)
+
+
+def test_flying_the_other_way_turns_rear_into_front() -> None:
+    # Flying along -y with yaw 0, propeller 1 (front-right) now faces the direction of flight.
+    assert obstacle_side(1, heading=-math.pi / 2) == "ahead"
+    assert trajectory_reaction([0, 0, 1], 1, 0.6, 0.233, heading=-math.pi / 2)[0] == pytest.approx([0, 0.6, 1])
+
+
+def test_bad_propeller_number_is_named() -> None:
+    with pytest.raises(ValueError, match=r"1\.\.4"):
+        hover_reaction([0, 0, 1], 5)
+
+
+@given(st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3))
+def test_enu_ned_round_trip(v: list[float]) -> None:
+    assert ned_to_enu(enu_to_ned(v)) == pytest.approx(v)
+    e, n, u = v
+    assert enu_to_ned(v) == pytest.approx([n, e, -u])
+
+
+@given(st.floats(-math.pi, math.pi))
+def test_yaw_round_trip(yaw: float) -> None:
+    back = yaw_ned_to_enu(yaw_enu_to_ned(yaw))
+    assert math.cos(back) == pytest.approx(math.cos(yaw)) and math.sin(back) == pytest.approx(math.sin(yaw))
+    assert yaw_enu_to_ned(0.0) == pytest.approx(math.pi / 2)  # east in ENU is 90 degrees from north
