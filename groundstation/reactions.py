@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -104,3 +105,166 @@ def trajectory_reaction(
 def propeller_name(propeller: int) -> str:
     _check_propeller(propeller)
     return PROPELLERS[propeller - 1].name
+
+
+# --- collision map, geofence and the planner ---------------------------------------------------
+
+
+@dataclass
+class MapObstacle:
+    """An obstacle the vehicle has felt: where, when, with which propeller, and how sure."""
+
+    position: np.ndarray  # ENU, m
+    t_s: float
+    propeller: int
+    confidence: float = 1.0
+    hits: int = 1
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "position": [round(float(x), 4) for x in self.position],
+            "t_s": self.t_s,
+            "propeller": self.propeller,
+            "confidence": self.confidence,
+            "hits": self.hits,
+        }
+
+
+@dataclass
+class CollisionMap:
+    """Every obstacle estimate is kept; estimates closer than ``merge_m`` are one obstacle (averaged)."""
+
+    merge_m: float = 0.3
+    obstacles: list[MapObstacle] = field(default_factory=list)
+
+    def add(self, position: np.ndarray, t_s: float, propeller: int, confidence: float = 1.0) -> MapObstacle:
+        p = np.asarray(position, dtype=float)
+        for ob in self.obstacles:
+            if np.linalg.norm(ob.position[:2] - p[:2]) < self.merge_m:
+                w = ob.hits
+                ob.position = (ob.position * w + p) / (w + 1)
+                ob.hits += 1
+                ob.t_s = t_s
+                ob.confidence = max(ob.confidence, confidence)
+                return ob
+        ob = MapObstacle(p, t_s, propeller, confidence)
+        self.obstacles.append(ob)
+        return ob
+
+    def clearance_violations(self, a: np.ndarray, b: np.ndarray, clearance_m: float) -> list[MapObstacle]:
+        """Known obstacles within ``clearance_m`` (horizontally) of the segment a -> b."""
+        out = []
+        a2, b2 = np.asarray(a, dtype=float)[:2], np.asarray(b, dtype=float)[:2]
+        ab = b2 - a2
+        n2 = float(ab @ ab)
+        for ob in self.obstacles:
+            q = ob.position[:2]
+            u = 0.0 if n2 < 1e-12 else min(1.0, max(0.0, float((q - a2) @ ab) / n2))
+            if np.linalg.norm(a2 + u * ab - q) < clearance_m:
+                out.append(ob)
+        return out
+
+
+@dataclass(frozen=True)
+class Geofence:
+    """A box in ENU metres and a minimum altitude; the seed's arena was 5.7 m x 4.0 m x 2.2 m."""
+
+    lower: tuple[float, float, float] = (-2.85, -2.0, 0.0)
+    upper: tuple[float, float, float] = (2.85, 2.0, 2.2)
+    min_altitude_m: float = 0.3
+    margin_m: float = 0.3
+
+    def contains(self, p: Sequence[float] | np.ndarray) -> bool:
+        x = np.asarray(p, dtype=float)
+        return bool(np.all(x >= np.asarray(self.lower)) and np.all(x <= np.asarray(self.upper)))
+
+    def clamp(self, p: Sequence[float] | np.ndarray) -> np.ndarray:
+        lo = np.asarray(self.lower, dtype=float) + self.margin_m
+        hi = np.asarray(self.upper, dtype=float) - self.margin_m
+        lo[2] = max(lo[2], self.min_altitude_m)
+        return np.minimum(np.maximum(np.asarray(p, dtype=float), lo), hi)
+
+
+@dataclass
+class Plan:
+    """What to do after a collision: fly these waypoints (ENU), or hold, and why."""
+
+    waypoints: list[np.ndarray]
+    hold: bool = False
+    reason: str = ""
+    obstacle: MapObstacle | None = None
+
+
+@dataclass
+class ReactionPlanner:
+    """Seed section 4.3 made safe: clamps every waypoint into the geofence, keeps a collision map, routes
+    later waypoints around known obstacles, and plans again on a second collision during a detour."""
+
+    d_hover_m: float = 0.5
+    d_trajectory_m: float = 0.6
+    l_a_m: float = ARM_LENGTH_M
+    clearance_m: float = 0.35
+    geofence: Geofence = field(default_factory=Geofence)
+    max_clamp_m: float = 0.3  # a reaction moved further than this by the fence is no longer the reaction
+    collision_map: CollisionMap = field(default_factory=CollisionMap)
+
+    def hover(self, x_c: np.ndarray, propeller: int, t_s: float, yaw: float = 0.0, confidence: float = 1.0) -> Plan:
+        x_r = hover_reaction(x_c, propeller, self.d_hover_m, yaw)
+        # In hover the obstacle is on the struck propeller's side: at l_a from x_c, opposite to x_r.
+        away = (x_r - np.asarray(x_c, dtype=float)) / np.linalg.norm(x_r - np.asarray(x_c, dtype=float))
+        ob = self.collision_map.add(np.asarray(x_c, dtype=float) - self.l_a_m * away, t_s, propeller, confidence)
+        return self._safe([x_r], ob)
+
+    def trajectory(
+        self,
+        x_c: np.ndarray,
+        propeller: int,
+        t_s: float,
+        target: np.ndarray,
+        heading: float | None = None,
+        yaw: float = 0.0,
+        confidence: float = 1.0,
+    ) -> Plan:
+        x = np.asarray(x_c, dtype=float)
+        tgt = np.asarray(target, dtype=float)
+        if heading is None:
+            heading = math.atan2(tgt[1] - x[1], tgt[0] - x[0])
+        estimate = obstacle_estimate(x, propeller, self.l_a_m, heading, yaw)
+        ob = self.collision_map.add(estimate, t_s, propeller, confidence) if estimate is not None else None
+        detour = trajectory_reaction(x, propeller, self.d_trajectory_m, self.l_a_m, heading, yaw)
+        waypoints = self._route_around([*detour, tgt], x)
+        return self._safe(waypoints, ob)
+
+    def _route_around(self, waypoints: list[np.ndarray], start: np.ndarray) -> list[np.ndarray]:
+        """Push any waypoint whose leg passes a known obstacle sideways until the leg clears it."""
+        out: list[np.ndarray] = []
+        prev = start
+        for wp in waypoints:
+            w = np.array(wp, dtype=float)
+            for _ in range(6):
+                hits = self.collision_map.clearance_violations(prev, w, self.clearance_m)
+                if not hits:
+                    break
+                ob = hits[0]
+                leg = w[:2] - prev[:2]
+                n = np.array([-leg[1], leg[0]]) / max(np.linalg.norm(leg), 1e-9)
+                side = 1.0 if float((w[:2] - ob.position[:2]) @ n) >= 0 else -1.0
+                via = ob.position.copy()
+                via[:2] = ob.position[:2] + side * n * (self.clearance_m + 0.05)
+                via[2] = w[2]
+                out.append(via)
+                prev = via
+            out.append(w)
+            prev = w
+        return out
+
+    def _safe(self, waypoints: list[np.ndarray], ob: MapObstacle | None) -> Plan:
+        safe = []
+        for w in waypoints:
+            c = self.geofence.clamp(w)
+            if np.linalg.norm(c - w) > self.max_clamp_m:
+                return Plan(
+                    [], hold=True, reason=f"waypoint {np.round(w, 3).tolist()} is outside the geofence", obstacle=ob
+                )
+            safe.append(c)
+        return Plan(safe, reason="detour" if len(safe) > 1 else "recover", obstacle=ob)

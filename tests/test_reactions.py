@@ -102,3 +102,46 @@ def test_yaw_round_trip(yaw: float) -> None:
     back = yaw_ned_to_enu(yaw_enu_to_ned(yaw))
     assert math.cos(back) == pytest.approx(math.cos(yaw)) and math.sin(back) == pytest.approx(math.sin(yaw))
     assert yaw_enu_to_ned(0.0) == pytest.approx(math.pi / 2)  # east in ENU is 90 degrees from north
+
+
+def test_planner_clamps_to_the_geofence_or_holds() -> None:
+    from groundstation.reactions import Geofence, ReactionPlanner
+
+    planner = ReactionPlanner(geofence=Geofence(lower=(-2, -2, 0), upper=(2, 2, 2.2)))
+    ok = planner.hover(np.array([0.0, 0.014, 1.093]), 3, t_s=1.0)
+    assert not ok.hold and ok.waypoints[0] == pytest.approx([-0.5, -0.486, 1.093])
+    near_wall = planner.hover(np.array([-1.65, 0.0, 1.0]), 3, t_s=2.0)  # x_r would be x = -2.15, outside
+    assert near_wall.hold and "geofence" in near_wall.reason
+    low = planner.hover(np.array([0.0, 0.0, 0.4]), 1, t_s=3.0)
+    assert low.waypoints[0][2] >= 0.3  # minimum altitude
+
+
+def test_planner_keeps_every_obstacle_and_routes_the_rest_of_the_flight_around_them() -> None:
+    from groundstation.reactions import Geofence, ReactionPlanner
+
+    planner = ReactionPlanner(geofence=Geofence(lower=(-5, -5, 0), upper=(5, 5, 3)))
+    target = np.array([0.0, 3.0, 1.0])
+    first = planner.trajectory(np.array([0.0, 0.0, 1.0]), 2, t_s=1.0, target=target)  # obstacle ahead
+    assert len(planner.collision_map.obstacles) == 1
+    assert first.waypoints[-1] == pytest.approx(target)
+    # Every leg of the plan keeps clear of the obstacle it just felt.
+    legs = zip([np.array([0.0, 0.0, 1.0]), *first.waypoints[:-1]], first.waypoints, strict=True)
+    for a, b in legs:
+        assert planner.collision_map.clearance_violations(a, b, planner.clearance_m * 0.99) == [] or np.allclose(
+            a, [0.0, 0.0, 1.0]
+        )
+    # A second collision on the detour is handled: a new obstacle, a new plan from where it happened.
+    second = planner.trajectory(first.waypoints[1], 3, t_s=2.0, target=target)
+    assert len(planner.collision_map.obstacles) == 2
+    assert not second.hold and second.waypoints[-1] == pytest.approx(target)
+
+
+def test_collision_map_merges_repeated_hits_on_one_obstacle() -> None:
+    from groundstation.reactions import CollisionMap
+
+    m = CollisionMap()
+    m.add(np.array([1.0, 1.0, 1.0]), 1.0, 3)
+    m.add(np.array([1.1, 1.0, 1.0]), 2.0, 3)
+    m.add(np.array([3.0, 1.0, 1.0]), 3.0, 1)
+    assert len(m.obstacles) == 2 and m.obstacles[0].hits == 2
+    assert m.obstacles[0].position[0] == pytest.approx(1.05)
