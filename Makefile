@@ -7,8 +7,10 @@ HOST := firmware_esp32/host
 
 .PHONY: sim test venv firmware firmware-test firmware-cross pytest lint format bench-link mavproxy-check clean
 
+# The emulated session: physical collisions on the emulated drone's rotors, the encoder board on a pty,
+# the service detecting them. `tombo-gs sim` without --no-autopilot adds the PX4 link and reactions.
 sim: $(STAMP)
-	$(VENV)/bin/tombo-gs sim
+	$(VENV)/bin/tombo-gs sim --no-autopilot
 
 test: $(STAMP) firmware-test lint pytest
 

@@ -653,3 +653,58 @@ def wait_readable(fd: int, timeout_s: float) -> bool:
 
 def scripted_impacts(profile: RpmProfile) -> Sequence[ScriptedImpact]:
     return list(profile.impacts)
+
+
+class PhysicsClockedBoard:
+    """The encoder board sampling a flight that someone else steps (the PX4 emulator's thread).
+
+    Call ``on_physics_step(t_s)`` after every physics step: every sample time that has passed is read
+    from the rotors (angles interpolated back from the step with the rotor speeds) and written to the
+    port. The board's own clock is the physics clock, so the emulated flight and the encoders agree.
+    """
+
+    def __init__(self, flight, port: Port, rate_hz: int = 1000, ppr: int = 2048, seed: int = 0) -> None:  # type: ignore[no-untyped-def]
+        self.flight = flight
+        self.port = port
+        self.sim = BoardSim(self, rate_hz=rate_hz, ppr=ppr, seed=seed)
+        self.stats = BoardStats()
+        self._decoder = FrameDecoder()
+        self._next_t = 0.0
+        self._hello_sent = False
+
+    def angles_at(self, t_s: float) -> np.ndarray:
+        s = self.flight.state
+        return s.rotor_angle - SPIN_SIGN * s.rotor_w * max(0.0, self.flight.t_s - t_s)
+
+    @property
+    def path(self) -> str:
+        return self.port.path
+
+    def start(self) -> PhysicsClockedBoard:
+        self.port.open()
+        return self
+
+    def stop(self) -> None:
+        self.port.close()
+
+    def _send(self, frame: Frame) -> None:
+        if self.port.write(encode_frame(frame)):
+            self.stats.frames_written += 1
+            self.stats.last_seq = frame.seq
+        else:
+            self.stats.frames_dropped_tx_full += 1
+
+    def on_physics_step(self, t_s: float) -> None:
+        if not self._hello_sent:
+            self._send(self.sim.hello())
+            self._hello_sent = True
+            self._next_t = t_s
+        while self._next_t <= t_s:
+            self._send(self.sim.sample(self._next_t))
+            self.stats.frames_generated += 1
+            self._next_t += self.sim.period_s
+        data = self.port.read()
+        for cmd in self._decoder.feed(data) if data else []:
+            reply = self.sim.handle(cmd)
+            if reply is not None:
+                self._send(reply)

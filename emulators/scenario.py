@@ -93,6 +93,49 @@ do = "goto"
 position = [0.0, 4.5, 1.0]
 """
 
+#: The same world flown through the PX4 link by the service (work in progress: see the README).
+DEFAULT_HIL_SCENARIO = """
+[scenario]
+name = "default HIL: hover, a bar swings into propeller 3, then a flight along +y through a hanging bar"
+duration_s = 24.0
+seed = 1
+
+[vehicle]
+propeller = "tombo"
+l1 = true
+max_speed_mps = 0.5
+
+[encoder]
+rate_hz = 1000
+ppr = 2048
+
+# Hanging to the left of the hovering drone, pulled back and let go at t = 4 s: it swings into
+# the disc of propeller 3 (front-left).
+[[bars]]
+pivot = [-0.45, 0.13, 2.2]
+length_m = 1.6
+material = "foam"
+release_deg = [0.0, 0.0]
+release_s = 9.0
+swing_rate_dps = [-60.0, 0.0]
+
+# Hanging in the path of the +y flight, where propeller 3 (front-left) sweeps.
+[[bars]]
+pivot = [-0.2, 3.0, 2.2]
+length_m = 1.6
+material = "foam"
+
+[[mission]]
+do = "takeoff"
+altitude_m = 1.0
+[[mission]]
+do = "hover"
+seconds = 9.0
+[[mission]]
+do = "goto"
+position = [0.0, 4.5, 1.0]
+"""
+
 
 @dataclass
 class BarSpec:
@@ -113,6 +156,12 @@ class Scenario:
     bars: list[BarSpec]
     walls: list[Wall]
     mission: list[dict[str, Any]]
+    max_speed_mps: float = 2.0
+
+    def make_flight(self) -> Flight:
+        f = Flight(self.vehicle, world=self.make_world())
+        f.controller.smoother.v_max_xy = self.max_speed_mps
+        return f
 
     def make_world(self) -> World:
         for spec in self.bars:
@@ -187,11 +236,14 @@ def parse(text: str, origin: str = "scenario") -> Scenario:
         bars=bars,
         walls=walls,
         mission=mission,
+        max_speed_mps=float(veh.get("max_speed_mps", 2.0)),
     )
 
 
-def load(path: str | Path | None) -> Scenario:
+def load(path: str | Path | None, hil: bool = False) -> Scenario:
     if path is None:
+        if hil:
+            return parse(DEFAULT_HIL_SCENARIO, "built-in default HIL scenario")
         return parse(DEFAULT_SCENARIO, "built-in default scenario")
     p = Path(path)
     try:

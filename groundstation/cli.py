@@ -261,8 +261,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
         if args.rate is not None:
             opts.rate_hz = args.rate
         summary = asyncio.run(run_sim(cfg, opts, quiet=args.quiet))
-    else:
+    elif args.no_autopilot:
         summary = asyncio.run(run_flight_sim(cfg, args.scenario, quiet=args.quiet, duration_s=args.duration))
+    else:
+        from groundstation.sim import run_hil_sim
+
+        summary = asyncio.run(run_hil_sim(cfg, args.scenario, quiet=args.quiet))
     print(summary.render())
     return 1 if args.check and not summary.ok else 0
 
@@ -368,6 +372,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="summary only")
     p.add_argument("--profile", help="encoder-only session with a scripted rpm profile (collision, seed-hover, ...)")
     p.add_argument("--check", action="store_true", help="exit 1 unless every collision was detected on its propeller")
+    p.add_argument(
+        "--no-autopilot",
+        action="store_true",
+        help="fly the scenario's mission inside the emulator (no PX4 link, no reactions): the encoder path only",
+    )
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("emulate", help="run one emulator on its own")

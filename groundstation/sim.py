@@ -15,6 +15,8 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
+import numpy as np
+
 from emulators.encoder_board import BoardSim, EncoderBoardServer, FaultPlan, ProfileAngles, PtyPort, make_profile
 from groundstation.config import Config
 from groundstation.detector import CollisionEvent
@@ -98,7 +100,7 @@ class SimSummary:
             lines.append(f"  impact t={t:7.3f} s on propeller {prop}: MISSED")
         for e in self.false_detections:
             lines.append(f"  detection t={e.t_s:7.3f} s on propeller {e.propeller} matches no impact")
-        lines.append("reactions sent: none yet (the autopilot bridge is not part of this session)")
+        lines.append("reactions sent: none (no PX4 link in this session; drop --no-autopilot for the full loop)")
         if self.crashed:
             lines.append("vehicle: CRASHED (a propeller broke)")
         lines.append(f"raw frame log: {self.raw_log}  (tombo-gs replay {self.raw_log})")
@@ -196,13 +198,12 @@ async def run_flight_sim(
     """A scenario flown by the emulated drone (physics, controller, world) whose rotors drive the emulated
     encoder board on a pty, read by the service through the same serial code as a real board."""
     from emulators.encoder_board import FlightAngles
-    from emulators.flight import Flight
     from emulators.scenario import MissionRunner, collisions, load
 
     sc = load(scenario_path)
     if duration_s is not None:
         sc.duration_s = duration_s
-    flight = Flight(sc.vehicle, world=sc.make_world())
+    flight = sc.make_flight()
     try:
         sim = BoardSim(FlightAngles(flight, MissionRunner(sc)), rate_hz=sc.rate_hz, ppr=sc.ppr, seed=sc.seed)
     except ValueError as exc:
@@ -251,4 +252,153 @@ async def run_flight_sim(
         raw_log=str(raw_log),
         wall_s=wall,
         crashed=bool(flight.state.in_contact and any(getattr(p, "broken", False) for p in flight.vehicle.props)),
+    )
+
+
+@dataclass
+class HILSummary:
+    scenario: str
+    collisions: list[tuple[float, int]]
+    detections: list[CollisionEvent]
+    reactions: list[str]
+    reached: list[tuple[str, list[float]]]
+    final_position: list[float]
+    target: list[float] | None
+    frames_sent: int
+    frames_received: int
+    frames_lost: int
+    store: str
+    raw_log: str
+    wall_s: float
+    crashed: bool = False
+    matched: list[tuple[float, int, float]] = field(default_factory=list)
+    missed: list[tuple[float, int]] = field(default_factory=list)
+
+    @property
+    def target_reached(self) -> bool:
+        if self.target is None:
+            return True
+        return float(np.linalg.norm(np.asarray(self.final_position) - np.asarray(self.target))) < 0.15
+
+    @property
+    def ok(self) -> bool:
+        return not self.missed and self.target_reached and not self.crashed
+
+    def render(self) -> str:
+        lines = [
+            "",
+            f"=== tombo-gs sim summary: {self.scenario} ({self.wall_s:.1f} s) ===",
+            f"encoder frames: sent {self.frames_sent}, received {self.frames_received}, lost {self.frames_lost}",
+            f"collisions: {len(self.collisions)}",
+        ]
+        for t, prop, lat in self.matched:
+            lines.append(f"  t={t:7.3f} s propeller {prop}: detected on propeller {prop} after {lat * 1e3:5.1f} ms")
+        for t, prop in self.missed:
+            lines.append(f"  t={t:7.3f} s propeller {prop}: MISSED")
+        lines.append(f"detections: {len(self.detections)}")
+        lines.append(f"reactions sent: {len(self.reactions)}")
+        lines += [f"  {r}" for r in self.reactions]
+        for step, wp in self.reached:
+            lines.append(f"  reached {step} waypoint {np.round(wp, 3).tolist()}")
+        lines.append(f"final position (ENU): {np.round(self.final_position, 3).tolist()}")
+        if self.target is not None:
+            lines.append(
+                f"target {np.round(self.target, 3).tolist()}: {'reached' if self.target_reached else 'NOT reached'}"
+            )
+        if self.crashed:
+            lines.append("vehicle: CRASHED")
+        lines.append(f"store: {self.store}   raw frame log: {self.raw_log}")
+        lines.append(f"result: {'ok' if self.ok else 'MISMATCH'}")
+        return "\n".join(lines)
+
+
+async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: bool = False) -> HILSummary:
+    """Emulated PX4 (UDP, MAVSDK) + emulated encoder board (pty) + the full service, one process tree."""
+    import socket
+
+    from emulators.encoder_board import PhysicsClockedBoard
+    from emulators.px4 import PX4Emulator
+    from emulators.scenario import collisions, load
+    from groundstation.autopilot import AutopilotBridge
+    from groundstation.frames import ned_to_enu
+    from groundstation.hil import HILService
+    from groundstation.reactions import Geofence, ReactionPlanner
+    from groundstation.store import Store
+
+    sc = load(scenario_path, hil=True)
+    flight = sc.make_flight()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        mav_port = s.getsockname()[1]
+    emu = PX4Emulator(flight=flight, target_port=mav_port)
+    flight_dir = Path(cfg.data_dir) / cfg.vehicle_id / time.strftime("%Y%m%d-%H%M%S")
+    flight_dir.mkdir(parents=True, exist_ok=True)
+    raw_log = flight_dir / "frames.tomboraw"
+    store_path = flight_dir / "groundstation.sqlite"
+    t0 = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="tombo-sim-") as tmp:
+        board = PhysicsClockedBoard(flight, PtyPort(Path(tmp) / "encoder-board"), rate_hz=sc.rate_hz, ppr=sc.ppr)
+        board.start()
+
+        def world_events(core) -> None:  # type: ignore[no-untyped-def]
+            for spec in sc.bars:
+                if spec.release_s is not None and core.t_s >= spec.release_s and spec.bar.fixed:
+                    spec.bar.fixed = False
+                    spec.bar.swing = spec.release_swing.copy()
+                    spec.bar.swing_rate = spec.release_rate.copy()
+            board.on_physics_step(core.t_s)
+
+        emu.hooks.append(world_events)
+        emu.start()
+        store = Store(store_path)
+        bridge = AutopilotBridge(f"udpin://0.0.0.0:{mav_port}")
+        service_cfg = cfg.replace(serial=board.path, raw_log=str(raw_log))
+        try:
+            await bridge.connect(timeout_s=20.0)
+            planner = ReactionPlanner(geofence=Geofence(lower=(-3.0, -3.0, 0.0), upper=(3.0, 6.0, 2.5)))
+            hil = HILService(service_cfg, bridge, planner, store, sc.mission, [] if quiet else [ConsoleSink()])
+            stop = asyncio.Event()
+            install_signal_handlers(stop)
+            loop = asyncio.get_running_loop()
+            loop.call_later(sc.duration_s + 30.0, stop.set)  # a hard limit in wall time
+            await hil.run(stop)
+            await asyncio.sleep(0.5)
+        finally:
+            await bridge.close()
+            emu.stop()
+            board.stop()
+            store.close()
+    wall = time.monotonic() - t0
+    truth = collisions(flight)
+    boot = board.sim.boot_t_us / 1e6
+    impacts = [(t + boot, p) for t, p in truth]
+    matched, missed, _ = match_detections(impacts, hil.encoder.stats.events, window_s=0.15)
+    goal = next((step["position"] for step in reversed(sc.mission) if step["do"] == "goto"), None)
+    reactions = [
+        f"{r.mode} reaction to propeller {r.event.propeller} at {np.round(r.x_c, 3).tolist()}: "
+        + (
+            "HOLD (" + r.plan.reason + ")"
+            if r.plan.hold
+            else f"waypoints {[np.round(w, 3).tolist() for w in r.plan.waypoints]}"
+        )
+        for r in hil.state.reactions
+    ]
+    dec = hil.encoder.pipeline.decoder.stats
+    return HILSummary(
+        scenario=sc.name,
+        collisions=impacts,
+        detections=hil.encoder.stats.events,
+        reactions=reactions,
+        reached=hil.state.reached,
+        final_position=[float(v) for v in ned_to_enu(flight.state.p)],
+        target=[float(v) for v in goal] if goal is not None else None,
+        frames_sent=board.stats.frames_written,
+        frames_received=dec.frames,
+        frames_lost=dec.frames_lost,
+        store=str(store_path),
+        raw_log=str(raw_log),
+        wall_s=wall,
+        crashed=bool(any(getattr(p, "broken", False) for p in flight.vehicle.props)),
+        matched=matched,
+        missed=missed,
     )

@@ -126,7 +126,11 @@ def test_sim_flies_the_default_scenario_and_detects_the_physical_collisions(
 ) -> None:
     """The default scenario: the emulated drone's own rotors, struck by bars, drive the encoder board on a pty."""
     out = subprocess.run(
-        [*tombo_gs, "sim", "--quiet", "--check"], capture_output=True, text=True, timeout=90, cwd=tmp_path
+        [*tombo_gs, "sim", "--no-autopilot", "--quiet", "--check"],
+        capture_output=True,
+        text=True,
+        timeout=90,
+        cwd=tmp_path,
     )
     assert out.returncode == 0, out.stdout + out.stderr
     assert "collisions: 3" in out.stdout
@@ -139,3 +143,18 @@ def test_sim_rejects_a_broken_scenario_file(tombo_gs: list[str], tmp_path: Path)
     bad.write_text('[vehicle]\npropeller = "wooden"\n')
     out = subprocess.run([*tombo_gs, "sim", "--scenario", str(bad)], capture_output=True, text=True, timeout=30)
     assert out.returncode == 2 and "propeller" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_sim_with_the_autopilot_link_reacts_and_still_reaches_the_target(tombo_gs: list[str], tmp_path: Path) -> None:
+    """The whole loop: PX4 emulator over UDP (MAVSDK), encoder board on a pty, detector, reactions, store."""
+    import sqlite3
+
+    out = subprocess.run([*tombo_gs, "sim", "--quiet"], capture_output=True, text=True, timeout=150, cwd=tmp_path)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert "target [0.0, 4.5, 1.0]: reached" in out.stdout
+    reactions = int(out.stdout.split("reactions sent: ")[1].split()[0])
+    assert reactions >= 1
+    db = next(tmp_path.glob("runs/tombo1/*/groundstation.sqlite"))
+    con = sqlite3.connect(db)
+    assert con.execute("SELECT COUNT(*) FROM events").fetchone()[0] >= 1
+    assert con.execute("SELECT COUNT(*) FROM reactions").fetchone()[0] == reactions

@@ -1,0 +1,183 @@
+"""The full service: encoder link -> detector -> reaction planner -> PX4 offboard, with the store.
+
+``HILService`` is what runs beside a real drone (``tombo-gs run --serial ... --mavlink ...``) and in
+``tombo-gs sim`` against the emulators. The detection -> reaction path stays inside this process: the
+event is written to SQLite, the plan is computed (pure), the setpoint target changes, and the 20 Hz
+stream carries it to PX4.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from groundstation.autopilot import AutopilotBridge
+from groundstation.config import Config
+from groundstation.detector import CollisionEvent
+from groundstation.link import LinkEvent
+from groundstation.pipeline import FrameResult
+from groundstation.reactions import Plan, ReactionPlanner
+from groundstation.service import EncoderService, Sink
+from groundstation.store import Store
+
+log = logging.getLogger("tombo.hil")
+
+
+@dataclass
+class ReactionRecord:
+    event: CollisionEvent
+    x_c: list[float]
+    plan: Plan
+    mode: str
+
+
+@dataclass
+class HILState:
+    step: str = "idle"
+    waypoints: list[np.ndarray] = field(default_factory=list)
+    goal: np.ndarray | None = None
+    reactions: list[ReactionRecord] = field(default_factory=list)
+    reached: list[tuple[str, list[float]]] = field(default_factory=list)
+
+
+class HILService:
+    def __init__(
+        self,
+        cfg: Config,
+        bridge: AutopilotBridge,
+        planner: ReactionPlanner,
+        store: Store,
+        mission: list[dict[str, Any]],
+        sinks: list[Sink] | None = None,
+        acceptance_m: float = 0.1,
+    ) -> None:
+        self.cfg = cfg
+        self.bridge = bridge
+        self.planner = planner
+        self.store = store
+        self.mission = mission
+        self.acceptance_m = acceptance_m
+        self.state = HILState()
+        self.encoder = EncoderService(cfg, [*(sinks or []), _EventTap(self)])
+        self.flight = store.start_flight(cfg.vehicle_id + "-" + str(id(self)), cfg.vehicle_id, cfg.raw_log)
+
+    # --- reactions (called on the event loop, from the encoder path) --------------------------
+
+    def on_collision(self, event: CollisionEvent) -> None:
+        tel = self.bridge.telemetry
+        x_c = tel.position_enu.copy()
+        event_id = self.store.add_event(self.flight, event, position_enu=[float(v) for v in x_c])
+        if self.state.step == "goto" and self.state.goal is not None:
+            mode = "trajectory"
+            plan = self.planner.trajectory(x_c, event.propeller, event.t_s, self.state.goal, yaw=tel.yaw_enu)
+        elif self.state.step in ("hover", "goto"):
+            mode = "hover"
+            plan = self.planner.hover(x_c, event.propeller, event.t_s, yaw=tel.yaw_enu)
+        else:
+            log.info("collision on propeller %d while %s: no reaction", event.propeller, self.state.step)
+            return
+        self.store.add_reaction(
+            self.flight, event_id, mode, [[float(v) for v in w] for w in plan.waypoints], plan.hold, plan.reason
+        )
+        if plan.obstacle is not None:
+            ob = plan.obstacle
+            self.store.add_obstacle(
+                self.flight, ob.t_s, ob.propeller, [float(v) for v in ob.position], ob.confidence, ob.hits
+            )
+        self.state.reactions.append(ReactionRecord(event, [float(v) for v in x_c], plan, mode))
+        if plan.hold:
+            log.warning("reaction cannot be made safe (%s): Hold", plan.reason)
+            asyncio.get_running_loop().create_task(self.bridge.hold())
+            self.state.waypoints = []
+            return
+        log.info(
+            "collision on propeller %d at %s: %s via %s",
+            event.propeller,
+            np.round(x_c, 3).tolist(),
+            mode,
+            [np.round(w, 3).tolist() for w in plan.waypoints],
+        )
+        self.state.waypoints = list(plan.waypoints)
+        self.bridge.set_target(self.state.waypoints[0])
+
+    # --- mission ------------------------------------------------------------------------------
+
+    async def _fly_waypoints(self, timeout_s: float = 60.0) -> None:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while self.state.waypoints and loop.time() < deadline:
+            wp = self.state.waypoints[0]
+            self.bridge.set_target(wp)
+            if np.linalg.norm(self.bridge.telemetry.position_enu - wp) < self.acceptance_m:
+                self.state.reached.append((self.state.step, [float(v) for v in wp]))
+                self.state.waypoints.pop(0)
+            await asyncio.sleep(0.05)
+
+    async def fly_mission(self) -> None:
+        b = self.bridge
+        for step in self.mission:
+            kind = step["do"]
+            self.state.step = kind
+            if kind == "takeoff":
+                alt = float(step.get("altitude_m", 1.0))
+                await b.arm()
+                await b.takeoff(alt)
+                while b.telemetry.position_enu[2] < alt - 0.1:
+                    await asyncio.sleep(0.05)
+                await b.start_offboard()
+            elif kind == "hover":
+                end = asyncio.get_running_loop().time() + float(step.get("seconds", 5.0))
+                while asyncio.get_running_loop().time() < end:
+                    if self.state.waypoints:
+                        await self._fly_waypoints(timeout_s=end - asyncio.get_running_loop().time())
+                    await asyncio.sleep(0.05)
+            elif kind == "goto":
+                goal = np.asarray(step["position"], dtype=float)
+                self.state.goal = goal
+                self.state.waypoints = [goal]
+                await self._fly_waypoints()
+                self.state.goal = None
+            elif kind == "land":
+                await b.land()
+        self.state.step = "done"
+
+    async def run(self, stop: asyncio.Event) -> None:
+        encoder = asyncio.create_task(self.encoder.run(stop))
+        mission = asyncio.create_task(self.fly_mission())
+        try:
+            done, _ = await asyncio.wait({encoder, mission}, return_when=asyncio.FIRST_COMPLETED)
+            if mission in done:
+                mission.result()
+        finally:
+            stop.set()
+            with contextlib.suppress(Exception):
+                await encoder
+            self.store.end_flight(self.flight)
+
+
+class _EventTap:
+    """A sink that hands detections to the reaction path (the only sink with a side effect)."""
+
+    def __init__(self, hil: HILService) -> None:
+        self.hil = hil
+
+    def on_frame(self, result: FrameResult) -> None:
+        pass
+
+    def on_event(self, event: CollisionEvent) -> None:
+        self.hil.on_collision(event)
+
+    def on_link(self, event: LinkEvent) -> None:
+        if event.kind == "disconnected":
+            self.hil.store.add_link_incident(self.hil.flight, "encoder", event.kind, event.detail)
+            log.warning("encoder link lost during flight: keeping the plan, detection is off until it returns")
+
+
+def heading_of(a: np.ndarray, b: np.ndarray) -> float:
+    return math.atan2(b[1] - a[1], b[0] - a[0])
