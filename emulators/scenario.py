@@ -96,8 +96,8 @@ position = [0.0, 4.5, 1.0]
 #: The same world flown through the PX4 link by the service (work in progress: see the README).
 DEFAULT_HIL_SCENARIO = """
 [scenario]
-name = "default HIL: hover, a bar swings into propeller 3, then a flight along +y through a hanging bar"
-duration_s = 24.0
+name = "default HIL: hover, a bar swings into propeller 3, then a flight along +y past a fixed rod"
+duration_s = 26.0
 seed = 1
 
 [vehicle]
@@ -109,8 +109,7 @@ max_speed_mps = 0.5
 rate_hz = 1000
 ppr = 2048
 
-# Hanging to the left of the hovering drone, pulled back and let go at t = 4 s: it swings into
-# the disc of propeller 3 (front-left).
+# Hanging to the left of the hovering drone, let go at t = 9 s: it swings into propeller 3's disc.
 [[bars]]
 pivot = [-0.45, 0.13, 2.2]
 length_m = 1.6
@@ -119,11 +118,12 @@ release_deg = [0.0, 0.0]
 release_s = 9.0
 swing_rate_dps = [-60.0, 0.0]
 
-# Hanging in the path of the +y flight, where propeller 3 (front-left) sweeps.
+# A fixed foam-padded rod standing in the path of the +y flight, where the left rotors sweep.
 [[bars]]
-pivot = [-0.2, 3.0, 2.2]
-length_m = 1.6
+pivot = [0.25, 3.0, 2.2]
+length_m = 2.2
 material = "foam"
+fixed = true
 
 [[mission]]
 do = "takeoff"
@@ -133,7 +133,7 @@ do = "hover"
 seconds = 9.0
 [[mission]]
 do = "goto"
-position = [0.0, 4.5, 1.0]
+position = [0.5, 5.0, 1.0]
 """
 
 

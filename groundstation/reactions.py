@@ -242,7 +242,15 @@ class ReactionPlanner:
         for wp in waypoints:
             w = np.array(wp, dtype=float)
             for _ in range(6):
-                hits = self.collision_map.clearance_violations(prev, w, self.clearance_m)
+                # An obstacle the leg starts next to and leaves is what the detour is for: not a violation.
+                hits = [
+                    ob
+                    for ob in self.collision_map.clearance_violations(prev, w, self.clearance_m)
+                    if not (
+                        np.linalg.norm(ob.position[:2] - prev[:2]) < self.clearance_m
+                        and np.linalg.norm(ob.position[:2] - w[:2]) >= np.linalg.norm(ob.position[:2] - prev[:2])
+                    )
+                ]
                 if not hits:
                     break
                 ob = hits[0]
