@@ -261,11 +261,12 @@ class Vehicle:
             for j, c in enumerate(prop.contacts):
                 if c.force_n <= 0.0:
                     continue
-                # The struck point, in body FRD; the wing is pushed back, and so is the airframe.
-                beta, radius = prop._strike_point(j, c.lever)
+                # The wing is pushed back along its motion. The moment of that force about the rotor axis
+                # is what brakes the rotor (the propeller model has it); the airframe feels the force itself
+                # through the motor bearing, at the hub.
+                beta, _ = prop._strike_point(j, c.lever)
                 spin = SPIN_F[i]
-                px = self._rx[i] + radius * math.cos(beta)
-                py = self._ry[i] - spin * radius * math.sin(beta)
+                px, py = self._rx[i], self._ry[i]
                 fx, fy = c.force_n * math.sin(beta), spin * c.force_n * math.cos(beta)
                 force[0] += fx
                 force[1] += fy
