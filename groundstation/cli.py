@@ -84,10 +84,41 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg = _build_config(args, serial=args.serial, baud=args.baud, raw_log=args.raw_log)
     if not cfg.serial:
         raise ConfigError("no serial port: pass --serial /dev/ttyUSB0 (or set TOMBO_GS_SERIAL)")
-    logs.set_context(flight_id=_flight_id())
-    log.info("running encoder path on %s", cfg.serial)
-    stats, _ = asyncio.run(_serve(cfg, [ConsoleSink()], args.duration))  # type: ignore[misc]
-    log.info("stopped: %d frames, %d detections", stats.frames, len(stats.events))
+    flight_id = _flight_id()
+    logs.set_context(flight_id=flight_id)
+    if args.mavlink is None:
+        log.info("running encoder path on %s (no --mavlink: detections are logged, nothing is flown)", cfg.serial)
+        stats, _ = asyncio.run(_serve(cfg, [ConsoleSink()], args.duration))  # type: ignore[misc]
+        log.info("stopped: %d frames, %d detections", stats.frames, len(stats.events))
+        return 0
+    return asyncio.run(_run_with_autopilot(cfg, args, flight_id))
+
+
+async def _run_with_autopilot(cfg: config.Config, args: argparse.Namespace, flight_id: str) -> int:
+    from emulators.scenario import load
+    from groundstation.autopilot import AutopilotBridge
+    from groundstation.hil import HILService
+    from groundstation.reactions import ReactionPlanner
+    from groundstation.service import install_signal_handlers
+    from groundstation.sinks import ConsoleSink
+    from groundstation.store import Store
+
+    mission = load(args.mission).mission if args.mission else []
+    store_path = Path(args.store or Path(cfg.data_dir) / cfg.vehicle_id / flight_id / "groundstation.sqlite")
+    store = Store(store_path)
+    bridge = AutopilotBridge(args.mavlink)
+    try:
+        await bridge.connect(timeout_s=args.connect_timeout)
+        hil = HILService(cfg, bridge, ReactionPlanner(), store, mission, [ConsoleSink()])
+        stop = asyncio.Event()
+        install_signal_handlers(stop)
+        if args.duration is not None:
+            asyncio.get_running_loop().call_later(args.duration, stop.set)
+        log.info("flying %d mission steps; events go to %s", len(mission), store_path)
+        await hil.run(stop, exit_after_mission=False)
+    finally:
+        await bridge.close()
+        store.close()
     return 0
 
 
@@ -344,6 +375,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--baud", type=int, default=921600, help="serial baud rate (default 921600)")
     p.add_argument("--raw-log", metavar="FILE", help="write the exact received bytes here for replay")
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    p.add_argument(
+        "--mavlink",
+        metavar="URL",
+        help="PX4 link for reactions, e.g. udpin://0.0.0.0:14540 (SITL, companion) or serial:///dev/ttyACM0:921600",
+    )
+    p.add_argument("--mission", metavar="FILE", help="scenario TOML whose [[mission]] steps the service flies")
+    p.add_argument("--store", metavar="FILE", help="SQLite file for events and reactions (default under runs/)")
+    p.add_argument("--connect-timeout", type=float, default=20.0, help="seconds to wait for the autopilot")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("monitor", help="live rotor speeds, ratios and link errors of a board (--json for scripts)")

@@ -147,13 +147,17 @@ class HILService:
                 await b.land()
         self.state.step = "done"
 
-    async def run(self, stop: asyncio.Event) -> None:
+    async def run(self, stop: asyncio.Event, exit_after_mission: bool = True) -> None:
+        """Fly the mission while the encoder path runs; with ``exit_after_mission`` False (``tombo-gs run``)
+        keep watching after it (or with no mission at all) until ``stop``."""
         encoder = asyncio.create_task(self.encoder.run(stop))
         mission = asyncio.create_task(self.fly_mission())
         try:
             done, _ = await asyncio.wait({encoder, mission}, return_when=asyncio.FIRST_COMPLETED)
             if mission in done:
                 mission.result()
+                if not exit_after_mission:
+                    await encoder
         finally:
             stop.set()
             with contextlib.suppress(Exception):

@@ -161,3 +161,51 @@ def test_sim_with_the_autopilot_link_detects_reacts_and_records(tombo_gs: list[s
     con = sqlite3.connect(db)
     assert con.execute("SELECT COUNT(*) FROM events").fetchone()[0] >= 1
     assert con.execute("SELECT COUNT(*) FROM reactions").fetchone()[0] == reactions
+
+
+def test_run_with_mavlink_reacts_to_each_detection_with_the_hover_reaction(tombo_gs: list[str], tmp_path: Path) -> None:
+    """Three processes, as beside a real drone: PX4 emulator (UDP), encoder board (pty), and `tombo-gs run`."""
+    import math
+    import socket
+    import sqlite3
+
+    import numpy as np
+
+    from groundstation.reactions import hover_reaction
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    drone = subprocess.Popen(
+        [*tombo_gs, "emulate", "drone", "--udp", str(port), "--log-level", "WARNING"], stdout=subprocess.PIPE, text=True
+    )
+    board, path = start_board(tombo_gs, "--profile", "collision", "--rate", "200", "--duration", "16")
+    store = tmp_path / "gs.sqlite"
+    try:
+        out = subprocess.run(
+            [
+                *tombo_gs, "run", "--serial", path, "--mavlink", f"udpin://0.0.0.0:{port}",
+                "--mission", str(ROOT / "scenarios" / "hover_mission.toml"), "--duration", "12", "--store", str(store),
+            ],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+    finally:
+        for proc in (drone, board):
+            proc.terminate()
+            proc.wait(10)
+            proc.stdout.close()  # type: ignore[union-attr]
+    assert out.returncode == 0, out.stderr[-3000:]
+    con = sqlite3.connect(store)
+    events = {e[0]: e for e in con.execute("SELECT id, propeller, position_json FROM events ORDER BY id")}
+    reactions = con.execute("SELECT event, kind, waypoints_json FROM reactions ORDER BY id").fetchall()
+    props = [e[1] for e in events.values()]
+    order = [3, 1, 4, 2] * 3  # the collision profile strikes 3, 1, 4, 2, ... every 2.5 s
+    assert any(order[k : k + len(props)] == props for k in range(4)), props
+    assert len(reactions) >= 3  # every strike once airborne (one during the takeoff climb gets none)
+    for eid, kind, wps in reactions:
+        _, prop, pos = events[eid]
+        assert kind == "hover"
+        x_c = np.array(json.loads(pos))
+        got = np.array(json.loads(wps)[0])
+        # The emulated drone faces north: ENU yaw pi/2.
+        assert got == pytest.approx(hover_reaction(x_c, prop, 0.5, yaw=math.pi / 2), abs=0.02)
