@@ -58,9 +58,12 @@ name = "default: hover, a bar swings into propeller 3, then a flight along +y th
 duration_s = 16.0
 seed = 1
 
+# A hand-made Tombo set (section 3.3.3): weaker and uneven thrust coefficients, so it hovers faster
+# (~4400 rpm, as the seed's recorded hover speeds), further above Algorithm 4.1's 3800 rpm gate.
 [vehicle]
 propeller = "tombo"
 l1 = true
+uncertain = true
 
 [encoder]
 rate_hz = 1000
@@ -78,7 +81,7 @@ swing_rate_dps = [-60.0, 0.0]
 
 # Hanging in the path of the +y flight, where propeller 3 (front-left) sweeps.
 [[bars]]
-pivot = [-0.17, 3.0, 2.2]
+pivot = [-0.25, 3.0, 2.2]
 length_m = 1.25
 material = "foam"
 
@@ -313,14 +316,15 @@ class MissionRunner:
             self.step_started_s = None
 
 
-def collisions(flight: Flight, merge_s: float = 0.1) -> list[tuple[float, int]]:
-    """Ground truth: (flight time, propeller 1..4) of each collision; strikes closer than merge_s on the
-    same propeller (both wings, or a wing twice) are one collision."""
+def collisions(flight: Flight, merge_s: float = 0.2) -> list[tuple[float, int]]:
+    """Ground truth: (flight time, propeller 1..4) of each collision. One collision is one contact episode:
+    strikes closer than ``merge_s`` (both wings of a rotor, a wing twice, or the next rotor meeting the
+    same obstacle as the vehicle is knocked round) count once, for the rotor struck first."""
+    strikes = sorted((t, i + 1) for i, prop in enumerate(flight.vehicle.props) for t in prop.impact_times)
     out: list[tuple[float, int]] = []
-    for i, prop in enumerate(flight.vehicle.props):
-        last = -1e9
-        for t in prop.impact_times:
-            if t - last > merge_s:
-                out.append((t, i + 1))
-            last = t
-    return sorted(out)
+    last = -1e9
+    for t, prop in strikes:
+        if t - last > merge_s:
+            out.append((t, prop))
+        last = t
+    return out
