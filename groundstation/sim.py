@@ -125,23 +125,20 @@ def match_detections(
     return matched, missed, unused
 
 
-async def run_sim(cfg: Config, opts: SimOptions, *, quiet: bool = False) -> SimSummary:
-    try:
-        profile = make_profile(opts.profile, opts.duration_s)
-        sim = BoardSim(ProfileAngles(profile, seed=opts.seed), rate_hz=opts.rate_hz, ppr=opts.ppr, seed=opts.seed)
-    except ValueError as exc:
-        raise ConfigError(str(exc)) from None
-    flight_dir = Path(cfg.data_dir) / cfg.vehicle_id / time.strftime("%Y%m%d-%H%M%S")
-    flight_dir.mkdir(parents=True, exist_ok=True)
-    raw_log = flight_dir / "frames.tomboraw"
+def _flight_dir(cfg: Config) -> Path:
+    d = Path(cfg.data_dir) / cfg.vehicle_id / time.strftime("%Y%m%d-%H%M%S")
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+async def _stream_board_to_service(
+    cfg: Config, sim: BoardSim, duration_s: float, raw_log: Path, quiet: bool, faults: FaultPlan | None = None
+) -> SimSummary:
+    """Run a board on a pty in real time, the encoder service on its other end, until the board is done;
+    return the summary fields both sims share (impacts are filled in by the caller)."""
     with tempfile.TemporaryDirectory(prefix="tombo-sim-") as tmp:
         port = PtyPort(Path(tmp) / "encoder-board")
-        board = EncoderBoardServer(
-            sim,
-            port,
-            faults=FaultPlan(drop_prob=opts.drop_prob, corrupt_prob=opts.corrupt_prob, seed=opts.seed),
-            duration_s=profile.duration_s,
-        )
+        board = EncoderBoardServer(sim, port, faults=faults, duration_s=duration_s)
         board.start()
         service = EncoderService(cfg.replace(serial=board.path, raw_log=str(raw_log)), [] if quiet else [ConsoleSink()])
         stop = asyncio.Event()
@@ -161,18 +158,12 @@ async def run_sim(cfg: Config, opts: SimOptions, *, quiet: bool = False) -> SimS
             board.stop()
             watcher.cancel()
         wall = time.monotonic() - t0
-    boot_s = sim.boot_t_us / 1e6
-    impacts = [(imp.t_s + boot_s, imp.propeller) for imp in profile.impacts]
-    matched, missed, false = match_detections(impacts, stats.events)
     dec = service.pipeline.decoder.stats
     return SimSummary(
-        profile=profile.name,
-        duration_s=profile.duration_s,
-        impacts=impacts,
+        profile="",
+        duration_s=duration_s,
+        impacts=[],
         detections=stats.events,
-        matched=matched,
-        missed=missed,
-        false_detections=false,
         frames_sent=board.stats.frames_written,
         frames_received=dec.frames,
         frames_lost=dec.frames_lost,
@@ -180,6 +171,27 @@ async def run_sim(cfg: Config, opts: SimOptions, *, quiet: bool = False) -> SimS
         raw_log=str(raw_log),
         wall_s=wall,
     )
+
+
+def _with_impacts(summary: SimSummary, name: str, impacts: list[tuple[float, int]]) -> SimSummary:
+    summary.profile = name
+    summary.impacts = impacts
+    summary.matched, summary.missed, summary.false_detections = match_detections(impacts, summary.detections)
+    return summary
+
+
+async def run_sim(cfg: Config, opts: SimOptions, *, quiet: bool = False) -> SimSummary:
+    try:
+        profile = make_profile(opts.profile, opts.duration_s)
+        sim = BoardSim(ProfileAngles(profile, seed=opts.seed), rate_hz=opts.rate_hz, ppr=opts.ppr, seed=opts.seed)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    faults = FaultPlan(drop_prob=opts.drop_prob, corrupt_prob=opts.corrupt_prob, seed=opts.seed)
+    summary = await _stream_board_to_service(
+        cfg, sim, profile.duration_s, _flight_dir(cfg) / "frames.tomboraw", quiet, faults
+    )
+    boot_s = sim.boot_t_us / 1e6
+    return _with_impacts(summary, profile.name, [(imp.t_s + boot_s, imp.propeller) for imp in profile.impacts])
 
 
 def is_profile_scenario(path: str | Path | None) -> bool:
@@ -208,51 +220,11 @@ async def run_flight_sim(
         sim = BoardSim(FlightAngles(flight, MissionRunner(sc)), rate_hz=sc.rate_hz, ppr=sc.ppr, seed=sc.seed)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    flight_dir = Path(cfg.data_dir) / cfg.vehicle_id / time.strftime("%Y%m%d-%H%M%S")
-    flight_dir.mkdir(parents=True, exist_ok=True)
-    raw_log = flight_dir / "frames.tomboraw"
-    with tempfile.TemporaryDirectory(prefix="tombo-sim-") as tmp:
-        port = PtyPort(Path(tmp) / "encoder-board")
-        board = EncoderBoardServer(sim, port, duration_s=sc.duration_s)
-        board.start()
-        service = EncoderService(cfg.replace(serial=board.path, raw_log=str(raw_log)), [] if quiet else [ConsoleSink()])
-        stop = asyncio.Event()
-        install_signal_handlers(stop)
-        loop = asyncio.get_running_loop()
-        t0 = time.monotonic()
-
-        async def stop_when_board_done() -> None:
-            await loop.run_in_executor(None, board.wait)
-            await asyncio.sleep(0.3)
-            stop.set()
-
-        watcher = asyncio.create_task(stop_when_board_done())
-        try:
-            stats = await service.run(stop)
-        finally:
-            board.stop()
-            watcher.cancel()
-        wall = time.monotonic() - t0
+    summary = await _stream_board_to_service(cfg, sim, sc.duration_s, _flight_dir(cfg) / "frames.tomboraw", quiet)
     boot_s = sim.boot_t_us / 1e6
-    impacts = [(t + boot_s, prop) for t, prop in collisions(flight)]
-    matched, missed, false = match_detections(impacts, stats.events)
-    dec = service.pipeline.decoder.stats
-    return SimSummary(
-        profile=sc.name,
-        duration_s=sc.duration_s,
-        impacts=impacts,
-        detections=stats.events,
-        matched=matched,
-        missed=missed,
-        false_detections=false,
-        frames_sent=board.stats.frames_written,
-        frames_received=dec.frames,
-        frames_lost=dec.frames_lost,
-        bad_frames=dec.errors,
-        raw_log=str(raw_log),
-        wall_s=wall,
-        crashed=bool(flight.state.in_contact and any(getattr(p, "broken", False) for p in flight.vehicle.props)),
-    )
+    summary = _with_impacts(summary, sc.name, [(t + boot_s, prop) for t, prop in collisions(flight)])
+    summary.crashed = bool(flight.state.in_contact and any(getattr(p, "broken", False) for p in flight.vehicle.props))
+    return summary
 
 
 @dataclass
@@ -331,8 +303,7 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
         s.bind(("127.0.0.1", 0))
         mav_port = s.getsockname()[1]
     emu = PX4Emulator(flight=flight, target_port=mav_port)
-    flight_dir = Path(cfg.data_dir) / cfg.vehicle_id / time.strftime("%Y%m%d-%H%M%S")
-    flight_dir.mkdir(parents=True, exist_ok=True)
+    flight_dir = _flight_dir(cfg)
     raw_log = flight_dir / "frames.tomboraw"
     store_path = flight_dir / "groundstation.sqlite"
     t0 = time.monotonic()
