@@ -81,7 +81,9 @@ async def _serve(cfg: config.Config, sinks: list, duration_s: float | None) -> o
 def cmd_run(args: argparse.Namespace) -> int:
     from groundstation.sinks import ConsoleSink
 
-    cfg = _build_config(args, serial=args.serial, baud=args.baud, raw_log=args.raw_log)
+    cfg = _build_config(
+        args, serial=args.serial, baud=args.baud, raw_log=args.raw_log, api_host=args.api_host, api_port=args.api_port
+    )
     if not cfg.serial:
         raise ConfigError("no serial port: pass --serial /dev/ttyUSB0 (or set TOMBO_GS_SERIAL)")
     flight_id = _flight_id()
@@ -97,7 +99,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 async def _run_with_autopilot(cfg: config.Config, args: argparse.Namespace, flight_id: str) -> int:
     from emulators.scenario import load
     from groundstation.autopilot import AutopilotBridge
-    from groundstation.hil import HILService
+    from groundstation.hil import HILService, serve_api
     from groundstation.reactions import ReactionPlanner
     from groundstation.service import install_signal_handlers
     from groundstation.sinks import ConsoleSink
@@ -110,12 +112,17 @@ async def _run_with_autopilot(cfg: config.Config, args: argparse.Namespace, flig
     try:
         await bridge.connect(timeout_s=args.connect_timeout)
         hil = HILService(cfg, bridge, ReactionPlanner(), store, mission, [ConsoleSink()])
+        api = await serve_api(hil)
         stop = asyncio.Event()
         install_signal_handlers(stop)
         if args.duration is not None:
             asyncio.get_running_loop().call_later(args.duration, stop.set)
         log.info("flying %d mission steps; events go to %s", len(mission), store_path)
         await hil.run(stop, exit_after_mission=False)
+        if api is not None:
+            server, task = api
+            server.should_exit = True  # type: ignore[attr-defined]
+            await task
     finally:
         await bridge.close()
         store.close()
@@ -281,7 +288,7 @@ def cmd_emulate_drone(args: argparse.Namespace) -> int:
 def cmd_sim(args: argparse.Namespace) -> int:
     from groundstation.sim import SimOptions, is_profile_scenario, run_flight_sim, run_sim
 
-    cfg = _build_config(args)
+    cfg = _build_config(args, api_host=args.api_host, api_port=args.api_port)
     logs.set_context(flight_id=_flight_id())
     if is_profile_scenario(args.scenario) or args.profile is not None:
         opts = SimOptions.from_scenario(args.scenario) if args.scenario else SimOptions()
@@ -383,6 +390,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mission", metavar="FILE", help="scenario TOML whose [[mission]] steps the service flies")
     p.add_argument("--store", metavar="FILE", help="SQLite file for events and reactions (default under runs/)")
     p.add_argument("--connect-timeout", type=float, default=20.0, help="seconds to wait for the autopilot")
+    p.add_argument("--api-host", help="REST API address (default 127.0.0.1)")
+    p.add_argument("--api-port", type=int, help="REST API port (default 8000)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("monitor", help="live rotor speeds, ratios and link errors of a board (--json for scripts)")
@@ -411,6 +420,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="summary only")
     p.add_argument("--profile", help="encoder-only session with a scripted rpm profile (collision, seed-hover, ...)")
     p.add_argument("--check", action="store_true", help="exit 1 unless every collision was detected on its propeller")
+    p.add_argument("--api-host", help="REST API address (default 127.0.0.1)")
+    p.add_argument("--api-port", type=int, help="REST API port (default 8000)")
     p.add_argument(
         "--no-autopilot",
         action="store_true",

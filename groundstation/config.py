@@ -32,6 +32,9 @@ class Config:
     data_dir: str = "runs"
     log_level: str = "INFO"
     log_json: bool = False
+    api_host: str = "127.0.0.1"
+    api_port: int = 8000
+    token: str = ""  # bearer token for mutating REST calls (TOMBO_GS_TOKEN); generated when empty
 
     def replace(self, **changes: Any) -> Config:
         return dataclasses.replace(self, **changes)

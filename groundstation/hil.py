@@ -185,3 +185,88 @@ class _EventTap:
 
 def heading_of(a: np.ndarray, b: np.ndarray) -> float:
     return math.atan2(b[1] - a[1], b[0] - a[0])
+
+
+class ServiceAdapter:
+    """The running HILService as the REST API sees it (``groundstation.api.Controlled``)."""
+
+    def __init__(self, hil: HILService) -> None:
+        self.hil = hil
+        self._mission_task: asyncio.Task[None] | None = None
+
+    def status(self) -> dict[str, Any]:
+        h = self.hil
+        return {
+            "vehicle_id": h.cfg.vehicle_id,
+            "flight": h.flight,
+            "step": h.state.step,
+            "waypoints": [[float(v) for v in w] for w in h.state.waypoints],
+            "vehicle": h.bridge.telemetry.as_dict(),
+            "telemetry_age_s": h.bridge.telemetry_age_s(),
+            "encoder_link": h.encoder.link.stats.as_dict(),
+            "decoder": h.encoder.pipeline.decoder.stats.as_dict(),
+            "detector": h.encoder.pipeline.detector.name,
+            "detections": len(h.encoder.stats.events),
+        }
+
+    def events(self, since_id: int, limit: int) -> list[dict[str, Any]]:
+        return self.hil.store.events(self.hil.flight, since_id, limit)
+
+    def collision_map(self) -> list[dict[str, Any]]:
+        return [ob.as_dict() for ob in self.hil.planner.collision_map.obstacles]
+
+    def detector_config(self) -> dict[str, Any]:
+        det = self.hil.encoder.pipeline.detector
+        return {"detector": det.name, **det.config()}
+
+    def set_detector_config(self, values: dict[str, float]) -> dict[str, Any]:
+        self.hil.encoder.pipeline.detector.reconfigure(**values)
+        return self.detector_config()
+
+    def set_mission(self, waypoints_enu: list[list[float]]) -> None:
+        self.hil.mission = [{"do": "goto", "position": w} for w in waypoints_enu]
+
+    async def command(self, name: str) -> None:
+        b = self.hil.bridge
+        if name == "arm":
+            await b.arm()
+        elif name == "takeoff":
+            await b.takeoff(1.0)
+        elif name == "land":
+            await b.land()
+        elif name == "hold":
+            await b.hold()
+        elif name == "start":
+            if not b.offboard_active:
+                await b.start_offboard()
+            self._mission_task = asyncio.get_running_loop().create_task(self.hil.fly_mission())
+        elif name == "abort":
+            if self._mission_task is not None:
+                self._mission_task.cancel()
+            self.hil.state.waypoints = []
+            await b.hold()
+
+
+async def serve_api(hil: HILService, geofence=None) -> tuple[object, asyncio.Task[None]] | None:  # type: ignore[no-untyped-def]
+    """Start the REST API on cfg.api_host:api_port inside this loop; None (logged) if the port is taken."""
+    import socket
+
+    import uvicorn
+
+    from groundstation.api import create_app, make_token
+
+    cfg = hil.cfg
+    token = cfg.token or make_token()
+    if not cfg.token:
+        log.warning("no TOMBO_GS_TOKEN set: REST token for this run is %s", token)
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+            probe.bind((cfg.api_host, cfg.api_port))
+    except OSError as exc:
+        log.error("REST API not started: %s:%d is taken (%s) — pass --api-port", cfg.api_host, cfg.api_port, exc)
+        return None
+    app = create_app(ServiceAdapter(hil), token, geofence or hil.planner.geofence)
+    server = uvicorn.Server(uvicorn.Config(app, host=cfg.api_host, port=cfg.api_port, log_level="warning"))
+    task = asyncio.get_running_loop().create_task(server.serve())
+    log.info("REST API on http://%s:%d (docs at /docs)", cfg.api_host, cfg.api_port)
+    return server, task

@@ -293,7 +293,7 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
     from emulators.scenario import collisions, load
     from groundstation.autopilot import AutopilotBridge
     from groundstation.frames import ned_to_enu
-    from groundstation.hil import HILService
+    from groundstation.hil import HILService, serve_api
     from groundstation.reactions import Geofence, ReactionPlanner
     from groundstation.store import Store
 
@@ -328,12 +328,17 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
             await bridge.connect(timeout_s=20.0)
             planner = ReactionPlanner(geofence=Geofence(lower=(-3.0, -3.0, 0.0), upper=(3.0, 6.0, 2.5)))
             hil = HILService(service_cfg, bridge, planner, store, sc.mission, [] if quiet else [ConsoleSink()])
+            api = await serve_api(hil)
             stop = asyncio.Event()
             install_signal_handlers(stop)
             loop = asyncio.get_running_loop()
             loop.call_later(sc.duration_s + 30.0, stop.set)  # a hard limit in wall time
             await hil.run(stop)
             await asyncio.sleep(0.5)
+            if api is not None:
+                server, task = api
+                server.should_exit = True  # type: ignore[attr-defined]
+                await task
         finally:
             await bridge.close()
             emu.stop()

@@ -1,0 +1,143 @@
+"""REST API through a real uvicorn server, attached to the real service against the PX4 emulator (UDP)."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+import uvicorn
+
+from emulators.encoder_board import BoardSim, EncoderBoardServer, ProfileAngles, PtyPort, make_profile
+from emulators.px4 import PX4Emulator
+from groundstation.api import create_app
+from groundstation.autopilot import AutopilotBridge
+from groundstation.config import Config
+from groundstation.hil import HILService, ServiceAdapter
+from groundstation.reactions import Geofence, ReactionPlanner
+from groundstation.store import Store
+
+TOKEN = "test-token-123"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+async def api(tmp_path: Path):  # type: ignore[no-untyped-def]
+    mav_port = free_port(socket.SOCK_DGRAM)
+    emu = PX4Emulator(target_port=mav_port, speed=2.0).start()
+    board = EncoderBoardServer(BoardSim(ProfileAngles(make_profile("hover", 60.0)), rate_hz=100), PtyPort()).start()
+    store = Store(tmp_path / "gs.sqlite")
+    bridge = AutopilotBridge(f"udpin://0.0.0.0:{mav_port}")
+    await bridge.connect()
+    hil = HILService(Config(serial=board.path), bridge, ReactionPlanner(), store, [])
+    stop = asyncio.Event()
+    runner = asyncio.create_task(hil.encoder.run(stop))
+    fence = Geofence(lower=(-3, -3, 0), upper=(3, 3, 2.5))
+    port = free_port()
+    server = uvicorn.Server(
+        uvicorn.Config(create_app(ServiceAdapter(hil), TOKEN, fence), port=port, log_level="warning")
+    )
+    serve = asyncio.create_task(server.serve())
+    while not server.started:
+        await asyncio.sleep(0.05)
+    async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=20) as client:
+        yield client, hil, emu
+    server.should_exit = True
+    await serve
+    stop.set()
+    await runner
+    await bridge.close()
+    board.stop()
+    emu.stop()
+    store.close()
+
+
+MUTATING = [
+    ("PUT", "/detector/config", {"r_collision": 0.85}),
+    ("POST", "/mission", {"waypoints": [[0, 0, 1]]}),
+    *[("POST", f"/commands/{c}", None) for c in ("arm", "takeoff", "land", "hold", "start", "abort")],
+]
+
+
+async def test_reads_are_open_and_describe_the_service(api) -> None:  # type: ignore[no-untyped-def]
+    client, _hil, _ = api
+    assert (await client.get("/health")).json() == {"ok": True}
+    status = (await client.get("/status")).json()
+    assert status["detector"] == "seed" and "vehicle" in status and "encoder_link" in status
+    assert (await client.get("/events")).json()["events"] == []
+    assert (await client.get("/collision-map")).json() == {"obstacles": []}
+    cfg = (await client.get("/detector/config")).json()
+    assert cfg == {"detector": "seed", "n_min_rpm": 3800.0, "r_collision": 0.9, "holdoff_s": 1.0}
+    spec = (await client.get("/openapi.json")).json()
+    assert {"/health", "/status", "/events", "/collision-map", "/detector/config", "/mission"} <= set(spec["paths"])
+
+
+@pytest.mark.parametrize(("method", "path", "body"), MUTATING, ids=[m[1] for m in MUTATING])
+async def test_every_mutating_endpoint_needs_the_token_whatever_the_body(api, method, path, body) -> None:  # type: ignore[no-untyped-def]
+    client, hil, _ = api
+    before = (await client.get("/detector/config")).json()
+    for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": TOKEN}):
+        r = await client.request(method, path, json=body, headers=headers)
+        assert r.status_code == 401, (headers, r.text)
+        r = await client.request(method, path, content=b"{not json", headers=headers)
+        assert r.status_code == 401
+    assert (await client.get("/detector/config")).json() == before
+    assert hil.mission == []
+
+
+async def test_detector_config_changes_live_and_bad_values_change_nothing(api) -> None:  # type: ignore[no-untyped-def]
+    client, hil, _ = api
+    r = await client.put("/detector/config", json={"r_collision": 0.85, "holdoff_s": 0.5}, headers=AUTH)
+    assert r.status_code == 200 and r.json()["r_collision"] == 0.85
+    assert hil.encoder.pipeline.detector.config()["holdoff_s"] == 0.5  # the running detector, no restart
+    for bad in ({"r_collision": 1.7}, {"r_collision": "x"}, {"bogus": 1.0}, {}, [1, 2]):
+        r = await client.put("/detector/config", json=bad, headers=AUTH)
+        assert r.status_code == 422, (bad, r.text)
+    r = await client.put("/detector/config", content=b"{nope", headers=AUTH)
+    assert r.status_code == 422
+    assert (await client.get("/detector/config")).json()["r_collision"] == 0.85
+
+
+async def test_mission_is_validated_against_the_geofence_in_either_frame(api) -> None:  # type: ignore[no-untyped-def]
+    client, hil, _ = api
+    r = await client.post("/mission", json={"waypoints": [[1, 1, 1], [0, 2, 1.5]]}, headers=AUTH)
+    assert r.status_code == 200 and r.json()["accepted"] == 2
+    r = await client.post("/mission", json={"waypoints": [[2.0, 1.0, -1.0]], "frame": "ned"}, headers=AUTH)
+    assert r.status_code == 200 and r.json()["waypoints"] == [[1.0, 2.0, 1.0]]  # NED -> ENU
+    before = list(hil.mission)
+    for bad in (
+        {"waypoints": [[10, 0, 1]]},  # outside the fence
+        {"waypoints": [[0, 0]]},  # two numbers
+        {"waypoints": []},
+        {"waypoints": [[0, 0, 1]], "frame": "ecef"},
+        {"waypoints": [[0, 0, 1]], "extra": 1},
+    ):
+        r = await client.post("/mission", json=bad, headers=AUTH)
+        assert r.status_code == 422, (bad, r.text)
+        assert "loc" in r.text
+    assert hil.mission == before
+
+
+async def test_arm_takeoff_land_through_rest_move_the_emulated_drone(api) -> None:  # type: ignore[no-untyped-def]
+    client, _hil, emu = api
+    assert (await client.post("/commands/takeoff", headers=AUTH)).status_code == 409  # not armed: refused
+    assert (await client.post("/commands/arm", headers=AUTH)).status_code == 200
+    assert (await client.post("/commands/takeoff", headers=AUTH)).status_code == 200
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline and -emu.core.flight.state.p[2] < 0.9:
+        await asyncio.sleep(0.1)
+    assert -emu.core.flight.state.p[2] > 0.9
+    assert (await client.post("/commands/land", headers=AUTH)).status_code == 200
+    while time.monotonic() < deadline + 15 and not emu.core.flight.state.in_contact:
+        await asyncio.sleep(0.1)
+    assert emu.core.flight.state.in_contact
+    assert (await client.post("/commands/fly-to-mars", headers=AUTH)).status_code == 404
