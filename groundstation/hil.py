@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from groundstation.autopilot import AutopilotBridge
+from groundstation.bus import Bus, BusSink, NullBus
 from groundstation.config import Config
 from groundstation.detector import CollisionEvent
 from groundstation.link import LinkEvent
@@ -56,6 +57,7 @@ class HILService:
         mission: list[dict[str, Any]],
         sinks: list[Sink] | None = None,
         acceptance_m: float = 0.1,
+        bus: Bus | NullBus | None = None,
     ) -> None:
         self.cfg = cfg
         self.bridge = bridge
@@ -64,7 +66,9 @@ class HILService:
         self.mission = mission
         self.acceptance_m = acceptance_m
         self.state = HILState()
-        self.encoder = EncoderService(cfg, [*(sinks or []), _EventTap(self)])
+        self.bus = bus or NullBus()
+        # The tap (store + reaction) comes first: an event is in SQLite before anyone hears of it.
+        self.encoder = EncoderService(cfg, [_EventTap(self), BusSink(self.bus), *(sinks or [])])
         self.flight = store.start_flight(cfg.vehicle_id + "-" + str(id(self)), cfg.vehicle_id, cfg.raw_log)
 
     # --- reactions (called on the event loop, from the encoder path) --------------------------
@@ -91,6 +95,15 @@ class HILService:
                 self.flight, ob.t_s, ob.propeller, [float(v) for v in ob.position], ob.confidence, ob.hits
             )
         self.state.reactions.append(ReactionRecord(event, [float(v) for v in x_c], plan, mode))
+        self.bus.publish(
+            "reaction/setpoint",
+            {
+                "kind": mode,
+                "waypoints": [[float(v) for v in w] for w in plan.waypoints],
+                "hold": plan.hold,
+                "reason": plan.reason,
+            },
+        )
         if plan.hold:
             log.warning("reaction cannot be made safe (%s): Hold", plan.reason)
             asyncio.get_running_loop().create_task(self.bridge.hold())
@@ -147,10 +160,18 @@ class HILService:
                 await b.land()
         self.state.step = "done"
 
+    async def _publish_state(self, stop: asyncio.Event, rate_hz: float = 50.0) -> None:
+        while not stop.is_set():
+            self.bus.publish("state", self.bridge.telemetry.as_dict())
+            self.bus.publish("link/stats", self.encoder.link.stats.as_dict())
+            await asyncio.sleep(1.0 / rate_hz)
+
     async def run(self, stop: asyncio.Event, exit_after_mission: bool = True) -> None:
         """Fly the mission while the encoder path runs; with ``exit_after_mission`` False (``tombo-gs run``)
         keep watching after it (or with no mission at all) until ``stop``."""
         encoder = asyncio.create_task(self.encoder.run(stop))
+        publisher = asyncio.create_task(self._publish_state(stop))
+        self.bus.serve_status(lambda: ServiceAdapter(self).status())
         mission = asyncio.create_task(self.fly_mission())
         try:
             done, _ = await asyncio.wait({encoder, mission}, return_when=asyncio.FIRST_COMPLETED)
@@ -162,6 +183,9 @@ class HILService:
             stop.set()
             with contextlib.suppress(Exception):
                 await encoder
+            publisher.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await publisher
             self.store.end_flight(self.flight)
 
 
@@ -270,3 +294,18 @@ async def serve_api(hil: HILService, geofence=None) -> tuple[object, asyncio.Tas
     task = asyncio.get_running_loop().create_task(server.serve())
     log.info("REST API on http://%s:%d (docs at /docs)", cfg.api_host, cfg.api_port)
     return server, task
+
+
+def open_bus(cfg: Config, listen: list[str] | None = None, connect: list[str] | None = None) -> Bus | NullBus:
+    """The Zenoh session for this service, or the null bus (logged) when it cannot open."""
+    from groundstation.bus import BusConfig
+    from groundstation.errors import UnavailableError
+
+    bc = BusConfig(listen=listen if listen is not None else ["tcp/127.0.0.1:7447"], connect=connect or [])
+    try:
+        bus = Bus(cfg.vehicle_id, bc)
+    except UnavailableError as exc:
+        log.error("%s; running without the bus", exc)
+        return NullBus()
+    log.info("Zenoh bus: tombo/%s/** (listen %s, connect %s)", cfg.vehicle_id, bc.listen, bc.connect)
+    return bus

@@ -293,7 +293,7 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
     from emulators.scenario import collisions, load
     from groundstation.autopilot import AutopilotBridge
     from groundstation.frames import ned_to_enu
-    from groundstation.hil import HILService, serve_api
+    from groundstation.hil import HILService, open_bus, serve_api
     from groundstation.reactions import Geofence, ReactionPlanner
     from groundstation.store import Store
 
@@ -327,7 +327,8 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
         try:
             await bridge.connect(timeout_s=20.0)
             planner = ReactionPlanner(geofence=Geofence(lower=(-3.0, -3.0, 0.0), upper=(3.0, 6.0, 2.5)))
-            hil = HILService(service_cfg, bridge, planner, store, sc.mission, [] if quiet else [ConsoleSink()])
+            bus = open_bus(cfg)
+            hil = HILService(service_cfg, bridge, planner, store, sc.mission, [] if quiet else [ConsoleSink()], bus=bus)
             api = await serve_api(hil)
             stop = asyncio.Event()
             install_signal_handlers(stop)
@@ -339,6 +340,7 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
                 server, task = api
                 server.should_exit = True  # type: ignore[attr-defined]
                 await task
+            bus.close()
         finally:
             await bridge.close()
             emu.stop()
