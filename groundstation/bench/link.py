@@ -36,10 +36,13 @@ class LinkBenchResult:
     p99_us: float
     max_us: float
     cpu_share: float
+    bus: bool = False
 
     def render(self) -> str:
         return (
-            f"link bench: {self.rate_hz} Hz for {self.duration_s:.0f} s through a pty\n"
+            f"link bench: {self.rate_hz} Hz for {self.duration_s:.0f} s through a pty"
+            + (" (Zenoh bus publishing)" if self.bus else "")
+            + "\n"
             f"  frames sent {self.frames_sent}, received {self.frames_received}, lost {self.frames_lost}, "
             f"bad {self.bad_frames}\n"
             f"  decode+speed+detect per frame: p50 {self.p50_us:.1f} µs, p99 {self.p99_us:.1f} µs, "
@@ -56,7 +59,7 @@ def _cpu_s() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def run_link_bench(cfg: Config, duration_s: float = 60.0, rate_hz: int = 1000) -> LinkBenchResult:
+def run_link_bench(cfg: Config, duration_s: float = 60.0, rate_hz: int = 1000, bus: bool = False) -> LinkBenchResult:
     with tempfile.TemporaryDirectory(prefix="tombo-bench-") as tmp:
         link = Path(tmp) / "board"
         cmd = [
@@ -67,7 +70,19 @@ def run_link_bench(cfg: Config, duration_s: float = 60.0, rate_hz: int = 1000) -
         board = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
         assert board.stdout is not None
         first = json.loads(board.stdout.readline())
-        service = EncoderService(cfg.replace(serial=first["encoder_board"]), keep_timings=True)
+        sinks = []
+        zbus = None
+        if bus:
+            import socket
+
+            from groundstation.bus import Bus, BusConfig, BusSink
+
+            with socket.socket() as probe:
+                probe.bind(("127.0.0.1", 0))
+                port = probe.getsockname()[1]
+            zbus = Bus(cfg.vehicle_id, BusConfig(listen=[f"tcp/127.0.0.1:{port}"]))
+            sinks.append(BusSink(zbus))
+        service = EncoderService(cfg.replace(serial=first["encoder_board"]), sinks, keep_timings=True)
 
         async def go() -> tuple[float, float]:
             stop = asyncio.Event()
@@ -87,6 +102,8 @@ def run_link_bench(cfg: Config, duration_s: float = 60.0, rate_hz: int = 1000) -
         cpu, wall = asyncio.run(go())
         out = board.stdout.read()
         board.stdout.close()
+        if zbus is not None:
+            zbus.close()
     stats = json.loads(out.strip().splitlines()[-1])["stats"]
     ns = np.asarray(service.stats.frame_ns, dtype=float) / 1000.0
     dec = service.pipeline.decoder.stats
@@ -107,4 +124,5 @@ def run_link_bench(cfg: Config, duration_s: float = 60.0, rate_hz: int = 1000) -
         p99_us=float(np.percentile(ns, 99)) if ns.size else float("nan"),
         max_us=float(ns.max()) if ns.size else float("nan"),
         cpu_share=cpu / wall,
+        bus=bus,
     )
