@@ -174,6 +174,7 @@ class PX4Core:
     outbox: list[Any] = field(default_factory=list)
     events: list[str] = field(default_factory=list)
     offboard_lost_t_s: float | None = None
+    commands_rx: list[tuple[float, int, float, float]] = field(default_factory=list)  # (wall time, id, p2, p3)
     _takeoff_alt: float = 0.0
     _was_armed: bool = False
     _heartbeat_now: bool = False
@@ -406,6 +407,9 @@ class PX4Core:
 
     def _command(self, msg: Any, kind: str) -> None:
         cmd = msg.command
+        self.commands_rx.append(
+            (time.monotonic(), int(cmd), float(_nan_to(msg.param2, 0.0)), float(_nan_to(msg.param3, 0.0)))
+        )
         log.debug("command %s %s", cmd, msg)
         p = [msg.param1, msg.param2, msg.param3, msg.param4]
         p7 = msg.param7 if kind == "COMMAND_LONG" else msg.z
@@ -654,6 +658,7 @@ class PX4Emulator:
         self.packets_rx = 0
         self.packets_tx = 0
         self.hooks: list[Any] = []  # callables run after every physics step (encoder board, world)
+        self._muted_until = 0.0
 
     @property
     def port(self) -> int:
@@ -670,7 +675,13 @@ class PX4Emulator:
             self._thread.join(3.0)
         self.sock.close()
 
+    def mute(self, seconds: float) -> None:
+        """Fault injection: the link goes silent both ways (a radio drop) for ``seconds`` of wall time."""
+        self._muted_until = time.monotonic() + seconds
+
     def _send(self, msgs: list[Any]) -> None:
+        if time.monotonic() < self._muted_until:
+            return
         for msg in msgs:
             buf = msg.pack(self.core.mav)
             for peer in tuple(self.peers):
@@ -688,6 +699,8 @@ class PX4Emulator:
                 return
             except OSError:
                 return  # e.g. ICMP port unreachable surfaced as ECONNREFUSED
+            if time.monotonic() < self._muted_until:
+                continue  # the radio is down: what was sent is lost
             self.peers.add(addr)
             try:
                 msgs = self._parser.parse_buffer(data) or []

@@ -69,6 +69,7 @@ class HILService:
         self.bus = bus or NullBus()
         # The tap (store + reaction) comes first: an event is in SQLite before anyone hears of it.
         self.encoder = EncoderService(cfg, [_EventTap(self), BusSink(self.bus), *(sinks or [])])
+        self.link_recoveries = 0
         self.flight = store.start_flight(cfg.vehicle_id + "-" + str(id(self)), cfg.vehicle_id, cfg.raw_log)
 
     # --- reactions (called on the event loop, from the encoder path) --------------------------
@@ -160,6 +161,29 @@ class HILService:
                 await b.land()
         self.state.step = "done"
 
+    async def _watch_autopilot_link(self, stop: asyncio.Event, stall_s: float = 1.5) -> None:
+        """Failsafe: MAVLink silence (telemetry stops) is recorded; when the link returns, command Hold,
+        since whatever the vehicle did meanwhile (PX4 leaves offboard after COM_OF_LOSS_T) is unknown."""
+        lost_at: float | None = None
+        loop = asyncio.get_running_loop()
+        while not stop.is_set():
+            age = self.bridge.telemetry_age_s()
+            if lost_at is None and math.isfinite(age) and age > stall_s:
+                lost_at = loop.time()
+                log.warning("MAVLink silent for %.1f s: recording, will command Hold when it returns", age)
+                self.store.add_link_incident(self.flight, "mavlink", "silence", f"no telemetry for {age:.1f} s")
+                self.bus.publish("health", {"ok": False, "link": "mavlink silent"})
+            elif lost_at is not None and age < 0.5:
+                down = loop.time() - lost_at
+                log.warning("MAVLink back after %.1f s: commanding Hold", down)
+                self.store.add_link_incident(self.flight, "mavlink", "restored", f"back after {down:.1f} s; Hold")
+                self.state.waypoints = []
+                with contextlib.suppress(Exception):
+                    await self.bridge.hold()
+                self.link_recoveries += 1
+                lost_at = None
+            await asyncio.sleep(0.1)
+
     async def _publish_state(self, stop: asyncio.Event, rate_hz: float = 50.0) -> None:
         while not stop.is_set():
             self.bus.publish("state", self.bridge.telemetry.as_dict())
@@ -171,6 +195,7 @@ class HILService:
         keep watching after it (or with no mission at all) until ``stop``."""
         encoder = asyncio.create_task(self.encoder.run(stop))
         publisher = asyncio.create_task(self._publish_state(stop))
+        watchdog = asyncio.create_task(self._watch_autopilot_link(stop))
         self.bus.serve_status(lambda: ServiceAdapter(self).status())
         mission = asyncio.create_task(self.fly_mission())
         try:
@@ -183,9 +208,10 @@ class HILService:
             stop.set()
             with contextlib.suppress(Exception):
                 await encoder
-            publisher.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await publisher
+            for task in (publisher, watchdog):
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
             self.store.end_flight(self.flight)
 
 

@@ -141,3 +141,32 @@ async def test_arm_takeoff_land_through_rest_move_the_emulated_drone(api) -> Non
         await asyncio.sleep(0.1)
     assert emu.core.flight.state.in_contact
     assert (await client.post("/commands/fly-to-mars", headers=AUTH)).status_code == 404
+
+
+async def test_mavlink_silence_is_recorded_and_the_vehicle_is_told_to_hold_when_it_returns(api) -> None:  # type: ignore[no-untyped-def]
+    client, hil, emu = api
+    assert (await client.post("/commands/arm", headers=AUTH)).status_code == 200
+    assert (await client.post("/commands/takeoff", headers=AUTH)).status_code == 200
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline and -emu.core.flight.state.p[2] < 0.9:
+        await asyncio.sleep(0.1)
+    await hil.bridge.start_offboard()
+    stop = asyncio.Event()
+    watchdog = asyncio.create_task(hil._watch_autopilot_link(stop))
+    emu.mute(3.0)  # the radio drops for 3 s
+    unmuted_at = time.monotonic() + 3.0
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline and hil.link_recoveries == 0:
+        await asyncio.sleep(0.1)
+    stop.set()
+    await watchdog
+    kinds = [i["kind"] for i in hil.store.link_incidents(hil.flight)]
+    assert kinds[:2] == ["silence", "restored"]
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and emu.core.mode != "HOLD":
+        await asyncio.sleep(0.1)
+    assert emu.core.mode == "HOLD"
+    # PX4 itself left offboard for Hold meanwhile; the service also commanded Hold once the link returned:
+    # DO_SET_MODE with PX4's AUTO (4) / LOITER (3) after the radio came back.
+    holds = [c for c in emu.core.commands_rx if c[0] >= unmuted_at and c[1] == 176 and c[2:] == (4.0, 3.0)]
+    assert holds
