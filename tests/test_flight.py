@@ -10,6 +10,7 @@ import pytest
 from emulators.control import Allocator
 from emulators.flight import Flight, Setpoint, circle_reference
 from emulators.vehicle import Vehicle
+from groundstation.bench.drone import tracking_rmse
 from groundstation.frames import mixer_matrix
 from groundstation.params import AIRFRAME, THRUST_RIGID, THRUST_TOMBO, TOMBO, VehicleConfig, uncertain_tombo
 
@@ -87,18 +88,8 @@ def test_step_response_settles_without_large_overshoot() -> None:
 
 
 def circle_rmse(config: VehicleConfig) -> np.ndarray:
-    f = Flight(config)
-    f.arm()
-    f.setpoint = Setpoint(p=np.array([1.0, 0.0, -1.0]))
-    f.run(6.0)
-    err = []
-    for k in range(int(16.0 / f.ts)):
-        ref = circle_reference(k * f.ts, 1.0, 1.0, 1.0)
-        f.setpoint = Setpoint(reference=ref)
-        f.step()
-        if k * f.ts > 4.0:
-            err.append(f.state.p - ref.p)
-    return np.sqrt(np.mean(np.array(err) ** 2, axis=0))
+    """The 1 m/s circle of Table 3.5, flown by the same code as ``tombo-gs bench l1``."""
+    return tracking_rmse(config, lambda t: circle_reference(t, 1.0, 1.0, 1.0), seconds=16.0)
 
 
 def test_l1_cuts_z_error_by_five_times_under_tombo_uncertainties_like_table_3_5() -> None:
