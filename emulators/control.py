@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from groundstation.frames import hat, mixer_matrix
+from groundstation.frames import mixer_matrix
 from groundstation.params import G, VehicleConfig
 
 E3 = np.array([0.0, 0.0, 1.0])
@@ -336,7 +336,3 @@ class FlightController:
         self.u_c = u_c
         throttle, _ = self.allocator.throttle(float(u[0]), u[1:])
         return throttle
-
-    @staticmethod
-    def hat(v: np.ndarray) -> np.ndarray:
-        return hat(v)

@@ -22,12 +22,11 @@ import logging
 import math
 import os
 import random
-import select
 import socket
 import threading
 import time
 import tty
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -644,15 +643,6 @@ class EncoderBoardServer:
                 continue
             self._send(frame)
             self._poll_commands()
-
-
-def wait_readable(fd: int, timeout_s: float) -> bool:
-    r, _, _ = select.select([fd], [], [], timeout_s)
-    return bool(r)
-
-
-def scripted_impacts(profile: RpmProfile) -> Sequence[ScriptedImpact]:
-    return list(profile.impacts)
 
 
 class PhysicsClockedBoard:

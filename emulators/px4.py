@@ -176,7 +176,6 @@ class PX4Core:
     offboard_lost_t_s: float | None = None
     commands_rx: list[tuple[float, int, float, float]] = field(default_factory=list)  # (wall time, id, p2, p3)
     _takeoff_alt: float = 0.0
-    _was_armed: bool = False
     _heartbeat_now: bool = False
 
     def __post_init__(self) -> None:

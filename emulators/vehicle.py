@@ -92,20 +92,6 @@ class Vehicle:
             math.sqrt(2.0 * RHO_AIR * PROP_DISC_AREA_M2) * PROP_EFFICIENCY
         )
 
-    # --- models ------------------------------------------------------------------
-
-    def k_f(self, w: np.ndarray) -> np.ndarray:
-        """Speed-dependent, per-rotor thrust coefficient (eq. 3.20)."""
-        return self.k_f_nominal * (1.0 + self.k_f_bias + self.k_f_slope * (w / self.w_hover - 1.0))
-
-    def commanded_speed(self, throttle_pct: np.ndarray) -> np.ndarray:
-        """What the ESC drives the motor to: the speed that makes the Table 3.3 thrust at V_nom, times V/V_nom."""
-        t_nom = self.thrust_curve.thrust_n(throttle_pct)
-        w_nom = np.sqrt(t_nom / self.k_f_nominal)
-        if self.config.battery_sag:
-            w_nom = w_nom * (self.state.voltage / self.config.airframe.v_nom)
-        return np.where(self.rotor_failed, 0.0, w_nom)
-
     # --- step ------------------------------------------------------------------------
 
     def step(self, dt: float, throttle_pct: np.ndarray | list[float] | tuple[float, ...]) -> VehicleState:

@@ -233,10 +233,6 @@ class _EventTap:
             log.warning("encoder link lost during flight: keeping the plan, detection is off until it returns")
 
 
-def heading_of(a: np.ndarray, b: np.ndarray) -> float:
-    return math.atan2(b[1] - a[1], b[0] - a[0])
-
-
 class ServiceAdapter:
     """The running HILService as the REST API sees it (``groundstation.api.Controlled``)."""
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from groundstation.frames import PROPELLERS, propeller_direction_enu, rotate_z, wrap_pi
+from groundstation.frames import propeller_direction_enu, rotate_z, wrap_pi
 from groundstation.params import ARM_LENGTH_M
 
 #: Section 4.3.1.1: recovery offsets per propeller in the body frame (d = 1), before rotation by yaw.
@@ -100,11 +100,6 @@ def trajectory_reaction(
         return [x - d * along, x + d * right + l_a * along, x + (d + l_a) * along]
     away = -right if side == RIGHT else right
     return [x + d * away, x + d * along]
-
-
-def propeller_name(propeller: int) -> str:
-    _check_propeller(propeller)
-    return PROPELLERS[propeller - 1].name
 
 
 # --- collision map, geofence and the planner ---------------------------------------------------

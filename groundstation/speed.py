@@ -57,7 +57,6 @@ class SpeedEstimator:
         self._counts: tuple[int, ...] = ()
         self._raw_counts: tuple[int, ...] = ()
         self._block_start: tuple[int, tuple[int, ...]] | None = None
-        self._last_dt_us = 0
 
     @property
     def window_s(self) -> float:
@@ -68,7 +67,6 @@ class SpeedEstimator:
         self._history.clear()
         self._t_us = None
         self._block_start = None
-        self._last_dt_us = 0
 
     def set_counts_per_revolution(self, counts_per_revolution: int) -> None:
         if counts_per_revolution != self.counts_per_revolution:
@@ -95,7 +93,6 @@ class SpeedEstimator:
             acc[3] + ((c3 - prev_raw[3] + _HALF) & _MASK) - _HALF,
         )
         self._raw_counts = (c0, c1, c2, c3)
-        self._last_dt_us = dt
         now = (self._t_us, self._counts)
         self._history.append(now)
 
