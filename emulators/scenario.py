@@ -24,6 +24,7 @@ Positions are ENU metres (the seed's and ROS's convention; the emulator converts
     fixed = false
     release_deg = [0.0, 25.0]   # initial swing (about north, about east), released at t = release_s
     release_s = 4.0
+    release_after_hover = false # true: release_s counts from when the vehicle is first steady in the air
 
     [[mission]]
     do = "takeoff"
@@ -99,7 +100,7 @@ position = [0.0, 4.5, 1.0]
 #: The same world flown through the PX4 link by the service (work in progress: see the README).
 DEFAULT_HIL_SCENARIO = """
 [scenario]
-name = "default HIL: hover, a bar swings into propeller 3, then a flight along +y past a fixed rod"
+name = "default HIL: hover, a bar swings into propeller 3, then a flight along +y past a hanging bar"
 duration_s = 26.0
 seed = 1
 
@@ -112,21 +113,23 @@ max_speed_mps = 0.5
 rate_hz = 1000
 ppr = 2048
 
-# Hanging to the left of the hovering drone, let go at t = 9 s: it swings into propeller 3's disc.
+# Hanging to the left of the hovering drone, let go 3 s after the drone is first steady in the air
+# (the takeoff starts whenever the ground station commands it): it swings into propeller 3's disc.
 [[bars]]
 pivot = [-0.45, 0.13, 2.2]
 length_m = 1.6
 material = "foam"
 release_deg = [0.0, 0.0]
-release_s = 9.0
+release_s = 3.0
+release_after_hover = true
 swing_rate_dps = [-60.0, 0.0]
 
-# A fixed foam-padded rod standing in the path of the +y flight, where the left rotors sweep.
+# A free-hanging foam bar in the path of the +y flight (section 5.1: obstacles hang free, so that the
+# drone cannot get stuck on them), where the front-left rotor sweeps.
 [[bars]]
 pivot = [0.25, 3.0, 2.2]
-length_m = 2.2
+length_m = 1.6
 material = "foam"
-fixed = true
 
 [[mission]]
 do = "takeoff"
@@ -142,10 +145,46 @@ position = [0.5, 5.0, 1.0]
 
 @dataclass
 class BarSpec:
+    """A bar and when it is let go: at ``release_s`` of flight time, or, with ``release_after_hover``,
+    ``release_s`` after the vehicle is first steady in the air. The second is what a flight through the
+    PX4 link needs: there the takeoff starts whenever the ground station gets round to it."""
+
     bar: Bar
     release_s: float | None = None
     release_swing: np.ndarray = field(default_factory=lambda: np.zeros(2))
     release_rate: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    release_after_hover: bool = False
+    steady_since_s: float | None = None
+    released_at_s: float | None = None
+
+    def update(self, t_s: float, p_ned: np.ndarray, v_ned: np.ndarray) -> None:
+        if self.release_s is None or self.released_at_s is not None:
+            return
+        if self.release_after_hover:
+            steady = -p_ned[2] > STEADY_MIN_HEIGHT_M and float(np.linalg.norm(v_ned)) < STEADY_MAX_SPEED_MPS
+            if not steady:
+                self.steady_since_s = None
+                return
+            if self.steady_since_s is None:
+                self.steady_since_s = t_s
+            due = t_s - self.steady_since_s >= self.release_s
+        else:
+            due = t_s >= self.release_s
+        if due:
+            self.bar.fixed = False
+            self.bar.swing = self.release_swing.copy()
+            self.bar.swing_rate = self.release_rate.copy()
+            self.released_at_s = t_s
+
+
+#: "Steady in the air" for ``release_after_hover``: above this height and slower than this.
+STEADY_MIN_HEIGHT_M = 0.5
+STEADY_MAX_SPEED_MPS = 0.1
+
+
+def release_bars(specs: list[BarSpec], t_s: float, p_ned: np.ndarray, v_ned: np.ndarray) -> None:
+    for spec in specs:
+        spec.update(t_s, p_ned, v_ned)
 
 
 @dataclass
@@ -216,7 +255,7 @@ def parse(text: str, origin: str = "scenario") -> Scenario:
         # ENU swing (about north/east) -> our (about north, about east) in NED keeps the same axes.
         release = np.radians(np.asarray(b.get("release_deg", [0.0, 0.0]), dtype=float))
         rate = np.radians(np.asarray(b.get("swing_rate_dps", [0.0, 0.0]), dtype=float))
-        bars.append(BarSpec(bar, b.get("release_s"), release, rate))
+        bars.append(BarSpec(bar, b.get("release_s"), release, rate, bool(b.get("release_after_hover", False))))
     walls = [
         Wall(
             point=enu_to_ned(_vec(w.get("point"), f"{origin}: walls[{k}].point")),
@@ -269,11 +308,7 @@ class MissionRunner:
         return bool(np.linalg.norm(f.state.p - target_ned) < 0.15 and np.linalg.norm(f.state.v) < 0.3)
 
     def __call__(self, f: Flight) -> None:
-        for spec in self.scenario.bars:
-            if spec.release_s is not None and f.t_s >= spec.release_s and spec.bar.fixed:
-                spec.bar.fixed = False
-                spec.bar.swing = spec.release_swing.copy()
-                spec.bar.swing_rate = spec.release_rate.copy()
+        release_bars(self.scenario.bars, f.t_s, f.state.p, f.state.v)
         if not f.armed and not self.done:
             f.arm()
         if self.index >= len(self.scenario.mission):

@@ -290,7 +290,7 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
 
     from emulators.encoder_board import PhysicsClockedBoard
     from emulators.px4 import PX4Emulator
-    from emulators.scenario import collisions, load
+    from emulators.scenario import collisions, load, release_bars
     from groundstation.autopilot import AutopilotBridge
     from groundstation.frames import ned_to_enu
     from groundstation.hil import HILService, open_bus, serve_api
@@ -312,11 +312,7 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
         board.start()
 
         def world_events(core) -> None:  # type: ignore[no-untyped-def]
-            for spec in sc.bars:
-                if spec.release_s is not None and core.t_s >= spec.release_s and spec.bar.fixed:
-                    spec.bar.fixed = False
-                    spec.bar.swing = spec.release_swing.copy()
-                    spec.bar.swing_rate = spec.release_rate.copy()
+            release_bars(sc.bars, core.t_s, flight.state.p, flight.state.v)
             board.on_physics_step(core.t_s)
 
         emu.hooks.append(world_events)

@@ -101,3 +101,24 @@ def test_encoder_board_on_the_flight_clock_shows_the_impact_and_seed_detector_na
     assert events, "no detection"
     assert events[0].propeller == 3
     assert 5.0 < events[0].t_s - board.boot_t_us / 1e6 < 7.0
+
+
+def test_a_bar_released_after_hover_waits_for_the_vehicle_to_be_steady_in_the_air() -> None:
+    """Through the PX4 link the takeoff starts whenever the station commands it: the bar must not swing
+    into an empty sky (what made the HIL session flaky on a loaded machine)."""
+    from emulators.scenario import BarSpec, release_bars
+
+    spec = BarSpec(Bar(pivot=np.array([0.0, 0.0, -2.2])), release_s=3.0, release_after_hover=True)
+    spec.bar.fixed = True
+    still, climbing = np.zeros(3), np.array([0.0, 0.0, -1.0])
+    for k in range(2000):  # 20 s on the ground, long past release_s
+        release_bars([spec], k * 0.01, np.zeros(3), still)
+    assert spec.bar.fixed
+    for k in range(100):  # climbing through 1 m
+        release_bars([spec], 20.0 + k * 0.01, np.array([0.0, 0.0, -0.6]), climbing)
+    assert spec.bar.fixed
+    t = 21.0
+    while spec.bar.fixed and t < 30.0:
+        release_bars([spec], t, np.array([0.0, 0.0, -1.0]), still)
+        t += 0.01
+    assert spec.released_at_s is not None and abs(spec.released_at_s - 24.0) < 0.02
