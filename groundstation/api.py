@@ -9,14 +9,16 @@ carries. Bad input is a 422 naming the field and changes nothing; a command the 
 
 from __future__ import annotations
 
+import asyncio
 import hmac
+import json
 import logging
 import secrets
 from typing import Any, Literal, Protocol
 
 import numpy as np
 from fastapi import Depends, FastAPI, HTTPException, Request
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from groundstation.frames import ned_to_enu
@@ -94,6 +96,35 @@ def create_app(service: Controlled, token: str, geofence: Geofence | None = None
             )
         items = service.events(since, limit)
         return {"events": items, "next": items[-1]["id"] if items else since}
+
+    @app.get("/stream")
+    async def stream(request: Request, rate_hz: float = 20.0, max_s: float | None = None) -> StreamingResponse:
+        """Server-sent events for dashboards: ``state`` (the status) at ``rate_hz`` and a ``collision``
+        event for each new detection, as they are stored. ``max_s`` ends the stream (scripts, tests)."""
+        if not 0.1 <= rate_hz <= 100.0 or (max_s is not None and max_s <= 0):
+            raise HTTPException(
+                status_code=422, detail=[{"loc": ["query", "rate_hz"], "msg": "0.1 <= rate_hz <= 100, max_s > 0"}]
+            )
+        items = service.events(0, 1000)
+        since = items[-1]["id"] if items else 0
+
+        async def frames():  # type: ignore[no-untyped-def]
+            nonlocal since
+            loop = asyncio.get_running_loop()
+            start = next_tick = loop.time()
+            seq = 0
+            while max_s is None or loop.time() - start < max_s:
+                if await request.is_disconnected():
+                    return
+                for ev in service.events(since, 100):
+                    since = ev["id"]
+                    yield f"event: collision\nid: c{ev['id']}\ndata: {json.dumps(ev, default=float)}\n\n"
+                seq += 1
+                yield f"event: state\nid: s{seq}\ndata: {json.dumps(service.status(), default=float)}\n\n"
+                next_tick += 1.0 / rate_hz
+                await asyncio.sleep(max(0.0, next_tick - loop.time()))
+
+        return StreamingResponse(frames(), media_type="text/event-stream", headers={"Cache-Control": "no-cache"})
 
     @app.get("/collision-map")
     async def collision_map() -> dict[str, Any]:

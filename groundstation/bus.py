@@ -128,8 +128,9 @@ class Bus:
 class NullBus:
     """The bus turned off: same calls, nothing sent."""
 
-    vehicle_id = ""
-    sent = 0
+    def __init__(self, vehicle_id: str = "") -> None:
+        self.vehicle_id = vehicle_id
+        self.sent = 0
 
     def publish(self, topic: str, body: dict[str, Any]) -> None:
         pass

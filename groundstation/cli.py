@@ -38,6 +38,32 @@ def _add_pipeline(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_bus(p: argparse.ArgumentParser, viewer_default: str | None = None) -> None:
+    p.add_argument(
+        "--zenoh-listen",
+        metavar="EP[,EP]",
+        help="Zenoh endpoints this process listens on (default tcp/127.0.0.1:7447; '' for none)",
+    )
+    p.add_argument("--zenoh-connect", metavar="EP[,EP]", help="Zenoh routers/peers to connect to, e.g. tcp/HOST:7447")
+    p.add_argument("--no-bus", action="store_true", help="do not publish on Zenoh")
+    if viewer_default is not None:
+        p.add_argument(
+            "--viewer",
+            choices=["none", "rrd", "native", "web"],
+            help=f"Rerun view: rrd writes flight.rrd beside the store, native spawns the viewer, web serves it "
+            f"on localhost (default {viewer_default})",
+        )
+
+
+def _bus_overrides(args: argparse.Namespace, viewer_default: str = "none") -> dict[str, object]:
+    return {
+        "zenoh_listen": getattr(args, "zenoh_listen", None),
+        "zenoh_connect": getattr(args, "zenoh_connect", None),
+        "bus": False if getattr(args, "no_bus", False) else None,
+        "viewer": getattr(args, "viewer", None) or (viewer_default if viewer_default != "none" else None),
+    }
+
+
 def _build_config(args: argparse.Namespace, **extra: object) -> config.Config:
     params: dict[str, float] = {}
     for item in getattr(args, "param", []) or []:
@@ -82,7 +108,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     from groundstation.sinks import ConsoleSink
 
     cfg = _build_config(
-        args, serial=args.serial, baud=args.baud, raw_log=args.raw_log, api_host=args.api_host, api_port=args.api_port
+        args,
+        serial=args.serial,
+        baud=args.baud,
+        raw_log=args.raw_log,
+        api_host=args.api_host,
+        api_port=args.api_port,
+        **_bus_overrides(args),
     )
     if not cfg.serial:
         raise ConfigError("no serial port: pass --serial /dev/ttyUSB0 (or set TOMBO_GS_SERIAL)")
@@ -99,7 +131,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 async def _run_with_autopilot(cfg: config.Config, args: argparse.Namespace, flight_id: str) -> int:
     from emulators.scenario import load
     from groundstation.autopilot import AutopilotBridge
-    from groundstation.hil import HILService, serve_api
+    from groundstation.hil import HILService, open_bus_with_view, serve_api
     from groundstation.reactions import ReactionPlanner
     from groundstation.service import install_signal_handlers
     from groundstation.sinks import ConsoleSink
@@ -111,7 +143,8 @@ async def _run_with_autopilot(cfg: config.Config, args: argparse.Namespace, flig
     bridge = AutopilotBridge(args.mavlink)
     try:
         await bridge.connect(timeout_s=args.connect_timeout)
-        hil = HILService(cfg, bridge, ReactionPlanner(), store, mission, [ConsoleSink()])
+        bus = open_bus_with_view(cfg, store_path.parent / "flight.rrd")
+        hil = HILService(cfg, bridge, ReactionPlanner(), store, mission, [ConsoleSink()], bus=bus)
         api = await serve_api(hil)
         stop = asyncio.Event()
         install_signal_handlers(stop)
@@ -123,6 +156,7 @@ async def _run_with_autopilot(cfg: config.Config, args: argparse.Namespace, flig
             server, task = api
             server.should_exit = True  # type: ignore[attr-defined]
             await task
+        bus.close()
     finally:
         await bridge.close()
         store.close()
@@ -288,7 +322,7 @@ def cmd_emulate_drone(args: argparse.Namespace) -> int:
 def cmd_sim(args: argparse.Namespace) -> int:
     from groundstation.sim import SimOptions, is_profile_scenario, run_flight_sim, run_sim
 
-    cfg = _build_config(args, api_host=args.api_host, api_port=args.api_port)
+    cfg = _build_config(args, api_host=args.api_host, api_port=args.api_port, **_bus_overrides(args, "rrd"))
     logs.set_context(flight_id=_flight_id())
     if is_profile_scenario(args.scenario) or args.profile is not None:
         opts = SimOptions.from_scenario(args.scenario) if args.scenario else SimOptions()
@@ -307,6 +341,64 @@ def cmd_sim(args: argparse.Namespace) -> int:
         summary = asyncio.run(run_hil_sim(cfg, args.scenario, quiet=args.quiet))
     print(summary.render())
     return 1 if args.check and not summary.ok else 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from groundstation.viewer import FlightView, open_recording, subscribe
+
+    cfg = _build_config(args)
+    vehicle = "*" if args.all else (args.vehicle or cfg.vehicle_id)
+    selector = f"tombo/{vehicle}/**"
+    session = _zenoh_session("peer", [], config.Config.endpoints(args.zenoh_connect))
+    rec = open_recording(args.viewer, args.save, web_port=args.web_port)
+    view = FlightView(rec)
+    sub_ = subscribe(session, selector, view)
+    log.info("viewing %s from %s (%s)", selector, args.zenoh_connect, args.viewer)
+    try:
+        _wait(args.duration)
+    finally:
+        sub_.undeclare()
+        session.close()
+        rec.flush()
+    log.info("view: %d messages shown, %d rejected", view.messages, view.rejected)
+    if args.viewer == "rrd":
+        print(f"recording: {args.save}")
+    return 0
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    _build_config(args)
+    listen = config.Config.endpoints(args.listen)
+    session = _zenoh_session("router", listen, [])
+    log.info("Zenoh router listening on %s: start services with --zenoh-connect tcp/THIS_HOST:PORT", listen)
+    try:
+        _wait(args.duration)
+    finally:
+        session.close()
+    return 0
+
+
+def _zenoh_session(mode: str, listen: list[str], connect: list[str]):  # type: ignore[no-untyped-def]
+    import zenoh
+
+    from groundstation.bus import BusConfig
+    from groundstation.errors import UnavailableError
+
+    try:
+        return zenoh.open(BusConfig(mode=mode, listen=listen, connect=connect).zenoh_config())
+    except Exception as exc:
+        raise UnavailableError(f"cannot open a Zenoh {mode} on {listen or connect}: {exc}") from exc
+
+
+def _wait(duration_s: float | None) -> None:
+    """Block until the duration has passed or SIGINT/SIGTERM arrives (Zenoh works on its own threads)."""
+    import signal
+    import threading
+
+    done = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    done.wait(duration_s)
 
 
 # --- bench --------------------------------------------------------------------------------
@@ -392,6 +484,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect-timeout", type=float, default=20.0, help="seconds to wait for the autopilot")
     p.add_argument("--api-host", help="REST API address (default 127.0.0.1)")
     p.add_argument("--api-port", type=int, help="REST API port (default 8000)")
+    _add_bus(p, viewer_default="none")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("monitor", help="live rotor speeds, ratios and link errors of a board (--json for scripts)")
@@ -427,7 +520,31 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="fly the scenario's mission inside the emulator (no PX4 link, no reactions): the encoder path only",
     )
+    _add_bus(p, viewer_default="rrd")
     p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("view", help="Rerun live view of vehicles on the Zenoh bus (native, web or .rrd)")
+    _add_common(p)
+    who = p.add_mutually_exclusive_group()
+    who.add_argument("--vehicle", metavar="ID", help="the vehicle to show (default: the --vehicle-id, tombo1)")
+    who.add_argument("--all", action="store_true", help="every vehicle on the bus")
+    p.add_argument("--viewer", choices=["native", "web", "rrd"], default="native", help="how (default native)")
+    p.add_argument("--save", metavar="FILE", default="view.rrd", help="recording file for --viewer rrd")
+    p.add_argument("--web-port", type=int, default=9090, help="web viewer port (default 9090)")
+    p.add_argument(
+        "--zenoh-connect",
+        metavar="EP[,EP]",
+        default="tcp/127.0.0.1:7447",
+        help="where the service (or a router) listens (default tcp/127.0.0.1:7447)",
+    )
+    p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    p.set_defaults(func=cmd_view)
+
+    p = sub.add_parser("router", help="a Zenoh router for a fleet: point every service and view at it")
+    _add_common(p)
+    p.add_argument("--listen", metavar="EP[,EP]", default="tcp/0.0.0.0:7447", help="default tcp/0.0.0.0:7447")
+    p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("emulate", help="run one emulator on its own")
     esub = p.add_subparsers(dest="device", metavar="DEVICE", required=True)

@@ -35,9 +35,18 @@ class Config:
     api_host: str = "127.0.0.1"
     api_port: int = 8000
     token: str = ""  # bearer token for mutating REST calls (TOMBO_GS_TOKEN); generated when empty
+    #: Zenoh endpoints, comma-separated: the peer listens here so any client on the machine can connect
+    zenoh_listen: str = "tcp/127.0.0.1:7447"
+    zenoh_connect: str = ""  # routers or peers to connect to (a fleet: every process points at the routers)
+    bus: bool = True  # publish on Zenoh at all
+    viewer: str = "none"  # Rerun view: none | rrd | native | web (sim defaults to rrd)
 
     def replace(self, **changes: Any) -> Config:
         return dataclasses.replace(self, **changes)
+
+    @staticmethod
+    def endpoints(value: str) -> list[str]:
+        return [e.strip() for e in value.split(",") if e.strip()]
 
 
 def _coerce(name: str, value: Any, current: Any) -> Any:

@@ -177,3 +177,13 @@ def rotate_z(v: np.ndarray | list[float] | tuple[float, ...], angle: float) -> n
     c, s = math.cos(angle), math.sin(angle)
     x, y, z = (float(a) for a in v)
     return np.array([c * x - s * y, s * x + c * y, z])
+
+
+_FRD_TO_FLU = np.diag([1.0, -1.0, -1.0])
+
+
+def body_flu_to_enu(roll: float, pitch: float, yaw_enu: float) -> np.ndarray:
+    """Rotation body FLU -> world ENU from PX4's roll and pitch (FRD/NED) and an ENU yaw: what a ROS or
+    Rerun view draws. The same attitude as ``rot_from_euler`` in the other pair of frames."""
+    r_ned_frd = rot_from_euler(roll, pitch, yaw_enu_to_ned(yaw_enu))
+    return _SWAP @ r_ned_frd @ _FRD_TO_FLU

@@ -13,6 +13,7 @@ import contextlib
 import logging
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -26,6 +27,7 @@ from groundstation.pipeline import FrameResult
 from groundstation.reactions import Plan, ReactionPlanner
 from groundstation.service import EncoderService, Sink
 from groundstation.store import Store
+from groundstation.viewer import RecordingBus
 
 log = logging.getLogger("tombo.hil")
 
@@ -57,7 +59,7 @@ class HILService:
         mission: list[dict[str, Any]],
         sinks: list[Sink] | None = None,
         acceptance_m: float = 0.1,
-        bus: Bus | NullBus | None = None,
+        bus: Bus | NullBus | RecordingBus | None = None,
     ) -> None:
         self.cfg = cfg
         self.bridge = bridge
@@ -103,6 +105,10 @@ class HILService:
                 "waypoints": [[float(v) for v in w] for w in plan.waypoints],
                 "hold": plan.hold,
                 "reason": plan.reason,
+                "t_s": event.t_s,
+                "propeller": event.propeller,
+                "x_c": [float(v) for v in x_c],
+                "obstacle": None if plan.obstacle is None else [float(v) for v in plan.obstacle.position],
             },
         )
         if plan.hold:
@@ -184,11 +190,28 @@ class HILService:
                 lost_at = None
             await asyncio.sleep(0.1)
 
-    async def _publish_state(self, stop: asyncio.Event, rate_hz: float = 50.0) -> None:
+    async def _publish_state(self, stop: asyncio.Event, rate_hz: float = 60.0) -> None:
+        """State at ``rate_hz`` on a fixed schedule (sleeping to the next tick, not for a period, so the
+        rate holds however long a publish takes). ``t_s`` is the flight clock: the board time of the
+        latest encoder frame, so state lines up with the speeds and detections it came with."""
+        loop = asyncio.get_running_loop()
+        period = 1.0 / rate_hz
+        next_tick = loop.time()
         while not stop.is_set():
-            self.bus.publish("state", self.bridge.telemetry.as_dict())
-            self.bus.publish("link/stats", self.encoder.link.stats.as_dict())
-            await asyncio.sleep(1.0 / rate_hz)
+            target = self.bridge.target_enu
+            body = {
+                **self.bridge.telemetry.as_dict(),
+                "t_s": self._flight_clock_s(),
+                "target": None if target is None else [round(float(v), 4) for v in target],
+            }
+            self.bus.publish("state", body)
+            self.bus.publish("link/stats", {**self.encoder.link.stats.as_dict(), "t_s": body["t_s"]})
+            next_tick += period
+            await asyncio.sleep(max(0.0, next_tick - loop.time()))
+
+    def _flight_clock_s(self) -> float:
+        t = self.encoder.pipeline.speed.last_t_s
+        return round(t, 4) if t is not None else 0.0
 
     async def run(self, stop: asyncio.Event, exit_after_mission: bool = True) -> None:
         """Fly the mission while the encoder path runs; with ``exit_after_mission`` False (``tombo-gs run``)
@@ -318,16 +341,36 @@ async def serve_api(hil: HILService, geofence=None) -> tuple[object, asyncio.Tas
     return server, task
 
 
-def open_bus(cfg: Config, listen: list[str] | None = None, connect: list[str] | None = None) -> Bus | NullBus:
-    """The Zenoh session for this service, or the null bus (logged) when it cannot open."""
+def open_bus(cfg: Config) -> Bus | NullBus:
+    """The Zenoh session for this service, or the null bus (logged) when it is off or cannot open."""
     from groundstation.bus import BusConfig
     from groundstation.errors import UnavailableError
 
-    bc = BusConfig(listen=listen if listen is not None else ["tcp/127.0.0.1:7447"], connect=connect or [])
+    if not cfg.bus:
+        return NullBus(cfg.vehicle_id)
+    bc = BusConfig(listen=Config.endpoints(cfg.zenoh_listen), connect=Config.endpoints(cfg.zenoh_connect))
     try:
         bus = Bus(cfg.vehicle_id, bc)
     except UnavailableError as exc:
         log.error("%s; running without the bus", exc)
-        return NullBus()
+        return NullBus(cfg.vehicle_id)
     log.info("Zenoh bus: tombo/%s/** (listen %s, connect %s)", cfg.vehicle_id, bc.listen, bc.connect)
     return bus
+
+
+def open_bus_with_view(cfg: Config, rrd_path: Path | None) -> Bus | NullBus | RecordingBus:
+    """The bus, with the Rerun view attached when ``cfg.viewer`` asks for one (rrd: written to
+    ``rrd_path``). A view that cannot start is logged and the flight goes on without it."""
+    from groundstation.viewer import FlightView, RecordingBus, open_recording
+
+    bus = open_bus(cfg)
+    if cfg.viewer == "none":
+        return bus
+    try:
+        rec = open_recording(cfg.viewer, rrd_path)
+    except Exception as exc:  # a viewer binary or port problem must not stop a flight
+        log.error("Rerun view (%s) not started: %s", cfg.viewer, exc)
+        return bus
+    if cfg.viewer == "rrd":
+        log.info("Rerun recording: %s (open it with: rerun %s)", rrd_path, rrd_path)
+    return RecordingBus(bus, FlightView(rec))

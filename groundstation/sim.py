@@ -245,6 +245,7 @@ class HILSummary:
     crashed: bool = False
     matched: list[tuple[float, int, float]] = field(default_factory=list)
     missed: list[tuple[float, int]] = field(default_factory=list)
+    recording: str | None = None
 
     @property
     def target_reached(self) -> bool:
@@ -280,6 +281,8 @@ class HILSummary:
         if self.crashed:
             lines.append("vehicle: CRASHED")
         lines.append(f"store: {self.store}   raw frame log: {self.raw_log}")
+        if self.recording:
+            lines.append(f"Rerun recording: {self.recording}   (view it: rerun {self.recording})")
         lines.append(f"result: {'ok' if self.ok else 'MISMATCH'}")
         return "\n".join(lines)
 
@@ -293,7 +296,7 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
     from emulators.scenario import collisions, load, release_bars
     from groundstation.autopilot import AutopilotBridge
     from groundstation.frames import ned_to_enu
-    from groundstation.hil import HILService, open_bus, serve_api
+    from groundstation.hil import HILService, open_bus_with_view, serve_api
     from groundstation.reactions import Geofence, ReactionPlanner
     from groundstation.store import Store
 
@@ -306,6 +309,7 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
     flight_dir = _flight_dir(cfg)
     raw_log = flight_dir / "frames.tomboraw"
     store_path = flight_dir / "groundstation.sqlite"
+    rrd_path = flight_dir / "flight.rrd"
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="tombo-sim-") as tmp:
         board = PhysicsClockedBoard(flight, PtyPort(Path(tmp) / "encoder-board"), rate_hz=sc.rate_hz, ppr=sc.ppr)
@@ -323,7 +327,7 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
         try:
             await bridge.connect(timeout_s=20.0)
             planner = ReactionPlanner(geofence=Geofence(lower=(-3.0, -3.0, 0.0), upper=(3.0, 6.0, 2.5)))
-            bus = open_bus(cfg)
+            bus = open_bus_with_view(cfg, rrd_path)
             hil = HILService(service_cfg, bridge, planner, store, sc.mission, [] if quiet else [ConsoleSink()], bus=bus)
             api = await serve_api(hil)
             stop = asyncio.Event()
@@ -372,6 +376,7 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
         store=str(store_path),
         raw_log=str(raw_log),
         wall_s=wall,
+        recording=str(rrd_path) if cfg.viewer == "rrd" and rrd_path.exists() else None,
         crashed=bool(any(getattr(p, "broken", False) for p in flight.vehicle.props)),
         matched=matched,
         missed=missed,

@@ -62,6 +62,11 @@ class SpeedEstimator:
     def window_s(self) -> float:
         return self.window_us / 1e6
 
+    @property
+    def last_t_s(self) -> float | None:
+        """Board time of the newest sample (unwrapped), None before the first."""
+        return None if self._t_us is None else self._t_us / 1e6
+
     def reset(self) -> None:
         """Forget all samples (after a board reset or a reconnect)."""
         self._history.clear()

@@ -170,3 +170,34 @@ async def test_mavlink_silence_is_recorded_and_the_vehicle_is_told_to_hold_when_
     # DO_SET_MODE with PX4's AUTO (4) / LOITER (3) after the radio came back.
     holds = [c for c in emu.core.commands_rx if c[0] >= unmuted_at and c[1] == 176 and c[2:] == (4.0, 3.0)]
     assert holds
+
+
+async def test_state_stream_sends_server_sent_events_with_state_and_new_collisions(api) -> None:  # type: ignore[no-untyped-def]
+    """A dashboard's view: `GET /stream` as text/event-stream, state at the asked rate, and each detection
+    stored after the stream opened arrives as a `collision` event."""
+    from groundstation.detector import CollisionEvent
+
+    client, hil, _ = api
+    assert (await client.get("/stream", params={"rate_hz": 500})).status_code == 422
+
+    async def strike() -> None:
+        await asyncio.sleep(0.5)
+        hil.on_collision(CollisionEvent(t_s=12.5, propeller=3, ratio=0.82, rpm=(4400.0, 4410.0, 3600.0, 4420.0)))
+
+    task = asyncio.create_task(strike())
+    kinds: list[str] = []
+    data: list[str] = []
+    async with client.stream("GET", "/stream", params={"rate_hz": 20, "max_s": 2.0}) as resp:
+        assert resp.status_code == 200 and resp.headers["content-type"].startswith("text/event-stream")
+        async for line in resp.aiter_lines():
+            if line.startswith("event: "):
+                kinds.append(line[7:])
+            elif line.startswith("data: "):
+                data.append(line[6:])
+    await task
+    import json
+
+    assert kinds.count("collision") == 1 and 30 <= kinds.count("state") <= 42
+    collision = json.loads(data[kinds.index("collision")])
+    assert collision["propeller"] == 3 and collision["t_s"] == 12.5
+    assert "vehicle" in json.loads(data[0])

@@ -7,6 +7,7 @@ import json
 import socket
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -15,33 +16,7 @@ from groundstation.bus import Bus, BusConfig, BusSink, decode, encode, key
 from groundstation.config import Config
 from groundstation.service import EncoderService
 
-SUBSCRIBER = r"""
-import json, sys, time, zenoh
-from groundstation.bus import decode
-conf = zenoh.Config()
-conf.insert_json5("mode", '"peer"')
-conf.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
-conf.insert_json5("scouting/multicast/enabled", "false")
-s = zenoh.open(conf)
-seen = {"encoders": [], "events": [], "bad": 0, "vehicles": set()}
-def on(sample):
-    try:
-        vehicle, topic, body = decode(str(sample.key_expr), sample.payload.to_bytes())
-    except ValueError:
-        seen["bad"] += 1
-        return
-    seen["vehicles"].add(vehicle)
-    if topic == "encoders":
-        seen["encoders"].append(body["t_s"])
-    elif topic == "detector/event":
-        seen["events"].append([body["t_s"], body["propeller"]])
-sub = s.declare_subscriber("tombo/**", on)
-print("ready", flush=True)
-time.sleep(float(sys.argv[2]))
-sub.undeclare(); s.close()
-seen["vehicles"] = sorted(seen["vehicles"])
-print(json.dumps(seen))
-"""
+LISTENER = str(Path(__file__).parent / "zenoh_listener.py")
 
 
 def free_port() -> int:
@@ -73,7 +48,7 @@ async def test_a_second_process_receives_every_detection_and_the_speeds_at_1khz_
         Bus(v, BusConfig(listen=[endpoint] if i == 0 else [], connect=[] if i == 0 else [endpoint]))
         for i, v in enumerate(("tombo1", "tombo2"))
     ]
-    sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, endpoint, "9"], stdout=subprocess.PIPE, text=True)
+    sub = subprocess.Popen([sys.executable, LISTENER, endpoint, "9"], stdout=subprocess.PIPE, text=True)
     assert sub.stdout is not None and sub.stdout.readline().strip() == "ready"
     await asyncio.sleep(1.0)
     boards, services = [], []
@@ -100,3 +75,31 @@ async def test_a_second_process_receives_every_detection_and_the_speeds_at_1khz_
     t = sorted(seen["encoders"])
     assert len(t) / 2 / 6.5 >= 50.0  # per vehicle, per second: one speed per 20 ms window
     assert seen["bad"] == 0
+
+
+def test_router_command_joins_publishers_and_subscribers_that_only_know_the_router(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A fleet layout: nobody listens but the router (`tombo-gs router`); the service and a subscriber
+    both connect to it."""
+    import time
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = subprocess.Popen(
+        [sys.executable, "-m", "groundstation.cli", "router", "--listen", endpoint, "--duration", "20"],
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        time.sleep(2.0)
+        sub = subprocess.Popen([sys.executable, LISTENER, endpoint, "6"], stdout=subprocess.PIPE, text=True)
+        assert sub.stdout is not None and sub.stdout.readline().strip() == "ready"
+        bus = Bus("tombo3", BusConfig(listen=[], connect=[endpoint]))
+        time.sleep(1.0)
+        for k in range(50):
+            bus.publish("encoders", {"t_s": k * 0.02, "rpm": [1.0, 2.0, 3.0, 4.0]})
+            time.sleep(0.01)
+        out, _ = sub.communicate(timeout=20)
+        bus.close()
+    finally:
+        router.terminate()
+        router.wait(10)
+    seen = json.loads(out.strip().splitlines()[-1])
+    assert seen["vehicles"] == ["tombo3"] and len(seen["encoders"]) == 50

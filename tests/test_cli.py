@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import json
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from tests.conftest import ROOT
+from tests.conftest import ROOT, free_tcp_port, rrd_entities
 
 SUBCOMMANDS = [
     ["run"],
@@ -145,22 +146,61 @@ def test_sim_rejects_a_broken_scenario_file(tombo_gs: list[str], tmp_path: Path)
     assert out.returncode == 2 and "propeller" in out.stderr and "Traceback" not in out.stderr
 
 
-def test_sim_with_the_autopilot_link_detects_reacts_and_records(tombo_gs: list[str], tmp_path: Path) -> None:
-    """The whole loop: PX4 emulator over UDP (MAVSDK), encoder board on a pty, detector, reactions, store.
+def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes_a_recording(
+    tombo_gs: list[str], tmp_path: Path
+) -> None:
+    """The whole loop: PX4 emulator over UDP (MAVSDK), encoder board on a pty, detector, reactions, store,
+    with a second process on the Zenoh bus and the .rrd every sim flight writes.
 
-    (Whether the drone clears the fixed rod afterwards is not asserted yet: see the open service issue.)
-    """
+    (Whether the drone keeps clear of the hanging bar afterwards is not asserted yet: see the open service
+    issue.)"""
+    import json
+    import signal
     import sqlite3
 
-    out = subprocess.run([*tombo_gs, "sim", "--quiet"], capture_output=True, text=True, timeout=150, cwd=tmp_path)
+    zenoh_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    listener = subprocess.Popen(
+        [sys.executable, str(ROOT / "tests" / "zenoh_listener.py"), zenoh_ep, "170"], stdout=subprocess.PIPE, text=True
+    )
+    assert listener.stdout is not None and listener.stdout.readline().strip() == "ready"
+    try:
+        out = subprocess.run(
+            [*tombo_gs, "sim", "--quiet", "--zenoh-listen", zenoh_ep, "--api-port", str(free_tcp_port())],
+            capture_output=True, text=True, timeout=150, cwd=tmp_path,
+        )  # fmt: skip
+    finally:
+        listener.send_signal(signal.SIGTERM)
+        seen = json.loads(listener.communicate(timeout=20)[0].strip().splitlines()[-1])
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     assert "hover reaction to propeller 3" in out.stdout  # the swinging bar, detected on the right rotor
     reactions = int(out.stdout.split("reactions sent: ")[1].split()[0])
+    detections = int(out.stdout.split("detections: ")[1].split()[0])
     assert reactions >= 1
-    db = next(tmp_path.glob("runs/tombo1/*/groundstation.sqlite"))
-    con = sqlite3.connect(db)
-    assert con.execute("SELECT COUNT(*) FROM events").fetchone()[0] >= 1
+    flight = next(tmp_path.glob("runs/tombo1/*/groundstation.sqlite")).parent
+    con = sqlite3.connect(flight / "groundstation.sqlite")
+    assert con.execute("SELECT COUNT(*) FROM events").fetchone()[0] == detections
     assert con.execute("SELECT COUNT(*) FROM reactions").fetchone()[0] == reactions
+
+    # The bus, seen from another process: every detection and reaction, and state at >= 50 Hz on the
+    # flight clock (board time) and in arrival time.
+    assert len(seen["events"]) == detections and seen["reactions"] == reactions and seen["bad"] == 0
+    state_t = [t for t in seen["state"] if t]
+    flight_span = state_t[-1] - state_t[0]
+    assert flight_span > 10.0 and len(state_t) / flight_span >= 50.0
+    rx = seen["state_rx"]
+    assert len(rx) / (rx[-1] - rx[0]) >= 50.0
+
+    # The recording: every entity of the view.
+    rrd = flight / "flight.rrd"
+    assert f"Rerun recording: runs/tombo1/{flight.name}/flight.rrd" in out.stdout
+    entities = rrd_entities(rrd)
+    for entity in (
+        "/world/tombo1/vehicle", "/world/tombo1/propellers", "/world/tombo1/trajectory", "/world/tombo1/setpoints",
+        "/world/tombo1/collisions/3", "/world/tombo1/obstacles", "/rpm/tombo1/p1", "/rpm/tombo1/p4",
+        "/ratio/tombo1/p3", "/ratio/tombo1/threshold", "/position/tombo1/z", "/position/tombo1/error",
+        "/events/tombo1",
+    ):  # fmt: skip
+        assert entity in entities, (entity, sorted(entities))
 
 
 def test_run_with_mavlink_reacts_to_each_detection_with_the_hover_reaction(tombo_gs: list[str], tmp_path: Path) -> None:
