@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 HOST := firmware_esp32/host
 
-.PHONY: sim test venv firmware firmware-test firmware-cross pytest lint format bench-link mavproxy-check clean
+.PHONY: sim test venv firmware firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
 
 # The emulated session: physical collisions on the emulated drone's rotors, the encoder board on a pty,
 # the service detecting them. `tombo-gs sim` without --no-autopilot adds the PX4 link and reactions.
@@ -55,3 +55,11 @@ bench-link: $(STAMP)
 clean:
 	$(MAKE) -C $(HOST) clean
 	rm -rf $(VENV) .pytest_cache
+
+# docs/rerun_view.png: a sim flight's recording in the Rerun web viewer, shot by headless Chromium.
+docs-screenshot: $(STAMP)
+	command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium)
+	$(PY) -m pip install --quiet websockets
+	rm -rf /tmp/tombo-docs-sim && mkdir -p /tmp/tombo-docs-sim
+	cd /tmp/tombo-docs-sim && $(CURDIR)/$(VENV)/bin/tombo-gs sim --quiet --api-port 0 --no-bus | tail -3
+	$(PY) bench/viewer_screenshot.py $$(ls /tmp/tombo-docs-sim/runs/*/*/flight.rrd | tail -1) docs/rerun_view.png

@@ -100,6 +100,15 @@ class FlightView:
         self.rec.log(
             f"ratio/{vehicle}/threshold", rr.SeriesLines(colors=[(160, 160, 160)], names=["r_collision"]), static=True
         )
+        # The airframe in its own (FLU) frame, under the pose transform: the two diagonals of the X.
+        d = ARM_LENGTH_M / math.sqrt(2.0)
+        self.rec.log(
+            f"world/{vehicle}/vehicle/airframe",
+            rr.LineStrips3D(
+                [[[d, -d, 0.0], [-d, d, 0.0]], [[d, d, 0.0], [-d, -d, 0.0]]], colors=[(90, 90, 90)], radii=0.01
+            ),
+            static=True,
+        )
 
     def handle(self, vehicle: str, topic: str, body: dict[str, Any]) -> None:
         """One message; a malformed one is counted and logged, never raised into the subscriber thread."""
@@ -135,7 +144,7 @@ class FlightView:
             hubs = propeller_points_enu(pos, att)
             rec.log(
                 f"world/{vehicle}/propellers",
-                rr.Points3D(hubs, colors=list(PROPELLER_RGB), radii=0.06, labels=["1", "2", "3", "4"]),
+                rr.Points3D(hubs, colors=list(PROPELLER_RGB), radii=0.03, labels=["1", "2", "3", "4"]),
             )
             path = self._path.setdefault(vehicle, [])
             if not path or math.dist(path[-1], pos) > 0.01:
@@ -164,12 +173,14 @@ class FlightView:
                 rec.log(
                     f"world/{vehicle}/setpoints",
                     rr.LineStrips3D([wps], colors=[(250, 220, 60)], radii=0.01),
-                    rr.Points3D(wps, colors=[(250, 220, 60)], radii=0.04),
+                    rr.Points3D(wps, colors=[(250, 220, 60)], radii=0.025),
                 )
             if body.get("obstacle") is not None:
                 obs = self._obstacles.setdefault(vehicle, [])
                 obs.append([float(v) for v in body["obstacle"]])
-                rec.log(f"world/{vehicle}/obstacles", rr.Points3D(obs, colors=[(200, 50, 200)], radii=0.08))
+                # An obstacle estimate is a point in the flight plane; drawn as a post through it.
+                posts = [[[o[0], o[1], o[2] - 0.4], [o[0], o[1], o[2] + 0.4]] for o in obs]
+                rec.log(f"world/{vehicle}/obstacles", rr.LineStrips3D(posts, colors=[(200, 50, 200)], radii=0.02))
             what = "HOLD: " + str(body.get("reason", "")) if body["hold"] else f"{len(wps)} waypoint(s)"
             rec.log(f"events/{vehicle}", rr.TextLog(f"{body['kind']} reaction: {what}", level="INFO"))
         elif topic == "health":
@@ -183,7 +194,7 @@ class FlightView:
 
         self.rec.log(
             f"world/{vehicle}/collisions/{prop}",
-            rr.Points3D([[float(v) for v in x_c]], colors=[PROPELLER_RGB[prop - 1]], radii=0.07, labels=[f"P{prop}"]),
+            rr.Points3D([[float(v) for v in x_c]], colors=[PROPELLER_RGB[prop - 1]], radii=0.04, labels=[f"P{prop}"]),
         )
 
 
