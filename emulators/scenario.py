@@ -51,7 +51,7 @@ from emulators.flight import Flight, Setpoint
 from emulators.world import MATERIALS, Bar, Wall, World
 from groundstation.errors import ConfigError
 from groundstation.frames import enu_to_ned
-from groundstation.params import AIRFRAME, S5_AIRFRAME, VehicleConfig, uncertain_tombo
+from groundstation.params import AIRFRAME, S5_AIRFRAME, S5_GAINS, VehicleConfig, uncertain_tombo
 
 DEFAULT_SCENARIO = """
 [scenario]
@@ -104,9 +104,14 @@ name = "default HIL: hover, a bar swings into propeller 3, then a flight along +
 duration_s = 26.0
 seed = 1
 
+# The hand-made Tombo set of section 3.3.3, as in the seed's flights: it hovers at ~4400 rpm, where the
+# seed recorded its hover speeds. With Table 3.3's nominal coefficients it would hover at ~4200 rpm, so
+# close to Algorithm 4.1's 3800 rpm mean-speed gate (eq. 4.40) that one rotor losing 40 % pulls the mean
+# under it and the seed detector misses the strike.
 [vehicle]
 propeller = "tombo"
 l1 = true
+uncertain = true
 max_speed_mps = 0.5
 
 [encoder]
@@ -238,7 +243,10 @@ def parse(text: str, origin: str = "scenario") -> Scenario:
     airframe = {"s5": S5_AIRFRAME, "qav": AIRFRAME}.get(str(veh.get("airframe", "s5")).lower())
     if airframe is None:
         raise ConfigError(f"{origin}: vehicle.airframe must be s5 (chapter 4, default) or qav (chapter 3)")
-    vehicle = VehicleConfig(**{**base.__dict__, "propeller": prop, "rotor_model": "bldc", "airframe": airframe})
+    gains = S5_GAINS if airframe is S5_AIRFRAME else base.gains
+    vehicle = VehicleConfig(
+        **{**base.__dict__, "propeller": prop, "rotor_model": "bldc", "airframe": airframe, "gains": gains}
+    )
     bars = []
     for k, b in enumerate(data.get("bars", [])):
         material = b.get("material", "foam")

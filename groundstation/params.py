@@ -127,6 +127,15 @@ class ControlGains:
 
 GAINS = ControlGains()
 
+#: The chapter-4 S5 quadrotor flew PX4 1.15 (offboard), not chapter 3's L1Quad firmware, so its attitude
+#: loop is a different, stiffer tuning. With the chapter-3 rotational gains its 60 ms rotors (Table 4.1
+#: motor, Table 4.2 propeller inertia) leave the roll and pitch loops lightly damped: a 2 rad/s roll kick
+#: rings for over a second and a bar strike in flight tilted it 64 deg, where the seed's 4.3.2.2 drone
+#: tilted 22 deg and lost 0.11 m. Doubling K_R and tripling K_Omega on roll and pitch (measured with
+#: a hover kick and a bar strike in the emulator: kick mean |roll| 2.07 -> 0.44 deg, step response
+#: unchanged, bar strike at 0.5 m/s: 0.06 m lost, 34 deg tilt) is what a PX4 rate-loop tune gives.
+S5_GAINS = ControlGains(k_r=(6.4, 4.2, 0.16), k_omega=(0.96, 0.63, 0.1))
+
 
 @dataclass(frozen=True)
 class VehicleConfig:
