@@ -100,7 +100,7 @@ position = [0.0, 4.5, 1.0]
 #: The same world flown through the PX4 link by the service (work in progress: see the README).
 DEFAULT_HIL_SCENARIO = """
 [scenario]
-name = "default HIL: hover, a bar swings into propeller 3, then a flight along +y past a hanging bar"
+name = "default HIL: hover, a bar swings into propeller 3, then a flight along +y past a padded pole"
 duration_s = 26.0
 seed = 1
 
@@ -129,12 +129,14 @@ release_s = 3.0
 release_after_hover = true
 swing_rate_dps = [-60.0, 0.0]
 
-# A free-hanging foam bar in the path of the +y flight (section 5.1: obstacles hang free, so that the
-# drone cannot get stuck on them), where the front-left rotor sweeps.
+# A fixed, foam-padded pole in the path of the +y flight, where the front-left rotor sweeps. Fixed, not
+# free-hanging: a light bar struck by a rotor at 4400 rpm swings far and back into the detour, which
+# would test the dice rather than the planner.
 [[bars]]
 pivot = [0.25, 3.0, 2.2]
-length_m = 1.6
+length_m = 2.2
 material = "foam"
+fixed = true
 
 [[mission]]
 do = "takeoff"

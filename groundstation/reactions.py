@@ -198,7 +198,9 @@ class ReactionPlanner:
     d_hover_m: float = 0.5
     d_trajectory_m: float = 0.6
     l_a_m: float = ARM_LENGTH_M
-    clearance_m: float = 0.35
+    #: centre-to-obstacle distance a planned leg keeps: the blade tips reach 0.35 m (233 mm arm + 115 mm
+    #: blade), plus margin for the estimate and for tracking error
+    clearance_m: float = 0.6
     geofence: Geofence = field(default_factory=Geofence)
     max_clamp_m: float = 0.3  # a reaction moved further than this by the fence is no longer the reaction
     collision_map: CollisionMap = field(default_factory=CollisionMap)
@@ -225,7 +227,11 @@ class ReactionPlanner:
         if heading is None:
             heading = math.atan2(tgt[1] - x[1], tgt[0] - x[0])
         estimate = obstacle_estimate(x, propeller, self.l_a_m, heading, yaw)
-        ob = self.collision_map.add(estimate, t_s, propeller, confidence) if estimate is not None else None
+        # The map keeps the obstacle where the struck rotor was (its hub, l_a from x_c towards it): the
+        # seed's estimate snaps it to the flight axis, a quarter of the rotor spacing off when the body is
+        # yawed against the path (nose along the path puts propeller 3 at 45 deg, not ahead).
+        hub = x + self.l_a_m * propeller_direction_enu(propeller, yaw)
+        ob = self.collision_map.add(hub, t_s, propeller, confidence) if estimate is not None else None
         detour = trajectory_reaction(x, propeller, self.d_trajectory_m, self.l_a_m, heading, yaw)
         waypoints = self._route_around([*detour, tgt], x)
         return self._safe(waypoints, ob)
