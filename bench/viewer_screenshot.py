@@ -16,6 +16,7 @@ import base64
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -94,6 +95,7 @@ def main() -> int:
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
+        start_new_session=True,  # rerun serves from child processes: stop the whole group afterwards
     )
     width, height = (int(v) for v in args.size.split("x"))
     with tempfile.TemporaryDirectory(prefix="tombo-chromium-") as profile:
@@ -117,9 +119,13 @@ def main() -> int:
             asyncio.run(capture(devtools_port, url, args.png, args.settle, (width, height)))
         finally:
             browser.terminate()
-            server.terminate()
             browser.wait(10)
-            server.wait(10)
+            os.killpg(server.pid, signal.SIGTERM)
+            try:
+                server.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(server.pid, signal.SIGKILL)
+                server.wait(10)
     print(f"screenshot: {args.png} ({args.png.stat().st_size} bytes) of {args.rrd}")
     return 0
 

@@ -33,6 +33,7 @@ from typing import Protocol
 
 import numpy as np
 
+from groundstation.frames import SPIN
 from groundstation.protocol import (
     AMT10E3_PPR,
     NUM_ROTORS,
@@ -55,8 +56,9 @@ from groundstation.protocol import (
 
 log = logging.getLogger("tombo.emulator.encoder")
 
-#: PX4 quad-X spin directions (1, 2 counter-clockwise; 3, 4 clockwise), as the encoders count them.
-SPIN_SIGN = np.array([-1.0, -1.0, 1.0, 1.0])
+#: PX4 quad-X spin directions, as the encoders count them: the one table in ``groundstation.frames``
+#: (the flight physics' rotor angles use the same signs, so scripted and flown counts agree).
+SPIN_SIGN = SPIN
 TWO_PI = 2.0 * math.pi
 
 

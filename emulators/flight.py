@@ -99,13 +99,22 @@ class Flight:
             self.controller.l1.reset()
         dt = self.ts / self.substeps
         for _ in range(self.substeps):
+            hull = None
             if self.world is not None:
                 self.vehicle.disc_hits = self.world.disc_hits(s.p, s.r, SPIN, self.vehicle.rotor_pos)
+                hull = self.world.hull_contact(s.p, s.r, s.v, self.vehicle.rotor_pos)
+                if hull is not None:
+                    self.vehicle.hull_force_ned, self.vehicle.hull_torque_frd = hull.force_ned, hull.torque_frd
+                elif self.vehicle.hull_force_ned.any():
+                    self.vehicle.hull_force_ned, self.vehicle.hull_torque_frd = np.zeros(3), np.zeros(3)
             self.vehicle.step(dt, throttle)
             if self.world is not None:
                 for hit, impulse in self.vehicle.contact_impulses:
                     if isinstance(hit.source, Bar):
                         hit.source.push(impulse, hit.distance_along_m)
+                if hull is not None:
+                    for bar, f_bar, along in hull.on_bars:
+                        bar.push(f_bar * dt, along)
                 self.world.step(dt)
         self.t_s += self.ts
         if self.log is not None:

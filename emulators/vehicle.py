@@ -71,6 +71,8 @@ class Vehicle:
         self.state = VehicleState(voltage=af.v_nom)
         self.external_force_ned = np.zeros(3)  # disturbance knob (N)
         self.external_torque_frd = np.zeros(3)  # disturbance knob (N m)
+        self.hull_force_ned = np.zeros(3)  # obstacles pressing on the airframe (set by the world each step)
+        self.hull_torque_frd = np.zeros(3)
         self.rotor_brake_torque = np.zeros(4)  # collision torque opposing each rotor (N m), for chapter 4
         self.rotor_failed = np.zeros(4, dtype=bool)
         self.last_thrust = np.zeros(4)
@@ -147,7 +149,7 @@ class Vehicle:
         x0, x1, x2, x3 = self._rx
         y0, y1, y2, y3 = self._ry
         t_total = t0 + t1 + t2 + t3
-        ext_t = self.external_torque_frd.tolist()
+        ext_t = (self.external_torque_frd + self.hull_torque_frd).tolist()
         m_x = -(y0 * t0 + y1 * t1 + y2 * t2 + y3 * t3) + ext_t[0] + contact_torque[0]
         m_y = x0 * t0 + x1 * t1 + x2 * t2 + x3 * t3 + ext_t[1] + contact_torque[1]
         m_z = self.c_mf * (t0 + t1 - t2 - t3) + ext_t[2] + contact_torque[2]
@@ -157,7 +159,7 @@ class Vehicle:
         px, py, pz = s.p.tolist()
         wx, wy, wz = s.omega.tolist()
         m = self.mass
-        ext_f = self.external_force_ned.tolist()
+        ext_f = (self.external_force_ned + self.hull_force_ned).tolist()
         cfx, cfy, cfz = contact_force  # body frame -> NED below
         fx = -t_total * r02 + ext_f[0] + r00 * cfx + r01 * cfy + r02 * cfz
         fy = -t_total * r12 + ext_f[1] + r10 * cfx + r11 * cfy + r12 * cfz

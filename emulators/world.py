@@ -93,6 +93,48 @@ class Wall:
         return MATERIALS[self.material]
 
 
+#: The airframe as the obstacles meet it (body FRD): a centre plate and four arms out to the motors.
+#: Rotor blades are the propeller model's; this is the rigid rest, which a bar cannot pass through.
+HULL_CENTRE_RADIUS_M = 0.08
+HULL_ARM_RADIUS_M = 0.02
+#: Penalty contact of the airframe with a (padded) bar: stiff enough to stop the vehicle within a few
+#: centimetres at flight speed, damped near critically for the vehicle's mass.
+HULL_STIFFNESS_N_PER_M = 4000.0
+HULL_DAMPING_N_S_PER_M = 40.0
+
+
+@dataclass
+class HullContact:
+    """Force on the airframe (NED) and its moment (body FRD) from obstacles touching it, and the
+    impulse-per-second each touched bar receives (for the push back)."""
+
+    force_ned: np.ndarray
+    torque_frd: np.ndarray
+    on_bars: list[tuple[Bar, np.ndarray, float]]  # (bar, force on the bar NED, distance along it)
+
+
+def _closest_segment_points(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> tuple[float, float]:
+    """Parameters (s, t) in [0, 1] of the closest points of segments p1-q1 and p2-q2 (Ericson, 5.1.9)."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e, f = float(d1 @ d1), float(d2 @ d2), float(d2 @ r)
+    if a <= 1e-12 and e <= 1e-12:
+        return 0.0, 0.0
+    if a <= 1e-12:
+        return 0.0, min(1.0, max(0.0, f / e))
+    c = float(d1 @ r)
+    if e <= 1e-12:
+        return min(1.0, max(0.0, -c / a)), 0.0
+    b = float(d1 @ d2)
+    denom = a * e - b * b
+    s = min(1.0, max(0.0, (b * f - c * e) / denom)) if denom > 1e-12 else 0.0
+    t = (b * s + f) / e
+    if t < 0.0:
+        t, s = 0.0, min(1.0, max(0.0, -c / a))
+    elif t > 1.0:
+        t, s = 1.0, min(1.0, max(0.0, (b - c) / a))
+    return s, t
+
+
 @dataclass
 class DiscHit:
     """Where an obstacle crosses rotor ``rotor``'s disc (propeller spin sense), and on what."""
@@ -135,6 +177,44 @@ class World:
                         out[i] = DiscHit(i, obs, wall, 0.0)
                         break
         return out
+
+    def hull_contact(
+        self, p_ned: np.ndarray, r: np.ndarray, v_ned: np.ndarray, rotor_pos_frd: np.ndarray
+    ) -> HullContact | None:
+        """Bars pressing on the airframe (centre plate or arms): a penalty force that keeps the vehicle
+        out of them, so a vehicle knocked sideways by a strike bounces off the bar instead of flying
+        through it between its rotors. None when nothing touches (the common, cheap case)."""
+        near = [bar for bar in self.bars if self._near(bar, p_ned)]
+        if not near:
+            return None
+        hubs = [p_ned + r @ rp for rp in rotor_pos_frd]
+        elements = [(p_ned, p_ned, HULL_CENTRE_RADIUS_M)] + [(p_ned, h, HULL_ARM_RADIUS_M) for h in hubs]
+        force = np.zeros(3)
+        torque_ned = np.zeros(3)
+        on_bars: list[tuple[Bar, np.ndarray, float]] = []
+        for bar in near:
+            a, b = bar.endpoints()
+            for e0, e1, radius in elements:
+                s_bar, s_el = _closest_segment_points(a, b, e0, e1)
+                q_bar = a + s_bar * (b - a)
+                q_el = e0 + s_el * (e1 - e0)
+                gap = q_el - q_bar
+                dist = float(np.linalg.norm(gap))
+                depth = bar.radius_m + radius - dist
+                if depth <= 0.0 or dist < 1e-9:
+                    continue
+                n = gap / dist  # from the bar towards the airframe
+                closing = -float(v_ned @ n)
+                f_n = HULL_STIFFNESS_N_PER_M * depth + HULL_DAMPING_N_S_PER_M * closing
+                if f_n <= 0.0:
+                    continue
+                f = f_n * n
+                force += f
+                torque_ned += np.cross(q_el - p_ned, f)
+                on_bars.append((bar, -f, s_bar * bar.length_m))
+        if not on_bars:
+            return None
+        return HullContact(force, r.T @ torque_ned, on_bars)
 
     @staticmethod
     def _near(bar: Bar, p: np.ndarray, reach_m: float = 0.45) -> bool:

@@ -114,6 +114,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         raw_log=args.raw_log,
         api_host=args.api_host,
         api_port=args.api_port,
+        on_encoder_loss=args.on_encoder_loss,
         **_bus_overrides(args),
     )
     if not cfg.serial:
@@ -482,6 +483,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mission", metavar="FILE", help="scenario TOML whose [[mission]] steps the service flies")
     p.add_argument("--store", metavar="FILE", help="SQLite file for events and reactions (default under runs/)")
     p.add_argument("--connect-timeout", type=float, default=20.0, help="seconds to wait for the autopilot")
+    p.add_argument(
+        "--on-encoder-loss",
+        choices=["continue", "hold", "land"],
+        help="when the encoder link drops in flight (default continue: fly the plan, detection off, warn)",
+    )
     p.add_argument("--api-host", help="REST API address (default 127.0.0.1)")
     p.add_argument("--api-port", type=int, help="REST API port (default 8000)")
     _add_bus(p, viewer_default="none")

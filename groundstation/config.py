@@ -40,6 +40,9 @@ class Config:
     zenoh_connect: str = ""  # routers or peers to connect to (a fleet: every process points at the routers)
     bus: bool = True  # publish on Zenoh at all
     viewer: str = "none"  # Rerun view: none | rrd | native | web (sim defaults to rrd)
+    #: what the vehicle does when the encoder link drops in flight: continue (fly the plan, detection off,
+    #: warn), hold (PX4 Hold), land
+    on_encoder_loss: str = "continue"
 
     def replace(self, **changes: Any) -> Config:
         return dataclasses.replace(self, **changes)
@@ -95,4 +98,8 @@ def load(
                     continue  # unrelated TOMBO_GS_* variables (e.g. the API token) belong to other parts
                 raise ConfigError(f"{origin}: unknown setting {key!r}; known: {sorted(names)}")
             cfg = cfg.replace(**{key: _coerce(key, value, getattr(cfg, key))})
+    if cfg.on_encoder_loss not in ("continue", "hold", "land"):
+        raise ConfigError(f"on_encoder_loss must be continue, hold or land, got {cfg.on_encoder_loss!r}")
+    if cfg.viewer not in ("none", "rrd", "native", "web"):
+        raise ConfigError(f"viewer must be none, rrd, native or web, got {cfg.viewer!r}")
     return cfg

@@ -82,7 +82,9 @@ class HILService:
         event_id = self.store.add_event(self.flight, event, position_enu=[float(v) for v in x_c])
         if self.state.step == "goto" and self.state.goal is not None:
             mode = "trajectory"
-            plan = self.planner.trajectory(x_c, event.propeller, event.t_s, self.state.goal, yaw=tel.yaw_enu)
+            plan = self.planner.trajectory(
+                x_c, event.propeller, event.t_s, self.state.goal, yaw=tel.yaw_enu, rest=self.state.waypoints
+            )
         elif self.state.step in ("hover", "goto"):
             mode = "hover"
             plan = self.planner.hover(x_c, event.propeller, event.t_s, yaw=tel.yaw_enu)
@@ -251,9 +253,18 @@ class _EventTap:
         self.hil.on_collision(event)
 
     def on_link(self, event: LinkEvent) -> None:
-        if event.kind == "disconnected":
-            self.hil.store.add_link_incident(self.hil.flight, "encoder", event.kind, event.detail)
-            log.warning("encoder link lost during flight: keeping the plan, detection is off until it returns")
+        if event.kind != "disconnected":
+            return
+        hil = self.hil
+        action = hil.cfg.on_encoder_loss
+        hil.store.add_link_incident(hil.flight, "encoder", event.kind, f"{event.detail}; action {action}")
+        if action == "continue":
+            log.warning("encoder link lost during flight: keeping the plan, detection is OFF until it returns")
+            return
+        log.warning("encoder link lost during flight: detection is OFF; commanding %s (on_encoder_loss)", action)
+        hil.state.waypoints = []
+        command = hil.bridge.hold if action == "hold" else hil.bridge.land
+        asyncio.get_running_loop().create_task(command())
 
 
 class ServiceAdapter:

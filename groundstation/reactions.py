@@ -221,7 +221,12 @@ class ReactionPlanner:
         heading: float | None = None,
         yaw: float = 0.0,
         confidence: float = 1.0,
+        rest: list[np.ndarray] | None = None,
     ) -> Plan:
+        """``rest``: what the vehicle was still to fly (a detour in progress, ending at the target); the new
+        detour rejoins it instead of the straight line to the target, so a strike on the rear rotor in
+        the middle of a detour (nothing to avoid) keeps the detour rather than cutting back through the
+        obstacle it goes round."""
         x = np.asarray(x_c, dtype=float)
         tgt = np.asarray(target, dtype=float)
         if heading is None:
@@ -233,7 +238,8 @@ class ReactionPlanner:
         hub = x + self.l_a_m * propeller_direction_enu(propeller, yaw)
         ob = self.collision_map.add(hub, t_s, propeller, confidence) if estimate is not None else None
         detour = trajectory_reaction(x, propeller, self.d_trajectory_m, self.l_a_m, heading, yaw)
-        waypoints = self._route_around([*detour, tgt], x)
+        path = [np.asarray(w, dtype=float) for w in rest] if rest else [tgt]
+        waypoints = self._route_around([*detour, *path], x)
         return self._safe(waypoints, ob)
 
     def _route_around(self, waypoints: list[np.ndarray], start: np.ndarray) -> list[np.ndarray]:

@@ -173,6 +173,25 @@ async def _stream_board_to_service(
     )
 
 
+def repeat_contacts(
+    strikes: list[tuple[float, int]], detected_t_s: list[float], merge_s: float = 0.5
+) -> list[tuple[float, int]]:
+    """Contact episodes with an obstacle that begin after a collision with that obstacle was detected
+    (a strike within ``merge_s`` of the previous one on the same obstacle is the same episode: the
+    vehicle bouncing off it before it is clear). What the collision map exists to prevent."""
+    out: list[tuple[float, int]] = []
+    episodes: dict[int, list[list[float]]] = {}  # per obstacle: [start, last strike] of each episode
+    for t, k in sorted(strikes):
+        eps = episodes.setdefault(k, [])
+        if eps and t - eps[-1][1] <= merge_s:
+            eps[-1][1] = t
+            continue
+        if eps and any(eps[0][0] - 0.05 <= d <= t for d in detected_t_s):
+            out.append((t, k))
+        eps.append([t, t])
+    return out
+
+
 def _with_impacts(summary: SimSummary, name: str, impacts: list[tuple[float, int]]) -> SimSummary:
     summary.profile = name
     summary.impacts = impacts
@@ -246,6 +265,8 @@ class HILSummary:
     matched: list[tuple[float, int, float]] = field(default_factory=list)
     missed: list[tuple[float, int]] = field(default_factory=list)
     recording: str | None = None
+    #: contact episodes with an obstacle after a detected collision with that same obstacle
+    repeat_contacts: list[tuple[float, int]] = field(default_factory=list)
 
     @property
     def target_reached(self) -> bool:
@@ -255,7 +276,7 @@ class HILSummary:
 
     @property
     def ok(self) -> bool:
-        return not self.missed and self.target_reached and not self.crashed
+        return not self.missed and self.target_reached and not self.crashed and not self.repeat_contacts
 
     def render(self) -> str:
         lines = [
@@ -271,6 +292,8 @@ class HILSummary:
         lines.append(f"detections: {len(self.detections)}")
         lines.append(f"reactions sent: {len(self.reactions)}")
         lines += [f"  {r}" for r in self.reactions]
+        lines.append(f"repeat contacts with a known obstacle: {len(self.repeat_contacts)}")
+        lines += [f"  t={t:7.3f} s obstacle {k + 1} struck again" for t, k in self.repeat_contacts]
         for step, wp in self.reached:
             lines.append(f"  reached {step} waypoint {np.round(wp, 3).tolist()}")
         lines.append(f"final position (ENU): {np.round(self.final_position, 3).tolist()}")
@@ -315,8 +338,20 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
         board = PhysicsClockedBoard(flight, PtyPort(Path(tmp) / "encoder-board"), rate_hz=sc.rate_hz, ppr=sc.ppr)
         board.start()
 
+        strikes_seen = [0, 0, 0, 0]
+        obstacle_strikes: list[tuple[float, int]] = []  # (flight time, index of the bar struck)
+        bars = [spec.bar for spec in sc.bars]
+
         def world_events(core) -> None:  # type: ignore[no-untyped-def]
             release_bars(sc.bars, core.t_s, flight.state.p, flight.state.v)
+            for i, prop in enumerate(flight.vehicle.props):
+                if len(prop.impact_times) > strikes_seen[i]:
+                    strikes_seen[i] = len(prop.impact_times)
+                    hit = flight.vehicle.disc_hits[i]
+                    if hit is not None and any(hit.source is b for b in bars):
+                        obstacle_strikes.append(
+                            (prop.impact_times[-1], next(k for k, b in enumerate(bars) if b is hit.source))
+                        )
             board.on_physics_step(core.t_s)
 
         emu.hooks.append(world_events)
@@ -351,6 +386,7 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
     boot = board.sim.boot_t_us / 1e6
     impacts = [(t + boot, p) for t, p in truth]
     matched, missed, _ = match_detections(impacts, hil.encoder.stats.events, window_s=0.15)
+    repeats = repeat_contacts(obstacle_strikes, [t - boot for t, _, _ in matched])
     goal = next((step["position"] for step in reversed(sc.mission) if step["do"] == "goto"), None)
     reactions = [
         f"{r.mode} reaction to propeller {r.event.propeller} at {np.round(r.x_c, 3).tolist()}: "
@@ -380,4 +416,5 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
         crashed=bool(any(getattr(p, "broken", False) for p in flight.vehicle.props)),
         matched=matched,
         missed=missed,
+        repeat_contacts=repeats,
     )

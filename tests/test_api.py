@@ -50,7 +50,7 @@ async def api(tmp_path: Path):  # type: ignore[no-untyped-def]
     while not server.started:
         await asyncio.sleep(0.05)
     async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=20) as client:
-        yield client, hil, emu
+        yield client, hil, emu, board
     server.should_exit = True
     await serve
     stop.set()
@@ -69,7 +69,7 @@ MUTATING = [
 
 
 async def test_reads_are_open_and_describe_the_service(api) -> None:  # type: ignore[no-untyped-def]
-    client, _hil, _ = api
+    client, _hil, _, _board = api
     assert (await client.get("/health")).json() == {"ok": True}
     status = (await client.get("/status")).json()
     assert status["detector"] == "seed" and "vehicle" in status and "encoder_link" in status
@@ -83,7 +83,7 @@ async def test_reads_are_open_and_describe_the_service(api) -> None:  # type: ig
 
 @pytest.mark.parametrize(("method", "path", "body"), MUTATING, ids=[m[1] for m in MUTATING])
 async def test_every_mutating_endpoint_needs_the_token_whatever_the_body(api, method, path, body) -> None:  # type: ignore[no-untyped-def]
-    client, hil, _ = api
+    client, hil, _, _board = api
     before = (await client.get("/detector/config")).json()
     for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": TOKEN}):
         r = await client.request(method, path, json=body, headers=headers)
@@ -95,7 +95,7 @@ async def test_every_mutating_endpoint_needs_the_token_whatever_the_body(api, me
 
 
 async def test_detector_config_changes_live_and_bad_values_change_nothing(api) -> None:  # type: ignore[no-untyped-def]
-    client, hil, _ = api
+    client, hil, _, _board = api
     r = await client.put("/detector/config", json={"r_collision": 0.85, "holdoff_s": 0.5}, headers=AUTH)
     assert r.status_code == 200 and r.json()["r_collision"] == 0.85
     assert hil.encoder.pipeline.detector.config()["holdoff_s"] == 0.5  # the running detector, no restart
@@ -108,7 +108,7 @@ async def test_detector_config_changes_live_and_bad_values_change_nothing(api) -
 
 
 async def test_mission_is_validated_against_the_geofence_in_either_frame(api) -> None:  # type: ignore[no-untyped-def]
-    client, hil, _ = api
+    client, hil, _, _board = api
     r = await client.post("/mission", json={"waypoints": [[1, 1, 1], [0, 2, 1.5]]}, headers=AUTH)
     assert r.status_code == 200 and r.json()["accepted"] == 2
     r = await client.post("/mission", json={"waypoints": [[2.0, 1.0, -1.0]], "frame": "ned"}, headers=AUTH)
@@ -128,7 +128,7 @@ async def test_mission_is_validated_against_the_geofence_in_either_frame(api) ->
 
 
 async def test_arm_takeoff_land_through_rest_move_the_emulated_drone(api) -> None:  # type: ignore[no-untyped-def]
-    client, _hil, emu = api
+    client, _hil, emu, _board = api
     assert (await client.post("/commands/takeoff", headers=AUTH)).status_code == 409  # not armed: refused
     assert (await client.post("/commands/arm", headers=AUTH)).status_code == 200
     assert (await client.post("/commands/takeoff", headers=AUTH)).status_code == 200
@@ -144,7 +144,7 @@ async def test_arm_takeoff_land_through_rest_move_the_emulated_drone(api) -> Non
 
 
 async def test_mavlink_silence_is_recorded_and_the_vehicle_is_told_to_hold_when_it_returns(api) -> None:  # type: ignore[no-untyped-def]
-    client, hil, emu = api
+    client, hil, emu, _board = api
     assert (await client.post("/commands/arm", headers=AUTH)).status_code == 200
     assert (await client.post("/commands/takeoff", headers=AUTH)).status_code == 200
     deadline = time.monotonic() + 15
@@ -177,7 +177,7 @@ async def test_state_stream_sends_server_sent_events_with_state_and_new_collisio
     stored after the stream opened arrives as a `collision` event."""
     from groundstation.detector import CollisionEvent
 
-    client, hil, _ = api
+    client, hil, _, _board = api
     assert (await client.get("/stream", params={"rate_hz": 500})).status_code == 422
 
     async def strike() -> None:
@@ -201,3 +201,28 @@ async def test_state_stream_sends_server_sent_events_with_state_and_new_collisio
     collision = json.loads(data[kinds.index("collision")])
     assert collision["propeller"] == 3 and collision["t_s"] == 12.5
     assert "vehicle" in json.loads(data[0])
+
+
+async def test_encoder_loss_in_flight_runs_the_configured_action(api) -> None:  # type: ignore[no-untyped-def]
+    """on_encoder_loss = hold: the board is unplugged in flight, the incident is stored and PX4 is told
+    to hold (the default, continue, keeps flying the plan: see the failsafe test above)."""
+    client, hil, emu, board = api
+    hil.cfg = hil.cfg.replace(on_encoder_loss="hold")
+    assert (await client.post("/commands/arm", headers=AUTH)).status_code == 200
+    assert (await client.post("/commands/takeoff", headers=AUTH)).status_code == 200
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline and -emu.core.flight.state.p[2] < 0.9:
+        await asyncio.sleep(0.1)
+    await hil.bridge.start_offboard()
+    unplugged_at = time.monotonic()
+    board.unplug(2.0)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and not hil.store.link_incidents(hil.flight):
+        await asyncio.sleep(0.1)
+    incidents = hil.store.link_incidents(hil.flight)
+    assert incidents and incidents[0]["link"] == "encoder" and "action hold" in incidents[0]["detail"]
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and emu.core.mode != "HOLD":
+        await asyncio.sleep(0.1)
+    assert emu.core.mode == "HOLD"
+    assert [c for c in emu.core.commands_rx if c[0] >= unplugged_at and c[1] == 176 and c[2:] == (4.0, 3.0)]

@@ -152,8 +152,7 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
     """The whole loop: PX4 emulator over UDP (MAVSDK), encoder board on a pty, detector, reactions, store,
     with a second process on the Zenoh bus and the .rrd every sim flight writes.
 
-    (Whether the drone keeps clear of the hanging bar afterwards is not asserted yet: see the open service
-    issue.)"""
+    The default scenario: hover, a bar swings into propeller 3, then a flight past a padded pole."""
     import json
     import signal
     import sqlite3
@@ -173,6 +172,12 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
         seen = json.loads(listener.communicate(timeout=20)[0].strip().splitlines()[-1])
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     assert "hover reaction to propeller 3" in out.stdout  # the swinging bar, detected on the right rotor
+    # ... answered by flying to x_r (reached = within the 0.1 m acceptance radius, through MAVLink) ...
+    assert "reached hover waypoint" in out.stdout
+    # ... then the pole on the +y flight: detected, detoured, never struck again, target reached.
+    assert "trajectory reaction to propeller 3" in out.stdout
+    assert "repeat contacts with a known obstacle: 0" in out.stdout
+    assert "target [0.5, 5.0, 1.0]: reached" in out.stdout and "result: ok" in out.stdout, out.stdout
     reactions = int(out.stdout.split("reactions sent: ")[1].split()[0])
     detections = int(out.stdout.split("detections: ")[1].split()[0])
     assert reactions >= 1
@@ -180,6 +185,19 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
     con = sqlite3.connect(flight / "groundstation.sqlite")
     assert con.execute("SELECT COUNT(*) FROM events").fetchone()[0] == detections
     assert con.execute("SELECT COUNT(*) FROM reactions").fetchone()[0] == reactions
+    stored = [(round(t, 4), p) for t, p in con.execute("SELECT t_s, propeller FROM events ORDER BY id")]
+
+    # The flight's raw frame log, replayed offline, gives the same detections at the same board times.
+    replay = subprocess.run(
+        [*tombo_gs, "replay", str(flight / "frames.tomboraw"), "--json"], capture_output=True, text=True, timeout=60
+    )
+    assert replay.returncode == 0, replay.stderr[-2000:]
+    replayed = [
+        (round(e["t_s"], 4), e["propeller"])
+        for e in map(json.loads, replay.stdout.splitlines())
+        if e.get("event") == "collision"
+    ]
+    assert replayed == stored
 
     # The bus, seen from another process: every detection and reaction, and state at >= 50 Hz on the
     # flight clock (board time) and in arrival time.

@@ -119,3 +119,33 @@ def test_collision_profile_is_detected_on_every_impact_and_arming_never(rate_hz:
             assert [e.propeller for e in events] == [i.propeller for i in prof.impacts]
         else:
             assert events == []
+
+
+def test_physics_clocked_board_counts_evenly_between_physics_steps() -> None:
+    """The board samples at 1 kHz, the physics steps at 400 Hz: angles between steps are interpolated
+    from the rotor speed, in the rotor's own sense. (With the sense flipped, counts went back and forth
+    within each step and a 20 ms window that started at another phase read 20 % slow on all four
+    rotors, which Algorithm 4.1 took for a collision in hover.)"""
+    from emulators.encoder_board import PhysicsClockedBoard, PtyPort
+    from emulators.flight import Flight, Setpoint
+    from groundstation.params import VehicleConfig
+    from groundstation.protocol import Counts
+
+    f = Flight(VehicleConfig(rotor_model="bldc"))
+    f.arm()
+    f.setpoint = Setpoint(p=np.array([0.0, 0.0, -1.0]))
+    f.run(4.0)
+    board = PhysicsClockedBoard(f, PtyPort())
+    counts = []
+    t_next = f.t_s
+    for _ in range(40):
+        f.step()
+        while t_next <= f.t_s:
+            frame = board.sim.sample(t_next)
+            assert isinstance(frame.body, Counts)
+            counts.append(frame.body.counts)
+            t_next += 0.001
+    deltas = np.diff(np.array(counts, dtype=float), axis=0)
+    per_ms = np.abs(deltas)
+    assert np.all(np.sign(deltas) == np.sign(deltas[0]))  # never backwards
+    assert per_ms.max(axis=0).max() - per_ms.min(axis=0).min() < 0.1 * per_ms.mean() + 3  # quantisation only

@@ -145,3 +145,13 @@ def test_collision_map_merges_repeated_hits_on_one_obstacle() -> None:
     m.add(np.array([3.0, 1.0, 1.0]), 3.0, 1)
     assert len(m.obstacles) == 2 and m.obstacles[0].hits == 2
     assert m.obstacles[0].position[0] == pytest.approx(1.05)
+
+
+def test_repeat_contacts_count_new_episodes_on_an_obstacle_already_detected() -> None:
+    from groundstation.sim import repeat_contacts
+
+    strikes = [(10.0, 0), (10.01, 0), (10.3, 0), (12.0, 1), (15.0, 0), (15.01, 0), (16.0, 1)]
+    # Pole 0 detected at 10.02: the bounce at 10.3 is the same episode, 15.0 is a repeat. Obstacle 1 was
+    # never detected: its second episode is not a repeat of a known obstacle.
+    assert repeat_contacts(strikes, [10.02]) == [(15.0, 0)]
+    assert repeat_contacts(strikes, []) == []

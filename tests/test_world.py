@@ -122,3 +122,24 @@ def test_a_bar_released_after_hover_waits_for_the_vehicle_to_be_steady_in_the_ai
         release_bars([spec], t, np.array([0.0, 0.0, -1.0]), still)
         t += 0.01
     assert spec.released_at_s is not None and abs(spec.released_at_s - 24.0) < 0.02
+
+
+def test_a_fixed_pole_cannot_pass_through_the_airframe_between_the_rotors() -> None:
+    """Pushed straight at a pole that falls between two rotors (no blade touches it), the airframe is
+    stopped: the hull contact pushes back, and nothing is felt once apart."""
+    from emulators.world import HULL_CENTRE_RADIUS_M
+
+    pole = Bar(pivot=np.array([0.3, 0.0, -2.5]), length_m=2.4, material="foam", fixed=True)
+    world = World(bars=[pole])
+    rotors = np.array([[0.165, 0.165, 0.0], [-0.165, -0.165, 0.0], [0.165, -0.165, 0.0], [-0.165, 0.165, 0.0]])
+    p, v, r = np.array([0.0, 0.0, -1.0]), np.array([1.0, 0.0, 0.0]), np.eye(3)
+    assert world.hull_contact(p, r, v, rotors) is None  # 0.3 m away: not touching
+    m, dt, x = 1.28, 0.0005, 0.0
+    for _ in range(4000):  # 2 s of a 1.28 kg body at 1 m/s, driven only by the contact
+        c = world.hull_contact(np.array([x, 0.0, -1.0]), r, v, rotors)
+        if c is not None:
+            assert c.force_ned[0] < 0.0  # pushes back, away from the pole
+            v = v + c.force_ned / m * dt
+        x += v[0] * dt
+    assert x < 0.3 - pole.radius_m - HULL_CENTRE_RADIUS_M + 0.03  # stopped within 3 cm of touching
+    assert v[0] < 0.0  # and bounced back
