@@ -7,10 +7,11 @@ HOST := firmware_esp32/host
 
 .PHONY: sim test venv firmware firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
 
-# The emulated session: physical collisions on the emulated drone's rotors, the encoder board on a pty,
-# the service detecting them. `tombo-gs sim` without --no-autopilot adds the PX4 link and reactions.
+# The emulated HIL session end to end: PX4 emulator on UDP (MAVSDK), encoder board on a pty clocked by
+# the same physics, obstacles striking the rotors, the service detecting, reacting through offboard,
+# storing, publishing on Zenoh, recording for Rerun, serving REST. Ends with the flight summary.
 sim: $(STAMP)
-	$(VENV)/bin/tombo-gs sim --no-autopilot
+	$(VENV)/bin/tombo-gs sim
 
 test: $(STAMP) firmware-test lint pytest
 

@@ -115,6 +115,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         api_host=args.api_host,
         api_port=args.api_port,
         on_encoder_loss=args.on_encoder_loss,
+        on_shutdown=args.on_shutdown,
         **_bus_overrides(args),
     )
     if not cfg.serial:
@@ -153,6 +154,7 @@ async def _run_with_autopilot(cfg: config.Config, args: argparse.Namespace, flig
             asyncio.get_running_loop().call_later(args.duration, stop.set)
         log.info("flying %d mission steps; events go to %s", len(mission), store_path)
         await hil.run(stop, exit_after_mission=False)
+        await _shutdown_action(cfg, bridge)
         if api is not None:
             server, task = api
             server.should_exit = True  # type: ignore[attr-defined]
@@ -162,6 +164,18 @@ async def _run_with_autopilot(cfg: config.Config, args: argparse.Namespace, flig
         await bridge.close()
         store.close()
     return 0
+
+
+async def _shutdown_action(cfg: config.Config, bridge) -> None:  # type: ignore[no-untyped-def]
+    """Stopping the service must not leave PX4 in offboard with no setpoints: hold (or land) first."""
+    tel = bridge.telemetry
+    if cfg.on_shutdown == "none" or not tel.armed or tel.landed == "ON_GROUND":
+        return
+    log.warning("service stopping while the vehicle flies: commanding %s (on_shutdown)", cfg.on_shutdown)
+    try:
+        await (bridge.hold() if cfg.on_shutdown == "hold" else bridge.land())
+    except Exception as exc:  # the link may be what failed: say so, do not hide the stop
+        log.error("could not command %s on shutdown: %s", cfg.on_shutdown, exc)
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
@@ -487,6 +501,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--on-encoder-loss",
         choices=["continue", "hold", "land"],
         help="when the encoder link drops in flight (default continue: fly the plan, detection off, warn)",
+    )
+    p.add_argument(
+        "--on-shutdown", choices=["hold", "land", "none"], help="what PX4 is told on Ctrl-C while flying (hold)"
     )
     p.add_argument("--api-host", help="REST API address (default 127.0.0.1)")
     p.add_argument("--api-port", type=int, help="REST API port (default 8000)")

@@ -43,6 +43,8 @@ class Config:
     #: what the vehicle does when the encoder link drops in flight: continue (fly the plan, detection off,
     #: warn), hold (PX4 Hold), land
     on_encoder_loss: str = "continue"
+    #: what the vehicle is told when the service is stopped (SIGINT/SIGTERM) while flying: hold, land, none
+    on_shutdown: str = "hold"
 
     def replace(self, **changes: Any) -> Config:
         return dataclasses.replace(self, **changes)
@@ -100,6 +102,8 @@ def load(
             cfg = cfg.replace(**{key: _coerce(key, value, getattr(cfg, key))})
     if cfg.on_encoder_loss not in ("continue", "hold", "land"):
         raise ConfigError(f"on_encoder_loss must be continue, hold or land, got {cfg.on_encoder_loss!r}")
+    if cfg.on_shutdown not in ("hold", "land", "none"):
+        raise ConfigError(f"on_shutdown must be hold, land or none, got {cfg.on_shutdown!r}")
     if cfg.viewer not in ("none", "rrd", "native", "web"):
         raise ConfigError(f"viewer must be none, rrd, native or web, got {cfg.viewer!r}")
     return cfg

@@ -253,6 +253,8 @@ def test_run_with_mavlink_reacts_to_each_detection_with_the_hover_reaction(tombo
             proc.wait(10)
             proc.stdout.close()  # type: ignore[union-attr]
     assert out.returncode == 0, out.stderr[-3000:]
+    # Stopped (--duration) mid-hover: the vehicle is told to hold rather than left in offboard.
+    assert "commanding hold (on_shutdown)" in out.stderr
     con = sqlite3.connect(store)
     events = {e[0]: e for e in con.execute("SELECT id, propeller, position_json FROM events ORDER BY id")}
     reactions = con.execute("SELECT event, kind, waypoints_json FROM reactions ORDER BY id").fetchall()
