@@ -116,13 +116,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         api_port=args.api_port,
         on_encoder_loss=args.on_encoder_loss,
         on_shutdown=args.on_shutdown,
+        mavlink=args.mavlink,
         **_bus_overrides(args),
     )
     if not cfg.serial:
         raise ConfigError("no serial port: pass --serial /dev/ttyUSB0 (or set TOMBO_GS_SERIAL)")
     flight_id = _flight_id()
     logs.set_context(flight_id=flight_id)
-    if args.mavlink is None:
+    if not cfg.mavlink:
         log.info("running encoder path on %s (no --mavlink: detections are logged, nothing is flown)", cfg.serial)
         stats, _ = asyncio.run(_serve(cfg, [ConsoleSink()], args.duration))  # type: ignore[misc]
         log.info("stopped: %d frames, %d detections", stats.frames, len(stats.events))
@@ -134,7 +135,6 @@ async def _run_with_autopilot(cfg: config.Config, args: argparse.Namespace, flig
     from emulators.scenario import load
     from groundstation.autopilot import AutopilotBridge
     from groundstation.hil import HILService, open_bus_with_view, serve_api
-    from groundstation.reactions import ReactionPlanner
     from groundstation.service import install_signal_handlers
     from groundstation.sinks import ConsoleSink
     from groundstation.store import Store
@@ -142,11 +142,11 @@ async def _run_with_autopilot(cfg: config.Config, args: argparse.Namespace, flig
     mission = load(args.mission).mission if args.mission else []
     store_path = Path(args.store or Path(cfg.data_dir) / cfg.vehicle_id / flight_id / "groundstation.sqlite")
     store = Store(store_path)
-    bridge = AutopilotBridge(args.mavlink)
+    bridge = AutopilotBridge(cfg.mavlink)
     try:
         await bridge.connect(timeout_s=args.connect_timeout)
         bus = open_bus_with_view(cfg, store_path.parent / "flight.rrd")
-        hil = HILService(cfg, bridge, ReactionPlanner(), store, mission, [ConsoleSink()], bus=bus)
+        hil = HILService(cfg, bridge, cfg.planner(), store, mission, [ConsoleSink()], bus=bus)
         api = await serve_api(hil)
         stop = asyncio.Event()
         install_signal_handlers(stop)

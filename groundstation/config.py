@@ -24,6 +24,7 @@ class Config:
     vehicle_id: str = "tombo1"
     serial: str = ""
     baud: int = 921600
+    mavlink: str = ""  # PX4 link for reactions, e.g. udpin://0.0.0.0:14540 or serial:///dev/ttyACM0:57600
     detector: str = "seed"
     detector_params: dict[str, float] = field(default_factory=dict)
     window_ms: float = 20.0
@@ -45,6 +46,43 @@ class Config:
     on_encoder_loss: str = "continue"
     #: what the vehicle is told when the service is stopped (SIGINT/SIGTERM) while flying: hold, land, none
     on_shutdown: str = "hold"
+    #: Section 4.3 reaction distances: d for hover (4.3.1.1) and trajectory (4.3.2.1) reactions, and l_a,
+    #: the arm length used to estimate the obstacle position (0.233 m, section 4.2.1)
+    d_hover_m: float = 0.5
+    d_trajectory_m: float = 0.6
+    l_a_m: float = 0.233
+    clearance_m: float = 0.6  # centre-to-obstacle distance planned legs keep
+    #: Geofence (ENU metres, "x,y,z" corners) and minimum altitude every waypoint is clamped to
+    geofence_lower: str = "-2.85,-2.0,0.0"
+    geofence_upper: str = "2.85,2.0,2.2"
+    min_altitude_m: float = 0.3
+
+    def geofence(self):  # type: ignore[no-untyped-def]
+        from groundstation.reactions import Geofence
+
+        def corner(name: str, text: str) -> tuple[float, float, float]:
+            try:
+                x, y, z = (float(v) for v in text.split(","))
+            except ValueError:
+                raise ConfigError(f"{name} must be three numbers x,y,z in metres, got {text!r}") from None
+            return x, y, z
+
+        lo, hi = corner("geofence_lower", self.geofence_lower), corner("geofence_upper", self.geofence_upper)
+        if not all(a < b for a, b in zip(lo, hi, strict=True)):
+            raise ConfigError(f"geofence_lower {lo} must be below geofence_upper {hi} on every axis")
+        return Geofence(lower=lo, upper=hi, min_altitude_m=self.min_altitude_m)
+
+    def planner(self):  # type: ignore[no-untyped-def]
+        """The reaction planner these settings describe."""
+        from groundstation.reactions import ReactionPlanner
+
+        return ReactionPlanner(
+            d_hover_m=self.d_hover_m,
+            d_trajectory_m=self.d_trajectory_m,
+            l_a_m=self.l_a_m,
+            clearance_m=self.clearance_m,
+            geofence=self.geofence(),
+        )
 
     def replace(self, **changes: Any) -> Config:
         return dataclasses.replace(self, **changes)

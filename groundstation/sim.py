@@ -320,7 +320,6 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
     from groundstation.autopilot import AutopilotBridge
     from groundstation.frames import ned_to_enu
     from groundstation.hil import HILService, open_bus_with_view, serve_api
-    from groundstation.reactions import Geofence, ReactionPlanner
     from groundstation.store import Store
 
     sc = load(scenario_path, hil=True)
@@ -361,7 +360,8 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
         service_cfg = cfg.replace(serial=board.path, raw_log=str(raw_log))
         try:
             await bridge.connect(timeout_s=20.0)
-            planner = ReactionPlanner(geofence=Geofence(lower=(-3.0, -3.0, 0.0), upper=(3.0, 6.0, 2.5)))
+            # The emulated arena is the scenario's, larger than the default fence (the seed's 5.7 x 4 m room).
+            planner = cfg.replace(geofence_lower="-3,-3,0", geofence_upper="3,6,2.5").planner()
             bus = open_bus_with_view(cfg, rrd_path)
             hil = HILService(service_cfg, bridge, planner, store, sc.mission, [] if quiet else [ConsoleSink()], bus=bus)
             api = await serve_api(hil)
