@@ -458,6 +458,39 @@ def cmd_bench_chapter3(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_collision(args: argparse.Namespace) -> int:
+    from groundstation.bench.campaign import DaskExecutor, LocalExecutor, grid, run_campaign
+    from groundstation.bench.report import write_report
+
+    _build_config(args)
+    specs = grid(args.configs.split(","), args.obstacles.split(","), args.trials)
+    executor = DaskExecutor(args.dask_address, args.workers) if args.executor == "dask" else LocalExecutor(args.workers)
+    out = Path(args.out)
+    print(f"campaign: {len(specs)} trials ({args.obstacles} x {args.configs} x {args.trials}) -> {out}/trials.csv")
+    run = run_campaign(specs, out, executor, progress=not args.quiet)
+    command = "tombo-gs bench " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "tombo-gs bench collision"
+    report = write_report(out, run.rows, run.wall_s if run.ran else None, command)
+    print(
+        f"ran {run.ran} trials, {run.skipped} already in the results file; {run.wall_s:.1f} s wall "
+        f"({args.executor} executor, {executor.workers} workers)"
+    )
+    print(f"report: {report}   summary: {out / 'summary.json'}   plots: {out}/boxplot_*.png")
+    return 0
+
+
+def cmd_bench_report(args: argparse.Namespace) -> int:
+    from groundstation.bench.campaign import read_trials
+    from groundstation.bench.report import write_report
+
+    _build_config(args)
+    out = Path(args.results)
+    rows = read_trials(out / "trials.csv")
+    if not rows:
+        raise ConfigError(f"no trials in {out / 'trials.csv'}: run tombo-gs bench collision --out {out} first")
+    print(f"report: {write_report(out, rows, command=f'tombo-gs bench report {out}')} ({len(rows)} trials)")
+    return 0
+
+
 def cmd_bench_step(args: argparse.Namespace) -> int:
     from groundstation.bench.drone import step_responses
 
@@ -618,6 +651,23 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(b)
     b.add_argument("--trials", type=int, default=3, help="randomised trials per configuration (default 3)")
     b.set_defaults(func=cmd_bench_chapter3)
+    b = bsub.add_parser("collision", help="chapter-5 campaign: configurations x randomised trials, stats, report")
+    _add_common(b)
+    b.add_argument("--trials", type=int, default=30, help="randomised trials per configuration and obstacle (30)")
+    b.add_argument("--obstacles", default="foam,carbon", help="comma-separated: foam,carbon (default both)")
+    b.add_argument(
+        "--configs", default="tombo-off,rigid-off,rigid-on,tombo-on", help="comma-separated (default all four)"
+    )
+    b.add_argument("--out", default="bench/out/campaign", help="results folder (resumes what is there)")
+    b.add_argument("--workers", type=int, help="worker processes (default: one per core)")
+    b.add_argument("--executor", choices=["local", "dask"], default="local", help="local processes or Dask")
+    b.add_argument("--dask-address", help="Dask scheduler, e.g. tcp://host:8786 (default: a local cluster)")
+    b.add_argument("--quiet", action="store_true", help="no progress line")
+    b.set_defaults(func=cmd_bench_collision)
+    b = bsub.add_parser("report", help="rebuild a campaign's report, summary and plots from its trials.csv")
+    _add_common(b)
+    b.add_argument("results", help="campaign folder (with trials.csv)")
+    b.set_defaults(func=cmd_bench_report)
     b = bsub.add_parser("step", help="step responses of the emulated drone, plotted")
     _add_common(b)
     b.add_argument("--png", default="docs/step_response.png", help="where to save the plot")

@@ -103,11 +103,13 @@ ENCODER_QUAD_MASS_KG = 1.28
 class ControlGains:
     """Geometric SE(3) controller gains (eqs. 3.10, 3.15) and L1 parameters (Table 3.4).
 
-    K_p and every L1 parameter are Table 3.4's. K_v is not: Table 3.4's diag(2.5, 1.3, 3.2) with its
-    K_p and m = 1.18 kg gives damping ratios 0.27 / 0.15 / 0.37, and without the autopilot's own rate
-    loops underneath (which the seed's ArduPilot had) the y axis of our model rings and diverges on the
-    1 m/s circle; ours is K_v = 1.4 sqrt(K_p m) per axis (damping 0.7), which leaves the steady-state
-    errors that L1 removes (set by K_p alone) as they were. The rotational gains are not Table 3.4's either:
+    K_p and every L1 parameter are Table 3.4's, and so is K_v on z (3.2). K_v on x and y is not: Table
+    3.4's 2.5 and 1.3 with its K_p and m = 1.18 kg give damping ratios 0.27 and 0.15, and without the
+    autopilot's own rate loops underneath (which the seed's ArduPilot had) the y axis of our model rings
+    and diverges on the 1 m/s circle; ours is K_v = 1.4 sqrt(K_p m) there (damping 0.7), which leaves the
+    steady-state errors that L1 removes (set by K_p alone) as they were. (z once had the same 0.7; Table
+    3.4's lighter z damping, 0.37, is what makes the chapter-3 recovery after a bar strike take seconds
+    without L1, as in the seed, rather than under one.) The rotational gains are not Table 3.4's either:
     read in SI units, Table 3.4's K_R = 0.1 diag(8.8, 1.6, 10) and K_Ω = 0.01 diag(45, 39, 3.28) leave
     the pitch axis with a 0.41 rad/s pole (J_yy = 0.0081), which cannot hold a hover; they were tuned
     for the L1Quad ArduPilot firmware, whose moment scaling the seed does not print. Ours place the
@@ -116,7 +118,7 @@ class ControlGains:
     """
 
     k_p: tuple[float, float, float] = (18.5, 15.0, 16.0)  # Table 3.4
-    k_v: tuple[float, float, float] = (6.5, 5.9, 6.1)  # Table 3.4 has (2.5, 1.3, 3.2): see above
+    k_v: tuple[float, float, float] = (6.5, 5.9, 3.2)  # Table 3.4 has (2.5, 1.3, 3.2): see above
     k_r: tuple[float, float, float] = (3.2, 2.1, 0.16)
     k_omega: tuple[float, float, float] = (0.32, 0.21, 0.1)
     ts_s: float = 0.0025  # Table 3.4: 400 Hz

@@ -1,0 +1,95 @@
+"""Collision campaigns: a grid of trials on worker processes or a Dask cluster, resumable, summarised."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from groundstation.bench.campaign import DaskExecutor, LocalExecutor, grid, read_trials, run_campaign
+from groundstation.bench.report import Summary, summarize, write_report
+
+
+def test_summary_statistics() -> None:
+    s = Summary.of([1.0, 2.0, 3.0, 4.0])
+    assert (s.n, s.mean, s.median, s.q1, s.q3) == (4, 2.5, 2.5, 1.75, 3.25)
+    assert s.std == pytest.approx(1.2910, abs=1e-4)
+    assert s.ci95 == pytest.approx((2.5 - 3.1824 * 1.2910 / 2, 2.5 + 3.1824 * 1.2910 / 2), abs=1e-3)  # t(0.975, 3)
+
+
+def test_grid_names_what_it_does_not_know() -> None:
+    assert len(grid(["tombo-on", "rigid-on"], ["foam"], 3)) == 6
+    with pytest.raises(ValueError, match="unknown obstacle 'glass'"):
+        grid(["tombo-on"], ["glass"], 1)
+    with pytest.raises(ValueError, match="unknown configuration"):
+        grid(["wooden-on"], ["foam"], 1)
+
+
+def test_campaign_on_two_processes_resumes_and_reports(tmp_path: Path) -> None:
+    specs = grid(["tombo-on", "rigid-on"], ["foam"], 2)
+    first = run_campaign(specs[:3], tmp_path, LocalExecutor(2), progress=False)
+    assert (first.ran, first.skipped) == (3, 0)
+    second = run_campaign(specs, tmp_path, LocalExecutor(2), progress=False)  # an interrupted campaign, resumed
+    assert (second.ran, second.skipped) == (1, 3)
+    rows = read_trials(tmp_path / "trials.csv")
+    assert sorted((r["config"], r["seed"]) for r in rows) == [
+        ("rigid-on", 0),
+        ("rigid-on", 1),
+        ("tombo-on", 0),
+        ("tombo-on", 1),
+    ]
+    assert all(r["onset_s"] is not None and r["max_deviation_m"] > 0 for r in rows)  # every trial met the bar
+    report = write_report(tmp_path, rows, command="test")
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    mine = [r["max_deviation_m"] for r in rows if r["config"] == "tombo-on"]
+    assert summary["foam"]["configs"]["tombo-on"]["max_deviation_m"]["mean"] == pytest.approx(sum(mine) / 2)
+    assert summary["foam"]["configs"]["tombo-on"]["seed"] == {"recovery_s": 1.57, "max_deviation_m": 0.133}
+    text = report.read_text()
+    assert "| tombo-on | 2 | 0 | 1.57 |" in text and "ordering" in text
+    assert (tmp_path / "boxplot_foam.png").stat().st_size > 10_000
+
+
+def test_dask_local_cluster_gives_the_same_trials_as_local_processes(tmp_path: Path) -> None:
+    specs = grid(["tombo-on"], ["carbon"], 2)
+    local = run_campaign(specs, tmp_path / "local", LocalExecutor(1), progress=False).rows
+    dask = run_campaign(specs, tmp_path / "dask", DaskExecutor(workers=2), progress=False).rows
+
+    def key(rows):  # type: ignore[no-untyped-def]
+        return sorted((r["seed"], r["onset_s"], r["recovery_s"], r["max_deviation_m"]) for r in rows)
+
+    assert key(local) == key(dask)  # the trials are deterministic per seed, wherever they run
+
+
+def test_bench_collision_and_report_commands(tombo_gs: list[str], tmp_path: Path) -> None:
+    out = tmp_path / "camp"
+    run = subprocess.run(
+        [*tombo_gs, "bench", "collision", "--trials", "1", "--obstacles", "foam", "--configs", "tombo-on",
+         "--out", str(out), "--quiet"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "ran 1 trials" in run.stdout and (out / "report.md").exists()
+    (out / "report.md").unlink()
+    again = subprocess.run([*tombo_gs, "bench", "report", str(out)], capture_output=True, text=True, timeout=60)
+    assert again.returncode == 0 and (out / "report.md").exists()
+    missing = subprocess.run(
+        [*tombo_gs, "bench", "report", str(tmp_path / "nothing")], capture_output=True, text=True, timeout=60
+    )
+    assert missing.returncode == 2 and "no trials" in missing.stderr
+
+
+SEED_ORDER = (("tombo-on", 1.0, 0.1), ("rigid-on", 2.0, 0.2), ("rigid-off", 3.0, 0.3), ("tombo-off", 4.0, 0.4))
+
+
+def test_summarize_marks_an_ordering_that_differs_from_the_seed() -> None:
+    rows = [
+        {"material": "foam", "config": c, "seed": k, "onset_s": 1.0, "imu_onset_s": 1.0, "recovery_s": rec + 0.01 * k,
+         "max_deviation_m": dev, "crashed": False, "wall_s": 0.1}
+        for c, rec, dev in SEED_ORDER
+        for k in range(3)
+    ]  # fmt: skip
+    assert summarize(rows)["foam"]["order"]["recovery_s"]["same"]
+    rows[0]["recovery_s"] = rows[1]["recovery_s"] = rows[2]["recovery_s"] = 9.0
+    assert not summarize(rows)["foam"]["order"]["recovery_s"]["same"]
