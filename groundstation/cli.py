@@ -491,6 +491,20 @@ def cmd_bench_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_detector(args: argparse.Namespace) -> int:
+    from groundstation.bench.detection import as_rows, evaluate, render
+
+    _build_config(args)
+    import time as _time
+
+    t0 = _time.perf_counter()
+    results = evaluate(args.flights)
+    print(render(results, args.flights, _time.perf_counter() - t0))
+    if args.json:
+        print(json.dumps(as_rows(results)))
+    return 0
+
+
 def cmd_bench_step(args: argparse.Namespace) -> int:
     from groundstation.bench.drone import step_responses
 
@@ -668,6 +682,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(b)
     b.add_argument("results", help="campaign folder (with trials.csv)")
     b.set_defaults(func=cmd_bench_report)
+    b = bsub.add_parser("detector", help="seed vs our detector on the same emulated flights, at 50 Hz and 1 kHz")
+    _add_common(b)
+    b.add_argument("--flights", type=int, default=10, help="flights of each kind: hover strikes, passes, clean")
+    b.add_argument("--json", action="store_true", help="also print the figures as JSON")
+    b.set_defaults(func=cmd_bench_detector)
     b = bsub.add_parser("step", help="step responses of the emulated drone, plotted")
     _add_common(b)
     b.add_argument("--png", default="docs/step_response.png", help="where to save the plot")

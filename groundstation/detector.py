@@ -21,6 +21,8 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar, Protocol
 
+from groundstation.frames import PROPELLERS
+
 
 @dataclass(frozen=True, slots=True)
 class Param:
@@ -145,28 +147,39 @@ class SeedDetector(_Configurable):
 
 
 OURS_PARAMS: dict[str, Param] = {
-    "n_min_rpm": Param(3800.0, "rpm", 0.0, 20000.0, "mean speed that must be exceeded (eq. 4.40)"),
-    "drop_threshold": Param(0.10, "1", 0.01, 0.9, "relative drop below the rotor's reference that fires"),
-    "horizon_s": Param(0.04, "s", 0.005, 0.5, "how far back the reference speed is taken"),
+    "n_min_rpm": Param(3300.0, "rpm", 0.0, 20000.0, "mean speed (now and at the reference) that must be exceeded"),
+    "drop_threshold": Param(0.05, "1", 0.01, 0.9, "single-rotor drop (relative, one rotor's worth) that fires"),
+    "horizon_s": Param(0.02, "s", 0.005, 0.5, "how far back the reference speed is taken"),
     "rotor_holdoff_s": Param(0.6, "s", 0.0, 5.0, "per-rotor refractory time after a detection"),
-    "common_mode_gain": Param(1.0, "1", 0.0, 1.0, "how much of the other rotors' mean change is removed"),
+    "own_drop_share": Param(0.6, "1", 0.0, 1.0, "share of the estimated drop the struck rotor must itself show"),
+    "pattern_share": Param(0.45, "1", 0.0, 1.0, "minimum yaw-mode share of the change (one rotor alone: 0.5)"),
+    "speed_window_s": Param(0.002, "s", 0.0005, 0.5, "speed window it reads (the frame period if longer)"),
     "reaction_window_s": Param(0.5, "s", 0.0, 5.0, "after a detection, the diagonal rotor needs 3x the drop"),
 }
 
 #: PX4 quad-X: 1 front-right <-> 2 rear-left, 3 front-left <-> 4 rear-right (indices 0..3).
 DIAGONAL = (1, 0, 3, 2)
+#: Spin sense per rotor (frames.PROPELLERS, one fact): the yaw mode of the mixer is +1 +1 -1 -1.
+_SPIN = tuple(p.spin for p in PROPELLERS)
 
 
 class RotorResidualDetector(_Configurable):
-    """Per-rotor residual detector, rate-independent ("ours").
+    """Single-rotor anomaly detector, rate-independent and per rotor ("ours").
 
-    For each rotor the reference is its own speed ``horizon_s`` ago (a time
-    horizon, not a sample count, so 50 Hz and 1 kHz streams mean the same). The
-    residual is the rotor's relative change minus the mean relative change of
-    the other three (their median, scaled by ``common_mode_gain``), so a collective thrust change by the
-    controller cancels while a single braked rotor stands out. Each rotor has its
-    own hold-off, so a second collision on another rotor during recovery is seen.
-    Confidence grows with how far the residual passes the threshold.
+    What the controller does to the rotors lies in the mixer's modes: collective (+ + + +), roll
+    (- + + -), pitch (- + - +) and yaw (+ + - -) in PX4 quad-X order. Climbs, descents, steps, circles
+    and the rebalancing after a strike move the first three; the yaw mode stays small because the yaw
+    loop is slow and yaw is held. A rotor that an obstacle brakes on its own moves all four modes by a
+    quarter of its drop, so the yaw-mode component of the rotors' relative speed changes, times four,
+    is an estimate of a single rotor's drop that control manoeuvres do not produce. Its sign names
+    the pair (1, 2 or 3, 4: the diagonals, which share a spin sense); the rotor of that pair that
+    itself slowed is the one struck.
+
+    Relative changes are taken against each rotor's speed ``horizon_s`` ago (a time horizon, so 50 Hz
+    and 1 kHz mean the same). Each rotor has its own hold-off, so a second collision on another rotor
+    during recovery is seen; for ``reaction_window_s`` after a detection the diagonal rotor, which
+    the controller slows to rebalance (section 4.2.5.3), needs three times the drop. Confidence grows
+    with how far the estimate passes the threshold.
     """
 
     PARAMS = OURS_PARAMS
@@ -174,23 +187,27 @@ class RotorResidualDetector(_Configurable):
 
     def __init__(
         self,
-        n_min_rpm: float = 3800.0,
-        drop_threshold: float = 0.10,
-        horizon_s: float = 0.04,
+        n_min_rpm: float = 3300.0,
+        drop_threshold: float = 0.05,
+        horizon_s: float = 0.02,
         rotor_holdoff_s: float = 0.6,
-        common_mode_gain: float = 1.0,
+        own_drop_share: float = 0.6,
         reaction_window_s: float = 0.5,
+        pattern_share: float = 0.45,
+        speed_window_s: float = 0.002,
     ) -> None:
-        self.n_min_rpm = self.drop_threshold = self.horizon_s = self.rotor_holdoff_s = self.common_mode_gain = 0.0
-        self.reaction_window_s = 0.0
+        self.n_min_rpm = self.drop_threshold = self.horizon_s = self.rotor_holdoff_s = 0.0
+        self.own_drop_share = self.reaction_window_s = self.pattern_share = self.speed_window_s = 0.0
         self._set(
             {
                 "n_min_rpm": n_min_rpm,
                 "drop_threshold": drop_threshold,
                 "horizon_s": horizon_s,
                 "rotor_holdoff_s": rotor_holdoff_s,
-                "common_mode_gain": common_mode_gain,
+                "own_drop_share": own_drop_share,
                 "reaction_window_s": reaction_window_s,
+                "pattern_share": pattern_share,
+                "speed_window_s": speed_window_s,
             }
         )
         self.reset()
@@ -215,33 +232,36 @@ class RotorResidualDetector(_Configurable):
         if reference is None:
             return None
         mean = sum(current) / len(current)
-        if not mean > self.n_min_rpm:
+        if not mean > self.n_min_rpm or not sum(reference) > 4.0 * self.n_min_rpm or min(reference) <= 0.0:
             return None
-        rel = [c / r - 1.0 if r > 0.0 else 0.0 for c, r in zip(current, reference, strict=True)]
-        n = len(rel)
-        # Common mode = median of the other three: robust to one rotor braking and another recovering.
-        residual = [rel[i] - self.common_mode_gain * sorted(rel[:i] + rel[i + 1 :])[1] for i in range(n)]
-
-        # The rotor must itself have slowed (not only relative to the others): diagonal pairs trading
-        # speed are the attitude controller at work, not an impact. And for reaction_window_s after a
-        # detection, the diagonally opposite rotor (which the controller slows to rebalance, section
-        # 4.2.5.3) needs three times the drop to count as a collision of its own.
-        def threshold(i: int) -> float:
-            recent = t_s - self._last_fire[DIAGONAL[i]] < self.reaction_window_s
-            return self.drop_threshold * (3.0 if recent else 1.0)
-
-        candidates = [
-            i
-            for i in range(n)
-            if -residual[i] >= threshold(i)
-            and -rel[i] >= threshold(i)
-            and t_s - self._last_fire[i] >= self.rotor_holdoff_s
-        ]
-        if not candidates:
+        rel = [c / r - 1.0 for c, r in zip(current, reference, strict=True)]
+        # Yaw-mode component x 4 = the drop of one rotor of the pair its sign names.
+        yaw_mode = rel[0] * _SPIN[0] + rel[1] * _SPIN[1] + rel[2] * _SPIN[2] + rel[3] * _SPIN[3]
+        drop = abs(yaw_mode)
+        if drop < self.drop_threshold:
             return None
-        hit = min(candidates, key=residual.__getitem__)
+        # Single-rotor pattern: one rotor's change is half yaw mode (0.5 here), a pure yaw manoeuvre all of
+        # it (1.0), roll/pitch/collective none; large manoeuvres leak a little through the nonlinearity.
+        norm = math.sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2] + rel[3] * rel[3])
+        if drop < self.pattern_share * 2.0 * norm:
+            return None
+        pair = [i for i in range(4) if _SPIN[i] * yaw_mode < 0.0]  # rotors whose slowing explains it
+        hit = min(pair, key=rel.__getitem__)
+        if t_s - self._last_fire[hit] < self.rotor_holdoff_s:
+            return None  # the rotor already being recovered explains the signature
+        # After a detection the controller rebalances hard for a while: the diagonal rotor it slows
+        # (section 4.2.5.3) must itself lose five times the threshold to count as struck, any other
+        # rotor three times.
+        if t_s - self._last_fire[DIAGONAL[hit]] < self.reaction_window_s:
+            need = 5.0 * self.drop_threshold
+        elif t_s - max(self._last_fire) < self.reaction_window_s:
+            need = 3.0 * self.drop_threshold
+        else:
+            need = 0.0
+        if -rel[hit] < max(need, self.own_drop_share * drop):
+            return None  # not braked enough itself: the others speeding up, or the controller's doing
         self._last_fire[hit] = t_s
-        excess = -residual[hit] / self.drop_threshold
+        excess = drop / self.drop_threshold
         confidence = max(0.0, min(1.0, 1.0 - math.exp(-(excess - 0.5) * 1.5)))
         return CollisionEvent(
             t_s=t_s,

@@ -34,6 +34,10 @@ class EncoderPipeline:
         self.detector: Detector = detector if detector is not None else SeedDetector()
         self.decoder = FrameDecoder()
         self.speed = SpeedEstimator(counts_per_rev(ppr or 2048), window_s)
+        # A detector that reasons in time may ask for its own, shorter speed window (fast frames resolve
+        # a rotor's speed in a few ms: at 1 kHz and 2048 PPR one count is 0.1 % of hover speed).
+        fast_s = getattr(self.detector, "speed_window_s", None)
+        self.fast_speed = SpeedEstimator(counts_per_rev(ppr or 2048), fast_s) if fast_s else None
         self.hello: Hello | None = None
         self._ppr_forced = ppr is not None
 
@@ -48,18 +52,27 @@ class EncoderPipeline:
         body = frame.body
         if isinstance(body, Counts):
             update = self.speed.update(frame.t_us, body.counts)
-            rpm = update.block_rpm if self.uses_block_speeds else update.rpm
-            t_s = update.block_t_s if self.uses_block_speeds else update.t_s
+            if self.uses_block_speeds:
+                rpm, t_s = update.block_rpm, update.block_t_s
+            elif self.fast_speed is not None:
+                fast = self.fast_speed.update(frame.t_us, body.counts)
+                rpm, t_s = fast.rpm, fast.t_s
+            else:
+                rpm, t_s = update.rpm, update.t_s
             event = self.detector.update(t_s, rpm) if rpm is not None and t_s is not None else None
             return FrameResult(frame, update, event)
         if isinstance(body, Hello):
             self.hello = body
             if not self._ppr_forced:
                 self.speed.set_counts_per_revolution(counts_per_rev(body.ppr))
+                if self.fast_speed is not None:
+                    self.fast_speed.set_counts_per_revolution(counts_per_rev(body.ppr))
         return FrameResult(frame)
 
     def reset_stream(self) -> None:
         """After a reconnect: the board may have rebooted, so start the speed windows afresh."""
         self.decoder.reset_sequence()
         self.speed.reset()
+        if self.fast_speed is not None:
+            self.fast_speed.reset()
         self.detector.reset()

@@ -93,3 +93,18 @@ def test_summarize_marks_an_ordering_that_differs_from_the_seed() -> None:
     assert summarize(rows)["foam"]["order"]["recovery_s"]["same"]
     rows[0]["recovery_s"] = rows[1]["recovery_s"] = rows[2]["recovery_s"] = 9.0
     assert not summarize(rows)["foam"]["order"]["recovery_s"]["same"]
+
+
+def test_detector_evaluation_scores_both_detectors_on_the_same_flights(tombo_gs: list[str]) -> None:
+    """Two flights of each kind, both rates: the figures are there, ours localises every impact it sees
+    and raises fewer false alarms than Algorithm 4.1 in the collision-free hard flying."""
+    out = subprocess.run(
+        [*tombo_gs, "bench", "detector", "--flights", "2", "--json"], capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    rows = {(r["detector"], r["rate_hz"]): r for r in json.loads(out.stdout.strip().splitlines()[-1])}
+    assert set(rows) == {("seed", 50), ("seed", 1000), ("ours", 50), ("ours", 1000)}
+    assert rows[("ours", 50)]["fp_per_hour"] <= rows[("seed", 50)]["fp_per_hour"]
+    assert rows[("ours", 50)]["f1"] >= rows[("seed", 50)]["f1"]
+    assert rows[("ours", 1000)]["latency_p50_ms"] < rows[("seed", 1000)]["latency_p50_ms"]
+    assert "latency p50" in out.stdout

@@ -207,3 +207,22 @@ def test_ratio_for_a_stopped_rotor_is_not_a_number_error() -> None:
     det2.update(0.0, [0.0, 6000.0, 6000.0, 6000.0])
     e = det2.update(0.02, [0.0, 6000.0, 5000.0, 6000.0])
     assert e is not None and e.propeller == 3 and math.isinf(e.ratios[0])
+
+
+def test_our_detector_ignores_a_hard_pitch_and_roll_manoeuvre() -> None:
+    """Roll, pitch and collective commands move rotors in pairs: 1 and 3 (front) down 20 %, 2 and 4 up
+    20 %, then a roll on top. No single-rotor pattern, no detection; Algorithm 4.1 fires on it."""
+    rows = steady(4400.0, 10)
+    rows += [[4400 * 0.8, 4400 * 1.2, 4400 * 0.8, 4400 * 1.2]] * 5
+    rows += [[4400 * 0.7, 4400 * 1.3, 4400 * 0.9, 4400 * 1.1]] * 5 + steady(4400.0, 10)
+    assert run(RotorResidualDetector(), rows) == []
+    assert run(SeedDetector(), rows) != []
+
+
+def test_our_detector_does_not_blame_the_diagonal_the_controller_slows() -> None:
+    """After a strike on rotor 3 the controller slows rotor 4 (its diagonal) by 20 % to rebalance: one
+    detection, on 3."""
+    rows = steady(4400.0, 10)
+    rows += [[4400, 4400, 3700, 4400]] * 2 + [[4500, 4500, 3500, 3500]] * 3 + [[4450, 4450, 4000, 3900]] * 3
+    rows += steady(4400.0, 20)
+    assert [e.propeller for _, e in run(RotorResidualDetector(), rows)] == [3]
