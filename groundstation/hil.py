@@ -82,8 +82,17 @@ class HILService:
         event_id = self.store.add_event(self.flight, event, position_enu=[float(v) for v in x_c])
         if self.state.step == "goto" and self.state.goal is not None:
             mode = "trajectory"
+            # The flight direction is the leg being flown (mid-detour it is not the bearing of the goal).
+            nxt = self.state.waypoints[0] if self.state.waypoints else self.state.goal
+            heading = math.atan2(float(nxt[1] - x_c[1]), float(nxt[0] - x_c[0]))
             plan = self.planner.trajectory(
-                x_c, event.propeller, event.t_s, self.state.goal, yaw=tel.yaw_enu, rest=self.state.waypoints
+                x_c,
+                event.propeller,
+                event.t_s,
+                self.state.goal,
+                heading=heading,
+                yaw=tel.yaw_enu,
+                rest=self.state.waypoints,
             )
         elif self.state.step in ("hover", "goto"):
             mode = "hover"

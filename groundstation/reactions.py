@@ -129,7 +129,7 @@ class MapObstacle:
 class CollisionMap:
     """Every obstacle estimate is kept; estimates closer than ``merge_m`` are one obstacle (averaged)."""
 
-    merge_m: float = 0.3
+    merge_m: float = 0.45
     obstacles: list[MapObstacle] = field(default_factory=list)
 
     def add(self, position: np.ndarray, t_s: float, propeller: int, confidence: float = 1.0) -> MapObstacle:
@@ -190,6 +190,10 @@ class Plan:
     obstacle: MapObstacle | None = None
 
 
+#: Via points the planner may add to one leg to get round known obstacles.
+MAX_VIAS_PER_LEG = 2
+
+
 @dataclass
 class ReactionPlanner:
     """Seed section 4.3 made safe: clamps every waypoint into the geofence, keeps a collision map, routes
@@ -223,10 +227,9 @@ class ReactionPlanner:
         confidence: float = 1.0,
         rest: list[np.ndarray] | None = None,
     ) -> Plan:
-        """``rest``: what the vehicle was still to fly (a detour in progress, ending at the target); the new
-        detour rejoins it instead of the straight line to the target, so a strike on the rear rotor in
-        the middle of a detour (nothing to avoid) keeps the detour rather than cutting back through the
-        obstacle it goes round."""
+        """``rest``: what the vehicle was still to fly (a detour in progress, ending at the target). A strike
+        on the rear rotor (nothing to avoid) keeps it, rather than cutting back through the obstacle the
+        detour goes round."""
         x = np.asarray(x_c, dtype=float)
         tgt = np.asarray(target, dtype=float)
         if heading is None:
@@ -238,40 +241,85 @@ class ReactionPlanner:
         hub = x + self.l_a_m * propeller_direction_enu(propeller, yaw)
         ob = self.collision_map.add(hub, t_s, propeller, confidence) if estimate is not None else None
         detour = trajectory_reaction(x, propeller, self.d_trajectory_m, self.l_a_m, heading, yaw)
-        path = [np.asarray(w, dtype=float) for w in rest] if rest else [tgt]
+        # Struck at the rear (nothing to avoid): keep flying what was planned. Otherwise the new detour
+        # replaces the rest of an old one and rejoins the straight path to the target.
+        path = [np.asarray(w, dtype=float) for w in rest] if rest and not detour else [tgt]
         waypoints = self._route_around([*detour, *path], x)
         return self._safe(waypoints, ob)
 
     def _route_around(self, waypoints: list[np.ndarray], start: np.ndarray) -> list[np.ndarray]:
-        """Push any waypoint whose leg passes a known obstacle sideways until the leg clears it."""
+        """Add via points beside any known obstacle a leg would pass within ``clearance_m`` of.
+
+        Obstacles near the one a leg hits are taken as one cluster (a pole struck twice leaves two
+        estimates a few decimetres apart), and the via point clears the whole cluster on the side the
+        leg is heading for; at most ``MAX_VIAS_PER_LEG`` per leg, and none that would sit on another
+        obstacle, so the plan stays short and never ping-pongs between estimates."""
         out: list[np.ndarray] = []
-        prev = start
-        for wp in waypoints:
+        prev = np.asarray(start, dtype=float)
+        for k, wp in enumerate(waypoints):
             w = np.array(wp, dtype=float)
-            for _ in range(6):
-                # An obstacle the leg starts next to and leaves is what the detour is for: not a violation.
+            if k < len(waypoints) - 1:  # a waypoint on the way (not the target) must not sit on an obstacle
+                pushed = self._push_out(w)
+                if pushed is None:
+                    continue
+                w = pushed
+            for _ in range(MAX_VIAS_PER_LEG):
                 hits = [
                     ob
                     for ob in self.collision_map.clearance_violations(prev, w, self.clearance_m)
-                    if not (
-                        np.linalg.norm(ob.position[:2] - prev[:2]) < self.clearance_m
-                        and np.linalg.norm(ob.position[:2] - w[:2]) >= np.linalg.norm(ob.position[:2] - prev[:2])
-                    )
+                    if not self._leaving(ob, prev, w)
                 ]
                 if not hits:
                     break
-                ob = hits[0]
-                leg = w[:2] - prev[:2]
-                n = np.array([-leg[1], leg[0]]) / max(np.linalg.norm(leg), 1e-9)
-                side = 1.0 if float((w[:2] - ob.position[:2]) @ n) >= 0 else -1.0
-                via = ob.position.copy()
-                via[:2] = ob.position[:2] + side * n * (self.clearance_m + 0.05)
-                via[2] = w[2]
+                via = self._via(hits, prev, w)
+                if via is None:
+                    break
                 out.append(via)
                 prev = via
             out.append(w)
             prev = w
         return out
+
+    def _push_out(self, w: np.ndarray) -> np.ndarray | None:
+        """Move a waypoint radially out of the clearance of the obstacles it sits near; None if it
+        cannot be (boxed in), and then it is dropped."""
+        for _ in range(3):
+            near = [
+                ob for ob in self.collision_map.obstacles if np.linalg.norm(ob.position[:2] - w[:2]) < self.clearance_m
+            ]
+            if not near:
+                return w
+            ob = min(near, key=lambda o: float(np.linalg.norm(o.position[:2] - w[:2])))
+            away = w[:2] - ob.position[:2]
+            dist = float(np.linalg.norm(away))
+            away = away / dist if dist > 1e-6 else np.array([1.0, 0.0])
+            w = np.array([*(ob.position[:2] + away * (self.clearance_m + 0.05)), w[2]])
+        return None
+
+    def _leaving(self, ob: MapObstacle, a: np.ndarray, b: np.ndarray) -> bool:
+        """A leg that starts next to an obstacle and moves away from it is what a detour is for."""
+        d_a = float(np.linalg.norm(ob.position[:2] - a[:2]))
+        return d_a < self.clearance_m and float(np.linalg.norm(ob.position[:2] - b[:2])) >= d_a
+
+    def _via(self, hits: list[MapObstacle], a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+        cluster = [
+            ob
+            for ob in self.collision_map.obstacles
+            if min(np.linalg.norm(ob.position[:2] - h.position[:2]) for h in hits) < 2.0 * self.clearance_m
+        ]
+        centre = np.mean([ob.position[:2] for ob in cluster], axis=0)
+        spread = max(float(np.linalg.norm(ob.position[:2] - centre)) for ob in cluster)
+        leg = b[:2] - a[:2]
+        n = np.array([-leg[1], leg[0]]) / max(float(np.linalg.norm(leg)), 1e-9)
+        prefer = 1.0 if float((b[:2] - centre) @ n) >= 0.0 else -1.0
+        radius = self.clearance_m + spread + 0.05
+        for side in (prefer, -prefer):
+            via = np.array([*(centre + side * n * radius), b[2]])
+            if all(
+                np.linalg.norm(ob.position[:2] - via[:2]) >= self.clearance_m for ob in self.collision_map.obstacles
+            ):
+                return via
+        return None
 
     def _safe(self, waypoints: list[np.ndarray], ob: MapObstacle | None) -> Plan:
         safe = []

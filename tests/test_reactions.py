@@ -11,6 +11,8 @@ from hypothesis import strategies as st
 
 from groundstation.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
 from groundstation.reactions import (
+    Geofence,
+    ReactionPlanner,
     hover_reaction,
     obstacle_estimate,
     obstacle_side,
@@ -155,3 +157,32 @@ def test_repeat_contacts_count_new_episodes_on_an_obstacle_already_detected() ->
     # never detected: its second episode is not a repeat of a known obstacle.
     assert repeat_contacts(strikes, [10.02]) == [(15.0, 0)]
     assert repeat_contacts(strikes, []) == []
+
+
+def test_repeated_strikes_on_one_pole_keep_the_plan_short_and_clear_of_every_estimate() -> None:
+    """A pole struck four times from different positions leaves a cluster of estimates; each new plan
+    has a bounded number of waypoints, and no leg of it passes within the clearance of any estimate."""
+    planner = ReactionPlanner(geofence=Geofence(lower=(-3, -3, 0), upper=(3, 6, 2.5)))
+    target = np.array([0.5, 5.0, 1.0])
+    rest: list[np.ndarray] = [target]
+    for x_c, prop in (([0.5, 2.75, 1.0], 3), ([0.68, 2.86, 0.9], 4), ([0.41, 2.23, 0.9], 3), ([0.27, 3.1, 0.9], 4)):
+        plan = planner.trajectory(np.array(x_c), prop, 0.0, target, yaw=math.pi / 2, rest=rest)
+        assert not plan.hold and len(plan.waypoints) <= 12
+        legs = zip([np.array(x_c), *plan.waypoints[:-1]], plan.waypoints, strict=True)
+        for k, (a, b) in enumerate(legs):
+            near = planner.collision_map.clearance_violations(a, b, planner.clearance_m)
+            assert k == 0 or not near or all(planner._leaving(ob, a, b) for ob in near)
+        rest = plan.waypoints
+    np.testing.assert_allclose(plan.waypoints[-1], target)
+
+
+def test_a_rear_strike_mid_detour_keeps_the_detour() -> None:
+    planner = ReactionPlanner(geofence=Geofence(lower=(-3, -3, 0), upper=(3, 6, 2.5)))
+    target = np.array([0.5, 5.0, 1.0])
+    first = planner.trajectory(np.array([0.5, 2.75, 1.0]), 3, 0.0, target, yaw=math.pi / 2)
+    rest = first.waypoints[2:]
+    # Flying the leg along +y with the nose along +y, propeller 4 (rear-right) is behind: nothing to avoid.
+    second = planner.trajectory(
+        np.array([1.1, 2.5, 1.0]), 4, 1.0, target, heading=math.pi / 2, yaw=math.pi / 2, rest=rest
+    )
+    assert [w.tolist() for w in second.waypoints[-len(rest) :]] == [w.tolist() for w in rest]
