@@ -97,10 +97,12 @@ class Wall:
 #: Rotor blades are the propeller model's; this is the rigid rest, which a bar cannot pass through.
 HULL_CENTRE_RADIUS_M = 0.08
 HULL_ARM_RADIUS_M = 0.02
-#: Penalty contact of the airframe with a (padded) bar: stiff enough to stop the vehicle within a few
-#: centimetres at flight speed, damped near critically for the vehicle's mass.
-HULL_STIFFNESS_N_PER_M = 4000.0
-HULL_DAMPING_N_S_PER_M = 40.0
+#: Penalty contact of the airframe with a foam-padded bar: stops the vehicle at flight speed (0.5 m/s)
+#: within 3 cm. Stiffer (4 kN/m was tried) and an arm striking the pole spun the vehicle hard enough to
+#: drop it 0.4 m; this one gives the seed's 4.3.2.2 response to a strike in flight (0.09 m lost, 21 deg
+#: tilt, against 0.11 m and 22 deg).
+HULL_STIFFNESS_N_PER_M = 1500.0
+HULL_DAMPING_N_S_PER_M = 25.0
 
 
 @dataclass

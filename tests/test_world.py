@@ -132,10 +132,10 @@ def test_a_fixed_pole_cannot_pass_through_the_airframe_between_the_rotors() -> N
     pole = Bar(pivot=np.array([0.3, 0.0, -2.5]), length_m=2.4, material="foam", fixed=True)
     world = World(bars=[pole])
     rotors = np.array([[0.165, 0.165, 0.0], [-0.165, -0.165, 0.0], [0.165, -0.165, 0.0], [-0.165, 0.165, 0.0]])
-    p, v, r = np.array([0.0, 0.0, -1.0]), np.array([1.0, 0.0, 0.0]), np.eye(3)
+    p, v, r = np.array([0.0, 0.0, -1.0]), np.array([0.5, 0.0, 0.0]), np.eye(3)
     assert world.hull_contact(p, r, v, rotors) is None  # 0.3 m away: not touching
     m, dt, x = 1.28, 0.0005, 0.0
-    for _ in range(4000):  # 2 s of a 1.28 kg body at 1 m/s, driven only by the contact
+    for _ in range(4000):  # 2 s of a 1.28 kg body at 0.5 m/s (the HIL flight speed), driven only by the contact
         c = world.hull_contact(np.array([x, 0.0, -1.0]), r, v, rotors)
         if c is not None:
             assert c.force_ned[0] < 0.0  # pushes back, away from the pole
