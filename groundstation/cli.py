@@ -423,7 +423,7 @@ def cmd_bench_link(args: argparse.Namespace) -> int:
     from groundstation.bench.link import run_link_bench
 
     cfg = _build_config(args)
-    result = run_link_bench(cfg, duration_s=args.duration, rate_hz=args.rate, bus=args.bus)
+    result = run_link_bench(cfg, duration_s=args.duration, rate_hz=args.rate, bus=args.bus, api=args.api)
     print(result.render())
     if args.json:
         print(json.dumps(result.as_dict()))
@@ -652,6 +652,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--rate", type=int, default=1000, help="frame rate in Hz (default 1000)")
     b.add_argument("--json", action="store_true", help="also print the figures as JSON")
     b.add_argument("--bus", action="store_true", help="with the Zenoh bus publishing every window and detection")
+    b.add_argument("--api", action="store_true", help="with the REST API serving /status at 20 Hz and /stream")
     b.set_defaults(func=cmd_bench_link)
     b = bsub.add_parser("drone", help="emulated seconds per wall second of a headless flight")
     _add_common(b)
