@@ -347,7 +347,20 @@ def cmd_sim(args: argparse.Namespace) -> int:
             opts.duration_s = args.duration
         if args.rate is not None:
             opts.rate_hz = args.rate
-        summary = asyncio.run(run_sim(cfg, opts, quiet=args.quiet))
+        if args.vehicles > 1:
+            from groundstation.sim import run_fleet_sim
+
+            summaries = asyncio.run(run_fleet_sim(cfg, opts, args.vehicles, quiet=args.quiet))
+            for vehicle, one in enumerate(summaries, start=1):
+                print(one.render().replace("=== tombo-gs sim summary:", f"=== tombo{vehicle}:", 1))
+            return 1 if args.check and not all(one.ok for one in summaries) else 0
+        from groundstation.hil import open_bus
+
+        bus = open_bus(cfg)
+        try:
+            summary = asyncio.run(run_sim(cfg, opts, quiet=args.quiet, bus=bus))
+        finally:
+            bus.close()
     elif args.no_autopilot:
         summary = asyncio.run(run_flight_sim(cfg, args.scenario, quiet=args.quiet, duration_s=args.duration))
     else:
@@ -583,6 +596,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="summary only")
     p.add_argument("--profile", help="encoder-only session with a scripted rpm profile (collision, seed-hover, ...)")
     p.add_argument("--check", action="store_true", help="exit 1 unless every collision was detected on its propeller")
+    p.add_argument(
+        "--vehicles", type=int, default=1, help="with --profile: N boards and services (tombo1..N) on one bus"
+    )
     p.add_argument("--api-host", help="REST API address (default 127.0.0.1)")
     p.add_argument("--api-port", type=int, help="REST API port (default 8000)")
     p.add_argument(

@@ -9,11 +9,13 @@ raw frame log, and ends with a summary that matches detections to impacts.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import tempfile
 import time
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -132,15 +134,27 @@ def _flight_dir(cfg: Config) -> Path:
 
 
 async def _stream_board_to_service(
-    cfg: Config, sim: BoardSim, duration_s: float, raw_log: Path, quiet: bool, faults: FaultPlan | None = None
+    cfg: Config,
+    sim: BoardSim,
+    duration_s: float,
+    raw_log: Path,
+    quiet: bool,
+    faults: FaultPlan | None = None,
+    bus: Any = None,
 ) -> SimSummary:
     """Run a board on a pty in real time, the encoder service on its other end, until the board is done;
-    return the summary fields both sims share (impacts are filled in by the caller)."""
+    return the summary fields both sims share (impacts are filled in by the caller). With ``bus``, the
+    service publishes its speeds, detections and link changes there, as beside a real drone."""
+    from groundstation.bus import BusSink
+
     with tempfile.TemporaryDirectory(prefix="tombo-sim-") as tmp:
         port = PtyPort(Path(tmp) / "encoder-board")
         board = EncoderBoardServer(sim, port, faults=faults, duration_s=duration_s)
         board.start()
-        service = EncoderService(cfg.replace(serial=board.path, raw_log=str(raw_log)), [] if quiet else [ConsoleSink()])
+        sinks: list[Any] = [] if quiet else [ConsoleSink()]
+        if bus is not None:
+            sinks.append(BusSink(bus))
+        service = EncoderService(cfg.replace(serial=board.path, raw_log=str(raw_log)), sinks)
         stop = asyncio.Event()
         install_signal_handlers(stop)
         loop = asyncio.get_running_loop()
@@ -199,7 +213,7 @@ def _with_impacts(summary: SimSummary, name: str, impacts: list[tuple[float, int
     return summary
 
 
-async def run_sim(cfg: Config, opts: SimOptions, *, quiet: bool = False) -> SimSummary:
+async def run_sim(cfg: Config, opts: SimOptions, *, quiet: bool = False, bus: Any = None) -> SimSummary:
     try:
         profile = make_profile(opts.profile, opts.duration_s)
         sim = BoardSim(ProfileAngles(profile, seed=opts.seed), rate_hz=opts.rate_hz, ppr=opts.ppr, seed=opts.seed)
@@ -207,10 +221,43 @@ async def run_sim(cfg: Config, opts: SimOptions, *, quiet: bool = False) -> SimS
         raise ConfigError(str(exc)) from None
     faults = FaultPlan(drop_prob=opts.drop_prob, corrupt_prob=opts.corrupt_prob, seed=opts.seed)
     summary = await _stream_board_to_service(
-        cfg, sim, profile.duration_s, _flight_dir(cfg) / "frames.tomboraw", quiet, faults
+        cfg, sim, profile.duration_s, _flight_dir(cfg) / "frames.tomboraw", quiet, faults, bus
     )
     boot_s = sim.boot_t_us / 1e6
     return _with_impacts(summary, profile.name, [(imp.t_s + boot_s, imp.propeller) for imp in profile.impacts])
+
+
+async def run_fleet_sim(cfg: Config, opts: SimOptions, vehicles: int, *, quiet: bool = False) -> list[SimSummary]:
+    """``vehicles`` emulated boards and encoder services side by side (ids tombo1..N, each with its own
+    board seed), all publishing on the bus under their own keys: the first service's Zenoh peer listens
+    where ``cfg`` says, the others connect to it, as a fleet's ground stations would to a router."""
+    from groundstation.hil import open_bus
+
+    listen = Config.endpoints(cfg.zenoh_listen)
+    buses = []
+    for i in range(vehicles):
+        vcfg = cfg.replace(vehicle_id=f"tombo{i + 1}")
+        if i == 0:
+            buses.append(open_bus(vcfg))
+        else:
+            buses.append(open_bus(vcfg.replace(zenoh_listen="", zenoh_connect=",".join(listen))))
+    try:
+        return list(
+            await asyncio.gather(
+                *(
+                    run_sim(
+                        cfg.replace(vehicle_id=f"tombo{i + 1}"),
+                        dataclasses.replace(opts, seed=opts.seed + i),
+                        quiet=quiet or vehicles > 1,
+                        bus=buses[i],
+                    )
+                    for i in range(vehicles)
+                )
+            )
+        )
+    finally:
+        for b in buses:
+            b.close()
 
 
 def is_profile_scenario(path: str | Path | None) -> bool:
@@ -239,7 +286,15 @@ async def run_flight_sim(
         sim = BoardSim(FlightAngles(flight, MissionRunner(sc)), rate_hz=sc.rate_hz, ppr=sc.ppr, seed=sc.seed)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    summary = await _stream_board_to_service(cfg, sim, sc.duration_s, _flight_dir(cfg) / "frames.tomboraw", quiet)
+    from groundstation.hil import open_bus
+
+    bus = open_bus(cfg)
+    try:
+        summary = await _stream_board_to_service(
+            cfg, sim, sc.duration_s, _flight_dir(cfg) / "frames.tomboraw", quiet, bus=bus
+        )
+    finally:
+        bus.close()
     boot_s = sim.boot_t_us / 1e6
     summary = _with_impacts(summary, sc.name, [(t + boot_s, prop) for t, prop in collisions(flight)])
     summary.crashed = bool(flight.state.in_contact and any(getattr(p, "broken", False) for p in flight.vehicle.props))

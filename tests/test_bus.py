@@ -103,3 +103,27 @@ def test_router_command_joins_publishers_and_subscribers_that_only_know_the_rout
         router.wait(10)
     seen = json.loads(out.strip().splitlines()[-1])
     assert seen["vehicles"] == ["tombo3"] and len(seen["encoders"]) == 50
+
+
+def test_two_vehicles_in_one_sim_publish_under_their_own_keys(tombo_gs, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """`tombo-gs sim --profile collision --vehicles 2`: two boards at 1 kHz, two services, one bus; a
+    second process sees both vehicles and every detection of each."""
+    import signal
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    sub = subprocess.Popen([sys.executable, LISTENER, endpoint, "60"], stdout=subprocess.PIPE, text=True)
+    assert sub.stdout is not None and sub.stdout.readline().strip() == "ready"
+    try:
+        out = subprocess.run(
+            [*tombo_gs, "sim", "--profile", "collision", "--duration", "6", "--vehicles", "2", "--quiet",
+             "--zenoh-listen", endpoint],
+            capture_output=True, text=True, timeout=60, cwd=tmp_path,
+        )  # fmt: skip
+    finally:
+        sub.send_signal(signal.SIGTERM)
+        seen = json.loads(sub.communicate(timeout=20)[0].strip().splitlines()[-1])
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "=== tombo1:" in out.stdout and "=== tombo2:" in out.stdout
+    detections = sum(int(part.split()[0]) for part in out.stdout.split("detections: ")[1:])
+    assert seen["vehicles"] == ["tombo1", "tombo2"]
+    assert detections >= 2 and len(seen["events"]) == detections and seen["bad"] == 0
