@@ -361,10 +361,11 @@ class MissionRunner:
             self.step_started_s = None
 
 
-def collisions(flight: Flight, merge_s: float = 0.2) -> list[tuple[float, int]]:
+def collisions(flight: Flight, merge_s: float = 0.5) -> list[tuple[float, int]]:
     """Ground truth: (flight time, propeller 1..4) of each collision. One collision is one contact episode:
-    strikes closer than ``merge_s`` (both wings of a rotor, a wing twice, or the next rotor meeting the
-    same obstacle as the vehicle is knocked round) count once, for the rotor struck first."""
+    strikes closer than ``merge_s`` (both wings of a rotor, a wing twice, the next rotor meeting the
+    same obstacle as the vehicle is knocked round, or the vehicle bouncing back into it before it is
+    clear) count once, for the rotor struck first."""
     strikes = sorted((t, i + 1) for i, prop in enumerate(flight.vehicle.props) for t in prop.impact_times)
     out: list[tuple[float, int]] = []
     last = -1e9
