@@ -511,7 +511,7 @@ def cmd_bench_detector(args: argparse.Namespace) -> int:
     import time as _time
 
     t0 = _time.perf_counter()
-    results = evaluate(args.flights)
+    results = evaluate(args.flights, first_seed=args.first_seed)
     print(render(results, args.flights, _time.perf_counter() - t0))
     if args.json:
         print(json.dumps(as_rows(results)))
@@ -702,6 +702,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = bsub.add_parser("detector", help="seed vs our detector on the same emulated flights, at 50 Hz and 1 kHz")
     _add_common(b)
     b.add_argument("--flights", type=int, default=10, help="flights of each kind: hover strikes, passes, clean")
+    b.add_argument("--first-seed", type=int, default=0, help="seed of the first flight (thresholds were tuned on 0-9)")
     b.add_argument("--json", action="store_true", help="also print the figures as JSON")
     b.set_defaults(func=cmd_bench_detector)
     b = bsub.add_parser("step", help="step responses of the emulated drone, plotted")

@@ -152,7 +152,9 @@ OURS_PARAMS: dict[str, Param] = {
     "horizon_s": Param(0.02, "s", 0.005, 0.5, "how far back the reference speed is taken"),
     "rotor_holdoff_s": Param(0.6, "s", 0.0, 5.0, "per-rotor refractory time after a detection"),
     "own_drop_share": Param(0.6, "1", 0.0, 1.0, "share of the estimated drop the struck rotor must itself show"),
-    "pattern_share": Param(0.45, "1", 0.0, 1.0, "minimum yaw-mode share of the change (one rotor alone: 0.5)"),
+    "pattern_share": Param(0.5, "1", 0.0, 1.0, "yaw-mode estimate over the rotor's own drop (one rotor alone: 1)"),
+    "mode_share": Param(0.33, "1", 0.0, 1.0, "yaw-mode share of all four rotors' change (one rotor alone: 0.5)"),
+    "max_spread": Param(0.15, "1", 0.01, 5.0, "how far (relative) from the mean the rotor may have been running"),
     "speed_window_s": Param(0.002, "s", 0.0005, 0.5, "speed window it reads (the frame period if longer)"),
     "reaction_window_s": Param(0.5, "s", 0.0, 5.0, "after a detection, the diagonal rotor needs 3x the drop"),
 }
@@ -175,11 +177,19 @@ class RotorResidualDetector(_Configurable):
     the pair (1, 2 or 3, 4: the diagonals, which share a spin sense); the rotor of that pair that
     itself slowed is the one struck.
 
+    Three checks make it a single-rotor event: the estimate is at least ``pattern_share`` of that
+    rotor's own drop and at least ``mode_share`` of all four rotors' change (one rotor alone: 0.5),
+    and the rotor was running within ``max_spread`` of the mean before (a rotor the controller is
+    already slamming in a hard manoeuvre or a landing is not what a strike finds).
+
     Relative changes are taken against each rotor's speed ``horizon_s`` ago (a time horizon, so 50 Hz
-    and 1 kHz mean the same). Each rotor has its own hold-off, so a second collision on another rotor
-    during recovery is seen; for ``reaction_window_s`` after a detection the diagonal rotor, which
-    the controller slows to rebalance (section 4.2.5.3), needs three times the drop. Confidence grows
-    with how far the estimate passes the threshold.
+    and 1 kHz mean the same), on a ``speed_window_s`` speed estimate (2 ms: at 1 kHz and 2048 PPR one
+    count is 0.1 % of hover speed; at 50 Hz it is the frame). Each rotor has its own hold-off, so a
+    second collision on another rotor during recovery is seen; for ``reaction_window_s`` after a
+    detection the rotors the controller rebalances with need three times the drop, the diagonal (which
+    it slows most, section 4.2.5.3) five times. Confidence grows with how far the estimate passes the
+    threshold. Thresholds were chosen on emulated flights (``tombo-gs bench detector``, seeds 0-9) and
+    checked on others (seeds 100-119); see the README.
     """
 
     PARAMS = OURS_PARAMS
@@ -193,11 +203,14 @@ class RotorResidualDetector(_Configurable):
         rotor_holdoff_s: float = 0.6,
         own_drop_share: float = 0.6,
         reaction_window_s: float = 0.5,
-        pattern_share: float = 0.45,
+        pattern_share: float = 0.5,
         speed_window_s: float = 0.002,
+        mode_share: float = 0.33,
+        max_spread: float = 0.15,
     ) -> None:
         self.n_min_rpm = self.drop_threshold = self.horizon_s = self.rotor_holdoff_s = 0.0
         self.own_drop_share = self.reaction_window_s = self.pattern_share = self.speed_window_s = 0.0
+        self.mode_share = self.max_spread = 0.0
         self._set(
             {
                 "n_min_rpm": n_min_rpm,
@@ -208,6 +221,8 @@ class RotorResidualDetector(_Configurable):
                 "reaction_window_s": reaction_window_s,
                 "pattern_share": pattern_share,
                 "speed_window_s": speed_window_s,
+                "mode_share": mode_share,
+                "max_spread": max_spread,
             }
         )
         self.reset()
@@ -240,13 +255,19 @@ class RotorResidualDetector(_Configurable):
         drop = abs(yaw_mode)
         if drop < self.drop_threshold:
             return None
-        # Single-rotor pattern: one rotor's change is half yaw mode (0.5 here), a pure yaw manoeuvre all of
-        # it (1.0), roll/pitch/collective none; large manoeuvres leak a little through the nonlinearity.
-        norm = math.sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2] + rel[3] * rel[3])
-        if drop < self.pattern_share * 2.0 * norm:
-            return None
         pair = [i for i in range(4) if _SPIN[i] * yaw_mode < 0.0]  # rotors whose slowing explains it
         hit = min(pair, key=rel.__getitem__)
+        # Single-rotor pattern: a braked rotor's own drop shows in full in the yaw-mode estimate; a roll or
+        # pitch manoeuvre moves single rotors a lot and the yaw mode little (it leaks in only through the
+        # nonlinearity of large commands), so its estimate is a small share of the rotor's change.
+        # A rotor the controller already drives far from the others (a hard manoeuvre, a landing) is not
+        # in the state a strike finds it in: hovering or cruising, near the mean.
+        ref_mean = sum(reference) / 4.0
+        if abs(reference[hit] / ref_mean - 1.0) > self.max_spread:
+            return None
+        norm = math.sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2] + rel[3] * rel[3])
+        if drop < self.pattern_share * -rel[hit] or drop < self.mode_share * 2.0 * norm:
+            return None  # (mode_share: of all four rotors' change, one rotor alone gives 0.5)
         if t_s - self._last_fire[hit] < self.rotor_holdoff_s:
             return None  # the rotor already being recovered explains the signature
         # After a detection the controller rebalances hard for a while: the diagonal rotor it slows

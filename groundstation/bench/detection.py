@@ -207,10 +207,13 @@ def score(flight: RecordedFlight, detector: str, rate_hz: int, params: dict[str,
 
 
 def evaluate(
-    flights: int = 10, rates: tuple[int, ...] = (50, 1000), params: dict[str, dict[str, float]] | None = None
+    flights: int = 10,
+    rates: tuple[int, ...] = (50, 1000),
+    params: dict[str, dict[str, float]] | None = None,
+    first_seed: int = 0,
 ) -> dict[tuple[str, int], Score]:
     params = params or {}
-    recorded = [fly(kind, seed) for kind in KINDS for seed in range(flights)]
+    recorded = [fly(kind, first_seed + seed) for kind in KINDS for seed in range(flights)]
     out: dict[tuple[str, int], Score] = {}
     for det in ("seed", "ours"):
         for rate in rates:
