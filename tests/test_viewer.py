@@ -110,3 +110,29 @@ def test_view_command_subscribes_over_zenoh_and_records_one_vehicle(tmp_path: Pa
     entities = rrd_entities(rrd)
     assert {"/rpm/tombo1/p1", "/ratio/tombo1/p4", "/events/tombo1"} <= entities
     assert not any("/other" in e for e in entities)  # --vehicle (default tombo1) selects one vehicle
+
+
+def test_view_serves_the_web_viewer_on_localhost(tombo_gs: list[str]) -> None:
+    import subprocess
+    import time
+    import urllib.request
+
+    from tests.conftest import free_tcp_port
+
+    port = free_tcp_port()
+    viewer = subprocess.Popen(
+        [*tombo_gs, "view", "--viewer", "web", "--web-port", str(port), "--duration", "8",
+         "--zenoh-connect", f"tcp/127.0.0.1:{free_tcp_port()}"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    status = None
+    deadline = time.monotonic() + 7
+    while time.monotonic() < deadline and status is None:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=1) as r:
+                status = r.status
+        except OSError:
+            time.sleep(0.3)
+    _, err = viewer.communicate(timeout=30)
+    assert status == 200 and viewer.returncode == 0, err[-2000:]
+    assert f"Rerun web viewer on http://127.0.0.1:{port}" in err
