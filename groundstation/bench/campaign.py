@@ -38,6 +38,10 @@ FIELDS = (
     "recovery_s",
     "max_deviation_m",
     "crashed",
+    "seed_detected",
+    "seed_latency_ms",
+    "ours_detected",
+    "ours_latency_ms",
     "wall_s",
 )
 
@@ -72,7 +76,7 @@ def run_spec(spec: TrialSpec) -> dict[str, Any]:
     from groundstation.bench.chapter3 import run_trial
 
     t0 = time.perf_counter()
-    r = run_trial(spec.config, spec.material, seed=spec.seed)
+    r = run_trial(spec.config, spec.material, seed=spec.seed, detect=True)
     row = {k: v for k, v in dataclasses.asdict(r).items() if k in FIELDS}
     row.update(seed=spec.seed, wall_s=round(time.perf_counter() - t0, 3))
     return row
@@ -153,8 +157,16 @@ def _typed(row: dict[str, str]) -> dict[str, Any]:
         "recovery_s": num(row["recovery_s"]),
         "max_deviation_m": float(row["max_deviation_m"]),
         "crashed": row["crashed"] in ("True", "true", "1"),
+        "seed_detected": _flag(row.get("seed_detected")),
+        "seed_latency_ms": num(row.get("seed_latency_ms", "")),
+        "ours_detected": _flag(row.get("ours_detected")),
+        "ours_latency_ms": num(row.get("ours_latency_ms", "")),
         "wall_s": float(row["wall_s"]),
     }
+
+
+def _flag(v: str | None) -> bool | None:
+    return None if v in (None, "", "None") else v in ("True", "true", "1")
 
 
 @dataclass

@@ -52,9 +52,17 @@ class TrialResult:
     recovery_s: float | None
     max_deviation_m: float
     crashed: bool
+    #: the detectors on this trial's encoder stream at the seed's 50 Hz: detected on the right propeller
+    #: within 150 ms of the first impact, and how long after it (ms)
+    seed_detected: bool | None = None
+    seed_latency_ms: float | None = None
+    ours_detected: bool | None = None
+    ours_latency_ms: float | None = None
 
 
-def run_trial(config: str, material: str, seed: int = 0, lap_s: float | None = None) -> TrialResult:
+def run_trial(
+    config: str, material: str, seed: int = 0, lap_s: float | None = None, detect: bool = False
+) -> TrialResult:
     rng = np.random.default_rng(seed)
     radius, speed, alt = 1.0, 1.0, 1.0
     # The bar hangs just outside the circle where the drone passes at t_hit, offset so an outer rotor meets it.
@@ -76,10 +84,15 @@ def run_trial(config: str, material: str, seed: int = 0, lap_s: float | None = N
     f.setpoint = Setpoint(p=start.p)
     f.run(6.0)
     period = 2 * math.pi * radius / speed
+    rec_t: list[float] = []
+    rec_a: list[np.ndarray] = []
     # A warm-up lap without the bar, so the pre-collision mean is steady tracking, not the entry transient.
     for k in range(round(period / f.ts)):
         f.setpoint = Setpoint(reference=circle_reference(k * f.ts, radius, speed, alt))
         f.step()
+        if detect and k * f.ts > period - 1.0:  # the encoders' last second before the bar lap
+            rec_t.append(f.t_s)
+            rec_a.append(f.state.rotor_angle.copy())
     world.bars.append(bar)
     # Then one lap: the drone meets the bar once (on the next lap the bar may have swung back).
     n = round((lap_s or period * 0.95) / f.ts)
@@ -90,6 +103,9 @@ def run_trial(config: str, material: str, seed: int = 0, lap_s: float | None = N
         ref = circle_reference(t, radius, speed, alt)
         f.setpoint = Setpoint(reference=ref)
         f.step()
+        if detect:
+            rec_t.append(f.t_s)
+            rec_a.append(f.state.rotor_angle.copy())
         e = f.state.p - ref.p
         t_rel.append(t)
         z_err.append(e[2])
@@ -100,6 +116,7 @@ def run_trial(config: str, material: str, seed: int = 0, lap_s: float | None = N
     crashed = bool(f.state.in_contact or any(getattr(p, "broken", False) for p in f.vehicle.props))
     if onset is None:
         return TrialResult(config, material, None, None, None, 0.0, crashed)
+    detections = _detect(f, rec_t, rec_a, seed) if detect else {}
     tt = np.array(t_rel)
     z = np.array(z_err)
     before = (tt > onset - 1.0) & (tt < onset)
@@ -113,7 +130,26 @@ def run_trial(config: str, material: str, seed: int = 0, lap_s: float | None = N
     a = np.array(acc)
     jump = np.where((tt >= onset - 0.5) & (np.abs(a - np.median(a[before])) > 3.0))[0]
     imu_onset = float(tt[jump[0]]) if jump.size else None
-    return TrialResult(config, material, onset, imu_onset, rec, max_dev, crashed)
+    return TrialResult(config, material, onset, imu_onset, rec, max_dev, crashed, **detections)
+
+
+def _detect(f: Flight, t: list[float], angles: list[np.ndarray], seed: int) -> dict[str, object]:
+    """Both detectors on the trial's encoder stream at 50 Hz (the emulated board samples the recorded
+    rotor angles), scored against the first impact."""
+    from emulators.scenario import collisions
+    from groundstation.bench.detection import RecordedFlight, score
+
+    flight = RecordedFlight(
+        "campaign", seed, np.array(t) - t[0], np.array(angles), [], t[-1] - t[0],
+    )  # fmt: skip
+    flight.impacts = [(ti - t[0], p) for ti, p in collisions(f)][:1]
+    flight.strikes = sorted((ti - t[0], i + 1) for i, p in enumerate(f.vehicle.props) for ti in p.impact_times)
+    out: dict[str, object] = {}
+    for det in ("seed", "ours"):
+        s = score(flight, det, 50)
+        out[f"{det}_detected"] = s.detected == 1
+        out[f"{det}_latency_ms"] = round(s.latencies_s[0] * 1e3, 1) if s.latencies_s else None
+    return out
 
 
 def table(trials: int = 1) -> str:

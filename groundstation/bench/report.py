@@ -72,7 +72,17 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
             dev = [r["max_deviation_m"] for r in ok]
             samples[cfg] = {"recovery_s": rec, "max_deviation_m": dev}
             seed_rec, seed_dev = SEED[material][cfg]
+            detection = {}
+            for det in ("seed", "ours"):
+                flags = [r.get(f"{det}_detected") for r in mine if r["onset_s"] is not None]
+                flags = [f for f in flags if f is not None]
+                lat = [r[f"{det}_latency_ms"] for r in mine if r.get(f"{det}_latency_ms") is not None]
+                detection[det] = {
+                    "rate": sum(flags) / len(flags) if flags else float("nan"),
+                    "latency_ms_median": float(np.median(lat)) if lat else float("nan"),
+                }
             per[cfg] = {
+                "detection_50hz": detection,
                 "trials": len(mine),
                 "crashed": sum(r["crashed"] for r in mine),
                 "no_contact": sum(r["onset_s"] is None for r in mine),
@@ -146,8 +156,8 @@ def markdown(summary: dict[str, Any], wall_s: float | None = None, command: str 
             f"## {material} bar",
             "",
             "| configuration | trials | crashed | recovery seed [s] | recovery ours mean ± std (95 % CI) | "
-            "median [IQR] | max dev seed [m] | max dev ours mean ± std |",
-            "|---|---|---|---|---|---|---|---|",
+            "median [IQR] | max dev seed [m] | max dev ours mean ± std | detected at 50 Hz: Alg. 4.1 / ours |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         for cfg, c in m["configs"].items():
             r, d = c["recovery_s"], c["max_deviation_m"]
@@ -155,7 +165,7 @@ def markdown(summary: dict[str, Any], wall_s: float | None = None, command: str 
                 f"| {cfg} | {c['trials']} | {c['crashed']} | {c['seed']['recovery_s']:.2f} | "
                 f"{r['mean']:.2f} ± {r['std']:.2f} ({r['ci95'][0]:.2f}–{r['ci95'][1]:.2f}) | "
                 f"{r['median']:.2f} [{r['iqr'][0]:.2f}–{r['iqr'][1]:.2f}] | {c['seed']['max_deviation_m']:.3f} | "
-                f"{d['mean']:.3f} ± {d['std']:.3f} |"
+                f"{d['mean']:.3f} ± {d['std']:.3f} | {_det(c, 'seed')} / {_det(c, 'ours')} |"
             )
         lines.append("")
         for metric, o in m["order"].items():
@@ -168,6 +178,14 @@ def markdown(summary: dict[str, Any], wall_s: float | None = None, command: str 
         lines.append(f"- Mann-Whitney U, p < 0.05 in {len(sig)} of {len(m['tests'])} configuration pairs x metrics")
         lines += ["", f"![{material}](boxplot_{material}.png)", ""]
     return "\n".join(lines)
+
+
+def _det(c: dict[str, Any], det: str) -> str:
+    d = c.get("detection_50hz", {}).get(det)
+    if not d or math.isnan(d["rate"]):
+        return "–"
+    lat = "" if math.isnan(d["latency_ms_median"]) else f" ({d['latency_ms_median']:.0f} ms)"
+    return f"{d['rate'] * 100:.0f} %{lat}"
 
 
 def write_report(out_dir: Path, rows: list[dict[str, Any]], wall_s: float | None = None, command: str = "") -> Path:
