@@ -366,7 +366,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     else:
         from groundstation.sim import run_hil_sim
 
-        summary = asyncio.run(run_hil_sim(cfg, args.scenario, quiet=args.quiet))
+        summary = asyncio.run(run_hil_sim(cfg, args.scenario, quiet=args.quiet, keep_running=args.keep_running))
     print(summary.render())
     return 1 if args.check and not summary.ok else 0
 
@@ -605,6 +605,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-autopilot",
         action="store_true",
         help="fly the scenario's mission inside the emulator (no PX4 link, no reactions): the encoder path only",
+    )
+    p.add_argument(
+        "--keep-running", action="store_true", help="stay up after the mission (REST, bus, view) until Ctrl-C"
     )
     _add_bus(p, viewer_default="rrd")
     p.set_defaults(func=cmd_sim)

@@ -177,6 +177,7 @@ class HILService:
             elif kind == "land":
                 await b.land()
         self.state.step = "done"
+        log.info("mission done (%d steps)", len(self.mission))
 
     async def _watch_autopilot_link(self, stop: asyncio.Event, stall_s: float = 1.5) -> None:
         """Failsafe: MAVLink silence (telemetry stops) is recorded; when the link returns, command Hold,
@@ -336,6 +337,25 @@ class ServiceAdapter:
             await b.hold()
 
 
+def _embedded_server_class():  # type: ignore[no-untyped-def]
+    import uvicorn
+
+    class _EmbeddedServer(uvicorn.Server):
+        """uvicorn inside our service: the service owns SIGINT/SIGTERM and stops the server itself. (A
+        plain Server takes the signals over, and re-raises them when it ends, so one Ctrl-C reached
+        our handler twice and forced an exit before the store was flushed.)"""
+
+        @contextlib.contextmanager
+        def capture_signals(self):  # type: ignore[no-untyped-def,override]
+            yield
+
+    return _EmbeddedServer
+
+
+def embedded_server(config):  # type: ignore[no-untyped-def]
+    return _embedded_server_class()(config)
+
+
 async def serve_api(hil: HILService, geofence=None) -> tuple[object, asyncio.Task[None]] | None:  # type: ignore[no-untyped-def]
     """Start the REST API on cfg.api_host:api_port inside this loop; None (logged) if the port is taken."""
     import socket
@@ -355,7 +375,7 @@ async def serve_api(hil: HILService, geofence=None) -> tuple[object, asyncio.Tas
         log.error("REST API not started: %s:%d is taken (%s) — pass --api-port", cfg.api_host, cfg.api_port, exc)
         return None
     app = create_app(ServiceAdapter(hil), token, geofence or hil.planner.geofence)
-    server = uvicorn.Server(uvicorn.Config(app, host=cfg.api_host, port=cfg.api_port, log_level="warning"))
+    server = embedded_server(uvicorn.Config(app, host=cfg.api_host, port=cfg.api_port, log_level="warning"))
     task = asyncio.get_running_loop().create_task(server.serve())
     log.info("REST API on http://%s:%d (docs at /docs)", cfg.api_host, cfg.api_port)
     return server, task

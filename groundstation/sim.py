@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import logging
 import tempfile
 import time
 import tomllib
@@ -28,6 +29,9 @@ from groundstation.sinks import ConsoleSink
 
 #: A detection counts for an impact if it comes this soon after it, on the same propeller.
 MATCH_WINDOW_S = 0.15
+
+
+log = logging.getLogger("tombo.sim")
 
 
 @dataclass
@@ -365,7 +369,9 @@ class HILSummary:
         return "\n".join(lines)
 
 
-async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: bool = False) -> HILSummary:
+async def run_hil_sim(
+    cfg: Config, scenario_path: str | Path | None, *, quiet: bool = False, keep_running: bool = False
+) -> HILSummary:
     """Emulated PX4 (UDP, MAVSDK) + emulated encoder board (pty) + the full service, one process tree."""
     import socket
 
@@ -423,8 +429,11 @@ async def run_hil_sim(cfg: Config, scenario_path: str | Path | None, *, quiet: b
             stop = asyncio.Event()
             install_signal_handlers(stop)
             loop = asyncio.get_running_loop()
-            loop.call_later(sc.duration_s + 30.0, stop.set)  # a hard limit in wall time
-            await hil.run(stop)
+            if keep_running:
+                log.info("--keep-running: the service, REST API and bus stay up after the mission; Ctrl-C stops")
+            else:
+                loop.call_later(sc.duration_s + 30.0, stop.set)  # a hard limit in wall time
+            await hil.run(stop, exit_after_mission=not keep_running)
             await asyncio.sleep(0.5)
             if api is not None:
                 server, task = api

@@ -271,3 +271,40 @@ def test_run_with_mavlink_reacts_to_each_detection_with_the_hover_reaction(tombo
         got = np.array(json.loads(wps)[0])
         # The emulated drone faces north: ENU yaw pi/2.
         assert got == pytest.approx(hover_reaction(x_c, prop, 0.5, yaw=math.pi / 2), abs=0.02)
+
+
+def test_sim_keep_running_stays_up_after_the_mission_until_interrupted(tombo_gs: list[str], tmp_path: Path) -> None:
+    """DESIGN's `--keep-running`: the mission ends, the service and its REST API stay up, Ctrl-C stops
+    it and the summary still comes."""
+    import signal
+    import time
+    import urllib.request
+
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(
+        '[scenario]\nname = "takeoff and hover"\nduration_s = 4.0\n[vehicle]\nuncertain = true\n'
+        '[[mission]]\ndo = "takeoff"\naltitude_m = 1.0\n[[mission]]\ndo = "hover"\nseconds = 1.0\n'
+    )
+    port = free_tcp_port()
+    proc = subprocess.Popen(
+        [*tombo_gs, "sim", "--scenario", str(scenario), "--keep-running", "--quiet", "--no-bus",
+         "--viewer", "none", "--api-port", str(port)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+    )  # fmt: skip
+    try:
+        assert proc.stderr is not None
+        deadline = time.monotonic() + 60
+        for line in proc.stderr:
+            if "mission done" in line or time.monotonic() > deadline:
+                break
+        time.sleep(2.0)  # past where the sim would have ended without the flag
+        assert proc.poll() is None, "exited despite --keep-running"
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/status", timeout=5) as r:
+            status = json.loads(r.read())
+        assert status["step"] == "done"
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0 and "tombo-gs sim summary: takeoff and hover" in out

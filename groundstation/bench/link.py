@@ -218,7 +218,9 @@ async def _start_api(service: EncoderService, duration_s: float):  # type: ignor
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     app = create_app(EncoderStatus(service), "bench-token")  # type: ignore[arg-type]
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    from groundstation.hil import embedded_server
+
+    server = embedded_server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
     task = asyncio.get_running_loop().create_task(server.serve())
     while not server.started:
         await asyncio.sleep(0.02)
