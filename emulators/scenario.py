@@ -100,7 +100,7 @@ position = [0.0, 4.5, 1.0]
 #: The same world flown through the PX4 link by the service (work in progress: see the README).
 DEFAULT_HIL_SCENARIO = """
 [scenario]
-name = "default HIL: hover, a bar swings into propeller 3, then a flight along +y past a padded pole"
+name = "default HIL: hover, a bar swings into propeller 3, then a flight along +y past a heavy hanging bar"
 duration_s = 26.0
 seed = 1
 
@@ -129,14 +129,16 @@ release_s = 3.0
 release_after_hover = true
 swing_rate_dps = [-60.0, 0.0]
 
-# A fixed, foam-padded pole in the path of the +y flight, where the front-left rotor sweeps. Fixed, not
-# free-hanging: a light bar struck by a rotor at 4400 rpm swings far and back into the detour, which
-# would test the dice rather than the planner.
+# A heavy (2 kg) foam-padded bar hanging in the path of the +y flight, where the front-left rotor
+# sweeps. Free-hanging as section 5.1 prescribes, so the struck vehicle is not held against it: against
+# a fixed pole the lost thrust on that side tilted the vehicle into the pole and kept the rotor in
+# contact for 0.3-0.7 s (the seed's recorded drop lasted ~80 ms), and about one flight in ten was
+# knocked back into it; a light bar swings far and back into the detour.
 [[bars]]
 pivot = [0.25, 3.0, 2.2]
-length_m = 2.2
+length_m = 1.6
 material = "foam"
-fixed = true
+mass_kg = 2.0
 
 [[mission]]
 do = "takeoff"

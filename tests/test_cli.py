@@ -152,7 +152,7 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
     """The whole loop: PX4 emulator over UDP (MAVSDK), encoder board on a pty, detector, reactions, store,
     with a second process on the Zenoh bus and the .rrd every sim flight writes.
 
-    The default scenario: hover, a bar swings into propeller 3, then a flight past a padded pole."""
+    The default scenario: hover, a bar swings into propeller 3, then a flight past a heavy hanging bar."""
     import json
     import signal
     import sqlite3
@@ -174,12 +174,11 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
     assert "hover reaction to propeller 3" in out.stdout  # the swinging bar, detected on the right rotor
     # ... answered by flying to x_r (reached = within the 0.1 m acceptance radius, through MAVLink) ...
     assert "reached hover waypoint" in out.stdout
-    # ... then the pole on the +y flight: detected on the right rotor, detoured, target reached. (Whether
-    # the vehicle ever touches the pole again is printed, not asserted: about one flight in ten is knocked
-    # back into it in the first second, a physics outcome the service issue still has open.)
+    # ... then the bar on the +y flight: detected on the right rotor, detoured, never struck again once
+    # known, target reached; every collision detected on its propeller.
     assert "trajectory reaction to propeller 3" in out.stdout
-    assert "repeat contacts with a known obstacle: " in out.stdout
-    assert "target [0.5, 5.0, 1.0]: reached" in out.stdout, out.stdout
+    assert "repeat contacts with a known obstacle: 0" in out.stdout, out.stdout
+    assert "target [0.5, 5.0, 1.0]: reached" in out.stdout and "result: ok" in out.stdout, out.stdout
     reactions = int(out.stdout.split("reactions sent: ")[1].split()[0])
     detections = int(out.stdout.split("detections: ")[1].split()[0])
     assert reactions >= 1
