@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import logging
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,9 @@ from groundstation.store import Store
 from groundstation.viewer import RecordingBus
 
 log = logging.getLogger("tombo.hil")
+
+#: How long after a detection the stored speed window reaches (section 4.3.2.2's sequences span ~0.2 s).
+SPEEDS_AFTER_S = 0.5
 
 
 @dataclass
@@ -72,6 +76,8 @@ class HILService:
         # The tap (store + reaction) comes first: an event is in SQLite before anyone hears of it.
         self.encoder = EncoderService(cfg, [_EventTap(self), BusSink(self.bus), *(sinks or [])])
         self.link_recoveries = 0
+        #: 20 ms window speeds [t_s, rpm x4] of the last second, for the stored window around a detection
+        self.recent_speeds: deque[tuple[float, ...]] = deque(maxlen=50)
         self.flight = store.start_flight(cfg.vehicle_id + "-" + str(id(self)), cfg.vehicle_id, cfg.raw_log)
 
     # --- reactions (called on the event loop, from the encoder path) --------------------------
@@ -79,7 +85,12 @@ class HILService:
     def on_collision(self, event: CollisionEvent) -> None:
         tel = self.bridge.telemetry
         x_c = tel.position_enu.copy()
-        event_id = self.store.add_event(self.flight, event, position_enu=[float(v) for v in x_c])
+        before = [list(row) for row in self.recent_speeds]
+        event_id = self.store.add_event(self.flight, event, position_enu=[float(v) for v in x_c], speeds=before)
+        # The speeds after it arrive over the next half second: the stored window is completed then.
+        asyncio.get_running_loop().call_later(
+            SPEEDS_AFTER_S, lambda: self._complete_speeds(event_id, event.t_s, before)
+        )
         if self.state.step == "goto" and self.state.goal is not None:
             mode = "trajectory"
             # The flight direction is the leg being flown (mid-detour it is not the bearing of the goal).
@@ -136,6 +147,11 @@ class HILService:
         )
         self.state.waypoints = list(plan.waypoints)
         self.bridge.set_target(self.state.waypoints[0])
+
+    def _complete_speeds(self, event_id: int, t_s: float, before: list[list[float]]) -> None:
+        after = [list(row) for row in self.recent_speeds if row[0] > t_s]
+        last = before[-1][0] if before else -math.inf
+        self.store.set_event_speeds(event_id, before + [r for r in after if r[0] > last])
 
     # --- mission ------------------------------------------------------------------------------
 
@@ -257,7 +273,9 @@ class _EventTap:
         self.hil = hil
 
     def on_frame(self, result: FrameResult) -> None:
-        pass
+        sp = result.speed
+        if sp is not None and sp.block_rpm is not None and sp.block_t_s is not None:
+            self.hil.recent_speeds.append((round(sp.block_t_s, 4), *(round(v, 1) for v in sp.block_rpm)))
 
     def on_event(self, event: CollisionEvent) -> None:
         self.hil.on_collision(event)

@@ -128,6 +128,14 @@ class Store:
         )
         return int(cur.lastrowid)  # type: ignore[arg-type]
 
+    def set_event_speeds(self, event_id: int, speeds: list[list[float]]) -> None:
+        """The speeds around a detection, once the ones after it have arrived ([t_s, rpm1..rpm4] rows)."""
+        self.db.execute("UPDATE events SET speeds_json = ? WHERE id = ?", (json.dumps(speeds), event_id))
+
+    def event_speeds(self, event_id: int) -> list[list[float]] | None:
+        row = self.db.execute("SELECT speeds_json FROM events WHERE id = ?", (event_id,)).fetchone()
+        return json.loads(row[0]) if row and row[0] else None
+
     def add_reaction(
         self, flight: int, event_id: int | None, kind: str, waypoints: list[list[float]], hold: bool, reason: str
     ) -> int:

@@ -187,6 +187,10 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
     assert con.execute("SELECT COUNT(*) FROM events").fetchone()[0] == detections
     assert con.execute("SELECT COUNT(*) FROM reactions").fetchone()[0] == reactions
     stored = [(round(t, 4), p) for t, p in con.execute("SELECT t_s, propeller FROM events ORDER BY id")]
+    # Each event keeps the rotor speeds around it: 20 ms windows from before the detection to after it.
+    for t_s, speeds_json in con.execute("SELECT t_s, speeds_json FROM events"):
+        times = [row[0] for row in json.loads(speeds_json)]
+        assert min(times) < t_s - 0.3 and max(times) > t_s + 0.3 and len(json.loads(speeds_json)[0]) == 5
 
     # The flight's raw frame log, replayed offline, gives the same detections at the same board times.
     replay = subprocess.run(
