@@ -166,6 +166,29 @@ class HILService:
                 self.state.waypoints.pop(0)
             await asyncio.sleep(0.05)
 
+    async def _take_off(self, alt: float, timeout_s: float = 30.0, tries: int = 3) -> None:
+        """Arm and take off, waiting for the altitude; a takeoff that PX4 ended on the ground (a Hold from
+        elsewhere, a refused arm) is commanded again, and one that never gets there is an error."""
+        b = self.bridge
+        loop = asyncio.get_running_loop()
+        for attempt in range(1, tries + 1):
+            await b.arm()
+            await b.takeoff(alt)
+            deadline = loop.time() + timeout_s
+            started = loop.time()
+            while b.telemetry.position_enu[2] < alt - 0.1 and loop.time() < deadline:
+                stalled = loop.time() - started > 2.0 and b.telemetry.flight_mode != "TAKEOFF"
+                if stalled and b.telemetry.position_enu[2] < 0.2:
+                    log.warning("takeoff ended on the ground (mode %s): again (%d/%d)", b.telemetry.flight_mode,
+                                attempt, tries)  # fmt: skip
+                    break
+                await asyncio.sleep(0.05)
+            else:
+                if b.telemetry.position_enu[2] >= alt - 0.1:
+                    return
+                raise RuntimeError(f"takeoff to {alt} m did not get there in {timeout_s:.0f} s")
+        raise RuntimeError(f"takeoff to {alt} m failed {tries} times")
+
     async def fly_mission(self) -> None:
         b = self.bridge
         for step in self.mission:
@@ -173,10 +196,7 @@ class HILService:
             self.state.step = kind
             if kind == "takeoff":
                 alt = float(step.get("altitude_m", 1.0))
-                await b.arm()
-                await b.takeoff(alt)
-                while b.telemetry.position_enu[2] < alt - 0.1:
-                    await asyncio.sleep(0.05)
+                await self._take_off(alt)
                 await b.start_offboard()
             elif kind == "hover":
                 end = asyncio.get_running_loop().time() + float(step.get("seconds", 5.0))
@@ -209,13 +229,22 @@ class HILService:
                 self.bus.publish("health", {"ok": False, "link": "mavlink silent"})
             elif lost_at is not None and age < 0.5:
                 down = loop.time() - lost_at
+                self.link_recoveries += 1
+                lost_at = None
+                if not self.bridge.offboard_active:
+                    # PX4 was flying its own mode (takeoff, land, hold): our setpoints were not in play, and
+                    # a Hold now would cut a takeoff short on the ground.
+                    mode = self.bridge.telemetry.flight_mode
+                    log.warning("MAVLink back after %.1f s; vehicle in %s, not offboard: no action", down, mode)
+                    self.store.add_link_incident(
+                        self.flight, "mavlink", "restored", f"back after {down:.1f} s; in {mode}, no action"
+                    )
+                    continue
                 log.warning("MAVLink back after %.1f s: commanding Hold", down)
                 self.store.add_link_incident(self.flight, "mavlink", "restored", f"back after {down:.1f} s; Hold")
                 self.state.waypoints = []
                 with contextlib.suppress(Exception):
                     await self.bridge.hold()
-                self.link_recoveries += 1
-                lost_at = None
             await asyncio.sleep(0.1)
 
     async def _publish_state(self, stop: asyncio.Event, rate_hz: float = 60.0) -> None:
