@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import sqlite3
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -148,10 +149,21 @@ class HILService:
         self.state.waypoints = list(plan.waypoints)
         self.bridge.set_target(self.state.waypoints[0])
 
-    def _complete_speeds(self, event_id: int, t_s: float, before: list[list[float]]) -> None:
+    def _complete_speeds(self, event_id: int, t_s: float, before: list[list[float]], tries: int = 30) -> None:
+        """Store the window once the board's clock has passed SPEEDS_AFTER_S after the detection (it can
+        lag the wall clock); checked again every 0.1 s, and stored with what there is after ``tries``."""
         after = [list(row) for row in self.recent_speeds if row[0] > t_s]
+        if (not after or after[-1][0] < t_s + SPEEDS_AFTER_S) and tries > 0:
+            with contextlib.suppress(RuntimeError):  # the loop is closing: keep what was stored
+                asyncio.get_running_loop().call_later(
+                    0.1, lambda: self._complete_speeds(event_id, t_s, before, tries - 1)
+                )
+                return
         last = before[-1][0] if before else -math.inf
-        self.store.set_event_speeds(event_id, before + [r for r in after if r[0] > last])
+        try:
+            self.store.set_event_speeds(event_id, before + [r for r in after if r[0] > last])
+        except sqlite3.ProgrammingError:  # the store closed first (service stopping): the before-window stays
+            log.debug("store closed before the speeds after event %d were stored", event_id)
 
     # --- mission ------------------------------------------------------------------------------
 
