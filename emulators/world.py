@@ -55,12 +55,21 @@ class Bar:
 
     def direction(self) -> np.ndarray:
         """Unit vector from the pivot along the bar (down when at rest)."""
-        ax, ay = self.swing
-        d = np.array([math.sin(ay), -math.sin(ax) * math.cos(ay), math.cos(ax) * math.cos(ay)])
-        return d / np.linalg.norm(d)
+        ax, ay = float(self.swing[0]), float(self.swing[1])
+        sx, cx, sy, cy = math.sin(ax), math.cos(ax), math.sin(ay), math.cos(ay)
+        n = math.sqrt(sy * sy + sx * sx * cy * cy + cx * cx * cy * cy)
+        return np.array([sy / n, -sx * cy / n, cx * cy / n])
 
     def endpoints(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.pivot, self.pivot + self.length_m * self.direction()
+        """Pivot and free end. Asked for several times per physics step (rotor discs, airframe), so the
+        free end is kept until the swing or the pivot changes."""
+        key = (float(self.swing[0]), float(self.swing[1]), float(self.pivot[0]), float(self.pivot[1]),
+               float(self.pivot[2]), self.length_m)  # fmt: skip
+        cached = self.__dict__.get("_ends")
+        if cached is None or cached[0] != key:
+            cached = (key, self.pivot + self.length_m * self.direction())
+            self.__dict__["_ends"] = cached
+        return self.pivot, cached[1]
 
     def step(self, dt: float, g: float = 9.81) -> None:
         if self.fixed:
@@ -156,12 +165,21 @@ class World:
         for bar in self.bars:
             bar.step(dt)
 
+    def near_bars(self, p_ned: np.ndarray) -> list[Bar]:
+        """Bars that could reach the vehicle at all (one cheap check per step, shared by the two below)."""
+        return [bar for bar in self.bars if self._near(bar, p_ned)]
+
     def disc_hits(
-        self, hub_ned: np.ndarray, r: np.ndarray, spin: np.ndarray, rotor_pos_frd: np.ndarray
+        self,
+        hub_ned: np.ndarray,
+        r: np.ndarray,
+        spin: np.ndarray,
+        rotor_pos_frd: np.ndarray,
+        near: list[Bar] | None = None,
     ) -> list[DiscHit | None]:
         """For each rotor, the obstacle point in its disc (or None)."""
         out: list[DiscHit | None] = [None] * 4
-        near_bars = [bar for bar in self.bars if self._near(bar, hub_ned)]
+        near_bars = self.near_bars(hub_ned) if near is None else near
         if not near_bars and not self.walls:
             return out
         for i in range(4):
@@ -181,12 +199,18 @@ class World:
         return out
 
     def hull_contact(
-        self, p_ned: np.ndarray, r: np.ndarray, v_ned: np.ndarray, rotor_pos_frd: np.ndarray
+        self,
+        p_ned: np.ndarray,
+        r: np.ndarray,
+        v_ned: np.ndarray,
+        rotor_pos_frd: np.ndarray,
+        near: list[Bar] | None = None,
     ) -> HullContact | None:
         """Bars pressing on the airframe (centre plate or arms): a penalty force that keeps the vehicle
         out of them, so a vehicle knocked sideways by a strike bounces off the bar instead of flying
         through it between its rotors. None when nothing touches (the common, cheap case)."""
-        near = [bar for bar in self.bars if self._near(bar, p_ned)]
+        if near is None:
+            near = self.near_bars(p_ned)
         if not near:
             return None
         hubs = [p_ned + r @ rp for rp in rotor_pos_frd]
