@@ -56,9 +56,6 @@ from groundstation.protocol import (
 
 log = logging.getLogger("tombo.emulator.encoder")
 
-#: PX4 quad-X spin directions, as the encoders count them: the one table in ``groundstation.frames``
-#: (the flight physics' rotor angles use the same signs, so scripted and flown counts agree).
-SPIN_SIGN = SPIN
 TWO_PI = 2.0 * math.pi
 
 
@@ -204,7 +201,7 @@ class ProfileAngles:
             rpm = self.profile.rpm(mids)
             if self.profile.noise_rpm > 0.0:
                 rpm = rpm + self._rng.normal(0.0, self.profile.noise_rpm, rpm.shape)
-            self._angle = self._angle + SPIN_SIGN * (rpm.sum(axis=0) * (t_s - self._t) / n) * TWO_PI / 60.0
+            self._angle = self._angle + SPIN * (rpm.sum(axis=0) * (t_s - self._t) / n) * TWO_PI / 60.0
             self._t = t_s
         return self._angle.copy()
 
@@ -666,7 +663,7 @@ class PhysicsClockedBoard:
 
     def angles_at(self, t_s: float) -> np.ndarray:
         s = self.flight.state
-        return s.rotor_angle - SPIN_SIGN * s.rotor_w * max(0.0, self.flight.t_s - t_s)
+        return s.rotor_angle - SPIN * s.rotor_w * max(0.0, self.flight.t_s - t_s)
 
     @property
     def path(self) -> str:

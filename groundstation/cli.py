@@ -134,7 +134,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 async def _run_with_autopilot(cfg: config.Config, args: argparse.Namespace, flight_id: str) -> int:
     from emulators.scenario import load
     from groundstation.autopilot import AutopilotBridge
-    from groundstation.hil import HILService, open_bus_with_view, serve_api
+    from groundstation.hil import HILService, open_bus_with_view, serve_api, stop_api
     from groundstation.service import install_signal_handlers
     from groundstation.sinks import ConsoleSink
     from groundstation.store import Store
@@ -155,10 +155,7 @@ async def _run_with_autopilot(cfg: config.Config, args: argparse.Namespace, flig
         log.info("flying %d mission steps; events go to %s", len(mission), store_path)
         await hil.run(stop, exit_after_mission=False)
         await _shutdown_action(cfg, bridge)
-        if api is not None:
-            server, task = api
-            server.should_exit = True  # type: ignore[attr-defined]
-            await task
+        await stop_api(api)
         bus.close()
     finally:
         await bridge.close()

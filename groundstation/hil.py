@@ -440,6 +440,15 @@ async def serve_api(hil: HILService, geofence=None) -> tuple[object, asyncio.Tas
     return server, task
 
 
+async def stop_api(api: tuple[object, asyncio.Task[None]] | None) -> None:
+    """Stop what ``serve_api`` started (nothing if it could not start)."""
+    if api is None:
+        return
+    server, task = api
+    server.should_exit = True  # type: ignore[attr-defined]
+    await task
+
+
 def open_bus(cfg: Config) -> Bus | NullBus:
     """The Zenoh session for this service, or the null bus (logged) when it is off or cannot open."""
     from groundstation.bus import BusConfig

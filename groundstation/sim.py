@@ -380,7 +380,7 @@ async def run_hil_sim(
     from emulators.scenario import collisions, load, release_bars
     from groundstation.autopilot import AutopilotBridge
     from groundstation.frames import ned_to_enu
-    from groundstation.hil import HILService, open_bus_with_view, serve_api
+    from groundstation.hil import HILService, open_bus_with_view, serve_api, stop_api
     from groundstation.store import Store
 
     sc = load(scenario_path, hil=True)
@@ -435,10 +435,7 @@ async def run_hil_sim(
                 loop.call_later(sc.duration_s + 30.0, stop.set)  # a hard limit in wall time
             await hil.run(stop, exit_after_mission=not keep_running)
             await asyncio.sleep(0.5)
-            if api is not None:
-                server, task = api
-                server.should_exit = True  # type: ignore[attr-defined]
-                await task
+            await stop_api(api)
             bus.close()
         finally:
             await bridge.close()
@@ -449,7 +446,7 @@ async def run_hil_sim(
     truth = collisions(flight)
     boot = board.sim.boot_t_us / 1e6
     impacts = [(t + boot, p) for t, p in truth]
-    matched, missed, _ = match_detections(impacts, hil.encoder.stats.events, window_s=0.15)
+    matched, missed, _ = match_detections(impacts, hil.encoder.stats.events)
     repeats = repeat_contacts(obstacle_strikes, [t - boot for t, _, _ in matched])
     goal = next((step["position"] for step in reversed(sc.mission) if step["do"] == "goto"), None)
     reactions = [

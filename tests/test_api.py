@@ -61,6 +61,16 @@ async def api(tmp_path: Path):  # type: ignore[no-untyped-def]
     store.close()
 
 
+async def take_off_into_offboard(client, hil, emu) -> None:  # type: ignore[no-untyped-def]
+    """Arm and take off through REST, then hand the vehicle to the bridge's offboard stream."""
+    assert (await client.post("/commands/arm", headers=AUTH)).status_code == 200
+    assert (await client.post("/commands/takeoff", headers=AUTH)).status_code == 200
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline and -emu.core.flight.state.p[2] < 0.9:
+        await asyncio.sleep(0.1)
+    await hil.bridge.start_offboard()
+
+
 MUTATING = [
     ("PUT", "/detector/config", {"r_collision": 0.85}),
     ("POST", "/mission", {"waypoints": [[0, 0, 1]]}),
@@ -145,12 +155,7 @@ async def test_arm_takeoff_land_through_rest_move_the_emulated_drone(api) -> Non
 
 async def test_mavlink_silence_is_recorded_and_the_vehicle_is_told_to_hold_when_it_returns(api) -> None:  # type: ignore[no-untyped-def]
     client, hil, emu, _board = api
-    assert (await client.post("/commands/arm", headers=AUTH)).status_code == 200
-    assert (await client.post("/commands/takeoff", headers=AUTH)).status_code == 200
-    deadline = time.monotonic() + 15
-    while time.monotonic() < deadline and -emu.core.flight.state.p[2] < 0.9:
-        await asyncio.sleep(0.1)
-    await hil.bridge.start_offboard()
+    await take_off_into_offboard(client, hil, emu)
     stop = asyncio.Event()
     watchdog = asyncio.create_task(hil._watch_autopilot_link(stop))
     emu.mute(3.0)  # the radio drops for 3 s
@@ -208,12 +213,7 @@ async def test_encoder_loss_in_flight_runs_the_configured_action(api) -> None:  
     to hold (the default, continue, keeps flying the plan: see the failsafe test above)."""
     client, hil, emu, board = api
     hil.cfg = hil.cfg.replace(on_encoder_loss="hold")
-    assert (await client.post("/commands/arm", headers=AUTH)).status_code == 200
-    assert (await client.post("/commands/takeoff", headers=AUTH)).status_code == 200
-    deadline = time.monotonic() + 15
-    while time.monotonic() < deadline and -emu.core.flight.state.p[2] < 0.9:
-        await asyncio.sleep(0.1)
-    await hil.bridge.start_offboard()
+    await take_off_into_offboard(client, hil, emu)
     unplugged_at = time.monotonic()
     board.unplug(2.0)
     deadline = time.monotonic() + 10

@@ -30,11 +30,11 @@ from emulators.encoder_board import BoardSim
 from emulators.flight import Flight, Setpoint, circle_reference
 from emulators.scenario import collisions
 from emulators.world import Bar, World
-from groundstation.detector import RotorResidualDetector, SeedDetector
+from groundstation.detector import make_detector
 from groundstation.params import S5_AIRFRAME, S5_GAINS, VehicleConfig, uncertain_tombo
 from groundstation.pipeline import EncoderPipeline
+from groundstation.sim import MATCH_WINDOW_S
 
-MATCH_WINDOW_S = 0.15
 KINDS = ("hover", "pass", "clean")
 
 
@@ -165,14 +165,10 @@ class Score:
         self.flight_s += other.flight_s
 
 
-def make_detector(name: str, params: dict[str, float] | None = None):  # type: ignore[no-untyped-def]
-    return SeedDetector(**(params or {})) if name == "seed" else RotorResidualDetector(**(params or {}))
-
-
 def score(flight: RecordedFlight, detector: str, rate_hz: int, params: dict[str, float] | None = None) -> Score:
     """Sample the recorded rotors as the board would at ``rate_hz`` and run one detector over them."""
     board = BoardSim(flight, rate_hz=rate_hz, ppr=2048, seed=flight.seed)
-    pipe = EncoderPipeline(make_detector(detector, params))
+    pipe = EncoderPipeline(make_detector(detector, **(params or {})))
     events = []
     n = int(flight.duration_s * rate_hz)
     for k in range(n):

@@ -172,8 +172,9 @@ def run_link_bench(
             if server is not None and client is not None:
                 out_, _ = await loop.run_in_executor(None, client.communicate)
                 api_requests = int(out_.strip() or 0)
-                server[0].should_exit = True
-                await server[1]
+                from groundstation.hil import stop_api
+
+                await stop_api(server)
             return used
 
         cpu, wall = asyncio.run(go())
