@@ -258,8 +258,7 @@ class Vehicle:
                 fx, fy = c.force_n * math.sin(beta), spin * c.force_n * math.cos(beta)
                 force[0] += fx
                 force[1] += fy
-                torque[0] += -0.0 * fy  # the force lies in the rotor plane (z = 0 at the hub)
-                torque[1] += 0.0 * fx
+                # In the rotor plane at the hub (z = 0): no roll or pitch moment, only yaw.
                 torque[2] += px * fy - py * fx
                 r = self.state.r
                 self.contact_impulses.append((hit, -(r @ np.array([fx, fy, 0.0])) * dt))

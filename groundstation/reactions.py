@@ -234,13 +234,13 @@ class ReactionPlanner:
         tgt = np.asarray(target, dtype=float)
         if heading is None:
             heading = math.atan2(tgt[1] - x[1], tgt[0] - x[0])
-        estimate = obstacle_estimate(x, propeller, self.l_a_m, heading, yaw)
-        # The map keeps the obstacle where the struck rotor was (its hub, l_a from x_c towards it): the
-        # seed's estimate snaps it to the flight axis, a quarter of the rotor spacing off when the body is
-        # yawed against the path (nose along the path puts propeller 3 at 45 deg, not ahead).
-        hub = x + self.l_a_m * propeller_direction_enu(propeller, yaw)
-        ob = self.collision_map.add(hub, t_s, propeller, confidence) if estimate is not None else None
         detour = trajectory_reaction(x, propeller, self.d_trajectory_m, self.l_a_m, heading, yaw)
+        # The map keeps the obstacle where the struck rotor was (its hub, l_a from x_c towards it): the
+        # seed's estimate (obstacle_estimate) snaps it to the flight axis, a quarter of the rotor spacing
+        # off when the body is yawed against the path (nose along the path puts propeller 3 at 45 deg).
+        # Struck at the rear there is nothing in the way: no detour, nothing to map.
+        hub = x + self.l_a_m * propeller_direction_enu(propeller, yaw)
+        ob = self.collision_map.add(hub, t_s, propeller, confidence) if detour else None
         # Struck at the rear (nothing to avoid): keep flying what was planned. Otherwise the new detour
         # replaces the rest of an old one and rejoins the straight path to the target.
         path = [np.asarray(w, dtype=float) for w in rest] if rest and not detour else [tgt]
