@@ -105,8 +105,9 @@ def create_app(service: Controlled, token: str, geofence: Geofence | None = None
             raise HTTPException(
                 status_code=422, detail=[{"loc": ["query", "rate_hz"], "msg": "0.1 <= rate_hz <= 100, max_s > 0"}]
             )
-        items = service.events(0, 1000)
-        since = items[-1]["id"] if items else 0
+        since = 0  # the newest stored event: only what comes after it is news
+        while page := service.events(since, 1000):
+            since = page[-1]["id"]
 
         async def frames():  # type: ignore[no-untyped-def]
             nonlocal since

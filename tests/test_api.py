@@ -226,3 +226,18 @@ async def test_encoder_loss_in_flight_runs_the_configured_action(api) -> None:  
         await asyncio.sleep(0.1)
     assert emu.core.mode == "HOLD"
     assert [c for c in emu.core.commands_rx if c[0] >= unplugged_at and c[1] == 176 and c[2:] == (4.0, 3.0)]
+
+
+async def test_state_stream_starts_after_every_stored_event_even_past_one_page(api) -> None:  # type: ignore[no-untyped-def]
+    """More than a page (1000) of stored events: none of them is sent as news."""
+    from groundstation.detector import CollisionEvent
+
+    client, hil, _, _board = api
+    for k in range(1003):
+        hil.store.add_event(hil.flight, CollisionEvent(t_s=float(k), propeller=1, ratio=0.8, rpm=(1.0, 1.0, 1.0, 1.0)))
+    kinds: list[str] = []
+    async with client.stream("GET", "/stream", params={"rate_hz": 20, "max_s": 0.5}) as resp:
+        async for line in resp.aiter_lines():
+            if line.startswith("event: "):
+                kinds.append(line[7:])
+    assert "collision" not in kinds and kinds.count("state") >= 5
