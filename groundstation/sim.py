@@ -237,28 +237,15 @@ async def run_fleet_sim(cfg: Config, opts: SimOptions, vehicles: int, *, quiet: 
     where ``cfg`` says, the others connect to it, as a fleet's ground stations would to a router."""
     from groundstation.hil import open_bus
 
-    listen = Config.endpoints(cfg.zenoh_listen)
-    buses = []
-    for i in range(vehicles):
-        vcfg = cfg.replace(vehicle_id=f"tombo{i + 1}")
-        if i == 0:
-            buses.append(open_bus(vcfg))
-        else:
-            buses.append(open_bus(vcfg.replace(zenoh_listen="", zenoh_connect=",".join(listen))))
+    joined = ",".join(Config.endpoints(cfg.zenoh_listen))
+    configs = [cfg.replace(vehicle_id=f"tombo{i + 1}") for i in range(vehicles)]
+    buses = [open_bus(c if i == 0 else c.replace(zenoh_listen="", zenoh_connect=joined)) for i, c in enumerate(configs)]
     try:
-        return list(
-            await asyncio.gather(
-                *(
-                    run_sim(
-                        cfg.replace(vehicle_id=f"tombo{i + 1}"),
-                        dataclasses.replace(opts, seed=opts.seed + i),
-                        quiet=quiet or vehicles > 1,
-                        bus=buses[i],
-                    )
-                    for i in range(vehicles)
-                )
-            )
+        runs = (
+            run_sim(c, dataclasses.replace(opts, seed=opts.seed + i), quiet=quiet or vehicles > 1, bus=bus)
+            for i, (c, bus) in enumerate(zip(configs, buses, strict=True))
         )
+        return list(await asyncio.gather(*runs))
     finally:
         for b in buses:
             b.close()
