@@ -417,8 +417,6 @@ class RigidPropeller(TomboPropeller):
         stiff = TomboLinks(**{**links.__dict__, "k": 200.0, "b": 0.05})
         super().__init__(motor, stiff, ContactParams(b_c=2000.0, k_c=60000.0, l_c=CONTACT.l_c))
         self.break_force_n = break_force_n
-        self.chip_force_n = 0.25 * break_force_n
-        self.chipped = False
         self.jam_s = jam_s
         self.RECOVERY_DT = self.FULL_DT  # the stiff blade has joint poles near 10^4 1/s: no coarse steps
         self.broken = False
@@ -436,13 +434,11 @@ class RigidPropeller(TomboPropeller):
         super().step(dt, voltage, obstacle)
         if self.broken or self.peak_force_n <= peak_before:
             return
+        # Below the break force the blade flies on unharmed: section 3.4.3's rigid propellers, struck by
+        # the foam-wrapped carbon bar, recovered to within 0.02 m without L1 (3.00 s), which leaves no
+        # room for a lasting loss of thrust (one rotor 3 % short is already 0.02 m of altitude error).
         if self.peak_force_n > self.break_force_n:
             self._fracture()
-        elif self.peak_force_n > self.chip_force_n and self.thrust_scale > 0.85:
-            # Section 3.4.3: a padded carbon bar chips the tip of a rigid blade; it flies on with a little
-            # less thrust (the L1 controller compensates).
-            self.thrust_scale = 0.9
-            self.chipped = True
 
     def _fracture(self) -> None:
         self.broken = True

@@ -29,6 +29,32 @@ ROTOR_INERTIA_KGM2 = 6e-5  # rotor + propeller, the order of Table 4.1's
 SPIN_F = tuple(float(x) for x in SPIN)
 
 
+class SlowNoise:
+    """Independent Ornstein-Uhlenbeck processes (stationary sigma, correlation time tau), stepped with
+    exact discretisation; normals are drawn in blocks because one numpy call per step would cost more
+    than the whole scalar physics step."""
+
+    def __init__(self, n: int, sigma: float, tau_s: float, seed: int) -> None:
+        self.n, self.sigma, self.tau_s = n, sigma, tau_s
+        self.value = [0.0] * n
+        self._rng = np.random.default_rng(seed)
+        self._block: list[float] = []
+        self._dt = -1.0
+        self._a = self._b = 0.0
+
+    def step(self, dt: float) -> list[float]:
+        if dt != self._dt:
+            self._dt = dt
+            self._a = math.exp(-dt / self.tau_s)
+            self._b = self.sigma * math.sqrt(1.0 - self._a * self._a)
+        if len(self._block) < self.n:
+            self._block = self._rng.standard_normal(4096 * self.n).tolist()
+        a, b, v, blk = self._a, self._b, self.value, self._block
+        for k in range(self.n):
+            v[k] = a * v[k] + b * blk.pop()
+        return v
+
+
 @dataclass
 class VehicleState:
     p: np.ndarray = field(default_factory=lambda: np.zeros(3))  # NED, m
@@ -83,7 +109,13 @@ class Vehicle:
             self.props = [cls() for _ in range(4)]
         self.disc_hits: list[DiscHit | None] = [None] * 4
         self.contact_impulses: list[tuple[DiscHit, np.ndarray]] = []  # (hit, impulse on the obstacle, NED)
-        self._bias = tuple(float(b) for b in self.k_f_bias)
+        self._bias_fixed = tuple(float(b) for b in self.k_f_bias)
+        self._bias = self._bias_fixed
+        cfg = self.config
+        self._air = SlowNoise(3, cfg.air_force_n, cfg.air_tau_s, cfg.noise_seed) if cfg.air_force_n > 0 else None
+        self._k_f_wander = (
+            SlowNoise(4, cfg.k_f_wander, cfg.k_f_wander_tau_s, cfg.noise_seed + 7919) if cfg.k_f_wander > 0 else None
+        )
         self._slope = tuple(float(x) for x in self.k_f_slope)
         self._rx = tuple(float(x) for x in self.rotor_pos[:, 0])
         self._ry = tuple(float(y) for y in self.rotor_pos[:, 1])
@@ -111,6 +143,9 @@ class Vehicle:
         w_hover = self.w_hover
         brake = self.rotor_brake_torque.tolist()
         failed = self.rotor_failed.tolist()
+        if self._k_f_wander is not None:
+            w_k = self._k_f_wander.step(dt)
+            self._bias = tuple(b + w for b, w in zip(self._bias_fixed, w_k, strict=True))
         bias = self._bias
         slope = self._slope
         w_old = s.rotor_w.tolist()
@@ -160,6 +195,9 @@ class Vehicle:
         wx, wy, wz = s.omega.tolist()
         m = self.mass
         ext_f = (self.external_force_ned + self.hull_force_ned).tolist()
+        if self._air is not None:
+            air = self._air.step(dt)
+            ext_f = [f + a for f, a in zip(ext_f, air, strict=True)]
         cfx, cfy, cfz = contact_force  # body frame -> NED below
         fx = -t_total * r02 + ext_f[0] + r00 * cfx + r01 * cfy + r02 * cfz
         fy = -t_total * r12 + ext_f[1] + r10 * cfx + r11 * cfy + r12 * cfz

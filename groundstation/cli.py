@@ -464,7 +464,7 @@ def cmd_bench_chapter3(args: argparse.Namespace) -> int:
     from groundstation.bench.chapter3 import table
 
     _build_config(args)
-    print(table(trials=args.trials))
+    print(table(trials=args.trials, workers=args.workers))
     return 0
 
 
@@ -680,7 +680,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_bench_l1)
     b = bsub.add_parser("chapter3", help="the chapter-3 bar collision experiment, four configurations, beside the seed")
     _add_common(b)
-    b.add_argument("--trials", type=int, default=3, help="randomised trials per configuration (default 3)")
+    b.add_argument("--trials", type=int, default=30, help="randomised trials per configuration (default 30)")
+    b.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     b.set_defaults(func=cmd_bench_chapter3)
     b = bsub.add_parser("collision", help="chapter-5 campaign: configurations x randomised trials, stats, report")
     _add_common(b)

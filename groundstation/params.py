@@ -159,14 +159,39 @@ class VehicleConfig:
     #: "first-order": motor speed follows the ESC with a time constant (fast, no collisions);
     #: "bldc": each rotor is the chapter-4.1 motor + propeller model, which obstacles can strike.
     rotor_model: str = "first-order"
+    #: Slow random disturbances, off by default (see ARENA_AIR and TOMBO_K_F_WANDER): sigma of a force
+    #: on the airframe [N] in each NED axis, sigma of each rotor's relative thrust-coefficient error,
+    #: their correlation times [s], and the seed of their random draws.
+    air_force_n: float = 0.0
+    air_tau_s: float = 1.0
+    k_f_wander: float = 0.0
+    k_f_wander_tau_s: float = 1.0
+    noise_seed: int = 0
 
     @property
     def prop(self) -> PropellerType:
         return PROPELLERS[self.propeller]
 
 
+#: The flight arena's air (chapter 3's Vicon room): the vehicle's own wash recirculating off floor,
+#: walls and safety net pushes it around slowly. Not measured in the seed; sigma per NED axis and
+#: correlation time are calibrated (with TOMBO_K_F_WANDER) so that the chapter-3 recovery times without
+#: L1 come out as the seed's: a PD position loop leaves a force F as an error F / K_p (16 N/m on z), so
+#: 0.15 N of slow push is ~1 cm of altitude wander, half of section 3.4.2's 0.02 m recovery band.
+#: L1 removes it (it is a matched uncertainty inside its 30 rad/s bandwidth). See ``bench chapter3``.
+ARENA_AIR_FORCE_N = 0.15
+ARENA_AIR_TAU_S = 1.0
+#: Section 3.3.3, eqs. 3.19-3.21: each hand-made Tombo propeller's thrust coefficient has a variable part
+#: Delta k_F,i that the seed treats as an unknown mapping. Here it is a slow random wander, relative sigma
+#: and correlation time calibrated as ARENA_AIR's: it is why Tombo without L1 tracks worst (Table 3.5's
+#: 0.14 m z RMSE off vs 0.01 m on) and recovers slowest (section 3.4.2), and L1 on is best.
+TOMBO_K_F_WANDER = 0.05
+TOMBO_K_F_WANDER_TAU_S = 2.0
+
+
 def uncertain_tombo(l1: bool) -> VehicleConfig:
-    """The chapter-3 uncertainties of a hand-made Tombo set (section 3.3.3): weaker, uneven, speed-dependent."""
+    """The chapter-3 uncertainties of a hand-made Tombo set (section 3.3.3): weaker, uneven, speed-dependent.
+    The slow wander (TOMBO_K_F_WANDER) is added by the chapter-3 experiment only, for now."""
     return VehicleConfig(
         propeller="tombo",
         l1=l1,
@@ -231,7 +256,8 @@ class ContactParams:
 MOTOR = MotorParams()
 TOMBO_LINKS = TomboLinks()
 CONTACT = ContactParams()
-#: A rigid APC 9x3.8 blade breaks above this contact force, and loses a tip above a quarter of it
-#: (estimates: the seed's broke outright on a bare obstacle in flight, section 4.3.2.2, and lost tips on
-#: the foam-wrapped carbon bar, section 3.4.3).
-RIGID_BREAK_FORCE_N = 250.0
+#: A rigid APC 9x3.8 blade breaks above this contact force (an estimate between two seed facts: it broke
+#: outright on a bare obstacle in flight, section 4.3.2.2, where our rod strike peaks at 550 N; and it
+#: survived the foam-wrapped carbon bar of section 3.4.3 in every trial, where ours peak at 205-310 N; at
+#: 250 N one carbon trial in six broke a blade).
+RIGID_BREAK_FORCE_N = 400.0

@@ -6,6 +6,7 @@ import json
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from groundstation.bench.campaign import DaskExecutor, LocalExecutor, grid, read_trials, run_campaign
@@ -47,7 +48,7 @@ def test_campaign_on_two_processes_resumes_and_reports(tmp_path: Path) -> None:
     assert summary["foam"]["configs"]["tombo-on"]["max_deviation_m"]["mean"] == pytest.approx(sum(mine) / 2)
     assert summary["foam"]["configs"]["tombo-on"]["seed"] == {"recovery_s": 1.57, "max_deviation_m": 0.133}
     text = report.read_text()
-    assert "| tombo-on | 2 | 0 | 1.57 |" in text and "ordering" in text
+    assert "| tombo-on | 2 | 0 | 0 | 1.57 |" in text and "ordering" in text
     assert (tmp_path / "boxplot_foam.png").stat().st_size > 10_000
 
 
@@ -108,3 +109,48 @@ def test_detector_evaluation_scores_both_detectors_on_the_same_flights(tombo_gs:
     assert rows[("ours", 50)]["f1"] >= rows[("seed", 50)]["f1"]
     assert rows[("ours", 1000)]["latency_p50_ms"] < rows[("seed", 1000)]["latency_p50_ms"]
     assert "latency p50" in out.stdout
+
+
+def test_recovery_needs_the_altitude_error_back_in_its_band_and_staying_there() -> None:
+    from groundstation.bench.chapter3 import RECOVERY_DWELL_S, recovery_time
+
+    t = np.arange(0.0, 12.0, 0.0025)
+    onset = 1.0
+    # a drop of 0.1 m that rings back with a 1.3 1/s decay (the L1-off z loop's): 0.1 e^(-1.3 s) cos(3.4 s)
+    s = np.clip(t - onset, 0.0, None)
+    z = 0.05 + np.where(t >= onset, 0.1 * np.exp(-1.3 * s) * np.cos(3.4 * s), 0.0)
+    rec, end = recovery_time(t, z, onset, 0.05, 0.02)
+    assert rec is not None and end == pytest.approx(onset + rec)
+    # the envelope crosses 0.02 m at ln(5)/1.3 = 1.24 s; a zero crossing of the ringing comes far earlier
+    # and must not count: the error leaves the band again within the dwell.
+    assert 1.0 < rec < 1.24 + 0.1
+    assert np.all(np.abs(z[(t >= end) & (t < end + RECOVERY_DWELL_S)] - 0.05) <= 0.02)
+    assert recovery_time(t, np.full_like(t, 0.05), onset, 0.05, 0.02) == (0.0, onset)  # never left the band
+    stuck = np.where(t >= onset, 0.2, 0.05)  # a lasting offset: not recovered before the record ends
+    assert recovery_time(t, stuck, onset, 0.05, 0.02) == (None, None)
+
+
+def test_slow_noise_has_the_sigma_and_correlation_time_it_was_given() -> None:
+    from emulators.vehicle import SlowNoise
+
+    noise = SlowNoise(2, sigma=0.3, tau_s=0.5, seed=4)
+    x = np.array([list(noise.step(0.01)) for _ in range(60_000)])  # 600 s, 1200 correlation times
+    assert x.std(axis=0) == pytest.approx([0.3, 0.3], rel=0.1)
+    lag = 50  # 0.5 s = tau: correlation e^-1
+    r = [np.corrcoef(x[:-lag, k], x[lag:, k])[0, 1] for k in range(2)]
+    assert r == pytest.approx([np.exp(-1.0)] * 2, abs=0.06)
+    assert abs(np.corrcoef(x[:, 0], x[:, 1])[0, 1]) < 0.1  # independent processes
+    again = SlowNoise(2, sigma=0.3, tau_s=0.5, seed=4)
+    assert [list(again.step(0.01)) for _ in range(3)] == x[:3].tolist()  # seeded: trials repeat
+
+
+def test_arena_air_and_tombo_wander_are_off_unless_asked_for() -> None:
+    from emulators.vehicle import Vehicle
+    from groundstation.bench.chapter3 import vehicle_for
+    from groundstation.params import VehicleConfig
+
+    plain = Vehicle(VehicleConfig())
+    assert plain._air is None and plain._k_f_wander is None
+    arena = Vehicle(vehicle_for("tombo-off", seed=3))
+    assert arena._air is not None and arena._k_f_wander is not None
+    assert Vehicle(vehicle_for("rigid-off", seed=3))._k_f_wander is None  # rigid blades are uniform

@@ -16,7 +16,15 @@ import numpy as np
 
 from emulators.flight import Flight, Setpoint, circle_reference
 from emulators.world import Bar, World
-from groundstation.params import AIRFRAME, VehicleConfig, uncertain_tombo
+from groundstation.params import (
+    AIRFRAME,
+    ARENA_AIR_FORCE_N,
+    ARENA_AIR_TAU_S,
+    TOMBO_K_F_WANDER,
+    TOMBO_K_F_WANDER_TAU_S,
+    VehicleConfig,
+    uncertain_tombo,
+)
 
 #: Section 3.4.2-3.4.3 means: recovery time [s], maximum deviation [m].
 SEED = {
@@ -33,14 +41,31 @@ SEED = {
         "tombo-on": (2.08, 0.135),
     },
 }
+#: Section 3.4.3's hollow 8 x 8 mm carbon tube, 1 m: with a 1 mm wall (28 mm^2 of carbon at 1.6 g/cm^3)
+#: 45 g, and the foam wrap where it is struck.
+CARBON_BAR_MASS_KG = 0.05
 CONFIGS = ("tombo-off", "rigid-off", "rigid-on", "tombo-on")
 
 
-def vehicle_for(config: str) -> VehicleConfig:
+def vehicle_for(config: str, seed: int = 0) -> VehicleConfig:
+    """The chapter-3 vehicle in the flight arena: its slow air disturbances for every configuration, and
+    for Tombo propellers the hand-made set's uncertainties including their slow thrust wander."""
     prop, l1 = config.split("-")
     on = l1 == "on"
     base = uncertain_tombo(on) if prop == "tombo" else VehicleConfig(l1=on)
-    return VehicleConfig(**{**base.__dict__, "propeller": prop, "rotor_model": "bldc", "airframe": AIRFRAME})
+    return VehicleConfig(
+        **{
+            **base.__dict__,
+            "propeller": prop,
+            "rotor_model": "bldc",
+            "airframe": AIRFRAME,
+            "air_force_n": ARENA_AIR_FORCE_N,
+            "air_tau_s": ARENA_AIR_TAU_S,
+            "noise_seed": seed,
+            "k_f_wander": TOMBO_K_F_WANDER if prop == "tombo" else 0.0,
+            "k_f_wander_tau_s": TOMBO_K_F_WANDER_TAU_S,
+        }
+    )
 
 
 @dataclass
@@ -74,11 +99,11 @@ def run_trial(
         pivot=np.array([bx, by, -(alt + bar_len - 0.15)]),
         length_m=bar_len,
         radius_m=0.026 if material == "foam" else 0.006,
-        mass_kg=0.12 if material == "foam" else 0.06,
+        mass_kg=0.12 if material == "foam" else CARBON_BAR_MASS_KG,
         material=material,
     )
     world = World()
-    f = Flight(vehicle_for(config), world=world)
+    f = Flight(vehicle_for(config, seed), world=world)
     f.arm()
     start = circle_reference(0.0, radius, speed, alt)
     f.setpoint = Setpoint(p=start.p)
@@ -94,12 +119,18 @@ def run_trial(
             rec_t.append(f.t_s)
             rec_a.append(f.state.rotor_angle.copy())
     world.bars.append(bar)
-    # Then one lap: the drone meets the bar once (on the next lap the bar may have swung back).
+    # Then the bar lap: the drone meets the bar once. It flies on for AFTER_ONSET_S, longer than the
+    # seed's slowest mean recovery; the bar is taken out of the arena once the drone is well past it,
+    # so that a second lap cannot strike it again and cut the recovery short.
     n = round((lap_s or period * 0.95) / f.ts)
     t_rel, z_err, err, acc = [], [], [], []
     onset = None
-    for k in range(n):
+    k = 0
+    while k < n or (onset is not None and k * f.ts < onset + AFTER_ONSET_S):
         t = k * f.ts
+        k += 1
+        if onset is not None and bar in world.bars and t > onset + BAR_REMOVED_AFTER_S and not f.state.in_contact:
+            world.bars.remove(bar)
         ref = circle_reference(t, radius, speed, alt)
         f.setpoint = Setpoint(reference=ref)
         f.step()
@@ -122,15 +153,47 @@ def run_trial(
     before = (tt > onset - 1.0) & (tt < onset)
     z0 = float(z[before].mean())
     thr = 0.01 if config.endswith("on") else 0.02
-    outside = np.where((tt >= onset) & (np.abs(z - z0) > thr))[0]
-    recovery_end = tt[outside[-1]] if outside.size else onset
-    rec = float(recovery_end - onset) if outside.size and outside[-1] < len(tt) - 1 else None
-    window = (tt >= onset) & (tt <= recovery_end)
+    rec, recovery_end = recovery_time(tt, z, onset, z0, thr)
+    window = (tt >= onset) & (tt <= (recovery_end if recovery_end is not None else tt[-1]))
     max_dev = float(np.array(err)[window].max()) if window.any() else 0.0
     a = np.array(acc)
     jump = np.where((tt >= onset - 0.5) & (np.abs(a - np.median(a[before])) > 3.0))[0]
     imu_onset = float(tt[jump[0]]) if jump.size else None
     return TrialResult(config, material, onset, imu_onset, rec, max_dev, crashed, **detections)
+
+
+#: How long the trial records after the first impact [s], and when the bar is taken away [s].
+AFTER_ONSET_S = 12.0
+BAR_REMOVED_AFTER_S = 1.5
+#: How long the z error must stay inside the band for the vehicle to count as recovered: longer than
+#: half a period of the L1-off altitude ringing (~0.9 s), so a zero crossing is not taken for recovery.
+RECOVERY_DWELL_S = 1.0
+
+
+def recovery_time(
+    t: np.ndarray, z_err: np.ndarray, onset_s: float, z0: float, threshold_m: float, dwell_s: float = RECOVERY_DWELL_S
+) -> tuple[float | None, float | None]:
+    """Section 3.4.2's recovery: from the collision to the moment the altitude error is back within
+    ``threshold_m`` of its pre-collision mean (and stays there for ``dwell_s``). Returns the recovery
+    time and the instant it ends; (None, None) if the record ends first; 0 if z never left the band."""
+    after = t >= onset_s
+    ts, out = t[after], np.abs(z_err[after] - z0) > threshold_m
+    if not out.any():
+        return 0.0, onset_s
+    k = int(np.argmax(out))  # first sample outside the band
+    while k < len(ts):
+        nxt = np.flatnonzero(~out[k:])
+        if not nxt.size:
+            return None, None
+        start = k + int(nxt[0])  # back inside
+        again = np.flatnonzero(out[start:])
+        end_inside = ts[start + int(again[0])] if again.size else ts[-1]
+        if end_inside - ts[start] >= dwell_s:
+            return float(ts[start] - onset_s), float(ts[start])
+        if not again.size:
+            return None, None
+        k = start + int(again[0])
+    return None, None
 
 
 def _detect(f: Flight, t: list[float], angles: list[np.ndarray], seed: int) -> dict[str, object]:
@@ -152,18 +215,45 @@ def _detect(f: Flight, t: list[float], angles: list[np.ndarray], seed: int) -> d
     return out
 
 
-def table(trials: int = 1) -> str:
+def _trial(job: tuple[str, str, int]) -> TrialResult:
+    return run_trial(*job)
+
+
+def table(trials: int = 30, workers: int | None = None) -> str:
+    """Both bars x four configurations x ``trials`` seeds on worker processes, means beside the seed's.
+    The arena's air makes single trials vary by seconds without L1 (as the seed's spread), so the means
+    need tens of trials to settle."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    jobs = [(cfg, material, seed) for material in ("foam", "carbon") for cfg in CONFIGS for seed in range(trials)]
+    with ProcessPoolExecutor(workers) as pool:
+        results = list(pool.map(_trial, jobs, chunksize=4))
     lines = [
-        "Chapter 3 collision experiment, circle r = 1 m at 1 m/s through a free-hanging bar",
-        f"{'bar':<7} {'configuration':<10} {'recovery seed':>13} {'ours':>7} {'max dev seed':>13} {'ours':>7}",
+        f"Chapter 3 collision experiment, circle r = 1 m at 1 m/s through a free-hanging bar, {trials} trials each",
+        f"{'bar':<7} {'configuration':<10} {'recovery seed':>13} {'ours':>6} {'diff':>6} {'not rec.':>8} "
+        f"{'max dev seed':>13} {'ours':>6} {'crashed':>8}",
     ]
     for material in ("foam", "carbon"):
+        means: dict[str, tuple[float, float]] = {}
         for cfg in CONFIGS:
-            results = [run_trial(cfg, material, seed) for seed in range(trials)]
-            recs = [r.recovery_s for r in results if r.recovery_s is not None]
+            mine = [r for r in results if r.material == material and r.config == cfg]
+            flying = [r for r in mine if not r.crashed and r.onset_s is not None]
+            recs = [r.recovery_s for r in flying if r.recovery_s is not None]
             rec = float(np.mean(recs)) if recs else float("nan")
-            dev = float(np.mean([r.max_deviation_m for r in results]))
+            dev = float(np.mean([r.max_deviation_m for r in flying])) if flying else float("nan")
+            means[cfg] = (rec, dev)
             s_rec, s_dev = SEED[material][cfg]
-            crash = " (crashed)" if any(r.crashed for r in results) else ""
-            lines.append(f"{material:<7} {cfg:<10} {s_rec:13.2f} {rec:7.2f} {s_dev:13.3f} {dev:7.3f}{crash}")
+            lines.append(
+                f"{material:<7} {cfg:<10} {s_rec:13.2f} {rec:6.2f} {100 * (rec / s_rec - 1):+5.0f}% "
+                f"{len(flying) - len(recs):8d} {s_dev:13.3f} {dev:6.3f} {sum(r.crashed for r in mine):8d}"
+            )
+        for k, name in enumerate(("recovery", "max deviation")):
+            ours = sorted(CONFIGS, key=lambda c, k=k: means[c][k])
+            seed = sorted(CONFIGS, key=lambda c, k=k: SEED[material][c][k])
+            verdict = "same as the seed" if ours == seed else f"NOT the seed's ({' < '.join(seed)})"
+            lines.append(f"  {material} {name} ordering: {' < '.join(ours)}: {verdict}")
+    lines.append(
+        f"not rec.: struck and flying but not back in the band {AFTER_ONSET_S:.0f} s after the impact "
+        "(left out of the mean, which is then a lower bound)"
+    )
     return "\n".join(lines)

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.bench.chapter3 import CONFIGS, SEED
+from groundstation.bench.chapter3 import AFTER_ONSET_S, CONFIGS, SEED
 
 
 @dataclass
@@ -86,6 +86,9 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
                 "trials": len(mine),
                 "crashed": sum(r["crashed"] for r in mine),
                 "no_contact": sum(r["onset_s"] is None for r in mine),
+                # struck and still flying, but not back in the band before the record ended: their recovery
+                # is longer than the record, and the mean of the others is a lower bound
+                "not_recovered": len(ok) - len(rec),
                 "recovery_s": Summary.of(rec).as_dict(),
                 "max_deviation_m": Summary.of(dev).as_dict(),
                 "seed": {"recovery_s": seed_rec, "max_deviation_m": seed_dev},
@@ -155,14 +158,16 @@ def markdown(summary: dict[str, Any], wall_s: float | None = None, command: str 
         lines += [
             f"## {material} bar",
             "",
-            "| configuration | trials | crashed | recovery seed [s] | recovery ours mean ± std (95 % CI) | "
-            "median [IQR] | max dev seed [m] | max dev ours mean ± std | detected at 50 Hz: Alg. 4.1 / ours |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| configuration | trials | crashed | not recovered | recovery seed [s] | "
+            "recovery ours mean ± std (95 % CI) | median [IQR] | max dev seed [m] | max dev ours mean ± std | "
+            "detected at 50 Hz: Alg. 4.1 / ours |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for cfg, c in m["configs"].items():
             r, d = c["recovery_s"], c["max_deviation_m"]
             lines.append(
-                f"| {cfg} | {c['trials']} | {c['crashed']} | {c['seed']['recovery_s']:.2f} | "
+                f"| {cfg} | {c['trials']} | {c['crashed']} | {c.get('not_recovered', 0)} | "
+                f"{c['seed']['recovery_s']:.2f} | "
                 f"{r['mean']:.2f} ± {r['std']:.2f} ({r['ci95'][0]:.2f}–{r['ci95'][1]:.2f}) | "
                 f"{r['median']:.2f} [{r['iqr'][0]:.2f}–{r['iqr'][1]:.2f}] | {c['seed']['max_deviation_m']:.3f} | "
                 f"{d['mean']:.3f} ± {d['std']:.3f} | {_det(c, 'seed')} / {_det(c, 'ours')} |"
@@ -174,6 +179,11 @@ def markdown(summary: dict[str, Any], wall_s: float | None = None, command: str 
                 f"- {metric} ordering, fastest/smallest first: ours {' < '.join(o['ours'])}; "
                 f"seed {' < '.join(o['seed'])} ({verdict})"
             )
+        lines.append(
+            "- not recovered: struck, still flying, and not back within the band when the record ended "
+            f"({AFTER_ONSET_S:.0f} s after the impact); left out of the recovery statistics, which are then a "
+            "lower bound"
+        )
         sig = [t for t in m["tests"] if t["p"] < 0.05]
         lines.append(f"- Mann-Whitney U, p < 0.05 in {len(sig)} of {len(m['tests'])} configuration pairs x metrics")
         lines += ["", f"![{material}](boxplot_{material}.png)", ""]
