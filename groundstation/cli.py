@@ -515,6 +515,23 @@ def cmd_bench_detector(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_reaction(args: argparse.Namespace) -> int:
+    from groundstation.bench.reaction import table, timed_run, write_csv
+
+    _build_config(args)
+    detectors = tuple(d.strip() for d in args.detectors.split(",") if d.strip())
+    for det in detectors:
+        if det not in ("seed", "ours"):
+            raise ConfigError(f"unknown detector {det!r} in --detectors; known: seed, ours")
+    results, wall_s = timed_run(args.trials, detectors, args.rate_hz, args.workers)
+    print(table(results, wall_s))
+    if args.csv:
+        Path(args.csv).parent.mkdir(parents=True, exist_ok=True)
+        write_csv(results, args.csv)
+        print(f"trials: {args.csv}")
+    return 0
+
+
 def cmd_bench_step(args: argparse.Namespace) -> int:
     from groundstation.bench.drone import step_responses
 
@@ -706,6 +723,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--first-seed", type=int, default=0, help="seed of the first flight (thresholds were tuned on 0-9)")
     b.add_argument("--json", action="store_true", help="also print the figures as JSON")
     b.set_defaults(func=cmd_bench_detector)
+    b = bsub.add_parser("reaction", help="hover strikes with detector and planner in the loop: did it reach x_r?")
+    _add_common(b)
+    b.add_argument("--trials", type=int, default=30, help="hover strikes per detector (default 30)")
+    b.add_argument("--detectors", default="seed,ours", help="comma-separated: seed,ours (default both)")
+    b.add_argument("--rate-hz", type=int, default=1000, help="encoder frame rate (default 1000)")
+    b.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
+    b.add_argument("--csv", default=None, help="also write every trial to this CSV file")
+    b.set_defaults(func=cmd_bench_reaction)
     b = bsub.add_parser("step", help="step responses of the emulated drone, plotted")
     _add_common(b)
     b.add_argument("--png", default="docs/step_response.png", help="where to save the plot")

@@ -20,6 +20,8 @@ SUBCOMMANDS = [
     ["emulate", "encoder"],
     ["bench"],
     ["bench", "link"],
+    ["bench", "chapter3"],
+    ["bench", "reaction"],
 ]
 
 

@@ -69,6 +69,16 @@ class RecordedFlight:
         return self.angles[k - 1] + u * (self.angles[k] - self.angles[k - 1])
 
 
+def hover_bar(rng: np.random.Generator) -> Bar:
+    """A bar hanging beside a front rotor of a drone hovering at the origin, swung in: the random offset
+    and swing rate set how deep and hard it hits, from a graze of the blade tips to a full strike."""
+    side = rng.choice([-1.0, 1.0])
+    offset = rng.uniform(0.33, 0.50)  # bar axis from the body centre, along body y
+    bar = Bar(pivot=np.array([0.17, side * offset, -2.2]), length_m=1.6, material="foam", mass_kg=0.15)
+    bar.swing_rate = np.array([side * math.radians(rng.uniform(15.0, 70.0)), 0.0])
+    return bar
+
+
 def _record(f: Flight, seconds: float, t: list[float], a: list[np.ndarray], setpoint=None) -> None:  # type: ignore[no-untyped-def]
     for _ in range(round(seconds / f.ts)):
         if setpoint is not None:
@@ -105,12 +115,7 @@ def fly(kind: str, seed: int) -> RecordedFlight:
         f.setpoint = Setpoint(p=hover)
         _record(f, 5.0, t, a)
         if kind == "hover":
-            # A bar hanging beside a front rotor, swung in: offset and rate set how deep and hard it hits.
-            side = rng.choice([-1.0, 1.0])
-            offset = rng.uniform(0.33, 0.50)  # bar axis from the body centre, along body y
-            bar = Bar(pivot=np.array([0.17, side * offset, -2.2]), length_m=1.6, material="foam", mass_kg=0.15)
-            bar.swing_rate = np.array([side * math.radians(rng.uniform(15.0, 70.0)), 0.0])
-            world.bars.append(bar)
+            world.bars.append(hover_bar(rng))
             _record(f, 4.0, t, a)
         else:  # pass
             speed = rng.uniform(0.3, 0.8)
