@@ -523,7 +523,11 @@ def cmd_bench_reaction(args: argparse.Namespace) -> int:
     for det in detectors:
         if det not in ("seed", "ours"):
             raise ConfigError(f"unknown detector {det!r} in --detectors; known: seed, ours")
-    results, wall_s = timed_run(args.trials, detectors, args.rate_hz, args.workers)
+    kinds = tuple(k.strip() for k in args.flights.split(",") if k.strip())
+    for kind in kinds:
+        if kind not in ("hover", "pass"):
+            raise ConfigError(f"unknown flight {kind!r} in --flights; known: hover, pass")
+    results, wall_s = timed_run(args.trials, detectors, args.rate_hz, args.workers, kinds)
     print(table(results, wall_s))
     if args.csv:
         Path(args.csv).parent.mkdir(parents=True, exist_ok=True)
@@ -723,9 +727,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--first-seed", type=int, default=0, help="seed of the first flight (thresholds were tuned on 0-9)")
     b.add_argument("--json", action="store_true", help="also print the figures as JSON")
     b.set_defaults(func=cmd_bench_detector)
-    b = bsub.add_parser("reaction", help="hover strikes with detector and planner in the loop: did it reach x_r?")
+    b = bsub.add_parser("reaction", help="collisions, detector and planner in the loop: did the reaction get there?")
     _add_common(b)
-    b.add_argument("--trials", type=int, default=30, help="hover strikes per detector (default 30)")
+    b.add_argument("--trials", type=int, default=30, help="trials per flight kind and detector (default 30)")
+    b.add_argument(
+        "--flights", default="hover,pass", help="hover (strike in hover, hover reaction), pass (flight past a bar)"
+    )
     b.add_argument("--detectors", default="seed,ours", help="comma-separated: seed,ours (default both)")
     b.add_argument("--rate-hz", type=int, default=1000, help="encoder frame rate (default 1000)")
     b.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")

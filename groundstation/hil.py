@@ -26,7 +26,7 @@ from groundstation.config import Config
 from groundstation.detector import CollisionEvent
 from groundstation.link import LinkEvent
 from groundstation.pipeline import FrameResult
-from groundstation.reactions import Plan, ReactionPlanner
+from groundstation.reactions import Plan, ReactionPlanner, plan_reaction
 from groundstation.service import EncoderService, Sink
 from groundstation.store import Store
 from groundstation.viewer import RecordingBus
@@ -92,26 +92,14 @@ class HILService:
         asyncio.get_running_loop().call_later(
             SPEEDS_AFTER_S, lambda: self._complete_speeds(event_id, event.t_s, before)
         )
-        if self.state.step == "goto" and self.state.goal is not None:
-            mode = "trajectory"
-            # The flight direction is the leg being flown (mid-detour it is not the bearing of the goal).
-            nxt = self.state.waypoints[0] if self.state.waypoints else self.state.goal
-            heading = math.atan2(float(nxt[1] - x_c[1]), float(nxt[0] - x_c[0]))
-            plan = self.planner.trajectory(
-                x_c,
-                event.propeller,
-                event.t_s,
-                self.state.goal,
-                heading=heading,
-                yaw=tel.yaw_enu,
-                rest=self.state.waypoints,
-            )
-        elif self.state.step in ("hover", "goto"):
-            mode = "hover"
-            plan = self.planner.hover(x_c, event.propeller, event.t_s, yaw=tel.yaw_enu)
-        else:
+        planned = plan_reaction(
+            self.planner, self.state.step, x_c, event.propeller, event.t_s, tel.yaw_enu,
+            self.state.goal, self.state.waypoints,
+        )  # fmt: skip
+        if planned is None:
             log.info("collision on propeller %d while %s: no reaction", event.propeller, self.state.step)
             return
+        mode, plan = planned
         self.store.add_reaction(
             self.flight, event_id, mode, [[float(v) for v in w] for w in plan.waypoints], plan.hold, plan.reason
         )

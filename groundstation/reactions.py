@@ -146,6 +146,12 @@ class CollisionMap:
         self.obstacles.append(ob)
         return ob
 
+    def near(self, position: np.ndarray) -> MapObstacle | None:
+        """The obstacle an estimate at ``position`` would merge into, if any."""
+        p = np.asarray(position, dtype=float)
+        close = [ob for ob in self.obstacles if np.linalg.norm(ob.position[:2] - p[:2]) < self.merge_m]
+        return min(close, key=lambda ob: float(np.linalg.norm(ob.position[:2] - p[:2]))) if close else None
+
     def clearance_violations(self, a: np.ndarray, b: np.ndarray, clearance_m: float) -> list[MapObstacle]:
         """Known obstacles within ``clearance_m`` (horizontally) of the segment a -> b."""
         out = []
@@ -207,6 +213,9 @@ class ReactionPlanner:
     clearance_m: float = 0.6
     geofence: Geofence = field(default_factory=Geofence)
     max_clamp_m: float = 0.3  # a reaction moved further than this by the fence is no longer the reaction
+    #: a strike on a mapped obstacle this soon after its last one is the same contact (the vehicle carried
+    #: on into it, or was knocked round against it) [s]
+    same_contact_s: float = 1.0
     collision_map: CollisionMap = field(default_factory=CollisionMap)
 
     def hover(self, x_c: np.ndarray, propeller: int, t_s: float, yaw: float = 0.0, confidence: float = 1.0) -> Plan:
@@ -240,7 +249,14 @@ class ReactionPlanner:
         # off when the body is yawed against the path (nose along the path puts propeller 3 at 45 deg).
         # Struck at the rear there is nothing in the way: no detour, nothing to map.
         hub = x + self.l_a_m * propeller_direction_enu(propeller, yaw)
+        known = self.collision_map.near(hub)
+        recent = known is not None and t_s - known.t_s < self.same_contact_s
         ob = self.collision_map.add(hub, t_s, propeller, confidence) if detour else None
+        if rest and detour and recent:
+            # Struck again by the obstacle this detour is already backing away from (the vehicle's momentum
+            # or the knock of the first strike carried it on): keep backing away. A fresh detour from here
+            # would pick its side from whichever rotor touched last, and can lead through the obstacle.
+            return self._safe(self._route_around([np.asarray(w, dtype=float) for w in rest], x), ob)
         # Struck at the rear (nothing to avoid): keep flying what was planned. Otherwise the new detour
         # replaces the rest of an old one and rejoins the straight path to the target.
         path = [np.asarray(w, dtype=float) for w in rest] if rest and not detour else [tgt]
@@ -331,3 +347,28 @@ class ReactionPlanner:
                 )
             safe.append(c)
         return Plan(safe, reason="detour" if len(safe) > 1 else "recover", obstacle=ob)
+
+
+def plan_reaction(
+    planner: ReactionPlanner,
+    step: str,
+    x_c: np.ndarray,
+    propeller: int,
+    t_s: float,
+    yaw: float,
+    goal: np.ndarray | None,
+    waypoints: list[np.ndarray],
+) -> tuple[str, Plan] | None:
+    """Which reaction a collision gets in each mission step: flying to a goal, the trajectory reaction
+    (section 4.3.2); hovering, the hover reaction (4.3.1); anything else (taking off, landing), none.
+    ``waypoints`` is what is still to be flown; the flight direction is the leg being flown (mid-detour
+    it is not the bearing of the goal)."""
+    if step == "goto" and goal is not None:
+        nxt = waypoints[0] if waypoints else goal
+        heading = math.atan2(float(nxt[1] - x_c[1]), float(nxt[0] - x_c[0]))
+        return "trajectory", planner.trajectory(
+            x_c, propeller, t_s, goal, heading=heading, yaw=yaw, rest=waypoints
+        )  # fmt: skip
+    if step in ("hover", "goto"):
+        return "hover", planner.hover(x_c, propeller, t_s, yaw=yaw)
+    return None

@@ -29,6 +29,14 @@ from groundstation.sinks import ConsoleSink
 
 #: A detection counts for an impact if it comes this soon after it, on the same propeller.
 MATCH_WINDOW_S = 0.15
+#: The emulated HIL arena (ENU corners), larger than the default fence (the seed's 5.7 x 4 m room): the
+#: default scenario flies 5 m along +y.
+ARENA_GEOFENCE = ("-3,-3,0", "3,6,2.5")
+
+
+def arena_planner(cfg: Config):  # type: ignore[no-untyped-def]
+    """The reaction planner of an emulated session: the configuration's, fenced by the emulated arena."""
+    return cfg.replace(geofence_lower=ARENA_GEOFENCE[0], geofence_upper=ARENA_GEOFENCE[1]).planner()
 
 
 log = logging.getLogger("tombo.sim")
@@ -408,8 +416,7 @@ async def run_hil_sim(
         service_cfg = cfg.replace(serial=board.path, raw_log=str(raw_log))
         try:
             await bridge.connect(timeout_s=20.0)
-            # The emulated arena is the scenario's, larger than the default fence (the seed's 5.7 x 4 m room).
-            planner = cfg.replace(geofence_lower="-3,-3,0", geofence_upper="3,6,2.5").planner()
+            planner = arena_planner(cfg)
             bus = open_bus_with_view(cfg, rrd_path)
             hil = HILService(service_cfg, bridge, planner, store, sc.mission, [] if quiet else [ConsoleSink()], bus=bus)
             api = await serve_api(hil)

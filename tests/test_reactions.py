@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from groundstation.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
 from groundstation.reactions import (
     Geofence,
+    Plan,
     ReactionPlanner,
     hover_reaction,
     obstacle_estimate,
@@ -186,3 +187,26 @@ def test_a_rear_strike_mid_detour_keeps_the_detour() -> None:
         np.array([1.1, 2.5, 1.0]), 4, 1.0, target, heading=math.pi / 2, yaw=math.pi / 2, rest=rest
     )
     assert [w.tolist() for w in second.waypoints[-len(rest) :]] == [w.tolist() for w in rest]
+
+
+def test_a_second_strike_on_the_obstacle_being_backed_away_from_keeps_backing_away() -> None:
+    """Recorded in the lock-step reaction bench (seed 2 of its flights past a heavy bar): after the
+    front-left rotor's strike the vehicle's momentum carried it on into the bar and the front-right rotor
+    touched it 0.33 s later. A fresh detour from there went left, through the bar; the vehicle was lost."""
+    fence = Geofence(lower=(-3.0, -3.0, 0.0), upper=(3.0, 6.0, 2.5))
+    goal = np.array([0.5, 5.0, 1.0])
+
+    def first_strike() -> tuple[ReactionPlanner, Plan]:
+        planner = ReactionPlanner(geofence=fence)
+        return planner, planner.trajectory(np.array([0.5, 2.756, 0.994]), 3, 11.205, goal, yaw=math.pi / 2)
+
+    planner, first = first_strike()
+    assert first.waypoints[0][1] < 2.3  # backs off along the path it came by
+    x = np.array([0.347, 2.894, 0.953])
+    again = planner.trajectory(x, 1, 11.53, goal, heading=-math.pi / 2, yaw=math.pi / 2 + 0.17, rest=first.waypoints)
+    assert np.allclose(again.waypoints[0], first.waypoints[0])  # still backing away
+    assert np.allclose(again.waypoints[-1], goal)
+    assert len(planner.collision_map.obstacles) == 1  # the same obstacle, seen twice
+    planner, first = first_strike()
+    later = planner.trajectory(x, 1, 13.5, goal, heading=-math.pi / 2, yaw=math.pi / 2 + 0.17, rest=first.waypoints)
+    assert not np.allclose(later.waypoints[0], first.waypoints[0])  # a new contact gets a new plan
