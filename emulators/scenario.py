@@ -12,6 +12,8 @@ Positions are ENU metres (the seed's and ROS's convention; the emulator converts
     propeller = "tombo"      # or "rigid"
     l1 = true
     uncertain = false        # the chapter-3 uncertainties of a hand-made Tombo set
+    arena_air = false        # the chapter-3 arena's slow air (and, with Tombo, the set's thrust wander);
+                             # or set air_force_n, air_tau_s, k_f_wander, k_f_wander_tau_s yourself
 
     [encoder]
     rate_hz = 1000
@@ -51,7 +53,17 @@ from emulators.flight import Flight, Setpoint
 from emulators.world import MATERIALS, Bar, Wall, World
 from groundstation.errors import ConfigError
 from groundstation.frames import enu_to_ned
-from groundstation.params import AIRFRAME, S5_AIRFRAME, S5_GAINS, VehicleConfig, uncertain_tombo
+from groundstation.params import (
+    AIRFRAME,
+    ARENA_AIR_FORCE_N,
+    ARENA_AIR_TAU_S,
+    S5_AIRFRAME,
+    S5_GAINS,
+    TOMBO_K_F_WANDER,
+    TOMBO_K_F_WANDER_TAU_S,
+    VehicleConfig,
+    uncertain_tombo,
+)
 
 DEFAULT_SCENARIO = """
 [scenario]
@@ -248,8 +260,31 @@ def parse(text: str, origin: str = "scenario") -> Scenario:
     if airframe is None:
         raise ConfigError(f"{origin}: vehicle.airframe must be s5 (chapter 4, default) or qav (chapter 3)")
     gains = S5_GAINS if airframe is S5_AIRFRAME else base.gains
+    # The chapter-3 arena's slow air and the hand-made Tombo set's thrust wander: off unless asked for.
+    arena = bool(veh.get("arena_air", False))
+    noise = {
+        "air_force_n": ARENA_AIR_FORCE_N if arena else 0.0,
+        "air_tau_s": ARENA_AIR_TAU_S,
+        "k_f_wander": TOMBO_K_F_WANDER if arena and prop == "tombo" else 0.0,
+        "k_f_wander_tau_s": TOMBO_K_F_WANDER_TAU_S,
+        "noise_seed": int(sc.get("seed", 0)),
+    }
+    for key in ("air_force_n", "air_tau_s", "k_f_wander", "k_f_wander_tau_s"):
+        if key in veh:
+            value = veh[key]
+            number = isinstance(value, int | float) and not isinstance(value, bool)
+            if not number or value < 0 or (key.endswith("tau_s") and value <= 0):
+                raise ConfigError(f"{origin}: vehicle.{key} must be a number >= 0 (a time > 0), got {value!r}")
+            noise[key] = float(value)
     vehicle = VehicleConfig(
-        **{**base.__dict__, "propeller": prop, "rotor_model": "bldc", "airframe": airframe, "gains": gains}
+        **{
+            **base.__dict__,
+            "propeller": prop,
+            "rotor_model": "bldc",
+            "airframe": airframe,
+            "gains": gains,
+            **noise,
+        }
     )
     bars = []
     for k, b in enumerate(data.get("bars", [])):

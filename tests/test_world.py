@@ -143,3 +143,26 @@ def test_a_fixed_pole_cannot_pass_through_the_airframe_between_the_rotors() -> N
         x += v[0] * dt
     assert x < 0.3 - pole.radius_m - HULL_CENTRE_RADIUS_M + 0.03  # stopped within 3 cm of touching
     assert v[0] < 0.0  # and bounced back
+
+
+def test_a_scenario_can_ask_for_the_arena_air_and_rejects_nonsense() -> None:
+    from emulators.scenario import parse
+    from emulators.vehicle import Vehicle
+    from groundstation.errors import ConfigError
+    from groundstation.params import ARENA_AIR_FORCE_N, TOMBO_K_F_WANDER
+
+    base = "[scenario]\nseed = 4\n[vehicle]\npropeller = '{prop}'\n{extra}\n[[mission]]\ndo = 'takeoff'\n"
+    plain = parse(base.format(prop="tombo", extra="")).vehicle
+    assert plain.air_force_n == 0.0 and plain.k_f_wander == 0.0  # off unless asked for
+    arena = parse(base.format(prop="tombo", extra="arena_air = true")).vehicle
+    assert (arena.air_force_n, arena.k_f_wander, arena.noise_seed) == (ARENA_AIR_FORCE_N, TOMBO_K_F_WANDER, 4)
+    assert parse(base.format(prop="rigid", extra="arena_air = true")).vehicle.k_f_wander == 0.0
+    own = parse(base.format(prop="tombo", extra="air_force_n = 0.4\nair_tau_s = 3")).vehicle
+    assert (own.air_force_n, own.air_tau_s) == (0.4, 3.0)
+    v = Vehicle(own)
+    v.step(0.0025, [40.0] * 4)
+    assert v._air is not None and any(x != 0.0 for x in v._air.value)
+    with pytest.raises(ConfigError, match=r"vehicle\.air_tau_s must be"):
+        parse(base.format(prop="tombo", extra="air_tau_s = 0"))
+    with pytest.raises(ConfigError, match=r"vehicle\.k_f_wander must be"):
+        parse(base.format(prop="tombo", extra="k_f_wander = 'lots'"))
