@@ -508,7 +508,7 @@ def cmd_bench_detector(args: argparse.Namespace) -> int:
     import time as _time
 
     t0 = _time.perf_counter()
-    results = evaluate(args.flights, first_seed=args.first_seed)
+    results = evaluate(args.flights, first_seed=args.first_seed, arena_air=args.arena_air)
     print(render(results, args.flights, _time.perf_counter() - t0))
     if args.json:
         print(json.dumps(as_rows(results)))
@@ -726,6 +726,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--flights", type=int, default=10, help="flights of each kind: hover strikes, passes, clean")
     b.add_argument("--first-seed", type=int, default=0, help="seed of the first flight (thresholds were tuned on 0-9)")
     b.add_argument("--json", action="store_true", help="also print the figures as JSON")
+    b.add_argument(
+        "--arena-air", action="store_true", help="fly in the chapter-3 arena's slow air, with the Tombo thrust wander"
+    )
     b.set_defaults(func=cmd_bench_detector)
     b = bsub.add_parser("reaction", help="collisions, detector and planner in the loop: did the reaction get there?")
     _add_common(b)

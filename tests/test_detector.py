@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -226,3 +227,13 @@ def test_our_detector_does_not_blame_the_diagonal_the_controller_slows() -> None
     rows += [[4400, 4400, 3700, 4400]] * 2 + [[4500, 4500, 3500, 3500]] * 3 + [[4450, 4450, 4000, 3900]] * 3
     rows += steady(4400.0, 20)
     assert [e.propeller for _, e in run(RotorResidualDetector(), rows)] == [3]
+
+
+def test_the_detector_bench_can_fly_in_the_arena_air() -> None:
+    from groundstation.bench.detection import fly, vehicle
+    from groundstation.params import ARENA_AIR_FORCE_N
+
+    assert vehicle().air_force_n == 0.0 and vehicle(arena_air=True, seed=3).air_force_n == ARENA_AIR_FORCE_N
+    calm, windy = fly("hover", 2), fly("hover", 2, arena_air=True)
+    assert calm.impacts and windy.impacts  # the bar still strikes
+    assert not np.allclose(calm.angles[-1], windy.angles[-1])  # and the rotors worked against the air

@@ -31,18 +31,46 @@ from emulators.flight import Flight, Setpoint, circle_reference
 from emulators.scenario import collisions
 from emulators.world import Bar, World
 from groundstation.detector import make_detector
-from groundstation.params import S5_AIRFRAME, S5_GAINS, VehicleConfig, uncertain_tombo
+from groundstation.params import (
+    ARENA_AIR_FORCE_N,
+    ARENA_AIR_TAU_S,
+    S5_AIRFRAME,
+    S5_GAINS,
+    TOMBO_K_F_WANDER,
+    TOMBO_K_F_WANDER_TAU_S,
+    VehicleConfig,
+    uncertain_tombo,
+)
 from groundstation.pipeline import EncoderPipeline
 from groundstation.sim import MATCH_WINDOW_S
 
 KINDS = ("hover", "pass", "clean")
 
 
-def vehicle() -> VehicleConfig:
-    """The chapter-4 S5 drone with the hand-made Tombo set (hover ~4400 rpm, like the seed's flights)."""
+def vehicle(arena_air: bool = False, seed: int = 0) -> VehicleConfig:
+    """The chapter-4 S5 drone with the hand-made Tombo set (hover ~4400 rpm, like the seed's flights);
+    ``arena_air`` adds the chapter-3 arena's slow air and the set's thrust wander (``params.ARENA_AIR_*``)."""
     base = uncertain_tombo(True)
+    noise = (
+        {
+            "air_force_n": ARENA_AIR_FORCE_N,
+            "air_tau_s": ARENA_AIR_TAU_S,
+            "k_f_wander": TOMBO_K_F_WANDER,
+            "k_f_wander_tau_s": TOMBO_K_F_WANDER_TAU_S,
+            "noise_seed": seed,
+        }
+        if arena_air
+        else {}
+    )
     return VehicleConfig(
-        **{**base.__dict__, "rotor_model": "bldc", "airframe": S5_AIRFRAME, "gains": S5_GAINS, "propeller": "tombo"}
+        **{
+            **base.__dict__,
+            "rotor_model": "bldc",
+            "airframe": S5_AIRFRAME,
+            "gains": S5_GAINS,
+            "propeller": "tombo",
+            **noise,
+        }
     )
 
 
@@ -88,10 +116,10 @@ def _record(f: Flight, seconds: float, t: list[float], a: list[np.ndarray], setp
         a.append(f.state.rotor_angle.copy())
 
 
-def fly(kind: str, seed: int) -> RecordedFlight:
+def fly(kind: str, seed: int, arena_air: bool = False) -> RecordedFlight:
     rng = np.random.default_rng(1000 * KINDS.index(kind) + seed)
     world = World()
-    f = Flight(vehicle(), world=world)
+    f = Flight(vehicle(arena_air, seed=1000 * KINDS.index(kind) + seed), world=world)
     t: list[float] = [0.0]
     a: list[np.ndarray] = [f.state.rotor_angle.copy()]
     f.arm()
@@ -212,9 +240,10 @@ def evaluate(
     rates: tuple[int, ...] = (50, 1000),
     params: dict[str, dict[str, float]] | None = None,
     first_seed: int = 0,
+    arena_air: bool = False,
 ) -> dict[tuple[str, int], Score]:
     params = params or {}
-    recorded = [fly(kind, first_seed + seed) for kind in KINDS for seed in range(flights)]
+    recorded = [fly(kind, first_seed + seed, arena_air) for kind in KINDS for seed in range(flights)]
     out: dict[tuple[str, int], Score] = {}
     for det in ("seed", "ours"):
         for rate in rates:
