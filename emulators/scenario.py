@@ -53,17 +53,7 @@ from emulators.flight import Flight, Setpoint
 from emulators.world import MATERIALS, Bar, Wall, World
 from groundstation.errors import ConfigError
 from groundstation.frames import enu_to_ned
-from groundstation.params import (
-    AIRFRAME,
-    ARENA_AIR_FORCE_N,
-    ARENA_AIR_TAU_S,
-    S5_AIRFRAME,
-    S5_GAINS,
-    TOMBO_K_F_WANDER,
-    TOMBO_K_F_WANDER_TAU_S,
-    VehicleConfig,
-    uncertain_tombo,
-)
+from groundstation.params import AIRFRAME, S5_AIRFRAME, S5_GAINS, VehicleConfig, arena_noise, uncertain_tombo
 
 DEFAULT_SCENARIO = """
 [scenario]
@@ -261,14 +251,9 @@ def parse(text: str, origin: str = "scenario") -> Scenario:
         raise ConfigError(f"{origin}: vehicle.airframe must be s5 (chapter 4, default) or qav (chapter 3)")
     gains = S5_GAINS if airframe is S5_AIRFRAME else base.gains
     # The chapter-3 arena's slow air and the hand-made Tombo set's thrust wander: off unless asked for.
-    arena = bool(veh.get("arena_air", False))
-    noise = {
-        "air_force_n": ARENA_AIR_FORCE_N if arena else 0.0,
-        "air_tau_s": ARENA_AIR_TAU_S,
-        "k_f_wander": TOMBO_K_F_WANDER if arena and prop == "tombo" else 0.0,
-        "k_f_wander_tau_s": TOMBO_K_F_WANDER_TAU_S,
-        "noise_seed": int(sc.get("seed", 0)),
-    }
+    noise: dict[str, float | int] = arena_noise(prop, int(sc.get("seed", 0)))
+    if not veh.get("arena_air", False):
+        noise.update(air_force_n=0.0, k_f_wander=0.0)
     for key in ("air_force_n", "air_tau_s", "k_f_wander", "k_f_wander_tau_s"):
         if key in veh:
             value = veh[key]

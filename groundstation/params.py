@@ -189,6 +189,18 @@ TOMBO_K_F_WANDER = 0.05
 TOMBO_K_F_WANDER_TAU_S = 2.0
 
 
+def arena_noise(propeller: str, seed: int) -> dict[str, float | int]:
+    """The VehicleConfig fields that put a vehicle in the chapter-3 arena's air, with the Tombo set's
+    thrust wander when it flies Tombo propellers (rigid blades are uniform)."""
+    return {
+        "air_force_n": ARENA_AIR_FORCE_N,
+        "air_tau_s": ARENA_AIR_TAU_S,
+        "k_f_wander": TOMBO_K_F_WANDER if propeller == "tombo" else 0.0,
+        "k_f_wander_tau_s": TOMBO_K_F_WANDER_TAU_S,
+        "noise_seed": seed,
+    }
+
+
 def uncertain_tombo(l1: bool) -> VehicleConfig:
     """The chapter-3 uncertainties of a hand-made Tombo set (section 3.3.3): weaker, uneven, speed-dependent.
     The slow wander (TOMBO_K_F_WANDER) is added by the chapter-3 experiment only, for now."""

@@ -16,15 +16,7 @@ import numpy as np
 
 from emulators.flight import Flight, Setpoint, circle_reference
 from emulators.world import Bar, World
-from groundstation.params import (
-    AIRFRAME,
-    ARENA_AIR_FORCE_N,
-    ARENA_AIR_TAU_S,
-    TOMBO_K_F_WANDER,
-    TOMBO_K_F_WANDER_TAU_S,
-    VehicleConfig,
-    uncertain_tombo,
-)
+from groundstation.params import AIRFRAME, VehicleConfig, arena_noise, uncertain_tombo
 
 #: Section 3.4.2-3.4.3 means: recovery time [s], maximum deviation [m].
 SEED = {
@@ -54,17 +46,7 @@ def vehicle_for(config: str, seed: int = 0) -> VehicleConfig:
     on = l1 == "on"
     base = uncertain_tombo(on) if prop == "tombo" else VehicleConfig(l1=on)
     return VehicleConfig(
-        **{
-            **base.__dict__,
-            "propeller": prop,
-            "rotor_model": "bldc",
-            "airframe": AIRFRAME,
-            "air_force_n": ARENA_AIR_FORCE_N,
-            "air_tau_s": ARENA_AIR_TAU_S,
-            "noise_seed": seed,
-            "k_f_wander": TOMBO_K_F_WANDER if prop == "tombo" else 0.0,
-            "k_f_wander_tau_s": TOMBO_K_F_WANDER_TAU_S,
-        }
+        **{**base.__dict__, "propeller": prop, "rotor_model": "bldc", "airframe": AIRFRAME, **arena_noise(prop, seed)}
     )
 
 

@@ -31,16 +31,7 @@ from emulators.flight import Flight, Setpoint, circle_reference
 from emulators.scenario import collisions
 from emulators.world import Bar, World
 from groundstation.detector import make_detector
-from groundstation.params import (
-    ARENA_AIR_FORCE_N,
-    ARENA_AIR_TAU_S,
-    S5_AIRFRAME,
-    S5_GAINS,
-    TOMBO_K_F_WANDER,
-    TOMBO_K_F_WANDER_TAU_S,
-    VehicleConfig,
-    uncertain_tombo,
-)
+from groundstation.params import S5_AIRFRAME, S5_GAINS, VehicleConfig, arena_noise, uncertain_tombo
 from groundstation.pipeline import EncoderPipeline
 from groundstation.sim import MATCH_WINDOW_S
 
@@ -51,17 +42,7 @@ def vehicle(arena_air: bool = False, seed: int = 0) -> VehicleConfig:
     """The chapter-4 S5 drone with the hand-made Tombo set (hover ~4400 rpm, like the seed's flights);
     ``arena_air`` adds the chapter-3 arena's slow air and the set's thrust wander (``params.ARENA_AIR_*``)."""
     base = uncertain_tombo(True)
-    noise = (
-        {
-            "air_force_n": ARENA_AIR_FORCE_N,
-            "air_tau_s": ARENA_AIR_TAU_S,
-            "k_f_wander": TOMBO_K_F_WANDER,
-            "k_f_wander_tau_s": TOMBO_K_F_WANDER_TAU_S,
-            "noise_seed": seed,
-        }
-        if arena_air
-        else {}
-    )
+    noise = arena_noise("tombo", seed) if arena_air else {}
     return VehicleConfig(
         **{
             **base.__dict__,
