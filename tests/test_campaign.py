@@ -48,7 +48,7 @@ def test_campaign_on_two_processes_resumes_and_reports(tmp_path: Path) -> None:
     assert summary["foam"]["configs"]["tombo-on"]["max_deviation_m"]["mean"] == pytest.approx(sum(mine) / 2)
     assert summary["foam"]["configs"]["tombo-on"]["seed"] == {"recovery_s": 1.57, "max_deviation_m": 0.133}
     text = report.read_text()
-    assert "| tombo-on | 2 | 0 | 0 | 1.57 |" in text and "ordering" in text
+    assert "| tombo-on | 2 | 0 | 0 | 0 | 1.57 |" in text and "ordering" in text
     assert (tmp_path / "boxplot_foam.png").stat().st_size > 10_000
 
 
@@ -154,3 +154,15 @@ def test_arena_air_and_tombo_wander_are_off_unless_asked_for() -> None:
     arena = Vehicle(vehicle_for("tombo-off", seed=3))
     assert arena._air is not None and arena._k_f_wander is not None
     assert Vehicle(vehicle_for("rigid-off", seed=3))._k_f_wander is None  # rigid blades are uniform
+
+
+def test_box_plots_leave_out_trials_that_missed_the_bar_or_crashed() -> None:
+    from groundstation.bench.report import plot_samples
+
+    def row(seed: int, onset: float | None, dev: float, crashed: bool = False) -> dict[str, object]:
+        return {"material": "foam", "config": "tombo-off", "seed": seed, "onset_s": onset, "recovery_s": None,
+                "max_deviation_m": dev, "crashed": crashed}  # fmt: skip
+
+    rows = [row(0, 1.3, 0.2), row(1, None, 0.0), row(2, 1.4, 0.9, crashed=True), row(3, 1.2, 0.25)]
+    assert plot_samples(rows, "foam", "tombo-off", "max_deviation_m") == [0.2, 0.25]
+    assert plot_samples(rows, "foam", "tombo-off", "recovery_s") == []

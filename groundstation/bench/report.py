@@ -112,6 +112,20 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def plot_samples(rows: list[dict[str, Any]], material: str, config: str, metric: str) -> list[float]:
+    """What a box plot shows: trials that struck the bar and flew on (a trial that missed the bar has
+    nothing to recover from, and its zero deviation is not a result)."""
+    return [
+        r[metric]
+        for r in rows
+        if r["material"] == material
+        and r["config"] == config
+        and not r["crashed"]
+        and r["onset_s"] is not None
+        and r[metric] is not None
+    ]
+
+
 def box_plots(rows: list[dict[str, Any]], out_dir: Path) -> list[Path]:
     """One PNG per obstacle: recovery time and maximum deviation per configuration, seed means marked."""
     import matplotlib
@@ -126,14 +140,7 @@ def box_plots(rows: list[dict[str, Any]], out_dir: Path) -> list[Path]:
             axes, ("recovery_s", "max_deviation_m"), ("recovery time [s]", "max deviation [m]"), strict=True
         ):
             names = [c for c in CONFIGS if any(r["config"] == c and r["material"] == material for r in rows)]
-            data = [
-                [
-                    r[metric]
-                    for r in rows
-                    if r["material"] == material and r["config"] == c and not r["crashed"] and r[metric] is not None
-                ]
-                for c in names
-            ]
+            data = [plot_samples(rows, material, c, metric) for c in names]
             ax.boxplot(data, tick_labels=names)
             seed = [SEED[material][c][0 if metric == "recovery_s" else 1] for c in names]
             ax.plot(range(1, len(names) + 1), seed, "r*", markersize=12, label="seed mean")
@@ -158,15 +165,15 @@ def markdown(summary: dict[str, Any], wall_s: float | None = None, command: str 
         lines += [
             f"## {material} bar",
             "",
-            "| configuration | trials | crashed | not recovered | recovery seed [s] | "
+            "| configuration | trials | missed the bar | crashed | not recovered | recovery seed [s] | "
             "recovery ours mean ± std (95 % CI) | median [IQR] | max dev seed [m] | max dev ours mean ± std | "
             "detected at 50 Hz: Alg. 4.1 / ours |",
-            "|---|---|---|---|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for cfg, c in m["configs"].items():
             r, d = c["recovery_s"], c["max_deviation_m"]
             lines.append(
-                f"| {cfg} | {c['trials']} | {c['crashed']} | {c.get('not_recovered', 0)} | "
+                f"| {cfg} | {c['trials']} | {c.get('no_contact', 0)} | {c['crashed']} | {c.get('not_recovered', 0)} | "
                 f"{c['seed']['recovery_s']:.2f} | "
                 f"{r['mean']:.2f} ± {r['std']:.2f} ({r['ci95'][0]:.2f}–{r['ci95'][1]:.2f}) | "
                 f"{r['median']:.2f} [{r['iqr'][0]:.2f}–{r['iqr'][1]:.2f}] | {c['seed']['max_deviation_m']:.3f} | "
