@@ -6,7 +6,8 @@ wraps the service's bus so that every ``sim`` flight writes an ``.rrd`` of exact
 
 Entities (``<v>`` = vehicle id):
   world/<v>/vehicle          pose (Transform3D) with the four propellers as points, coloured per rotor
-  world/<v>/trajectory       the flown path;  world/<v>/setpoints  waypoints of the active reaction
+  world/<v>/trajectory       the flown path: its open strip, full strips under trajectory/<k>
+  world/<v>/setpoints        waypoints of the active reaction
   world/<v>/collisions       x_c of each detection, coloured by propeller
   world/<v>/obstacles        estimated obstacle positions (the collision map)
   rpm/<v>/p1..p4             rotor speeds per 20 ms window
@@ -36,7 +37,8 @@ log = logging.getLogger("tombo.viewer")
 TIMELINE = "flight_time"
 #: One colour per propeller 1..4 (front-right red, rear-left blue, front-left green, rear-right orange).
 PROPELLER_RGB: tuple[tuple[int, int, int], ...] = ((230, 60, 50), (60, 110, 230), (50, 180, 80), (240, 160, 30))
-TRAJECTORY_MAX_POINTS = 20000
+#: points per strip of the flown path (a full strip is logged once; the open one as it grows)
+TRAJECTORY_CHUNK_POINTS = 256
 VIEWER_MODES = ("rrd", "native", "web")
 
 
@@ -74,7 +76,8 @@ class FlightView:
         self.rec = rec
         self.r_collision = r_collision
         self._last_rpm: dict[str, list[float]] = {}
-        self._path: dict[str, list[list[float]]] = {}
+        self._path: dict[str, list[list[float]]] = {}  # the open strip of the flown path
+        self._chunks: dict[str, int] = {}  # full strips logged so far
         self._t_s: dict[str, float] = {}
         self._target: dict[str, list[float]] = {}
         self._obstacles: dict[str, list[list[float]]] = {}
@@ -149,8 +152,14 @@ class FlightView:
             path = self._path.setdefault(vehicle, [])
             if not path or math.dist(path[-1], pos) > 0.01:
                 path.append(pos)
-                del path[:-TRAJECTORY_MAX_POINTS]
-                rec.log(f"world/{vehicle}/trajectory", rr.LineStrips3D([path], colors=[(200, 200, 200)], radii=0.008))
+                style = {"colors": [(200, 200, 200)], "radii": 0.008}
+                if len(path) >= TRAJECTORY_CHUNK_POINTS:
+                    # A full strip is logged once, under its own entity, and the open one starts again where
+                    # it ended: re-logging the whole path on every point made a long flight quadratic.
+                    k = self._chunks[vehicle] = self._chunks.get(vehicle, 0) + 1
+                    rec.log(f"world/{vehicle}/trajectory/{k}", rr.LineStrips3D([path], **style))
+                    del path[:-1]
+                rec.log(f"world/{vehicle}/trajectory", rr.LineStrips3D([path], **style))
             rec.log(f"position/{vehicle}/z", rr.Scalars(pos[2]))
             target = body.get("target") or self._target.get(vehicle)
             if target is not None:

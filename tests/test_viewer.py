@@ -136,3 +136,40 @@ def test_view_serves_the_web_viewer_on_localhost(tombo_gs: list[str]) -> None:
     _, err = viewer.communicate(timeout=30)
     assert status == 200 and viewer.returncode == 0, err[-2000:]
     assert f"Rerun web viewer on http://127.0.0.1:{port}" in err
+
+
+class _CountingRecording:
+    """Forwards to a real Rerun recording and counts the path points logged (a spy on Rerun's API)."""
+
+    def __init__(self, rec: object) -> None:
+        self.rec = rec
+        self.path_logs: list[tuple[str, list[list[float]]]] = []
+
+    def log(self, entity: str, archetype: object, **kw: object) -> None:
+        if "/trajectory" in entity:
+            strips = archetype.strips.as_arrow_array().to_pylist()  # type: ignore[attr-defined]
+            self.path_logs.append((entity, strips[0]))
+        self.rec.log(entity, archetype, **kw)  # type: ignore[attr-defined]
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self.rec, name)
+
+
+def test_a_long_flight_logs_its_path_in_strips_not_all_of_it_every_time(tmp_path: Path) -> None:
+    from groundstation.viewer import TRAJECTORY_CHUNK_POINTS
+
+    spy = _CountingRecording(open_recording("rrd", tmp_path / "long.rrd"))
+    view = FlightView(spy)
+    n = 3 * TRAJECTORY_CHUNK_POINTS + 40
+    for k in range(n):  # a 2 cm step per state message: every message adds a point
+        att = {"roll": 0.0, "pitch": 0.0, "yaw": 0.0}
+        view.handle("tombo1", "state", {"t_s": k * 0.02, "position": [0.02 * k, 0.0, 1.0], "attitude": att})
+    assert view.rejected == 0
+    logged = sum(len(p) for _, p in spy.path_logs)
+    assert logged <= n * TRAJECTORY_CHUNK_POINTS  # re-logging the whole path would be ~n^2 / 2 = 320 000
+    full = [p for e, p in spy.path_logs if e != "world/tombo1/trajectory"]
+    assert len(full) == 3 and all(len(p) == TRAJECTORY_CHUNK_POINTS for p in full)
+    # the strips join up into the whole path, in order: each starts where the one before ended
+    open_strip = spy.path_logs[-1][1]
+    xs = [pt[0] for strip in [*full, open_strip] for pt in strip[1:]]
+    assert xs == pytest.approx([0.02 * k for k in range(1, n)])
