@@ -517,12 +517,13 @@ def cmd_bench_detector(args: argparse.Namespace) -> int:
 
 def cmd_bench_reaction(args: argparse.Namespace) -> int:
     from groundstation.bench.reaction import table, timed_run, write_csv
+    from groundstation.detector import DETECTORS
 
     _build_config(args)
     detectors = tuple(d.strip() for d in args.detectors.split(",") if d.strip())
     for det in detectors:
-        if det not in ("seed", "ours"):
-            raise ConfigError(f"unknown detector {det!r} in --detectors; known: seed, ours")
+        if det not in DETECTORS:
+            raise ConfigError(f"unknown detector {det!r} in --detectors; known: {', '.join(sorted(DETECTORS))}")
     kinds = tuple(k.strip() for k in args.flights.split(",") if k.strip())
     for kind in kinds:
         if kind not in ("hover", "pass"):

@@ -134,23 +134,22 @@ class CollisionMap:
 
     def add(self, position: np.ndarray, t_s: float, propeller: int, confidence: float = 1.0) -> MapObstacle:
         p = np.asarray(position, dtype=float)
-        for ob in self.obstacles:
-            if np.linalg.norm(ob.position[:2] - p[:2]) < self.merge_m:
-                w = ob.hits
-                ob.position = (ob.position * w + p) / (w + 1)
-                ob.hits += 1
-                ob.t_s = t_s
-                ob.confidence = max(ob.confidence, confidence)
-                return ob
+        ob = self.near(p)
+        if ob is not None:
+            w = ob.hits
+            ob.position = (ob.position * w + p) / (w + 1)
+            ob.hits += 1
+            ob.t_s = t_s
+            ob.confidence = max(ob.confidence, confidence)
+            return ob
         ob = MapObstacle(p, t_s, propeller, confidence)
         self.obstacles.append(ob)
         return ob
 
     def near(self, position: np.ndarray) -> MapObstacle | None:
-        """The obstacle an estimate at ``position`` would merge into, if any."""
+        """The obstacle an estimate at ``position`` merges into (the first within ``merge_m``), if any."""
         p = np.asarray(position, dtype=float)
-        close = [ob for ob in self.obstacles if np.linalg.norm(ob.position[:2] - p[:2]) < self.merge_m]
-        return min(close, key=lambda ob: float(np.linalg.norm(ob.position[:2] - p[:2]))) if close else None
+        return next((ob for ob in self.obstacles if np.linalg.norm(ob.position[:2] - p[:2]) < self.merge_m), None)
 
     def clearance_violations(self, a: np.ndarray, b: np.ndarray, clearance_m: float) -> list[MapObstacle]:
         """Known obstacles within ``clearance_m`` (horizontally) of the segment a -> b."""

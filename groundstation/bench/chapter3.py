@@ -197,43 +197,33 @@ def _detect(f: Flight, t: list[float], angles: list[np.ndarray], seed: int) -> d
     return out
 
 
-def _trial(job: tuple[str, str, int]) -> TrialResult:
-    return run_trial(*job)
-
-
 def table(trials: int = 30, workers: int | None = None) -> str:
-    """Both bars x four configurations x ``trials`` seeds on worker processes, means beside the seed's.
-    The arena's air makes single trials vary by seconds without L1 (as the seed's spread), so the means
-    need tens of trials to settle."""
-    from concurrent.futures import ProcessPoolExecutor
+    """Both bars x four configurations x ``trials`` seeds, run as a campaign on local worker processes and
+    summarised as the campaign report is, means beside the seed's. The arena's air makes single trials
+    vary by seconds without L1 (as the seed's spread), so the means need tens of trials to settle."""
+    from groundstation.bench.campaign import LocalExecutor, grid, run_spec
+    from groundstation.bench.report import summarize
 
-    jobs = [(cfg, material, seed) for material in ("foam", "carbon") for cfg in CONFIGS for seed in range(trials)]
-    with ProcessPoolExecutor(workers) as pool:
-        results = list(pool.map(_trial, jobs, chunksize=4))
+    rows = list(LocalExecutor(workers).run(run_spec, grid(CONFIGS, ("foam", "carbon"), trials)))
+    summary = summarize(rows)
     lines = [
         f"Chapter 3 collision experiment, circle r = 1 m at 1 m/s through a free-hanging bar, {trials} trials each",
         f"{'bar':<7} {'configuration':<10} {'recovery seed':>13} {'ours':>6} {'diff':>6} {'not rec.':>8} "
         f"{'max dev seed':>13} {'ours':>6} {'crashed':>8}",
     ]
     for material in ("foam", "carbon"):
-        means: dict[str, tuple[float, float]] = {}
-        for cfg in CONFIGS:
-            mine = [r for r in results if r.material == material and r.config == cfg]
-            flying = [r for r in mine if not r.crashed and r.onset_s is not None]
-            recs = [r.recovery_s for r in flying if r.recovery_s is not None]
-            rec = float(np.mean(recs)) if recs else float("nan")
-            dev = float(np.mean([r.max_deviation_m for r in flying])) if flying else float("nan")
-            means[cfg] = (rec, dev)
+        m = summary[material]
+        for cfg, c in m["configs"].items():
+            rec, dev = c["recovery_s"]["mean"], c["max_deviation_m"]["mean"]
             s_rec, s_dev = SEED[material][cfg]
             lines.append(
                 f"{material:<7} {cfg:<10} {s_rec:13.2f} {rec:6.2f} {100 * (rec / s_rec - 1):+5.0f}% "
-                f"{len(flying) - len(recs):8d} {s_dev:13.3f} {dev:6.3f} {sum(r.crashed for r in mine):8d}"
+                f"{c['not_recovered']:8d} {s_dev:13.3f} {dev:6.3f} {c['crashed']:8d}"
             )
-        for k, name in enumerate(("recovery", "max deviation")):
-            ours = sorted(CONFIGS, key=lambda c, k=k: means[c][k])
-            seed = sorted(CONFIGS, key=lambda c, k=k: SEED[material][c][k])
-            verdict = "same as the seed" if ours == seed else f"NOT the seed's ({' < '.join(seed)})"
-            lines.append(f"  {material} {name} ordering: {' < '.join(ours)}: {verdict}")
+        for metric, name in (("recovery_s", "recovery"), ("max_deviation_m", "max deviation")):
+            o = m["order"][metric]
+            verdict = "same as the seed" if o["same"] else f"NOT the seed's ({' < '.join(o['seed'])})"
+            lines.append(f"  {material} {name} ordering: {' < '.join(o['ours'])}: {verdict}")
     lines.append(
         f"not rec.: struck and flying but not back in the band {AFTER_ONSET_S:.0f} s after the impact "
         "(left out of the mean, which is then a lower bound)"

@@ -68,14 +68,20 @@ class RecordedFlight:
     strikes: list[tuple[float, int]] = field(default_factory=list)  # every wing strike (t, propeller)
 
     def angles_at(self, t_s: float) -> np.ndarray:
-        k = int(np.searchsorted(self.t_s, t_s))
-        if k <= 0:
-            return self.angles[0].copy()
-        if k >= len(self.t_s):
-            return self.angles[-1].copy()
-        t0, t1 = self.t_s[k - 1], self.t_s[k]
-        u = (t_s - t0) / (t1 - t0)
-        return self.angles[k - 1] + u * (self.angles[k] - self.angles[k - 1])
+        return interpolate_angles(self.t_s, self.angles, t_s)
+
+
+def interpolate_angles(times_s: Any, angles: Any, t_s: float) -> np.ndarray:
+    """Rotor angles at ``t_s`` between recorded physics steps (times ascending), held at either end: what
+    the emulated board reads when it samples between steps."""
+    k = int(np.searchsorted(times_s, t_s))
+    if k <= 0:
+        return np.array(angles[0], dtype=float)
+    if k >= len(times_s):
+        return np.array(angles[-1], dtype=float)
+    t0, t1 = times_s[k - 1], times_s[k]
+    u = (t_s - t0) / (t1 - t0)
+    return angles[k - 1] + u * (angles[k] - angles[k - 1])
 
 
 def hover_bar(rng: np.random.Generator) -> Bar:

@@ -30,7 +30,7 @@ from emulators.encoder_board import BoardSim
 from emulators.flight import Flight, Setpoint
 from emulators.scenario import collisions
 from emulators.world import Bar, World
-from groundstation.bench.detection import hover_bar, vehicle
+from groundstation.bench.detection import hover_bar, interpolate_angles, vehicle
 from groundstation.config import Config
 from groundstation.detector import CollisionEvent, make_detector
 from groundstation.frames import enu_to_ned, euler_from_rot, ned_to_enu, yaw_ned_to_enu
@@ -62,12 +62,7 @@ class _LiveRotors:
             del self.t[0], self.a[0]
 
     def angles_at(self, t_s: float) -> np.ndarray:
-        k = next((i for i, ti in enumerate(self.t) if ti >= t_s), len(self.t) - 1)
-        if k == 0:
-            return self.a[0].copy()
-        t0, t1 = self.t[k - 1], self.t[k]
-        u = min(1.0, max(0.0, (t_s - t0) / (t1 - t0)))
-        return self.a[k - 1] + u * (self.a[k] - self.a[k - 1])
+        return interpolate_angles(self.t, self.a, t_s)
 
 
 class _Rig:
@@ -232,7 +227,6 @@ def run_pass_trial(
     waypoints: list[np.ndarray] = []
     pending: list[tuple[float, np.ndarray]] = []  # (when it reaches the vehicle, target ENU)
     first_event = None
-    reactions: list[float] = []
     detections_t: list[float] = []
     reached_at: float | None = None
     crashed = False
@@ -248,7 +242,6 @@ def run_pass_trial(
             if planned is None:
                 continue
             _, plan = planned
-            reactions.append(f.t_s)
             waypoints = [] if plan.hold else list(plan.waypoints)
             pending.append((f.t_s + link_delay_s, x_c if plan.hold else waypoints[0] if waypoints else goal))
         while pending and pending[0][0] <= f.t_s:
@@ -312,9 +305,10 @@ def table(results: list[ReactionResult], wall_s: float | None = None) -> str:
                 f"{sum(r.repeat_contacts > 0 for r in mine):11d}/{n:<3d} {sum(r.crashed for r in mine):8d}"
             )
     lines.append(
-        "reached: hover, the reaction's x_r within 0.1 m (sent only after a detection); pass, the mission's "
-        "target. repeat contact: hover, a strike more than 0.5 s after the reaction began; pass, a contact "
-        "episode with the bar begun after a detection (the HIL summary's). Counts: trials the bar struck."
+        f"reached: hover, the reaction's x_r within {ACCEPT_RADIUS_M} m (sent only after a detection); pass, "
+        f"the mission's target. repeat contact: hover, a strike more than {REPEAT_AFTER_S} s after the reaction "
+        "began; pass, a contact episode with the bar begun after a detection (the HIL summary's). "
+        "Counts: trials the bar struck."
     )
     return "\n".join(lines)
 

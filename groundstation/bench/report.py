@@ -67,7 +67,7 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
             mine = [r for r in rows if r["material"] == material and r["config"] == cfg]
             if not mine:
                 continue
-            ok = [r for r in mine if not r["crashed"] and r["onset_s"] is not None]
+            ok = _struck_and_flying(mine)
             rec = [r["recovery_s"] for r in ok if r["recovery_s"] is not None]
             dev = [r["max_deviation_m"] for r in ok]
             samples[cfg] = {"recovery_s": rec, "max_deviation_m": dev}
@@ -112,18 +112,16 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _struck_and_flying(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The trials the metrics describe: the drone struck the bar and flew on (a trial that missed the bar
+    has nothing to recover from, and its zero deviation is not a result)."""
+    return [r for r in rows if not r["crashed"] and r["onset_s"] is not None]
+
+
 def plot_samples(rows: list[dict[str, Any]], material: str, config: str, metric: str) -> list[float]:
-    """What a box plot shows: trials that struck the bar and flew on (a trial that missed the bar has
-    nothing to recover from, and its zero deviation is not a result)."""
-    return [
-        r[metric]
-        for r in rows
-        if r["material"] == material
-        and r["config"] == config
-        and not r["crashed"]
-        and r["onset_s"] is not None
-        and r[metric] is not None
-    ]
+    """What a box plot shows: one metric of the trials the statistics are of."""
+    mine = [r for r in rows if r["material"] == material and r["config"] == config]
+    return [r[metric] for r in _struck_and_flying(mine) if r[metric] is not None]
 
 
 def box_plots(rows: list[dict[str, Any]], out_dir: Path) -> list[Path]:
