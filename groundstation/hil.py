@@ -26,7 +26,7 @@ from groundstation.config import Config
 from groundstation.detector import CollisionEvent
 from groundstation.link import LinkEvent
 from groundstation.pipeline import FrameResult
-from groundstation.reactions import Plan, ReactionPlanner, plan_reaction
+from groundstation.reactions import WAYPOINT_ACCEPTANCE_M, Plan, ReactionPlanner, plan_reaction
 from groundstation.service import EncoderService, Sink
 from groundstation.store import Store
 from groundstation.viewer import RecordingBus
@@ -63,7 +63,7 @@ class HILService:
         store: Store,
         mission: list[dict[str, Any]],
         sinks: list[Sink] | None = None,
-        acceptance_m: float = 0.1,
+        acceptance_m: float = WAYPOINT_ACCEPTANCE_M,
         bus: Bus | NullBus | RecordingBus | None = None,
     ) -> None:
         self.cfg = cfg

@@ -197,6 +197,8 @@ class Plan:
 
 #: Via points the planner may add to one leg to get round known obstacles.
 MAX_VIAS_PER_LEG = 2
+#: A waypoint counts as reached within this distance [m] (the HIL service's default, and its benches').
+WAYPOINT_ACCEPTANCE_M = 0.1
 
 
 @dataclass
