@@ -35,11 +35,10 @@ from groundstation.config import Config
 from groundstation.detector import CollisionEvent, make_detector
 from groundstation.frames import enu_to_ned, euler_from_rot, ned_to_enu, yaw_ned_to_enu
 from groundstation.pipeline import EncoderPipeline
-from groundstation.reactions import ReactionPlanner, plan_reaction
-from groundstation.sim import MATCH_WINDOW_S, arena_planner, repeat_contacts
+from groundstation.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner, plan_reaction
+from groundstation.sim import MATCH_WINDOW_S, arena_planner, match_detections, repeat_contacts
 
-#: The HIL service's waypoint acceptance radius [m].
-ACCEPT_RADIUS_M = 0.1
+ACCEPT_RADIUS_M = WAYPOINT_ACCEPTANCE_M  # the HIL service's [m]
 #: After the reaction starts, a strike later than this counts as touching the obstacle again [s]
 #: (the first contact episode is over by then: ``emulators.scenario.collisions`` merges at 0.5 s).
 REPEAT_AFTER_S = 0.5
@@ -143,7 +142,7 @@ class ReactionResult:
     detected_propeller: int | None  # the first detection's, right or wrong
     reached: bool  # hover: x_r; pass: the mission's target
     time_to_reach_s: float | None  # from the impact
-    repeat_contacts: int  # hover: strikes after the reaction; pass: contact episodes after a detection
+    repeat_contacts: int  # hover: strikes after the reaction; pass: contact episodes after a detected one
     crashed: bool
 
 
@@ -227,7 +226,7 @@ def run_pass_trial(
     waypoints: list[np.ndarray] = []
     pending: list[tuple[float, np.ndarray]] = []  # (when it reaches the vehicle, target ENU)
     first_event = None
-    detections_t: list[float] = []
+    events: list[CollisionEvent] = []
     reached_at: float | None = None
     crashed = False
     target = goal
@@ -236,7 +235,7 @@ def run_pass_trial(
     while f.t_s < t_end:
         for event in rig.step():
             first_event = first_event or event
-            detections_t.append(event.t_s)
+            events.append(event)
             x_c, yaw = rig.pose_enu()
             planned = plan_reaction(planner, "goto", x_c, event.propeller, event.t_s, yaw, goal, waypoints)
             if planned is None:
@@ -258,9 +257,12 @@ def run_pass_trial(
         if rig.crashed:
             crashed = True
             break
-    # One bar: every strike is on obstacle 0; the HIL summary's definition of a repeat contact.
+    # The HIL summary's repeat contacts (one bar: every strike is on obstacle 0): contact episodes begun
+    # after a collision that was detected on its propeller.
     strikes = [(t, 0) for p in f.vehicle.props for t in p.impact_times]
-    repeats = repeat_contacts(strikes, [t - rig.t_boot for t in detections_t])
+    impacts = [(t + rig.t_boot, p) for t, p in collisions(f)]
+    matched, _, _ = match_detections(impacts, events)
+    repeats = repeat_contacts(strikes, [t - rig.t_boot for t, _, _ in matched])
     return rig.result("pass", first_event, reached_at, len(repeats), crashed)
 
 
@@ -307,7 +309,7 @@ def table(results: list[ReactionResult], wall_s: float | None = None) -> str:
     lines.append(
         f"reached: hover, the reaction's x_r within {ACCEPT_RADIUS_M} m (sent only after a detection); pass, "
         f"the mission's target. repeat contact: hover, a strike more than {REPEAT_AFTER_S} s after the reaction "
-        "began; pass, a contact episode with the bar begun after a detection (the HIL summary's). "
+        "began; pass, a contact episode with the bar begun after a detected one (the HIL summary's). "
         "Counts: trials the bar struck."
     )
     return "\n".join(lines)
