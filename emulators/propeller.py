@@ -28,11 +28,13 @@ only once they are within 2e-3 rad and 0.05 rad/s of it.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from groundstation.params import (
+    BENCH_ENCODER_WINDOW_S,
     CONTACT,
     MOTOR,
     RIGID_BREAK_FORCE_N,
@@ -91,6 +93,7 @@ class PropellerLog:
     theta2: list[float] = field(default_factory=list)
     theta3: list[float] = field(default_factory=list)
     force: list[float] = field(default_factory=list)
+    angle: list[float] = field(default_factory=list)  # unwrapped hub angle, what the encoder counts
 
 
 class TomboPropeller:
@@ -312,6 +315,7 @@ class TomboPropeller:
                 self.log.theta2.append(self.th2)
                 self.log.theta3.append(self.th3)
                 self.log.force.append(self.contacts[0].force_n + self.contacts[1].force_n)
+                self.log.angle.append(self.angle_total)
 
     def static_deflection(self, w1: float) -> float:
         """Wing angle at which the joint spring (stiffened by the centrifugal term) holds the wing's drag."""
@@ -452,16 +456,70 @@ class RigidPropeller(TomboPropeller):
             c.active = False
 
 
+@dataclass(frozen=True)
+class EncoderMinimum:
+    """The lowest window speed an encoder reports after an impact, over the window phases it can have."""
+
+    mean_rad_s: float  # over phases: what one bench run reads on average
+    low_rad_s: float
+    high_rad_s: float
+    t_min_s: float  # mean time from the impact to the end of the slowest window
+
+
+def encoder_window_minimum(
+    t_s: list[float],
+    angle_rad: list[float],
+    t_impact_s: float,
+    window_s: float = BENCH_ENCODER_WINDOW_S,
+    counts_per_rev: int = 4 * 2048,
+    phases: int = 40,
+) -> EncoderMinimum:
+    """Why not the instantaneous minimum: the seed's bench read the speed from encoder counts in 4 ms
+    windows whose phase to the impact was chance, so a dip shorter than a window shows shallower. Each
+    phase places windows from one window before the impact to the end of the log; counts are whole."""
+    count_rad = TWO_PI / counts_per_rev
+
+    def count_at(x: float) -> int:
+        # angle_rad is sampled at t_s (increasing); linear between samples.
+        k = bisect.bisect_right(t_s, x) - 1
+        if k + 1 >= len(t_s):
+            return math.floor(angle_rad[-1] / count_rad)
+        f = (x - t_s[k]) / (t_s[k + 1] - t_s[k])
+        return math.floor((angle_rad[k] + f * (angle_rad[k + 1] - angle_rad[k])) / count_rad)
+
+    minima: list[tuple[float, float]] = []
+    for p in range(phases):
+        start = t_impact_s - window_s + window_s * p / phases
+        k_start = count_at(start)
+        best = (math.inf, 0.0)
+        while start + window_s <= t_s[-1]:
+            end = start + window_s
+            k_end = count_at(end)
+            speed = (k_end - k_start) * count_rad / window_s
+            if speed < best[0]:
+                best = (speed, end - t_impact_s)
+            start, k_start = end, k_end
+        minima.append(best)
+    speeds = [m[0] for m in minima]
+    return EncoderMinimum(
+        mean_rad_s=sum(speeds) / len(speeds),
+        low_rad_s=min(speeds),
+        high_rad_s=max(speeds),
+        t_min_s=sum(m[1] for m in minima) / len(minima),
+    )
+
+
 @dataclass
 class ImpactResult:
     w0: float
-    min_w: float
+    min_w: float  # the hub's instantaneous minimum (the model's own)
     t_min_s: float
     impacts: int
     impact_times_s: list[float]
     peak_force_n: float
     shape_recovery_s: float
     speed_recovery_s: float
+    encoder_min: EncoderMinimum  # as the bench's 250 Hz encoder reads it: Table 4.3's measure
 
 
 def impact_experiment(
@@ -502,6 +560,7 @@ def impact_experiment(
         peak_force_n=p.peak_force_n,
         shape_recovery_s=shape_rec,
         speed_recovery_s=rec - first,
+        encoder_min=encoder_window_minimum(log.t, log.angle, first),
     )
 
 

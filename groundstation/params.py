@@ -265,6 +265,11 @@ class ContactParams:
     l_c: float = 0.071  # m from the wing joint (seed)
 
 
+#: The bench of section 4.1.2 read the propeller's speed with its AMT10E3 encoder at 250 Hz (section
+#: 4.1.2.3: "the encoder operates at 250 Hz"), so Table 4.3's minimum speeds are 4 ms window means, and
+#: its times to the minimum (20, 20, 16, 16, 12 ms) are all whole windows.
+BENCH_ENCODER_WINDOW_S = 0.004
+
 MOTOR = MotorParams()
 TOMBO_LINKS = TomboLinks()
 CONTACT = ContactParams()

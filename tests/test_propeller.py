@@ -11,6 +11,7 @@ from emulators.propeller import (
     PropellerLog,
     RigidPropeller,
     TomboPropeller,
+    encoder_window_minimum,
     impact_experiment,
     window_speeds,
 )
@@ -100,9 +101,37 @@ def test_section_4_2_3_sequences_within_five_percent(fraction: float, seed: list
         assert o == pytest.approx(s, rel=0.05)
 
 
-@pytest.mark.parametrize(("w0", "seed_min"), [(105.0, 41.0), (157.0, 70.0), (209.0, 85.0), (262.0, 62.0)])
+@pytest.mark.parametrize(
+    ("w0", "seed_min"), [(105.0, 41.0), (157.0, 70.0), (209.0, 85.0), (262.0, 62.0), (314.0, 88.0)]
+)
 def test_table_4_3_minimum_speed_within_fifteen_percent(w0: float, seed_min: float) -> None:
-    assert impact_experiment(w0).min_w == pytest.approx(seed_min, rel=0.15)
+    """Read as the seed's bench read it: its encoder at 250 Hz, at a phase to the impact left to chance."""
+    r = impact_experiment(w0)
+    assert r.encoder_min.mean_rad_s == pytest.approx(seed_min, rel=0.15)
+    # A window averages the dip: never below the model's own instantaneous minimum.
+    assert r.min_w <= r.encoder_min.low_rad_s <= r.encoder_min.mean_rad_s <= r.encoder_min.high_rad_s
+
+
+def test_encoder_window_minimum_of_a_steady_spin_is_its_speed() -> None:
+    t = [k * 1e-4 for k in range(2001)]
+    angle = [150.0 * x for x in t]
+    m = encoder_window_minimum(t, angle, t_impact_s=0.05)
+    assert m.low_rad_s == pytest.approx(150.0, abs=0.5)  # whole counts: 0.19 rad/s at 2048 PPR and 4 ms
+    assert m.high_rad_s == pytest.approx(150.0, abs=0.5)
+
+
+def test_encoder_window_minimum_reads_a_short_dip_shallower() -> None:
+    # 200 rad/s with a 2 ms stop: a 4 ms window can at best see half of it, and its phase decides.
+    t = [k * 1e-5 for k in range(20001)]
+    speed = [0.0 if 0.1 <= x < 0.102 else 200.0 for x in t]
+    angle = [0.0]
+    for k in range(1, len(t)):
+        angle.append(angle[-1] + 0.5 * (speed[k] + speed[k - 1]) * (t[k] - t[k - 1]))
+    m = encoder_window_minimum(t, angle, t_impact_s=0.1)
+    assert m.low_rad_s == pytest.approx(100.0, abs=2.0)  # the window centred on the dip
+    assert m.high_rad_s == pytest.approx(150.0, abs=2.0)  # the dip split across two windows
+    assert 100.0 < m.mean_rad_s < 150.0
+    assert 0.002 <= m.t_min_s <= 0.006
 
 
 def test_faster_impacts_hit_harder_and_come_twice() -> None:
