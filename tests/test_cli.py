@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
@@ -9,25 +10,30 @@ from pathlib import Path
 
 import pytest
 
+from groundstation.cli import build_parser
+from groundstation.detector import DETECTORS
 from tests.conftest import ROOT, free_tcp_port, rrd_entities
 
-SUBCOMMANDS = [
-    ["run"],
-    ["monitor"],
-    ["replay"],
-    ["sim"],
-    ["emulate"],
-    ["emulate", "encoder"],
-    ["bench"],
-    ["bench", "link"],
-    ["bench", "chapter3"],
-    ["bench", "reaction"],
-]
+
+def all_subcommands(parser: argparse.ArgumentParser, prefix: tuple[str, ...] = ()) -> list[list[str]]:
+    """Every command path the parser knows, so a new subcommand is covered without editing a list."""
+    out: list[list[str]] = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                out.append([*prefix, name])
+                out.extend(all_subcommands(sub, (*prefix, name)))
+    return out
+
+
+SUBCOMMANDS = all_subcommands(build_parser())
 
 
 def test_help_lists_every_subcommand(tombo_gs: list[str]) -> None:
     out = subprocess.run([*tombo_gs, "--help"], capture_output=True, text=True, check=True).stdout
-    for name in ("run", "monitor", "replay", "sim", "emulate", "bench"):
+    top = {sub[0] for sub in SUBCOMMANDS}
+    assert {"run", "monitor", "replay", "sim", "emulate", "bench", "view", "router"} <= top
+    for name in top:
         assert name in out
 
 
@@ -35,6 +41,14 @@ def test_help_lists_every_subcommand(tombo_gs: list[str]) -> None:
 def test_every_subcommand_has_help(tombo_gs: list[str], sub: list[str]) -> None:
     out = subprocess.run([*tombo_gs, *sub, "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "usage:" in out.stdout
+
+
+def test_detector_choices_are_the_detector_registry() -> None:
+    # The CLI keeps a literal list so that --help does not import numpy; it must name what exists.
+    top = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    for name in ("run", "monitor", "replay", "sim"):
+        action = next(a for a in top.choices[name]._actions if "--detector" in a.option_strings)
+        assert sorted(action.choices) == sorted(DETECTORS)
 
 
 def start_board(tombo_gs: list[str], *args: str) -> tuple[subprocess.Popen[str], str]:

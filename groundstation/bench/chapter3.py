@@ -16,6 +16,7 @@ import numpy as np
 
 from emulators.flight import Flight, Setpoint, circle_reference
 from emulators.world import Bar, World
+from groundstation.detector import DETECTORS
 from groundstation.params import AIRFRAME, VehicleConfig, arena_noise, uncertain_tombo
 
 #: Section 3.4.2-3.4.3 means: recovery time [s], maximum deviation [m].
@@ -190,7 +191,7 @@ def _detect(f: Flight, t: list[float], angles: list[np.ndarray], seed: int) -> d
     flight.impacts = [(ti - t[0], p) for ti, p in collisions(f)][:1]
     flight.strikes = sorted((ti - t[0], i + 1) for i, p in enumerate(f.vehicle.props) for ti in p.impact_times)
     out: dict[str, object] = {}
-    for det in ("seed", "ours"):
+    for det in DETECTORS:
         s = score(flight, det, 50)
         out[f"{det}_detected"] = s.detected == 1
         out[f"{det}_latency_ms"] = round(s.latencies_s[0] * 1e3, 1) if s.latencies_s else None

@@ -30,7 +30,7 @@ from emulators.encoder_board import BoardSim
 from emulators.flight import Flight, Setpoint, circle_reference
 from emulators.scenario import collisions
 from emulators.world import Bar, World
-from groundstation.detector import make_detector
+from groundstation.detector import DETECTORS, make_detector
 from groundstation.params import S5_AIRFRAME, S5_GAINS, VehicleConfig, arena_noise, uncertain_tombo
 from groundstation.pipeline import EncoderPipeline
 from groundstation.sim import MATCH_WINDOW_S
@@ -232,7 +232,7 @@ def evaluate(
     params = params or {}
     recorded = [fly(kind, first_seed + seed, arena_air) for kind in KINDS for seed in range(flights)]
     out: dict[tuple[str, int], Score] = {}
-    for det in ("seed", "ours"):
+    for det in DETECTORS:
         for rate in rates:
             total = Score()
             for rec in recorded:

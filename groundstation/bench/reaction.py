@@ -32,7 +32,7 @@ from emulators.scenario import collisions
 from emulators.world import Bar, World
 from groundstation.bench.detection import hover_bar, interpolate_angles, vehicle
 from groundstation.config import Config
-from groundstation.detector import CollisionEvent, make_detector
+from groundstation.detector import DETECTORS, CollisionEvent, make_detector
 from groundstation.frames import enu_to_ned, euler_from_rot, ned_to_enu, yaw_ned_to_enu
 from groundstation.pipeline import EncoderPipeline
 from groundstation.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner, plan_reaction
@@ -273,7 +273,7 @@ def _trial(job: tuple[str, int, str, int]) -> ReactionResult:
 
 def run(  # type: ignore[no-untyped-def]
     trials: int,
-    detectors: tuple[str, ...] = ("seed", "ours"),
+    detectors: tuple[str, ...] = tuple(DETECTORS),
     rate_hz: int = 1000,
     workers: int | None = None,
     kinds: tuple[str, ...] = ("hover", "pass"),

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from groundstation.bench.chapter3 import AFTER_ONSET_S, CONFIGS, SEED
+from groundstation.detector import DETECTORS
 
 
 @dataclass
@@ -73,7 +74,7 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
             samples[cfg] = {"recovery_s": rec, "max_deviation_m": dev}
             seed_rec, seed_dev = SEED[material][cfg]
             detection = {}
-            for det in ("seed", "ours"):
+            for det in DETECTORS:
                 flags = [r.get(f"{det}_detected") for r in mine if r["onset_s"] is not None]
                 flags = [f for f in flags if f is not None]
                 lat = [r[f"{det}_latency_ms"] for r in mine if r.get(f"{det}_latency_ms") is not None]
