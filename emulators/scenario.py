@@ -44,6 +44,7 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -55,103 +56,10 @@ from groundstation.errors import ConfigError
 from groundstation.frames import enu_to_ned
 from groundstation.params import AIRFRAME, S5_AIRFRAME, S5_GAINS, VehicleConfig, arena_noise, uncertain_tombo
 
-DEFAULT_SCENARIO = """
-[scenario]
-name = "default: hover, a bar swings into propeller 3, then a flight along +y through a hanging bar"
-duration_s = 16.0
-seed = 1
-
-# A hand-made Tombo set (section 3.3.3): weaker and uneven thrust coefficients, so it hovers faster
-# (~4400 rpm, as the seed's recorded hover speeds), further above Algorithm 4.1's 3800 rpm gate.
-[vehicle]
-propeller = "tombo"
-l1 = true
-uncertain = true
-
-[encoder]
-rate_hz = 1000
-ppr = 2048
-
-# Hanging to the left of the hovering drone, pulled back and let go at t = 4 s: it swings into
-# the disc of propeller 3 (front-left).
-[[bars]]
-pivot = [-0.45, 0.13, 2.2]
-length_m = 1.25
-material = "foam"
-release_deg = [0.0, 0.0]
-release_s = 4.0
-swing_rate_dps = [-60.0, 0.0]
-
-# Hanging in the path of the +y flight, where propeller 3 (front-left) sweeps.
-[[bars]]
-pivot = [-0.25, 3.0, 2.2]
-length_m = 1.25
-material = "foam"
-
-[[mission]]
-do = "takeoff"
-altitude_m = 1.0
-[[mission]]
-do = "hover"
-seconds = 7.0
-[[mission]]
-do = "goto"
-position = [0.0, 4.5, 1.0]
-"""
-
-#: The same world flown through the PX4 link by the service (work in progress: see the README).
-DEFAULT_HIL_SCENARIO = """
-[scenario]
-name = "default HIL: hover, a bar swings into propeller 3, then a flight along +y past a heavy hanging bar"
-duration_s = 26.0
-seed = 1
-
-# The hand-made Tombo set of section 3.3.3, as in the seed's flights: it hovers at ~4400 rpm, where the
-# seed recorded its hover speeds. With Table 3.3's nominal coefficients it would hover at ~4200 rpm, so
-# close to Algorithm 4.1's 3800 rpm mean-speed gate (eq. 4.40) that one rotor losing 40 % pulls the mean
-# under it and the seed detector misses the strike.
-[vehicle]
-propeller = "tombo"
-l1 = true
-uncertain = true
-max_speed_mps = 0.5
-
-[encoder]
-rate_hz = 1000
-ppr = 2048
-
-# Hanging to the left of the hovering drone, let go 3 s after the drone is first steady in the air
-# (the takeoff starts whenever the ground station commands it): it swings into propeller 3's disc.
-[[bars]]
-pivot = [-0.45, 0.13, 2.2]
-length_m = 1.6
-material = "foam"
-release_deg = [0.0, 0.0]
-release_s = 3.0
-release_after_hover = true
-swing_rate_dps = [-60.0, 0.0]
-
-# A heavy (2 kg) foam-padded bar hanging in the path of the +y flight, where the front-left rotor
-# sweeps. Free-hanging as section 5.1 prescribes, so the struck vehicle is not held against it: against
-# a fixed pole the lost thrust on that side tilted the vehicle into the pole and kept the rotor in
-# contact for 0.3-0.7 s (the seed's recorded drop lasted ~80 ms), and about one flight in ten was
-# knocked back into it; a light bar swings far and back into the detour.
-[[bars]]
-pivot = [0.25, 3.0, 2.2]
-length_m = 1.6
-material = "foam"
-mass_kg = 2.0
-
-[[mission]]
-do = "takeoff"
-altitude_m = 1.0
-[[mission]]
-do = "hover"
-seconds = 9.0
-[[mission]]
-do = "goto"
-position = [0.5, 5.0, 1.0]
-"""
+#: The built-in scenarios are package data (``emulators/scenarios/``): files a lab copies to start its own.
+SCENARIO_DIR = resources.files("emulators") / "scenarios"
+DEFAULT_SCENARIO = (SCENARIO_DIR / "default.toml").read_text()
+DEFAULT_HIL_SCENARIO = (SCENARIO_DIR / "default_hil.toml").read_text()
 
 
 @dataclass

@@ -334,6 +334,11 @@ def cmd_emulate_drone(args: argparse.Namespace) -> int:
 def cmd_sim(args: argparse.Namespace) -> int:
     from groundstation.sim import SimOptions, is_profile_scenario, run_flight_sim, run_sim
 
+    if args.print_scenario:
+        from emulators.scenario import DEFAULT_HIL_SCENARIO, DEFAULT_SCENARIO
+
+        print(DEFAULT_SCENARIO if args.no_autopilot else DEFAULT_HIL_SCENARIO, end="")
+        return 0
     cfg = _build_config(args, api_host=args.api_host, api_port=args.api_port, **_bus_overrides(args, "rrd"))
     logs.set_context(flight_id=_flight_id())
     if is_profile_scenario(args.scenario) or args.profile is not None:
@@ -627,6 +632,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--keep-running", action="store_true", help="stay up after the mission (REST, bus, view) until Ctrl-C"
+    )
+    p.add_argument(
+        "--print-scenario",
+        action="store_true",
+        help="print the built-in scenario (--no-autopilot: the lock-step one) as TOML and exit, to start your own",
     )
     _add_bus(p, viewer_default="rrd")
     p.set_defaults(func=cmd_sim)

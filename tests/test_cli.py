@@ -51,6 +51,20 @@ def test_detector_choices_are_the_detector_registry() -> None:
         assert sorted(action.choices) == sorted(DETECTORS)
 
 
+def test_sim_prints_its_built_in_scenarios_as_files_it_reads_back(tombo_gs: list[str], tmp_path: Path) -> None:
+    from emulators.scenario import load
+
+    for extra, hil in (([], True), (["--no-autopilot"], False)):
+        out = subprocess.run([*tombo_gs, "sim", "--print-scenario", *extra], capture_output=True, text=True, check=True)
+        path = tmp_path / f"scenario_{hil}.toml"
+        path.write_text(out.stdout)
+        ours, builtin = load(path), load(None, hil=hil)
+        assert (ours.name, ours.mission, ours.vehicle) == (builtin.name, builtin.mission, builtin.vehicle)
+        assert [(b.bar.pivot.tolist(), b.bar.mass_kg) for b in ours.bars] == [
+            (b.bar.pivot.tolist(), b.bar.mass_kg) for b in builtin.bars
+        ]
+
+
 def start_board(tombo_gs: list[str], *args: str) -> tuple[subprocess.Popen[str], str]:
     proc = subprocess.Popen([*tombo_gs, "emulate", "encoder", *args], stdout=subprocess.PIPE, text=True, cwd=ROOT)
     assert proc.stdout is not None
