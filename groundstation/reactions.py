@@ -218,6 +218,8 @@ class ReactionPlanner:
     #: on into it, or was knocked round against it) [s]
     same_contact_s: float = 1.0
     collision_map: CollisionMap = field(default_factory=CollisionMap)
+    #: the obstacle the last fresh detour backs away from, and its back-off waypoint (x_r1)
+    _backing_off: tuple[MapObstacle, np.ndarray] | None = field(default=None, repr=False)
 
     def hover(self, x_c: np.ndarray, propeller: int, t_s: float, yaw: float = 0.0, confidence: float = 1.0) -> Plan:
         x_r = hover_reaction(x_c, propeller, self.d_hover_m, yaw)
@@ -252,8 +254,17 @@ class ReactionPlanner:
         hub = x + self.l_a_m * propeller_direction_enu(propeller, yaw)
         known = self.collision_map.near(hub)
         recent = known is not None and t_s - known.t_s < self.same_contact_s
+        # Still on the way to this obstacle's back-off point (x_r1 not reached), however long ago the
+        # strike: the vehicle is held against the obstacle or was knocked back into it.
+        backing = (
+            rest is not None
+            and len(rest) > 0
+            and self._backing_off is not None
+            and known is self._backing_off[0]
+            and bool(np.allclose(rest[0], self._backing_off[1]))
+        )
         ob = self.collision_map.add(hub, t_s, propeller, confidence) if detour else None
-        if rest and detour and recent:
+        if rest and detour and (recent or backing):
             # Struck again by the obstacle this detour is already backing away from (the vehicle's momentum
             # or the knock of the first strike carried it on): keep backing away. A fresh detour from here
             # would pick its side from whichever rotor touched last, and can lead through the obstacle.
@@ -262,7 +273,10 @@ class ReactionPlanner:
         # replaces the rest of an old one and rejoins the straight path to the target.
         path = [np.asarray(w, dtype=float) for w in rest] if rest and not detour else [tgt]
         waypoints = self._route_around([*detour, *path], x)
-        return self._safe(waypoints, ob)
+        plan = self._safe(waypoints, ob)
+        if detour and ob is not None and plan.waypoints:
+            self._backing_off = (ob, plan.waypoints[0])
+        return plan
 
     def _route_around(self, waypoints: list[np.ndarray], start: np.ndarray) -> list[np.ndarray]:
         """Add via points beside any known obstacle a leg would pass within ``clearance_m`` of.

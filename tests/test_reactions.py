@@ -207,6 +207,22 @@ def test_a_second_strike_on_the_obstacle_being_backed_away_from_keeps_backing_aw
     assert np.allclose(again.waypoints[0], first.waypoints[0])  # still backing away
     assert np.allclose(again.waypoints[-1], goal)
     assert len(planner.collision_map.obstacles) == 1  # the same obstacle, seen twice
+    # Later, once the back-off point is behind it (the detour's next legs), a new contact gets a new plan.
     planner, first = first_strike()
-    later = planner.trajectory(x, 1, 13.5, goal, heading=-math.pi / 2, yaw=math.pi / 2 + 0.17, rest=first.waypoints)
-    assert not np.allclose(later.waypoints[0], first.waypoints[0])  # a new contact gets a new plan
+    later = planner.trajectory(x, 1, 13.5, goal, heading=-math.pi / 2, yaw=math.pi / 2 + 0.17, rest=first.waypoints[1:])
+    assert not np.allclose(later.waypoints[0], first.waypoints[1])
+
+
+def test_a_strike_while_still_backing_off_keeps_backing_off_however_late() -> None:
+    """Recorded in a full test-suite run of the HIL flight (session 4): after the front-left rotor's strike
+    the vehicle was held against the 2 kg bar and never reached x_r1; 2.7 s later, 17 cm low and knocked
+    25 cm towards the bar, the same rotor struck again. A fresh detour from there went left, round the
+    bar's far side: two more rotors struck it."""
+    planner = ReactionPlanner(geofence=Geofence(lower=(-3.0, -3.0, 0.0), upper=(3.0, 6.0, 2.5)))
+    goal = np.array([0.5, 5.0, 1.0])
+    first = planner.trajectory(np.array([0.498, 2.754, 0.993]), 3, 20.287, goal, yaw=math.pi / 2)
+    assert first.waypoints[0][1] < 2.2  # x_r1: back along the path
+    again = planner.trajectory(np.array([0.252, 2.924, 0.827]), 3, 22.994, goal, yaw=math.pi / 2, rest=first.waypoints)
+    assert np.allclose(again.waypoints[0], first.waypoints[0])  # still backing off
+    assert np.allclose(again.waypoints[-1], goal)
+    assert len(planner.collision_map.obstacles) == 1
