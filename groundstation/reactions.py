@@ -219,7 +219,7 @@ class ReactionPlanner:
     same_contact_s: float = 1.0
     collision_map: CollisionMap = field(default_factory=CollisionMap)
     #: the obstacle the last fresh detour backs away from, and its back-off waypoint (x_r1)
-    _backing_off: tuple[MapObstacle, np.ndarray] | None = field(default=None, repr=False)
+    _backing_off: tuple[MapObstacle, np.ndarray] | None = field(default=None, init=False, repr=False)
 
     def hover(self, x_c: np.ndarray, propeller: int, t_s: float, yaw: float = 0.0, confidence: float = 1.0) -> Plan:
         x_r = hover_reaction(x_c, propeller, self.d_hover_m, yaw)
