@@ -33,6 +33,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from groundstation import protocol
 from groundstation.params import (
     BENCH_ENCODER_WINDOW_S,
     CONTACT,
@@ -471,7 +472,7 @@ def encoder_window_minimum(
     angle_rad: list[float],
     t_impact_s: float,
     window_s: float = BENCH_ENCODER_WINDOW_S,
-    counts_per_rev: int = 4 * 2048,
+    counts_per_rev: int = protocol.counts_per_rev(protocol.DEFAULT_PPR),
     phases: int = 40,
 ) -> EncoderMinimum:
     """Why not the instantaneous minimum: the seed's bench read the speed from encoder counts in 4 ms

@@ -257,8 +257,7 @@ class ReactionPlanner:
         # Still on the way to this obstacle's back-off point (x_r1 not reached), however long ago the
         # strike: the vehicle is held against the obstacle or was knocked back into it.
         backing = (
-            rest is not None
-            and len(rest) > 0
+            bool(rest)
             and self._backing_off is not None
             and known is self._backing_off[0]
             and bool(np.allclose(rest[0], self._backing_off[1]))
