@@ -38,12 +38,13 @@ pytest: $(STAMP) firmware
 	RERUN_ANALYTICS=0 $(PY) -m pytest -q
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check groundstation emulators tests bench
-	$(VENV)/bin/ruff format --check groundstation emulators tests bench
+	$(VENV)/bin/ruff check groundstation emulators tests
+	$(VENV)/bin/ruff format --check groundstation emulators tests
+	$(VENV)/bin/lint-imports
 
 format: $(STAMP)
-	$(VENV)/bin/ruff format groundstation emulators tests bench
-	$(VENV)/bin/ruff check --fix groundstation emulators tests bench
+	$(VENV)/bin/ruff format groundstation emulators tests
+	$(VENV)/bin/ruff check --fix groundstation emulators tests
 
 # MAVProxy is heavy (OpenCV, VTK): not a test dependency. This installs it and runs its check.
 mavproxy-check: $(STAMP)
@@ -51,7 +52,7 @@ mavproxy-check: $(STAMP)
 	$(PY) -m pytest -q tests/test_px4.py -k mavproxy
 
 bench-link: $(STAMP)
-	$(PY) bench/encoder_link.py --duration 60
+	$(VENV)/bin/tombo-gs bench link --duration 60
 
 clean:
 	$(MAKE) -C $(HOST) clean
@@ -63,4 +64,4 @@ docs-screenshot: $(STAMP)
 	$(PY) -m pip install --quiet websockets
 	rm -rf /tmp/tombo-docs-sim && mkdir -p /tmp/tombo-docs-sim
 	cd /tmp/tombo-docs-sim && $(CURDIR)/$(VENV)/bin/tombo-gs sim --quiet --api-port 0 --no-bus | tail -3
-	$(PY) bench/viewer_screenshot.py $$(ls /tmp/tombo-docs-sim/runs/*/*/flight.rrd | tail -1) docs/rerun_view.png
+	$(PY) -m groundstation.lab.bench.viewer_screenshot $$(ls /tmp/tombo-docs-sim/runs/*/*/flight.rrd | tail -1) docs/rerun_view.png

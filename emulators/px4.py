@@ -1,6 +1,6 @@
 """A MAVLink 2 endpoint over UDP that behaves like PX4 to MAVSDK, MAVProxy and QGroundControl.
 
-It flies ``emulators.flight.Flight`` (real physics, the chapter-3 controller)
+It flies ``emulators.physics.flight.Flight`` (real physics, the chapter-3 controller)
 and speaks the parts of PX4's MAVLink interface that ground stations rely on:
 HEARTBEAT with PX4 custom modes, SYS_STATUS health bits, EXTENDED_SYS_STATE,
 positions, attitude, battery, AUTOPILOT_VERSION, the parameter protocol,
@@ -30,9 +30,9 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
-from emulators.flight import Flight, Setpoint
-from groundstation.frames import euler_from_rot, expm_so3, quat_from_rot, rot_from_quat
-from groundstation.params import VehicleConfig
+from emulators.physics.flight import Flight, Setpoint
+from emulators.physics.params import VehicleConfig
+from groundstation.core.frames import euler_from_rot, expm_so3, quat_from_rot, rot_from_quat
 
 log = logging.getLogger("tombo.emulator.px4")
 

@@ -1,7 +1,7 @@
 """Scenario files: a world, a vehicle configuration, a mission and noise seeds, in TOML.
 
 Positions are ENU metres (the seed's and ROS's convention; the emulator converts to NED through
-``groundstation.frames``). Example::
+``groundstation.core.frames``). Example::
 
     [scenario]
     name = "hover, then a swinging bar"
@@ -50,11 +50,11 @@ from typing import Any
 
 import numpy as np
 
-from emulators.flight import Flight, Setpoint
-from emulators.world import MATERIALS, Bar, Wall, World
-from groundstation.errors import ConfigError
-from groundstation.frames import enu_to_ned
-from groundstation.params import AIRFRAME, S5_AIRFRAME, S5_GAINS, VehicleConfig, arena_noise, uncertain_tombo
+from emulators.physics.flight import Flight, Setpoint
+from emulators.physics.params import AIRFRAME, S5_AIRFRAME, S5_GAINS, VehicleConfig, arena_noise, uncertain_tombo
+from emulators.physics.world import MATERIALS, Bar, Wall, World
+from groundstation.core.errors import ConfigError
+from groundstation.core.frames import enu_to_ned
 
 #: The built-in scenarios are package data (``emulators/scenarios/``): files a lab copies to start its own.
 SCENARIO_DIR = resources.files("emulators") / "scenarios"

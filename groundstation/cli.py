@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from groundstation import __version__, config, logs
-from groundstation.errors import ConfigError, GroundStationError
+from groundstation.core.errors import ConfigError, GroundStationError
 
 log = logging.getLogger("tombo.cli")
 
@@ -105,7 +105,7 @@ async def _serve(cfg: config.Config, sinks: list, duration_s: float | None) -> o
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from groundstation.sinks import ConsoleSink
+    from groundstation.io.sinks import ConsoleSink
 
     cfg = _build_config(
         args,
@@ -133,11 +133,11 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 async def _run_with_autopilot(cfg: config.Config, args: argparse.Namespace, flight_id: str) -> int:
     from emulators.scenario import load
-    from groundstation.autopilot import AutopilotBridge
-    from groundstation.hil import HILService, open_bus_with_view, serve_api, stop_api
+    from groundstation.flight import HILService, open_bus_with_view, serve_api, stop_api
+    from groundstation.io.autopilot import AutopilotBridge
+    from groundstation.io.sinks import ConsoleSink
+    from groundstation.io.store import Store
     from groundstation.service import install_signal_handlers
-    from groundstation.sinks import ConsoleSink
-    from groundstation.store import Store
 
     mission = load(args.mission).mission if args.mission else []
     store_path = Path(args.store or Path(cfg.data_dir) / cfg.vehicle_id / flight_id / "groundstation.sqlite")
@@ -176,7 +176,7 @@ async def _shutdown_action(cfg: config.Config, bridge) -> None:  # type: ignore[
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
-    from groundstation.sinks import JsonLinesSink, TableSink
+    from groundstation.io.sinks import JsonLinesSink, TableSink
 
     cfg = _build_config(args, serial=args.url, baud=args.baud, raw_log=args.raw_log)
     table = None
@@ -209,10 +209,10 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from groundstation.detector import make_detector
-    from groundstation.pipeline import EncoderPipeline
-    from groundstation.rawlog import read_raw_log
-    from groundstation.sinks import event_json
+    from groundstation.core.detector import make_detector
+    from groundstation.core.pipeline import EncoderPipeline
+    from groundstation.io.rawlog import read_raw_log
+    from groundstation.io.sinks import event_json
 
     cfg = _build_config(args)
     path = Path(args.log)
@@ -305,8 +305,8 @@ def cmd_emulate_encoder(args: argparse.Namespace) -> int:
 
 
 def cmd_emulate_drone(args: argparse.Namespace) -> int:
+    from emulators.physics.params import VehicleConfig
     from emulators.px4 import PX4Emulator
-    from groundstation.params import VehicleConfig
 
     _build_config(args)
     if args.props not in ("tombo", "rigid"):
@@ -332,7 +332,7 @@ def cmd_emulate_drone(args: argparse.Namespace) -> int:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
-    from groundstation.sim import SimOptions, is_profile_scenario, run_flight_sim, run_sim
+    from groundstation.lab.sim import SimOptions, is_profile_scenario, run_flight_sim, run_sim
 
     if args.print_scenario:
         from emulators.scenario import DEFAULT_HIL_SCENARIO, DEFAULT_SCENARIO
@@ -350,13 +350,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
         if args.rate is not None:
             opts.rate_hz = args.rate
         if args.vehicles > 1:
-            from groundstation.sim import run_fleet_sim
+            from groundstation.lab.sim import run_fleet_sim
 
             summaries = asyncio.run(run_fleet_sim(cfg, opts, args.vehicles, quiet=args.quiet))
             for vehicle, one in enumerate(summaries, start=1):
                 print(one.render().replace("=== tombo-gs sim summary:", f"=== tombo{vehicle}:", 1))
             return 1 if args.check and not all(one.ok for one in summaries) else 0
-        from groundstation.hil import open_bus
+        from groundstation.flight import open_bus
 
         bus = open_bus(cfg)
         try:
@@ -366,7 +366,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     elif args.no_autopilot:
         summary = asyncio.run(run_flight_sim(cfg, args.scenario, quiet=args.quiet, duration_s=args.duration))
     else:
-        from groundstation.sim import run_hil_sim
+        from groundstation.lab.sim import run_hil_sim
 
         summary = asyncio.run(run_hil_sim(cfg, args.scenario, quiet=args.quiet, keep_running=args.keep_running))
     print(summary.render())
@@ -374,7 +374,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
-    from groundstation.viewer import FlightView, open_recording, subscribe
+    from groundstation.io.viewer import FlightView, open_recording, subscribe
 
     cfg = _build_config(args)
     vehicle = "*" if args.all else (args.vehicle or cfg.vehicle_id)
@@ -411,8 +411,8 @@ def cmd_router(args: argparse.Namespace) -> int:
 def _zenoh_session(mode: str, listen: list[str], connect: list[str]):  # type: ignore[no-untyped-def]
     import zenoh
 
-    from groundstation.bus import BusConfig
-    from groundstation.errors import UnavailableError
+    from groundstation.core.errors import UnavailableError
+    from groundstation.io.bus import BusConfig
 
     try:
         return zenoh.open(BusConfig(mode=mode, listen=listen, connect=connect).zenoh_config())
@@ -435,7 +435,7 @@ def _wait(duration_s: float | None) -> None:
 
 
 def cmd_bench_link(args: argparse.Namespace) -> int:
-    from groundstation.bench.link import run_link_bench
+    from groundstation.lab.bench.link import run_link_bench
 
     cfg = _build_config(args)
     result = run_link_bench(cfg, duration_s=args.duration, rate_hz=args.rate, bus=args.bus, api=args.api)
@@ -446,7 +446,7 @@ def cmd_bench_link(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_drone(args: argparse.Namespace) -> int:
-    from groundstation.bench.drone import collision_speed_bench, speed_bench
+    from groundstation.lab.bench.drone import collision_speed_bench, speed_bench
 
     _build_config(args)
     if args.collisions:
@@ -458,7 +458,7 @@ def cmd_bench_drone(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_l1(args: argparse.Namespace) -> int:
-    from groundstation.bench.drone import l1_table
+    from groundstation.lab.bench.drone import l1_table
 
     _build_config(args)
     print(l1_table())
@@ -466,7 +466,7 @@ def cmd_bench_l1(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_chapter3(args: argparse.Namespace) -> int:
-    from groundstation.bench.chapter3 import table
+    from groundstation.lab.bench.chapter3 import table
 
     _build_config(args)
     print(table(trials=args.trials, workers=args.workers))
@@ -474,8 +474,8 @@ def cmd_bench_chapter3(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_collision(args: argparse.Namespace) -> int:
-    from groundstation.bench.campaign import DaskExecutor, LocalExecutor, grid, run_campaign
-    from groundstation.bench.report import write_report
+    from groundstation.lab.bench.campaign import DaskExecutor, LocalExecutor, grid, run_campaign
+    from groundstation.lab.bench.report import write_report
 
     _build_config(args)
     specs = grid(args.configs.split(","), args.obstacles.split(","), args.trials)
@@ -494,8 +494,8 @@ def cmd_bench_collision(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_report(args: argparse.Namespace) -> int:
-    from groundstation.bench.campaign import read_trials
-    from groundstation.bench.report import write_report
+    from groundstation.lab.bench.campaign import read_trials
+    from groundstation.lab.bench.report import write_report
 
     _build_config(args)
     out = Path(args.results)
@@ -507,7 +507,7 @@ def cmd_bench_report(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_detector(args: argparse.Namespace) -> int:
-    from groundstation.bench.detection import as_rows, evaluate, render
+    from groundstation.lab.bench.detection import as_rows, evaluate, render
 
     _build_config(args)
     import time as _time
@@ -521,8 +521,8 @@ def cmd_bench_detector(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_reaction(args: argparse.Namespace) -> int:
-    from groundstation.bench.reaction import table, timed_run, write_csv
-    from groundstation.detector import DETECTORS
+    from groundstation.core.detector import DETECTORS
+    from groundstation.lab.bench.reaction import table, timed_run, write_csv
 
     _build_config(args)
     detectors = tuple(d.strip() for d in args.detectors.split(",") if d.strip())
@@ -543,7 +543,7 @@ def cmd_bench_reaction(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_step(args: argparse.Namespace) -> int:
-    from groundstation.bench.drone import step_responses
+    from groundstation.lab.bench.drone import step_responses
 
     _build_config(args)
     Path(args.png).parent.mkdir(parents=True, exist_ok=True)

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from groundstation.errors import ConfigError
+from groundstation.core.errors import ConfigError
 
 ENV_PREFIX = "TOMBO_GS_"
 
@@ -58,7 +58,7 @@ class Config:
     min_altitude_m: float = 0.3
 
     def geofence(self):  # type: ignore[no-untyped-def]
-        from groundstation.reactions import Geofence
+        from groundstation.core.reactions import Geofence
 
         def corner(name: str, text: str) -> tuple[float, float, float]:
             try:
@@ -74,7 +74,7 @@ class Config:
 
     def planner(self):  # type: ignore[no-untyped-def]
         """The reaction planner these settings describe."""
-        from groundstation.reactions import ReactionPlanner
+        from groundstation.core.reactions import ReactionPlanner
 
         return ReactionPlanner(
             d_hover_m=self.d_hover_m,

@@ -20,11 +20,11 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from groundstation.config import Config
-from groundstation.detector import CollisionEvent, make_detector
-from groundstation.link import Chunk, LinkEvent, SerialLink
-from groundstation.pipeline import EncoderPipeline, FrameResult
-from groundstation.protocol import Frame, HelloRequest, encode_frame
-from groundstation.rawlog import RawLogWriter
+from groundstation.core.detector import CollisionEvent, make_detector
+from groundstation.core.pipeline import EncoderPipeline, FrameResult
+from groundstation.core.protocol import Frame, HelloRequest, encode_frame
+from groundstation.io.link import Chunk, LinkEvent, SerialLink
+from groundstation.io.rawlog import RawLogWriter
 
 log = logging.getLogger("tombo.service")
 

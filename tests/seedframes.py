@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from groundstation.protocol import Counts, Frame, Hello, encode_frame
+from groundstation.core.protocol import Counts, Frame, Hello, encode_frame
 
 CPR = 8192  # 2048 PPR, x4
 

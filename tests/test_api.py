@@ -13,12 +13,12 @@ import uvicorn
 
 from emulators.encoder_board import BoardSim, EncoderBoardServer, ProfileAngles, PtyPort, make_profile
 from emulators.px4 import PX4Emulator
-from groundstation.api import create_app
-from groundstation.autopilot import AutopilotBridge
 from groundstation.config import Config
-from groundstation.hil import HILService, ServiceAdapter
-from groundstation.reactions import Geofence, ReactionPlanner
-from groundstation.store import Store
+from groundstation.core.reactions import Geofence, ReactionPlanner
+from groundstation.flight import HILService, ServiceAdapter
+from groundstation.io.api import create_app
+from groundstation.io.autopilot import AutopilotBridge
+from groundstation.io.store import Store
 
 TOKEN = "test-token-123"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -180,7 +180,7 @@ async def test_mavlink_silence_is_recorded_and_the_vehicle_is_told_to_hold_when_
 async def test_state_stream_sends_server_sent_events_with_state_and_new_collisions(api) -> None:  # type: ignore[no-untyped-def]
     """A dashboard's view: `GET /stream` as text/event-stream, state at the asked rate, and each detection
     stored after the stream opened arrives as a `collision` event."""
-    from groundstation.detector import CollisionEvent
+    from groundstation.core.detector import CollisionEvent
 
     client, hil, _, _board = api
     assert (await client.get("/stream", params={"rate_hz": 500})).status_code == 422
@@ -230,7 +230,7 @@ async def test_encoder_loss_in_flight_runs_the_configured_action(api) -> None:  
 
 async def test_state_stream_starts_after_every_stored_event_even_past_one_page(api) -> None:  # type: ignore[no-untyped-def]
     """More than a page (1000) of stored events: none of them is sent as news."""
-    from groundstation.detector import CollisionEvent
+    from groundstation.core.detector import CollisionEvent
 
     client, hil, _, _board = api
     for k in range(1003):

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 from emulators.encoder_board import BoardSim, EncoderBoardServer, ProfileAngles, PtyPort, make_profile
-from groundstation.bus import Bus, BusConfig, BusSink, decode, encode, key
 from groundstation.config import Config
+from groundstation.io.bus import Bus, BusConfig, BusSink, decode, encode, key
 from groundstation.service import EncoderService
 
 LISTENER = str(Path(__file__).parent / "zenoh_listener.py")

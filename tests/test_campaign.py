@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from groundstation.bench.campaign import DaskExecutor, LocalExecutor, grid, read_trials, run_campaign
-from groundstation.bench.report import Summary, summarize, write_report
+from groundstation.lab.bench.campaign import DaskExecutor, LocalExecutor, grid, read_trials, run_campaign
+from groundstation.lab.bench.report import Summary, summarize, write_report
 
 
 def test_summary_statistics() -> None:
@@ -112,7 +112,7 @@ def test_detector_evaluation_scores_both_detectors_on_the_same_flights(tombo_gs:
 
 
 def test_recovery_needs_the_altitude_error_back_in_its_band_and_staying_there() -> None:
-    from groundstation.bench.chapter3 import RECOVERY_DWELL_S, recovery_time
+    from groundstation.lab.bench.chapter3 import RECOVERY_DWELL_S, recovery_time
 
     t = np.arange(0.0, 12.0, 0.0025)
     onset = 1.0
@@ -131,7 +131,7 @@ def test_recovery_needs_the_altitude_error_back_in_its_band_and_staying_there() 
 
 
 def test_slow_noise_has_the_sigma_and_correlation_time_it_was_given() -> None:
-    from emulators.vehicle import SlowNoise
+    from emulators.physics.vehicle import SlowNoise
 
     noise = SlowNoise(2, sigma=0.3, tau_s=0.5, seed=4)
     x = np.array([list(noise.step(0.01)) for _ in range(60_000)])  # 600 s, 1200 correlation times
@@ -145,9 +145,9 @@ def test_slow_noise_has_the_sigma_and_correlation_time_it_was_given() -> None:
 
 
 def test_arena_air_and_tombo_wander_are_off_unless_asked_for() -> None:
-    from emulators.vehicle import Vehicle
-    from groundstation.bench.chapter3 import vehicle_for
-    from groundstation.params import VehicleConfig
+    from emulators.physics.params import VehicleConfig
+    from emulators.physics.vehicle import Vehicle
+    from groundstation.lab.bench.chapter3 import vehicle_for
 
     plain = Vehicle(VehicleConfig())
     assert plain._air is None and plain._k_f_wander is None
@@ -157,7 +157,7 @@ def test_arena_air_and_tombo_wander_are_off_unless_asked_for() -> None:
 
 
 def test_box_plots_leave_out_trials_that_missed_the_bar_or_crashed() -> None:
-    from groundstation.bench.report import plot_samples
+    from groundstation.lab.bench.report import plot_samples
 
     def row(seed: int, onset: float | None, dev: float, crashed: bool = False) -> dict[str, object]:
         return {"material": "foam", "config": "tombo-off", "seed": seed, "onset_s": onset, "recovery_s": None,

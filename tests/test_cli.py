@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from groundstation.cli import build_parser
-from groundstation.detector import DETECTORS
+from groundstation.core.detector import DETECTORS
 from tests.conftest import ROOT, free_tcp_port, rrd_entities
 
 
@@ -264,7 +264,7 @@ def test_run_with_mavlink_reacts_to_each_detection_with_the_hover_reaction(tombo
 
     import numpy as np
 
-    from groundstation.reactions import hover_reaction
+    from groundstation.core.reactions import hover_reaction
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from groundstation.config import load
-from groundstation.errors import ConfigError
+from groundstation.core.errors import ConfigError
 
 
 def test_layers_defaults_file_environment_flags(tmp_path) -> None:  # type: ignore[no-untyped-def]

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from groundstation.detector import RotorResidualDetector, SeedDetector, make_detector
-from groundstation.pipeline import EncoderPipeline
+from groundstation.core.detector import RotorResidualDetector, SeedDetector, make_detector
+from groundstation.core.pipeline import EncoderPipeline
 from tests.seedframes import (
     HOVER_P1_MILD,
     HOVER_P1_STRONG,
@@ -230,8 +230,8 @@ def test_our_detector_does_not_blame_the_diagonal_the_controller_slows() -> None
 
 
 def test_the_detector_bench_can_fly_in_the_arena_air() -> None:
-    from groundstation.bench.detection import fly, vehicle
-    from groundstation.params import ARENA_AIR_FORCE_N
+    from emulators.physics.params import ARENA_AIR_FORCE_N
+    from groundstation.lab.bench.detection import fly, vehicle
 
     assert vehicle().air_force_n == 0.0 and vehicle(arena_air=True, seed=3).air_force_n == ARENA_AIR_FORCE_N
     calm, windy = fly("hover", 2), fly("hover", 2, arena_air=True)

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from emulators.encoder_board import BoardSim, ProfileAngles, make_profile, quantise
-from groundstation.detector import SeedDetector
-from groundstation.pipeline import EncoderPipeline
-from groundstation.protocol import (
+from groundstation.core.detector import SeedDetector
+from groundstation.core.pipeline import EncoderPipeline
+from groundstation.core.protocol import (
     Counts,
     Flag,
     Frame,
@@ -127,9 +127,9 @@ def test_physics_clocked_board_counts_evenly_between_physics_steps() -> None:
     within each step and a 20 ms window that started at another phase read 20 % slow on all four
     rotors, which Algorithm 4.1 took for a collision in hover.)"""
     from emulators.encoder_board import PhysicsClockedBoard, PtyPort
-    from emulators.flight import Flight, Setpoint
-    from groundstation.params import VehicleConfig
-    from groundstation.protocol import Counts
+    from emulators.physics.flight import Flight, Setpoint
+    from emulators.physics.params import VehicleConfig
+    from groundstation.core.protocol import Counts
 
     f = Flight(VehicleConfig(rotor_model="bldc"))
     f.arm()

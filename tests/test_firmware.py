@@ -7,9 +7,9 @@ import subprocess
 
 import pytest
 
-from groundstation.pipeline import EncoderPipeline
-from groundstation.protocol import Counts, FrameDecoder, Hello, Ping, SetRate, Status, StatusCode, encode_frame
-from groundstation.protocol import Frame as PyFrame
+from groundstation.core.pipeline import EncoderPipeline
+from groundstation.core.protocol import Counts, FrameDecoder, Hello, Ping, SetRate, Status, StatusCode, encode_frame
+from groundstation.core.protocol import Frame as PyFrame
 from tests.conftest import HOST_BUILD, ROOT, VECTORS
 
 HOST = ROOT / "firmware_esp32" / "host"

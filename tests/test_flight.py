@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from emulators.control import Allocator
-from emulators.flight import Flight, Setpoint, circle_reference
-from emulators.vehicle import Vehicle
-from groundstation.bench.drone import tracking_rmse
-from groundstation.frames import mixer_matrix
-from groundstation.params import AIRFRAME, THRUST_RIGID, THRUST_TOMBO, TOMBO, VehicleConfig, uncertain_tombo
+from emulators.physics.control import Allocator
+from emulators.physics.flight import Flight, Setpoint, circle_reference
+from emulators.physics.params import AIRFRAME, THRUST_RIGID, THRUST_TOMBO, TOMBO, VehicleConfig, uncertain_tombo
+from emulators.physics.vehicle import Vehicle
+from groundstation.core.frames import mixer_matrix
+from groundstation.lab.bench.drone import tracking_rmse
 
 
 def hover(config: VehicleConfig | None = None, seconds: float = 8.0) -> Flight:

@@ -17,10 +17,10 @@ from emulators.encoder_board import (
     make_profile,
 )
 from groundstation.config import Config
-from groundstation.errors import ConfigError, UnavailableError
-from groundstation.link import Chunk, LinkEvent, SerialLink, open_port
-from groundstation.protocol import Counts, Frame, FrameDecoder, encode_frame
-from groundstation.rawlog import RawLogWriter, read_raw_log
+from groundstation.core.errors import ConfigError, UnavailableError
+from groundstation.core.protocol import Counts, Frame, FrameDecoder, encode_frame
+from groundstation.io.link import Chunk, LinkEvent, SerialLink, open_port
+from groundstation.io.rawlog import RawLogWriter, read_raw_log
 from groundstation.service import EncoderService
 
 

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from emulators.propeller import (
+from emulators.physics.propeller import (
     PlanarObstacle,
     PropellerLog,
     RigidPropeller,

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from groundstation.protocol import (
+from groundstation.core.protocol import (
     MAX_WIRE,
     Counts,
     DecodeError,

@@ -248,7 +248,7 @@ def test_mavproxy_connects_shows_the_mode_and_arms(tmp_path) -> None:  # type: i
 
 
 def test_headless_lockstep_runs_faster_than_real_time() -> None:
-    from emulators.flight import Flight
+    from emulators.physics.flight import Flight
 
     f = Flight()
     f.arm()

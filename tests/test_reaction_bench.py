@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.bench.reaction import ACCEPT_RADIUS_M, _LiveRotors, run_reaction_trial
+from groundstation.lab.bench.reaction import ACCEPT_RADIUS_M, _LiveRotors, run_reaction_trial
 
 
 def test_a_detected_hover_strike_sends_the_vehicle_to_x_r_and_it_gets_there() -> None:

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from groundstation.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
-from groundstation.reactions import (
+from groundstation.core.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
+from groundstation.core.reactions import (
     Geofence,
     Plan,
     ReactionPlanner,
@@ -108,7 +108,7 @@ def test_yaw_round_trip(yaw: float) -> None:
 
 
 def test_planner_clamps_to_the_geofence_or_holds() -> None:
-    from groundstation.reactions import Geofence, ReactionPlanner
+    from groundstation.core.reactions import Geofence, ReactionPlanner
 
     planner = ReactionPlanner(geofence=Geofence(lower=(-2, -2, 0), upper=(2, 2, 2.2)))
     ok = planner.hover(np.array([0.0, 0.014, 1.093]), 3, t_s=1.0)
@@ -120,7 +120,7 @@ def test_planner_clamps_to_the_geofence_or_holds() -> None:
 
 
 def test_planner_keeps_every_obstacle_and_routes_the_rest_of_the_flight_around_them() -> None:
-    from groundstation.reactions import Geofence, ReactionPlanner
+    from groundstation.core.reactions import Geofence, ReactionPlanner
 
     planner = ReactionPlanner(geofence=Geofence(lower=(-5, -5, 0), upper=(5, 5, 3)))
     target = np.array([0.0, 3.0, 1.0])
@@ -140,7 +140,7 @@ def test_planner_keeps_every_obstacle_and_routes_the_rest_of_the_flight_around_t
 
 
 def test_collision_map_merges_repeated_hits_on_one_obstacle() -> None:
-    from groundstation.reactions import CollisionMap
+    from groundstation.core.reactions import CollisionMap
 
     m = CollisionMap()
     m.add(np.array([1.0, 1.0, 1.0]), 1.0, 3)
@@ -151,7 +151,7 @@ def test_collision_map_merges_repeated_hits_on_one_obstacle() -> None:
 
 
 def test_repeat_contacts_count_new_episodes_on_an_obstacle_already_detected() -> None:
-    from groundstation.sim import repeat_contacts
+    from groundstation.lab.scoring import repeat_contacts
 
     strikes = [(10.0, 0), (10.01, 0), (10.3, 0), (12.0, 1), (15.0, 0), (15.01, 0), (16.0, 1)]
     # Pole 0 detected at 10.02: the bounce at 10.3 is the same episode, 15.0 is a repeat. Obstacle 1 was

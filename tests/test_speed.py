@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from groundstation.speed import SpeedEstimator, wrap_delta
+from groundstation.core.speed import SpeedEstimator, wrap_delta
 from tests.seedframes import frames_for_rpm
 
 

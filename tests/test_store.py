@@ -7,8 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from groundstation.detector import CollisionEvent
-from groundstation.store import MIGRATIONS, Store
+from groundstation.core.detector import CollisionEvent
+from groundstation.io.store import MIGRATIONS, Store
 
 
 def event(t: float, prop: int) -> CollisionEvent:
@@ -45,8 +45,8 @@ def test_an_event_is_on_disk_even_if_the_process_dies_right_after(tmp_path: Path
     db = tmp_path / "gs.sqlite"
     code = f"""
 import os
-from groundstation.store import Store
-from groundstation.detector import CollisionEvent
+from groundstation.io.store import Store
+from groundstation.core.detector import CollisionEvent
 s = Store({str(db)!r})
 f = s.start_flight("crash", "tombo1")
 s.add_event(f, CollisionEvent(t_s=1.0, propeller=2, ratio=0.8, rpm=(1.0, 1.0, 1.0, 1.0)))

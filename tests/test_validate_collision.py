@@ -1,4 +1,4 @@
-"""`bench/validate_collision.py`, the issue's validation script, run as a user runs it."""
+"""`python -m groundstation.lab.bench.validate_collision`, the issue's validation script, run as a user runs it."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_validation_script_prints_both_comparisons_within_their_targets() -> None:
     out = subprocess.run(
-        [sys.executable, str(ROOT / "bench" / "validate_collision.py")],
+        [sys.executable, "-m", "groundstation.lab.bench.validate_collision"],
         capture_output=True,
         text=True,
         check=True,

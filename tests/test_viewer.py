@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from groundstation.params import ARM_LENGTH_M
-from groundstation.viewer import FlightView, open_recording, propeller_points_enu
+from groundstation.core.frames import ARM_LENGTH_M
+from groundstation.io.viewer import FlightView, open_recording, propeller_points_enu
 from tests.conftest import rrd_entities
 
 
@@ -71,7 +71,7 @@ def test_a_flight_in_messages_becomes_the_view_entities_and_bad_messages_are_dro
 
 
 def test_unknown_viewer_mode_is_a_config_error() -> None:
-    from groundstation.errors import ConfigError
+    from groundstation.core.errors import ConfigError
 
     with pytest.raises(ConfigError, match="viewer must be one of"):
         open_recording("hologram")
@@ -82,7 +82,7 @@ def test_view_command_subscribes_over_zenoh_and_records_one_vehicle(tmp_path: Pa
     import subprocess
     import time
 
-    from groundstation.bus import Bus, BusConfig
+    from groundstation.io.bus import Bus, BusConfig
     from tests.conftest import free_tcp_port
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -156,7 +156,7 @@ class _CountingRecording:
 
 
 def test_a_long_flight_logs_its_path_in_strips_not_all_of_it_every_time(tmp_path: Path) -> None:
-    from groundstation.viewer import TRAJECTORY_CHUNK_POINTS
+    from groundstation.io.viewer import TRAJECTORY_CHUNK_POINTS
 
     spy = _CountingRecording(open_recording("rrd", tmp_path / "long.rrd"))
     view = FlightView(spy)

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from emulators.encoder_board import BoardSim, FlightAngles
-from emulators.flight import Flight, Setpoint
-from emulators.world import Bar, Wall, World
-from groundstation.detector import SeedDetector
-from groundstation.frames import euler_from_rot
-from groundstation.params import VehicleConfig
-from groundstation.pipeline import EncoderPipeline
-from groundstation.protocol import encode_frame
+from emulators.physics.flight import Flight, Setpoint
+from emulators.physics.params import VehicleConfig
+from emulators.physics.world import Bar, Wall, World
+from groundstation.core.detector import SeedDetector
+from groundstation.core.frames import euler_from_rot
+from groundstation.core.pipeline import EncoderPipeline
+from groundstation.core.protocol import encode_frame
 
 
 def fly_into_bar(propeller: str, material: str, seconds: float = 4.0):  # type: ignore[no-untyped-def]
@@ -127,7 +127,7 @@ def test_a_bar_released_after_hover_waits_for_the_vehicle_to_be_steady_in_the_ai
 def test_a_fixed_pole_cannot_pass_through_the_airframe_between_the_rotors() -> None:
     """Pushed straight at a pole that falls between two rotors (no blade touches it), the airframe is
     stopped: the hull contact pushes back, and nothing is felt once apart."""
-    from emulators.world import HULL_CENTRE_RADIUS_M
+    from emulators.physics.world import HULL_CENTRE_RADIUS_M
 
     pole = Bar(pivot=np.array([0.3, 0.0, -2.5]), length_m=2.4, material="foam", fixed=True)
     world = World(bars=[pole])
@@ -146,10 +146,10 @@ def test_a_fixed_pole_cannot_pass_through_the_airframe_between_the_rotors() -> N
 
 
 def test_a_scenario_can_ask_for_the_arena_air_and_rejects_nonsense() -> None:
+    from emulators.physics.params import ARENA_AIR_FORCE_N, TOMBO_K_F_WANDER
+    from emulators.physics.vehicle import Vehicle
     from emulators.scenario import parse
-    from emulators.vehicle import Vehicle
-    from groundstation.errors import ConfigError
-    from groundstation.params import ARENA_AIR_FORCE_N, TOMBO_K_F_WANDER
+    from groundstation.core.errors import ConfigError
 
     base = "[scenario]\nseed = 4\n[vehicle]\npropeller = '{prop}'\n{extra}\n[[mission]]\ndo = 'takeoff'\n"
     plain = parse(base.format(prop="tombo", extra="")).vehicle

@@ -10,7 +10,7 @@ import time
 
 import zenoh
 
-from groundstation.bus import decode
+from groundstation.io.bus import decode
 
 conf = zenoh.Config()
 conf.insert_json5("mode", '"peer"')

@@ -1,0 +1,280 @@
+"""Vehicle parameters, each with the seed table (or section) it comes from. The one place for these facts.
+
+Two airframes appear in the seed: chapter 3's 1.18 kg QAV-RXL quadrotor (Tables
+3.1-3.4), flown by the emulator, and chapter 4's 1.28 kg S5 quadrotor with the
+encoders (section 4.2.1), whose arm length l_a is what the reactions of 4.3 use.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from groundstation.core.frames import ARM_LENGTH_M  # noqa: F401  (one place: the frames module)
+
+G = 9.81  # m/s^2, Table 3.4
+
+
+@dataclass(frozen=True)
+class ThrustCurve:
+    """Steady thrust f(x) = a x^2 + b x of throttle x in % (eq. 3.2), two fits split at 22.5 % (Table 3.3)."""
+
+    low: tuple[float, float]  # (a, b) for 0-22.5 %
+    high: tuple[float, float]  # (a, b) for 22.5-100 %
+    split_pct: float = 22.5
+
+    def thrust_n(self, throttle_pct: np.ndarray | float) -> np.ndarray:
+        x = np.clip(np.asarray(throttle_pct, dtype=float), 0.0, 100.0)
+        a = np.where(x < self.split_pct, self.low[0], self.high[0])
+        b = np.where(x < self.split_pct, self.low[1], self.high[1])
+        return a * x * x + b * x
+
+    def throttle_pct(self, thrust_n: np.ndarray | float) -> np.ndarray:
+        """Inverse of thrust_n (positive root of each quadratic), clamped to 0..100 %."""
+        t = np.maximum(np.asarray(thrust_n, dtype=float), 0.0)
+        t_split = self.low[0] * self.split_pct**2 + self.low[1] * self.split_pct
+        a = np.where(t < t_split, self.low[0], self.high[0])
+        b = np.where(t < t_split, self.low[1], self.high[1])
+        return np.clip((-b + np.sqrt(b * b + 4.0 * a * t)) / (2.0 * a), 0.0, 100.0)
+
+    @property
+    def max_thrust_n(self) -> float:
+        return float(self.thrust_n(100.0))
+
+
+#: Table 3.3, fitted from the 4-cell LiPo measurements of Table 3.2.
+THRUST_RIGID = ThrustCurve(low=(0.003969, 0.01729), high=(0.0006009, 0.09529))
+THRUST_TOMBO = ThrustCurve(low=(0.00206, 0.02944), high=(0.0007729, 0.05808))
+
+
+@dataclass(frozen=True)
+class PropellerType:
+    name: str
+    thrust: ThrustCurve
+    c_mf: float  # reaction torque / thrust, m (section 3.2.1, below eq. 3.8)
+    #: thrust per squared speed, N/(rad/s)^2. Section 4.2.5.1: a Tombo propeller makes
+    #: 2.56 N at 3800 rpm, so k_F = 2.56 / (3800 * 2π/60)^2; the rigid APC 9x3.8 is taken
+    #: as making the same thrust at 10 % lower speed (it is the more efficient blade).
+    k_f: float
+    mass_kg: float  # section 3.1.1: rigid 9 g, Tombo 18 g
+
+
+K_F_TOMBO = 2.56 / (3800.0 * 2.0 * np.pi / 60.0) ** 2
+TOMBO = PropellerType("tombo", THRUST_TOMBO, c_mf=0.035923, k_f=K_F_TOMBO, mass_kg=0.018)
+RIGID = PropellerType("rigid", THRUST_RIGID, c_mf=0.015711, k_f=K_F_TOMBO / 0.9**2, mass_kg=0.009)
+PROPELLERS = {"tombo": TOMBO, "rigid": RIGID}
+
+
+@dataclass(frozen=True)
+class Airframe:
+    mass_kg: float = 1.18  # Table 3.4
+    inertia_kgm2: tuple[float, float, float] = (0.0126, 0.0081, 0.0181)  # Table 3.1 / 3.4
+    #: section 3.1.1: l between the two front motors, d between front and rear motors (eq. 3.8)
+    l_m: float = 0.345
+    d_m: float = 0.26
+    v_nom: float = 16.8  # 4S LiPo fully charged, as for the Table 3.2 measurements
+    battery_r_ohm: float = 0.025  # internal resistance of the 1500 mAh 95C pack (estimate)
+    battery_capacity_ah: float = 1.5  # section 3.1.1
+    motor_tau_s: float = 0.03  # first-order motor time constant (2216 1120 KV, 9-inch prop: estimate)
+    drag_coeff: float = 0.08  # N/(m/s)^2, body drag (estimate), optional in the model
+
+    @property
+    def arm_m(self) -> float:
+        return float(np.hypot(self.l_m / 2.0, self.d_m / 2.0))
+
+
+AIRFRAME = Airframe()
+#: Chapter 4's encoder-equipped S5 quadrotor (section 4.2.1): 1.28 kg, 233 mm arms in an X. Its inertia
+#: is not given; Table 3.1's is scaled by the mass ratio. The HIL scenarios fly this airframe, since its
+#: hover speed (~4200 rpm) is what Algorithm 4.1's 3800 rpm gate was chosen for.
+S5_AIRFRAME = Airframe(
+    mass_kg=1.28,
+    inertia_kgm2=tuple(j * 1.28 / 1.18 for j in (0.0126, 0.0081, 0.0181)),  # type: ignore[arg-type]
+    l_m=0.233 * 2**0.5,
+    d_m=0.233 * 2**0.5,
+)
+
+#: Section 4.2.1: mass of the encoder-equipped quadrotor (n_QuadrotorWeight, eq. 4.40).
+ENCODER_QUAD_MASS_KG = 1.28
+
+
+@dataclass(frozen=True)
+class ControlGains:
+    """Geometric SE(3) controller gains (eqs. 3.10, 3.15) and L1 parameters (Table 3.4).
+
+    K_p and every L1 parameter are Table 3.4's, and so is K_v on z (3.2). K_v on x and y is not: Table
+    3.4's 2.5 and 1.3 with its K_p and m = 1.18 kg give damping ratios 0.27 and 0.15, and without the
+    autopilot's own rate loops underneath (which the seed's ArduPilot had) the y axis of our model rings
+    and diverges on the 1 m/s circle; ours is K_v = 1.4 sqrt(K_p m) there (damping 0.7), which leaves the
+    steady-state errors that L1 removes (set by K_p alone) as they were. (z once had the same 0.7; Table
+    3.4's lighter z damping, 0.37, is what makes the chapter-3 recovery after a bar strike take seconds
+    without L1, as in the seed, rather than under one.) The rotational gains are not Table 3.4's either:
+    read in SI units, Table 3.4's K_R = 0.1 diag(8.8, 1.6, 10) and K_Ω = 0.01 diag(45, 39, 3.28) leave
+    the pitch axis with a 0.41 rad/s pole (J_yy = 0.0081), which cannot hold a hover; they were tuned
+    for the L1Quad ArduPilot firmware, whose moment scaling the seed does not print. Ours place the
+    attitude poles at 16 rad/s (yaw ~3 rad/s, damping ~1: yaw is the axis a multicopter gives up first),
+    which is what a tuned 10-inch quad has.
+    """
+
+    k_p: tuple[float, float, float] = (18.5, 15.0, 16.0)  # Table 3.4
+    k_v: tuple[float, float, float] = (6.5, 5.9, 3.2)  # Table 3.4 has (2.5, 1.3, 3.2): see above
+    k_r: tuple[float, float, float] = (3.2, 2.1, 0.16)
+    k_omega: tuple[float, float, float] = (0.32, 0.21, 0.1)
+    ts_s: float = 0.0025  # Table 3.4: 400 Hz
+    a_s: float = -20.0  # Table 3.4: A_s = -diag(20, ..., 20)
+    beta_t: float = 30.0  # rad/s, Table 3.4
+    beta_m: tuple[float, float] = (2.0, 4.0)  # rad/s, Table 3.4: two first-order stages on the moments
+
+
+GAINS = ControlGains()
+
+#: The chapter-4 S5 quadrotor flew PX4 1.15 (offboard), not chapter 3's L1Quad firmware, so its attitude
+#: loop is a different, stiffer tuning. With the chapter-3 rotational gains its 60 ms rotors (Table 4.1
+#: motor, Table 4.2 propeller inertia) leave the roll and pitch loops lightly damped: a 2 rad/s roll kick
+#: rings for over a second and a bar strike in flight tilted it 64 deg, where the seed's 4.3.2.2 drone
+#: tilted 22 deg and lost 0.11 m. Doubling K_R and tripling K_Omega on roll and pitch (measured with
+#: a hover kick and a bar strike in the emulator: kick mean |roll| 2.07 -> 0.44 deg, step response
+#: unchanged, bar strike at 0.5 m/s: 0.06 m lost, 34 deg tilt) is what a PX4 rate-loop tune gives.
+S5_GAINS = ControlGains(k_r=(6.4, 4.2, 0.16), k_omega=(0.96, 0.63, 0.1))
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """One emulated vehicle: airframe, propellers, controller, and the chapter-3 uncertainty knobs."""
+
+    propeller: str = "tombo"
+    l1: bool = True
+    airframe: Airframe = field(default_factory=Airframe)
+    gains: ControlGains = field(default_factory=ControlGains)
+    #: true mass / nominal (the controller believes Table 3.4's value)
+    mass_scale: float = 1.0
+    inertia_scale: float = 1.0
+    #: per-rotor thrust coefficient error: k_F,i = k_F (1 + bias_i + slope_i (ω/ω_hover - 1)), eq. 3.20
+    k_f_bias: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    k_f_slope: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    #: model the battery sag (V/V_nom)^2 of section 3.3.3
+    battery_sag: bool = True
+    drag: bool = True
+    #: "first-order": motor speed follows the ESC with a time constant (fast, no collisions);
+    #: "bldc": each rotor is the chapter-4.1 motor + propeller model, which obstacles can strike.
+    rotor_model: str = "first-order"
+    #: Slow random disturbances, off by default (see ARENA_AIR and TOMBO_K_F_WANDER): sigma of a force
+    #: on the airframe [N] in each NED axis, sigma of each rotor's relative thrust-coefficient error,
+    #: their correlation times [s], and the seed of their random draws.
+    air_force_n: float = 0.0
+    air_tau_s: float = 1.0
+    k_f_wander: float = 0.0
+    k_f_wander_tau_s: float = 1.0
+    noise_seed: int = 0
+
+    @property
+    def prop(self) -> PropellerType:
+        return PROPELLERS[self.propeller]
+
+
+#: The flight arena's air (chapter 3's Vicon room): the vehicle's own wash recirculating off floor,
+#: walls and safety net pushes it around slowly. Not measured in the seed; sigma per NED axis and
+#: correlation time are calibrated (with TOMBO_K_F_WANDER) so that the chapter-3 recovery times without
+#: L1 come out as the seed's: a PD position loop leaves a force F as an error F / K_p (16 N/m on z), so
+#: 0.15 N of slow push is ~1 cm of altitude wander, half of section 3.4.2's 0.02 m recovery band.
+#: L1 removes it (it is a matched uncertainty inside its 30 rad/s bandwidth). See ``bench chapter3``.
+ARENA_AIR_FORCE_N = 0.15
+ARENA_AIR_TAU_S = 1.0
+#: Section 3.3.3, eqs. 3.19-3.21: each hand-made Tombo propeller's thrust coefficient has a variable part
+#: Delta k_F,i that the seed treats as an unknown mapping. Here it is a slow random wander, relative sigma
+#: and correlation time calibrated as ARENA_AIR's: it is why Tombo without L1 tracks worst (Table 3.5's
+#: 0.14 m z RMSE off vs 0.01 m on) and recovers slowest (section 3.4.2), and L1 on is best.
+TOMBO_K_F_WANDER = 0.05
+TOMBO_K_F_WANDER_TAU_S = 2.0
+
+
+def arena_noise(propeller: str, seed: int) -> dict[str, float | int]:
+    """The VehicleConfig fields that put a vehicle in the chapter-3 arena's air, with the Tombo set's
+    thrust wander when it flies Tombo propellers (rigid blades are uniform)."""
+    return {
+        "air_force_n": ARENA_AIR_FORCE_N,
+        "air_tau_s": ARENA_AIR_TAU_S,
+        "k_f_wander": TOMBO_K_F_WANDER if propeller == "tombo" else 0.0,
+        "k_f_wander_tau_s": TOMBO_K_F_WANDER_TAU_S,
+        "noise_seed": seed,
+    }
+
+
+def uncertain_tombo(l1: bool) -> VehicleConfig:
+    """The chapter-3 uncertainties of a hand-made Tombo set (section 3.3.3): weaker, uneven, speed-dependent.
+    The slow wander (TOMBO_K_F_WANDER) is added by the chapter-3 experiment only, for now."""
+    return VehicleConfig(
+        propeller="tombo",
+        l1=l1,
+        mass_scale=1.06,
+        inertia_scale=1.1,
+        k_f_bias=(-0.10, -0.04, -0.12, -0.06),
+        k_f_slope=(0.25, 0.15, 0.3, 0.2),
+    )
+
+
+# --- chapter 4.1: motor and Tombo propeller --------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    """SURPASS C2216-1120 KV, Table 4.1."""
+
+    k_t: float = 0.00853  # N m / A
+    k_b: float = 0.00853  # V s / rad
+    r_a: float = 0.18  # ohm (Table 4.1; see r_eff)
+    l_a: float = 0.000085  # H
+    b_m: float = 0.000049  # N m s / rad
+    j_r: float = 0.00000395108  # kg m^2
+    m_r: float = 0.03213  # kg
+    #: Circuit resistance used in the simulation. Table 4.1's 0.18 ohm is the only value that, with a
+    #: quadratic wing drag, puts the free-running speed at both of the seed's operating points (157 rad/s
+    #: at 1.83 V and 313 rad/s at 4.3 V): fitting R and kappa to those two points gives R = 0.180 ohm.
+    #: The price: speed recovers from an impact in 0.3-0.4 s, against the seed's 0.6-0.7 s (a higher
+    #: 0.38 ohm matches that, but then 4.3 V free-runs at 338 rad/s, 8 % high). We keep Table 4.1.
+    r_eff: float = 0.18
+
+
+@dataclass(frozen=True)
+class TomboLinks:
+    """Tombo propeller as three links (Table 4.2)."""
+
+    m_hub: float = 0.00449  # kg, link 1 (the table's first "m_1" row)
+    j1: float = 0.00000112684  # kg m^2, link 1
+    l1: float = 0.029  # m, half-length of link 1
+    m2: float = 0.00644  # kg, links 2 and 3
+    j2: float = 0.00000275997  # kg m^2, links 2 and 3 about their CoM
+    l2: float = 0.03537  # m, joint to CoM of links 2, 3
+    b: float = 0.005  # N m s / rad, joint damping
+    k: float = 0.1  # N m / rad, joint stiffness
+    link_length: float = 0.086  # m, joint to wing tip (230 mm overall, section 4.1.1.2)
+    #: Quadratic drag per wing F = kappa v|v| at l_d from the wing joint. Calibrated so that the
+    #: free-running speed matches the seed's voltages: 157 rad/s at 1.83 V and ~313 rad/s at 4.3 V.
+    kappa: float = 6.4e-4  # N s^2 / m^2
+    l_d: float = 0.05  # m
+
+
+@dataclass(frozen=True)
+class ContactParams:
+    """Maxwell contact (section 4.1.1.4): spring k_c in series with dashpot b_c, at l_c on the wing."""
+
+    b_c: float = 200.0  # N s / m (seed)
+    #: The seed's 18 000 N/m gives peak forces 1.5-1.8x Table 4.3's; 6 500 N/m matches them.
+    k_c: float = 6500.0  # N / m
+    l_c: float = 0.071  # m from the wing joint (seed)
+
+
+#: The bench of section 4.1.2 read the propeller's speed with its AMT10E3 encoder at 250 Hz (section
+#: 4.1.2.3: "the encoder operates at 250 Hz"), so Table 4.3's minimum speeds are 4 ms window means, and
+#: its times to the minimum (20, 20, 16, 16, 12 ms) are all whole windows.
+BENCH_ENCODER_WINDOW_S = 0.004
+
+MOTOR = MotorParams()
+TOMBO_LINKS = TomboLinks()
+CONTACT = ContactParams()
+#: A rigid APC 9x3.8 blade breaks above this contact force (an estimate between two seed facts: it broke
+#: outright on a bare obstacle in flight, section 4.3.2.2, where our rod strike peaks at 550 N; and it
+#: survived the foam-wrapped carbon bar of section 3.4.3 in every trial, where ours peak at 205-310 N; at
+#: 250 N one carbon trial in six broke a blade).
+RIGID_BREAK_FORCE_N = 400.0

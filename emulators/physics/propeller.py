@@ -1,0 +1,593 @@
+"""Motorised propellers under collision (seed section 4.1): a BLDC motor driving a Tombo propeller
+modelled as three links (hub + two wings on soft joints), or a rigid propeller that can break.
+
+Equations. Generalised coordinates: motor current i and link angles θ1 (hub), θ2, θ3 (wings,
+relative to the hub). Derived from the Lagrangian of eqs. 4.14-4.22 and checked against eqs.
+4.24-4.37, with the printed typos corrected: the rotor equation has the motor's viscous term
+-b_m θ̇1 (missing in eq. 4.35); the contact stiffness in eq. 4.10 is k_c, not the joint's k; the
+damped frequency is ω0 sqrt(1 - ζ²); the back-EMF opposes the supply (L di/dt = V - K_b θ̇1 - R i).
+
+    M(θ) [θ̈1 θ̈2 θ̈3]^T = Q,   M = [[a, b, c], [b, d, 0], [c, 0, d]]
+    a = J1 + Jr + 2 J2 + 2 m2 (l1² + l2² + l1 l2 (cos θ2 + cos θ3))        (eq. 4.27)
+    b = J2 + m2 l2² + m2 l1 l2 cos θ2,  c = ... cos θ3,  d = J2 + m2 l2²    (eqs. 4.28-4.33)
+    Q1 = K_t i - b_m θ̇1 + m2 l1 l2 [sin θ2 (2 θ̇1 θ̇2 + θ̇2²) + sin θ3 (2 θ̇1 θ̇3 + θ̇3²)] + drag + contact
+    Q2 = -k θ2 - b θ̇2 - m2 l1 l2 sin θ2 θ̇1² + drag + contact                (eq. 4.36)
+
+M's structure gives a closed-form solve. Drag: F = κ v|v| per wing at l_d from its joint.
+Contact: a Maxwell element (k_c in series with b_c) between the obstacle and the wing point it
+touches; the force only pushes (it ends when it would pull, or when the point slides off the tip).
+
+Hybrid integration: while nothing touches and the wings rest at their drag equilibrium (a 1-2
+degree lag, held by the joint spring and the centrifugal stiffening), the propeller is one rigid
+body with state (i, θ1, θ̇1), stepped with RK4 at up to 0.25 ms (in flight, ``free_step`` takes the
+current as quasi-static and makes one step per physics step); during contact the full model runs
+with RK4 at 50 µs (20 kHz), and during the shape recovery that follows at 0.5 ms. The hand-over
+keeps (i, θ1, θ̇1) and puts the wings at that equilibrium at rest, and the full model hands back
+only once they are within 2e-3 rad and 0.05 rad/s of it.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from emulators.physics.params import (
+    BENCH_ENCODER_WINDOW_S,
+    CONTACT,
+    MOTOR,
+    RIGID_BREAK_FORCE_N,
+    TOMBO_LINKS,
+    ContactParams,
+    MotorParams,
+    TomboLinks,
+)
+from groundstation.core import protocol
+
+TWO_PI = 2.0 * math.pi
+#: "Recovered its shape" as the seed's high-speed video shows it: wings back within ~9 degrees.
+SHAPE_RECOVERED_RAD = 0.15
+
+
+@dataclass
+class PlanarObstacle:
+    """A point obstacle in the rotor plane (hub at the origin, angles in the propeller's own spin sense).
+
+    ``present(t)`` says whether it is in the plane at time t (the seed's falling force gauge crosses
+    the rotor plane for a few tens of milliseconds).
+    """
+
+    radius_m: float
+    angle_rad: float
+    present: Callable[[float], bool] = lambda t: True
+    contact: ContactParams | None = None  # the obstacle's own stiffness (foam is softer than carbon)
+
+
+@dataclass
+class ContactState:
+    """One impact on one wing: the Maxwell force pulse of eq. 4.8 while it lasts (half a damped period)."""
+
+    active: bool = False
+    t0: float = 0.0
+    amplitude: float = 0.0  # (1 - ζ²)^-1/2 m_eff ω0 v0
+    zeta_w0: float = 0.0
+    w_d: float = 0.0
+    force_n: float = 0.0
+    prev_rel: float | None = None  # wing angle relative to the obstacle at the previous step
+    lever: float = 0.071  # where on the wing it strikes, from the joint (l_c)
+
+    def pulse(self, tau: float) -> float:
+        if tau < 0.0 or tau * self.w_d > math.pi:
+            return 0.0
+        return self.amplitude * math.exp(-self.zeta_w0 * tau) * math.sin(self.w_d * tau)
+
+    @property
+    def duration_s(self) -> float:
+        return math.pi / self.w_d if self.w_d > 0 else 0.0
+
+
+@dataclass
+class PropellerLog:
+    t: list[float] = field(default_factory=list)
+    w1: list[float] = field(default_factory=list)
+    theta2: list[float] = field(default_factory=list)
+    theta3: list[float] = field(default_factory=list)
+    force: list[float] = field(default_factory=list)
+    angle: list[float] = field(default_factory=list)  # unwrapped hub angle, what the encoder counts
+
+
+class TomboPropeller:
+    """One BLDC motor + Tombo propeller, stepped in time with a supply voltage and optional obstacle."""
+
+    RIGID_DT = 0.00025
+    FULL_DT = 0.00005
+    RECOVERY_DT = 0.0005  # well inside RK4's stability limit here (fastest poles: 460 and 2100 1/s)
+    STRIKE_TOLERANCE_M = 0.004
+
+    def __init__(
+        self, motor: MotorParams = MOTOR, links: TomboLinks = TOMBO_LINKS, contact: ContactParams = CONTACT
+    ) -> None:
+        self.motor = motor
+        self.links = links
+        self.contact_params = contact
+        lk = links
+        self.d = lk.j2 + lk.m2 * lk.l2**2
+        self.mll = lk.m2 * lk.l1 * lk.l2
+        self.a0 = motor.j_r + lk.j1 + 2.0 * lk.j2 + 2.0 * lk.m2 * (lk.l1**2 + lk.l2**2)
+        self.rigid_inertia = self.a0 + 4.0 * self.mll
+        # state
+        self.t = 0.0
+        self.i = 0.0
+        self.th1 = 0.0
+        self.w1 = 0.0
+        self.th2 = self.w2 = self.th3 = self.w3 = 0.0
+        self.angle_total = 0.0  # unwrapped hub angle, what an encoder counts
+        self.contacts = [ContactState(), ContactState()]
+        self.rigid = True
+        self.peak_force_n = 0.0
+        self.impacts = 0
+        self.impact_times: list[float] = []
+        self.log: PropellerLog | None = None
+
+    # --- steady state -----------------------------------------------------------------
+
+    def drag_torque_rigid(self, w: float) -> float:
+        lk = self.links
+        r = lk.l1 + lk.l_d
+        return 2.0 * lk.kappa * w * abs(w) * r**3
+
+    def free_run_speed(self, voltage: float) -> float:
+        """Steady speed at a supply voltage: K_t (V - K_b w)/R = b_m w + drag(w)."""
+        m = self.motor
+        c = 2.0 * self.links.kappa * (self.links.l1 + self.links.l_d) ** 3
+        a_lin = m.b_m + m.k_t * m.k_b / m.r_eff
+        rhs = m.k_t * voltage / m.r_eff
+        return (-a_lin + math.sqrt(a_lin * a_lin + 4.0 * c * rhs)) / (2.0 * c)
+
+    def voltage_for_speed(self, w: float) -> float:
+        m = self.motor
+        return m.k_b * w + m.r_eff * (m.b_m * w + self.drag_torque_rigid(w)) / m.k_t
+
+    def spin_up(self, voltage: float) -> None:
+        """Start in the free-running steady state at ``voltage``."""
+        m = self.motor
+        self.w1 = self.free_run_speed(voltage)
+        self.i = (voltage - m.k_b * self.w1) / m.r_eff
+
+    # --- dynamics ---------------------------------------------------------------------
+
+    def _mass_matrix(self, th2: float, th3: float) -> tuple[float, float, float, float]:
+        mll = self.mll
+        return (self.a0 + 2.0 * mll * (math.cos(th2) + math.cos(th3)), self.d + mll * math.cos(th2),
+                self.d + mll * math.cos(th3), self.d)  # fmt: skip
+
+    def effective_mass(self, wing: int, lever: float | None = None) -> float:
+        """Eq. 4.1: m_eff = 1 / (b^T M^-1 b), b from eq. 4.7 (the impact direction at l_c on that wing)."""
+        a, b, c, d = self._mass_matrix(self.th2, self.th3)
+        lk = self.links
+        lc = self.contact_params.l_c if lever is None else lever
+        th = self.th2 if wing == 0 else self.th3
+        bv = [-(lk.l1 * math.cos(th) + lc), -lc if wing == 0 else 0.0, -lc if wing == 1 else 0.0]
+        # M^-1 bv via the same closed form as the dynamics.
+        x1 = (bv[0] - (b * bv[1] + c * bv[2]) / d) / (a - (b * b + c * c) / d)
+        x2 = (bv[1] - b * x1) / d
+        x3 = (bv[2] - c * x1) / d
+        return 1.0 / (bv[0] * x1 + bv[1] * x2 + bv[2] * x3)
+
+    def _strike_point(self, wing: int, lever: float | None = None) -> tuple[float, float]:
+        """Polar (angle, radius) of the wing point ``lever`` from its joint: where an obstacle strikes it."""
+        lk = self.links
+        lc = self.contact_params.l_c if lever is None else lever
+        sign = 1.0 if wing == 0 else -1.0
+        a = self.th1 + (self.th2 if wing == 0 else self.th3)
+        x = sign * (lk.l1 * math.cos(self.th1) + lc * math.cos(a))
+        y = sign * (lk.l1 * math.sin(self.th1) + lc * math.sin(a))
+        return math.atan2(y, x), math.hypot(x, y)
+
+    def _contact_point_speed(self, wing: int, lever: float | None = None) -> float:
+        lk = self.links
+        lc = self.contact_params.l_c if lever is None else lever
+        th, w = (self.th2, self.w2) if wing == 0 else (self.th3, self.w3)
+        return lk.l1 * self.w1 * math.cos(th) + lc * (self.w1 + w)
+
+    def _contact_forces(self, t: float) -> tuple[list[float], list[float]]:
+        """Force (>= 0, opposing the motion) on each wing at time t, and its lever l_c."""
+        f = [0.0, 0.0]
+        for j, c in enumerate(self.contacts):
+            if c.active:
+                f[j] = max(0.0, c.pulse(t - c.t0))
+        return f, [self.contacts[0].lever, self.contacts[1].lever]
+
+    def _deriv_full(self, y: list[float], voltage: float, f: list[float], s: list[float]) -> list[float]:
+        m, lk = self.motor, self.links
+        i, _th1, w1, th2, w2, th3, w3 = y
+        c2, s2 = math.cos(th2), math.sin(th2)
+        c3, s3 = math.cos(th3), math.sin(th3)
+        mll = self.mll
+        a = self.a0 + 2.0 * mll * (c2 + c3)
+        b = self.d + mll * c2
+        c = self.d + mll * c3
+        d = self.d
+        # Drag on each wing at l_d from its joint, normal velocity of that point.
+        v2 = lk.l1 * w1 * c2 + lk.l_d * (w1 + w2)
+        v3 = lk.l1 * w1 * c3 + lk.l_d * (w1 + w3)
+        fd2 = lk.kappa * v2 * abs(v2)
+        fd3 = lk.kappa * v3 * abs(v3)
+        q1 = (
+            m.k_t * i
+            - m.b_m * w1
+            + mll * (s2 * (2.0 * w1 * w2 + w2 * w2) + s3 * (2.0 * w1 * w3 + w3 * w3))
+            - fd2 * (lk.l1 * c2 + lk.l_d)
+            - fd3 * (lk.l1 * c3 + lk.l_d)
+            - f[0] * (lk.l1 * c2 + s[0])
+            - f[1] * (lk.l1 * c3 + s[1])
+        )
+        q2 = -lk.k * th2 - lk.b * w2 - mll * s2 * w1 * w1 - fd2 * lk.l_d - f[0] * s[0]
+        q3 = -lk.k * th3 - lk.b * w3 - mll * s3 * w1 * w1 - fd3 * lk.l_d - f[1] * s[1]
+        acc1 = (q1 - (b * q2 + c * q3) / d) / (a - (b * b + c * c) / d)
+        acc2 = (q2 - b * acc1) / d
+        acc3 = (q3 - c * acc1) / d
+        di = (voltage - m.k_b * w1 - m.r_eff * i) / m.l_a
+        return [di, w1, acc1, w2, acc2, w3, acc3]
+
+    def _deriv_rigid(self, i: float, w1: float, voltage: float) -> tuple[float, float]:
+        m = self.motor
+        torque = m.k_t * i - m.b_m * w1 - self.drag_torque_rigid(w1)
+        return (voltage - m.k_b * w1 - m.r_eff * i) / m.l_a, torque / self.rigid_inertia
+
+    def _start_contacts(self, obs: PlanarObstacle | None) -> None:
+        """A wing that sweeps forward across the obstacle's angle while it is in the disc is struck."""
+        for j, c in enumerate(self.contacts):
+            if c.active and self.t - c.t0 > c.duration_s:
+                c.active = False
+                c.force_n = 0.0
+            if obs is None:
+                c.prev_rel = None
+                continue
+            lever = self.lever_for(obs)
+            angle, radius = self._strike_point(j, lever)
+            rel = (angle - obs.angle_rad + math.pi) % TWO_PI - math.pi
+            # A folded wing (strike point pulled inwards) passes under the obstacle: no contact.
+            reaches = radius >= obs.radius_m - self.STRIKE_TOLERANCE_M
+            # Crossed the obstacle's angle since the last step, or the obstacle just appeared right
+            # where the wing had swept to (it entered the disc mid-step).
+            swept = abs(self.w1) * self.RIGID_DT * 1.5
+            crossed = c.prev_rel < 0.0 <= rel < 0.5 if c.prev_rel is not None else 0.0 <= rel < swept
+            if crossed and reaches and not c.active:
+                self._impact(j, lever, obs)
+            c.prev_rel = rel
+
+    def lever_for(self, obs: PlanarObstacle) -> float:
+        """The wing is struck where the obstacle stands: its radius minus the hub half-length."""
+        return min(self.links.link_length, max(0.01, obs.radius_m - self.links.l1))
+
+    def _impact(self, wing: int, lever: float, obs: PlanarObstacle) -> None:
+        """Start eq. 4.8's pulse: m_eff from eq. 4.1, v0 the normal speed of the struck point."""
+        cp = obs.contact or self.contact_params
+        v0 = self._contact_point_speed(wing, lever)
+        if v0 <= 0.0:
+            return
+        m_eff = self.effective_mass(wing, lever)
+        w0 = math.sqrt(cp.k_c / m_eff)  # eq. 4.10 with the contact stiffness
+        zeta = min(0.99, m_eff * w0 / (2.0 * cp.b_c))  # eq. 4.9
+        c = self.contacts[wing]
+        c.active = True
+        c.lever = lever
+        c.t0 = self.t
+        c.amplitude = m_eff * w0 * v0 / math.sqrt(1.0 - zeta * zeta)
+        c.zeta_w0 = zeta * w0
+        c.w_d = w0 * math.sqrt(1.0 - zeta * zeta)
+        self.impacts += 1
+        self.impact_times.append(self.t)
+
+    def step(self, dt: float, voltage: float, obstacle: PlanarObstacle | None = None) -> None:
+        """Advance by dt, choosing the integrator (rigid or full) as the state requires."""
+        end = self.t + dt
+        while self.t < end - 1e-12:
+            obs = obstacle if obstacle is not None and obstacle.present(self.t) else None
+            if self.rigid:
+                if obs is not None and self._close_to_contact(obs):
+                    self._to_full()
+                    continue
+                h = min(self.RIGID_DT, end - self.t)
+                self._rk4_rigid(h, voltage)
+                self._start_contacts(obs)
+                if any(c.active for c in self.contacts):
+                    self._to_full()
+            else:
+                # Fine steps while a force pulse acts or a wing is about to be struck; shape recovery
+                # alone is a smooth, overdamped motion that RK4 follows at 0.25 ms.
+                fine = any(c.active for c in self.contacts) or (obs is not None and self._close_to_contact(obs))
+                h = min(self.FULL_DT if fine else self.RECOVERY_DT, end - self.t)
+                self._rk4_full(h, voltage, obs)
+                self._start_contacts(obs)
+                if (
+                    not any(c.active for c in self.contacts)
+                    and self._shape_recovered()
+                    and (obs is None or not self._close_to_contact(obs))
+                ):
+                    self.th2 = self.th3 = self.static_deflection(self.w1)
+                    self.w2 = self.w3 = 0.0
+                    self.rigid = True
+            if self.log is not None:
+                self.log.t.append(self.t)
+                self.log.w1.append(self.w1)
+                self.log.theta2.append(self.th2)
+                self.log.theta3.append(self.th3)
+                self.log.force.append(self.contacts[0].force_n + self.contacts[1].force_n)
+                self.log.angle.append(self.angle_total)
+
+    def static_deflection(self, w1: float) -> float:
+        """Wing angle at which the joint spring (stiffened by the centrifugal term) holds the wing's drag."""
+        lk = self.links
+        v = (lk.l1 + lk.l_d) * w1
+        return -lk.kappa * v * abs(v) * lk.l_d / (lk.k + self.mll * w1 * w1)
+
+    def _shape_recovered(self) -> bool:
+        ts = self.static_deflection(self.w1)
+        return max(abs(self.th2 - ts), abs(self.th3 - ts)) < 2e-3 and max(abs(self.w2), abs(self.w3)) < 0.05
+
+    def _to_full(self) -> None:
+        """Rigid -> full: the wings start at their drag equilibrium, at rest relative to the hub."""
+        self.rigid = False
+        self.th2 = self.th3 = self.static_deflection(self.w1)
+        self.w2 = self.w3 = 0.0
+
+    def _close_to_contact(self, obs: PlanarObstacle) -> bool:
+        """A wing will reach the obstacle within two rigid steps: switch to the fine integrator first."""
+        reach = abs(self.w1) * self.RIGID_DT * 2.0 + 1e-3
+        lever = self.lever_for(obs)
+        for j in range(2):
+            rel = (self._strike_point(j, lever)[0] - obs.angle_rad + math.pi) % TWO_PI - math.pi
+            if -reach < rel < 0.0:
+                return True
+        return False
+
+    def free_step(self, dt: float, voltage: float) -> None:
+        """Rigid free run with the current taken as quasi-static (L/R = 0.5 ms is far below the rotor's
+        ~0.1 s mechanical time constant): one implicit-in-speed step per call, so a flight emulator
+        can carry four motors at 400 Hz for almost nothing. Same steady state as ``step``."""
+        m = self.motor
+        j = self.rigid_inertia
+        w = self.w1
+        # Linearise drag about w: torque(w') ~ drag(w) + 2 c |w| (w' - w); solve for w' implicitly.
+        c = 2.0 * self.links.kappa * (self.links.l1 + self.links.l_d) ** 3
+        k_lin = m.b_m + m.k_t * m.k_b / m.r_eff + 2.0 * c * abs(w)
+        drive = m.k_t * voltage / m.r_eff - self.drag_torque_rigid(w) + 2.0 * c * abs(w) * w
+        w_new = (j * w + dt * drive) / (j + dt * k_lin)
+        inc = 0.5 * dt * (w + w_new)
+        self.angle_total += inc
+        self.th1 = (self.th1 + inc) % TWO_PI
+        self.w1 = w_new
+        self.i = (voltage - m.k_b * w_new) / m.r_eff
+        self.t += dt
+
+    def _rk4_rigid(self, h: float, v: float) -> None:
+        i, w = self.i, self.w1
+        k1 = self._deriv_rigid(i, w, v)
+        k2 = self._deriv_rigid(i + 0.5 * h * k1[0], w + 0.5 * h * k1[1], v)
+        k3 = self._deriv_rigid(i + 0.5 * h * k2[0], w + 0.5 * h * k2[1], v)
+        k4 = self._deriv_rigid(i + h * k3[0], w + h * k3[1], v)
+        self.i = i + h / 6.0 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        w_new = w + h / 6.0 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        inc = 0.5 * h * (w + w_new)
+        self.angle_total += inc
+        self.th1 = (self.th1 + inc) % TWO_PI
+        self.w1 = w_new
+        self.t += h
+
+    def _rk4_full(self, h: float, v: float, obs: PlanarObstacle | None) -> None:
+        y0 = [self.i, self.th1, self.w1, self.th2, self.w2, self.th3, self.w3]
+        t0 = self.t
+
+        def deriv(y: list[float], t: float) -> list[float]:
+            f, s = self._contact_forces(t)
+            return self._deriv_full(y, v, f, s)
+
+        k1 = deriv(y0, t0)
+        k2 = deriv([a + 0.5 * h * b for a, b in zip(y0, k1, strict=True)], t0 + 0.5 * h)
+        k3 = deriv([a + 0.5 * h * b for a, b in zip(y0, k2, strict=True)], t0 + 0.5 * h)
+        k4 = deriv([a + h * b for a, b in zip(y0, k3, strict=True)], t0 + h)
+        y = [a + h / 6.0 * (p + 2 * q + 2 * r + s) for a, p, q, r, s in zip(y0, k1, k2, k3, k4, strict=True)]
+        self.angle_total += y[1] - y0[1]
+        self.i, self.th1, self.w1, self.th2, self.w2, self.th3, self.w3 = y
+        self.th1 %= TWO_PI
+        self.t += h
+        f, _ = self._contact_forces(self.t)
+        for j, c in enumerate(self.contacts):
+            c.force_n = f[j]
+            self.peak_force_n = max(self.peak_force_n, f[j])
+
+    def spring_energy(self) -> float:
+        return 0.5 * self.links.k * (self.th2**2 + self.th3**2)
+
+
+class RigidPropeller(TomboPropeller):
+    """The same motor with a stiff blade: it barely folds, and a contact above the break force fractures it.
+
+    After a fracture the seed's rotor stopped within 0.04 s (5550 -> 1425 -> 0 rpm, section 4.3.2.2) and
+    then spun up again without its blade: the broken blade jams against the obstacle for a moment. We
+    model that as a hard brake for ``jam_s`` and then a bladeless rotor (little inertia, little drag,
+    no thrust: ``thrust_scale`` = 0).
+    """
+
+    def __init__(
+        self,
+        motor: MotorParams = MOTOR,
+        links: TomboLinks = TOMBO_LINKS,
+        break_force_n: float = RIGID_BREAK_FORCE_N,
+        jam_s: float = 0.06,
+    ) -> None:
+        stiff = TomboLinks(**{**links.__dict__, "k": 200.0, "b": 0.05})
+        super().__init__(motor, stiff, ContactParams(b_c=2000.0, k_c=60000.0, l_c=CONTACT.l_c))
+        self.break_force_n = break_force_n
+        self.jam_s = jam_s
+        self.RECOVERY_DT = self.FULL_DT  # the stiff blade has joint poles near 10^4 1/s: no coarse steps
+        self.broken = False
+        self.broken_t: float | None = None
+        self.thrust_scale = 1.0
+
+    def step(self, dt: float, voltage: float, obstacle: PlanarObstacle | None = None) -> None:
+        if self.broken_t is not None and self.t < self.broken_t + self.jam_s:
+            self.w1 = self.w1 * math.exp(-dt / 0.006)  # jammed against the obstacle
+            self.i = (voltage - self.motor.k_b * self.w1) / self.motor.r_eff
+            self.angle_total += self.w1 * dt
+            self.t += dt
+            return
+        peak_before = self.peak_force_n
+        super().step(dt, voltage, obstacle)
+        if self.broken or self.peak_force_n <= peak_before:
+            return
+        # Below the break force the blade flies on unharmed: section 3.4.3's rigid propellers, struck by
+        # the foam-wrapped carbon bar, recovered to within 0.02 m without L1 (3.00 s), which leaves no
+        # room for a lasting loss of thrust (one rotor 3 % short is already 0.02 m of altitude error).
+        if self.peak_force_n > self.break_force_n:
+            self._fracture()
+
+    def _fracture(self) -> None:
+        self.broken = True
+        self.broken_t = self.t
+        self.thrust_scale = 0.0
+        # What spins on is the hub and the stubs: a fifth of the inertia and of the drag.
+        self.links = TomboLinks(**{**self.links.__dict__, "kappa": self.links.kappa * 0.2, "m2": self.links.m2 * 0.2})
+        self.d = self.links.j2 + self.links.m2 * self.links.l2**2
+        self.rigid_inertia *= 0.3
+        for c in self.contacts:
+            c.active = False
+
+
+@dataclass(frozen=True)
+class EncoderMinimum:
+    """The lowest window speed an encoder reports after an impact, over the window phases it can have."""
+
+    mean_rad_s: float  # over phases: what one bench run reads on average
+    low_rad_s: float
+    high_rad_s: float
+    t_min_s: float  # mean time from the impact to the end of the slowest window
+
+
+def encoder_window_minimum(
+    t_s: list[float],
+    angle_rad: list[float],
+    t_impact_s: float,
+    window_s: float = BENCH_ENCODER_WINDOW_S,
+    counts_per_rev: int = protocol.counts_per_rev(protocol.DEFAULT_PPR),
+    phases: int = 40,
+) -> EncoderMinimum:
+    """Why not the instantaneous minimum: the seed's bench read the speed from encoder counts in 4 ms
+    windows whose phase to the impact was chance, so a dip shorter than a window shows shallower. Each
+    phase places windows from one window before the impact to the end of the log; counts are whole."""
+    count_rad = TWO_PI / counts_per_rev
+
+    def count_at(x: float) -> int:
+        # angle_rad is sampled at t_s (increasing); linear between samples.
+        k = bisect.bisect_right(t_s, x) - 1
+        if k + 1 >= len(t_s):
+            return math.floor(angle_rad[-1] / count_rad)
+        f = (x - t_s[k]) / (t_s[k + 1] - t_s[k])
+        return math.floor((angle_rad[k] + f * (angle_rad[k + 1] - angle_rad[k])) / count_rad)
+
+    minima: list[tuple[float, float]] = []
+    for p in range(phases):
+        start = t_impact_s - window_s + window_s * p / phases
+        k_start = count_at(start)
+        best = (math.inf, 0.0)
+        while start + window_s <= t_s[-1]:
+            end = start + window_s
+            k_end = count_at(end)
+            speed = (k_end - k_start) * count_rad / window_s
+            if speed < best[0]:
+                best = (speed, end - t_impact_s)
+            start, k_start = end, k_end
+        minima.append(best)
+    speeds = [m[0] for m in minima]
+    return EncoderMinimum(
+        mean_rad_s=sum(speeds) / len(speeds),
+        low_rad_s=min(speeds),
+        high_rad_s=max(speeds),
+        t_min_s=sum(m[1] for m in minima) / len(minima),
+    )
+
+
+@dataclass
+class ImpactResult:
+    w0: float
+    min_w: float  # the hub's instantaneous minimum (the model's own)
+    t_min_s: float
+    impacts: int
+    impact_times_s: list[float]
+    peak_force_n: float
+    shape_recovery_s: float
+    speed_recovery_s: float
+    encoder_min: EncoderMinimum  # as the bench's 250 Hz encoder reads it: Table 4.3's measure
+
+
+def impact_experiment(
+    w0_rad_s: float,
+    present_s: float = 0.025,
+    radius_m: float | None = None,
+    duration_s: float = 1.2,
+    propeller: TomboPropeller | None = None,
+) -> ImpactResult:
+    """Section 4.1.2's bench test: the propeller free-runs at w0, an obstacle enters the disc for present_s."""
+    p = propeller or TomboPropeller()
+    v = p.voltage_for_speed(w0_rad_s)
+    p.spin_up(v)
+    p.w1 = w0_rad_s
+    r = radius_m if radius_m is not None else p.links.l1 + p.contact_params.l_c
+    # Enter the disc just ahead of wing 2, so the first impact comes within a few degrees.
+    t_in = 0.0005
+    obs = PlanarObstacle(r, 0.6, lambda t: t_in <= t < t_in + present_s)
+    p.th1 = 0.0
+    p.log = PropellerLog()
+    p.step(duration_s, v, obs)
+    log = p.log
+    w = log.w1
+    k_min = min(range(len(w)), key=w.__getitem__)
+    t_min = log.t[k_min]
+    first = p.impact_times[0] if p.impact_times else t_in
+    deformed = [
+        t for t, a, b in zip(log.t, log.theta2, log.theta3, strict=True) if max(abs(a), abs(b)) > SHAPE_RECOVERED_RAD
+    ]
+    shape_rec = (deformed[-1] - first) if deformed else 0.0
+    rec = next((t for t, x in zip(log.t, w, strict=True) if t > t_min and x >= 0.98 * w0_rad_s), log.t[-1])
+    return ImpactResult(
+        w0=w0_rad_s,
+        min_w=w[k_min],
+        t_min_s=t_min - first,
+        impacts=p.impacts,
+        impact_times_s=[t - first for t in p.impact_times],
+        peak_force_n=p.peak_force_n,
+        shape_recovery_s=shape_rec,
+        speed_recovery_s=rec - first,
+        encoder_min=encoder_window_minimum(log.t, log.angle, first),
+    )
+
+
+def window_speeds(
+    w0_rad_s: float, collision_fraction: float, window_s: float = 0.02, windows_after: int = 3, present_s: float = 0.025
+) -> list[float]:
+    """Section 4.2.3: encoder speeds (rpm, 20 ms windows) around an impact that covers ``collision_fraction``
+    of its window (0.1 = the impact comes 18 ms into a 20 ms window). Returns the window before, the one
+    with the impact, and ``windows_after - 1`` more."""
+    p = TomboPropeller()
+    v = p.voltage_for_speed(w0_rad_s)
+    p.spin_up(v)
+    p.w1 = w0_rad_s
+    r = p.links.l1 + p.contact_params.l_c
+    # With the wings straight, wing 2's strike point is at the hub angle: it reaches 0.6 rad at t_hit.
+    t_hit = 0.6 / w0_rad_s
+    t_window_start = t_hit - (1.0 - collision_fraction) * window_s
+    t_in = t_hit - 0.0002
+    obs = PlanarObstacle(r, 0.6, lambda t: t_in <= t < t_in + present_s)
+    # Start one window before the impact's window, with θ1(t) = w0 t.
+    t0 = t_window_start - window_s
+    p.t = t0
+    p.th1 = (w0_rad_s * t0) % TWO_PI
+    speeds = []
+    for _ in range(windows_after + 1):
+        before = p.angle_total
+        p.step(window_s, v, obs)
+        speeds.append((p.angle_total - before) / window_s * 60.0 / TWO_PI)
+    return speeds

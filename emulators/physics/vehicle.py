@@ -1,0 +1,312 @@
+"""6-DoF quadrotor: rigid body (eqs. 3.3-3.6), X mixer geometry (eq. 3.8), motors, thrust, battery, ground.
+
+World NED, body FRD, like chapter 3 and PX4. The ESC turns a throttle command
+into the speed that makes Table 3.3's thrust at nominal voltage; the motor
+follows with a first-order lag; the real thrust is k_F,i(ω) ω² with the
+per-rotor, speed-dependent coefficient errors of section 3.3.3, and the rotor
+speed scales with the battery voltage, so thrust goes as (V/V_nom)². Rotor
+angles are integrated for the encoder board. Everything is vectorised over
+the four rotors.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from emulators.physics.params import G, VehicleConfig
+from emulators.physics.propeller import RigidPropeller, TomboPropeller
+from emulators.physics.world import DiscHit
+from groundstation.core.frames import SPIN, expm_so3, rotor_positions_frd
+
+E3 = np.array([0.0, 0.0, 1.0])
+RHO_AIR = 1.225
+PROP_DISC_AREA_M2 = math.pi * (0.1143**2)  # 9-inch propellers (section 3.1.1)
+PROP_EFFICIENCY = 0.55  # figure of merit x motor efficiency (estimate)
+ROTOR_INERTIA_KGM2 = 6e-5  # rotor + propeller, the order of Table 4.1's
+SPIN_F = tuple(float(x) for x in SPIN)
+
+
+class SlowNoise:
+    """Independent Ornstein-Uhlenbeck processes (stationary sigma, correlation time tau), stepped with
+    exact discretisation; normals are drawn in blocks because one numpy call per step would cost more
+    than the whole scalar physics step."""
+
+    def __init__(self, n: int, sigma: float, tau_s: float, seed: int) -> None:
+        self.n, self.sigma, self.tau_s = n, sigma, tau_s
+        self.value = [0.0] * n
+        self._rng = np.random.default_rng(seed)
+        self._block: list[float] = []
+        self._dt = -1.0
+        self._a = self._b = 0.0
+
+    def step(self, dt: float) -> list[float]:
+        if dt != self._dt:
+            self._dt = dt
+            self._a = math.exp(-dt / self.tau_s)
+            self._b = self.sigma * math.sqrt(1.0 - self._a * self._a)
+        if len(self._block) < self.n:
+            self._block = self._rng.standard_normal(4096 * self.n).tolist()
+        a, b, v, blk = self._a, self._b, self.value, self._block
+        for k in range(self.n):
+            v[k] = a * v[k] + b * blk.pop()
+        return v
+
+
+@dataclass
+class VehicleState:
+    p: np.ndarray = field(default_factory=lambda: np.zeros(3))  # NED, m
+    v: np.ndarray = field(default_factory=lambda: np.zeros(3))  # NED, m/s
+    r: np.ndarray = field(default_factory=lambda: np.eye(3))  # body FRD -> NED
+    omega: np.ndarray = field(default_factory=lambda: np.zeros(3))  # body rates, rad/s
+    rotor_w: np.ndarray = field(default_factory=lambda: np.zeros(4))  # rotor speeds, rad/s (magnitude)
+    rotor_angle: np.ndarray = field(default_factory=lambda: np.zeros(4))  # signed, rad, as the encoders see them
+    voltage: float = 16.8
+    charge_used_ah: float = 0.0
+    current_a: float = 0.0
+    on_ground: bool = True  # resting on the ground (contact and not lifting off)
+    in_contact: bool = True  # touching the ground at all
+    accel_body: np.ndarray = field(default_factory=lambda: np.zeros(3))  # specific force (IMU), m/s^2
+    t_s: float = 0.0
+
+    @property
+    def rotor_rpm(self) -> np.ndarray:
+        return self.rotor_w * 60.0 / (2.0 * math.pi)
+
+
+class Vehicle:
+    """The physical quadrotor, stepped with explicit time steps (lock-step friendly)."""
+
+    def __init__(self, config: VehicleConfig | None = None, ground_z: float = 0.0) -> None:
+        self.config = config or VehicleConfig()
+        af = self.config.airframe
+        self.mass = af.mass_kg * self.config.mass_scale + 0.0
+        self.inertia = np.diag(af.inertia_kgm2) * self.config.inertia_scale
+        self.inertia_inv = np.linalg.inv(self.inertia)
+        self.rotor_pos = rotor_positions_frd(af.l_m, af.d_m)
+        prop = self.config.prop
+        self.k_f_nominal = prop.k_f
+        self.thrust_curve = prop.thrust
+        self.c_mf = prop.c_mf
+        self.k_f_bias = np.asarray(self.config.k_f_bias)
+        self.k_f_slope = np.asarray(self.config.k_f_slope)
+        self.w_hover = math.sqrt(af.mass_kg * G / 4.0 / self.k_f_nominal)
+        self.ground_z = ground_z
+        self.state = VehicleState(voltage=af.v_nom)
+        self.external_force_ned = np.zeros(3)  # disturbance knob (N)
+        self.external_torque_frd = np.zeros(3)  # disturbance knob (N m)
+        self.hull_force_ned = np.zeros(3)  # obstacles pressing on the airframe (set by the world each step)
+        self.hull_torque_frd = np.zeros(3)
+        self.rotor_brake_torque = np.zeros(4)  # collision torque opposing each rotor (N m), for chapter 4
+        self.rotor_failed = np.zeros(4, dtype=bool)
+        self.last_thrust = np.zeros(4)
+        # Chapter-4.1 rotors (rotor_model = "bldc"): obstacles set per step by the world.
+        self.props: list[TomboPropeller] = []
+        if self.config.rotor_model == "bldc":
+            cls = RigidPropeller if self.config.propeller == "rigid" else TomboPropeller
+            self.props = [cls() for _ in range(4)]
+        self.disc_hits: list[DiscHit | None] = [None] * 4
+        self.contact_impulses: list[tuple[DiscHit, np.ndarray]] = []  # (hit, impulse on the obstacle, NED)
+        self._bias_fixed = tuple(float(b) for b in self.k_f_bias)
+        self._bias = self._bias_fixed
+        cfg = self.config
+        self._air = SlowNoise(3, cfg.air_force_n, cfg.air_tau_s, cfg.noise_seed) if cfg.air_force_n > 0 else None
+        self._k_f_wander = (
+            SlowNoise(4, cfg.k_f_wander, cfg.k_f_wander_tau_s, cfg.noise_seed + 7919) if cfg.k_f_wander > 0 else None
+        )
+        self._slope = tuple(float(x) for x in self.k_f_slope)
+        self._rx = tuple(float(x) for x in self.rotor_pos[:, 0])
+        self._ry = tuple(float(y) for y in self.rotor_pos[:, 1])
+        self._j = tuple(float(j) for j in np.diag(self.inertia))
+        # Ideal induced power T^1.5 / sqrt(2 rho A), over an overall efficiency; the Tombo blade's
+        # higher drag drains more current (section 3.3.3).
+        self._power_scale = (1.35 if self.config.propeller == "tombo" else 1.0) / (
+            math.sqrt(2.0 * RHO_AIR * PROP_DISC_AREA_M2) * PROP_EFFICIENCY
+        )
+
+    # --- step ------------------------------------------------------------------------
+
+    def step(self, dt: float, throttle_pct: np.ndarray | list[float] | tuple[float, ...]) -> VehicleState:
+        """One explicit step. Written out in scalars: numpy's per-call cost on 3-vectors would make
+        the emulator slower than real time by itself (this runs 400-800 times per emulated second)."""
+        s = self.state
+        af = self.config.airframe
+        curve = self.thrust_curve
+        lo_a, lo_b = curve.low
+        hi_a, hi_b = curve.high
+        split = curve.split_pct
+        sag = s.voltage / af.v_nom if self.config.battery_sag else 1.0
+        kfn = self.k_f_nominal
+        inv_tau = dt / af.motor_tau_s
+        w_hover = self.w_hover
+        brake = self.rotor_brake_torque.tolist()
+        failed = self.rotor_failed.tolist()
+        if self._k_f_wander is not None:
+            w_k = self._k_f_wander.step(dt)
+            self._bias = tuple(b + w for b, w in zip(self._bias_fixed, w_k, strict=True))
+        bias = self._bias
+        slope = self._slope
+        w_old = s.rotor_w.tolist()
+        ang = s.rotor_angle.tolist()
+        throttle = throttle_pct.tolist() if isinstance(throttle_pct, np.ndarray) else throttle_pct
+        w_new = [0.0, 0.0, 0.0, 0.0]
+        ang_new = [0.0, 0.0, 0.0, 0.0]
+        thrust = [0.0, 0.0, 0.0, 0.0]
+        contact_force = [0.0, 0.0, 0.0]
+        contact_torque = [0.0, 0.0, 0.0]
+        self.contact_impulses = []
+        for i in range(4 if not self.props else 0):  # four scalars: cheaper than any array call
+            x = throttle[i]
+            x = 0.0 if x < 0.0 else (100.0 if x > 100.0 else x)
+            t_nom = (lo_a * x + lo_b) * x if x < split else (hi_a * x + hi_b) * x
+            w_cmd = 0.0 if failed[i] else math.sqrt(t_nom / kfn) * sag
+            w = w_old[i]
+            w += (w_cmd - w) * inv_tau
+            if brake[i]:
+                w -= brake[i] / ROTOR_INERTIA_KGM2 * dt
+            if w < 0.0:
+                w = 0.0
+            w_new[i] = w
+            ang_new[i] = ang[i] + SPIN_F[i] * w * dt
+            k = kfn * (1.0 + bias[i] + slope[i] * (w / w_hover - 1.0))
+            thrust[i] = k * w * w
+        if self.props:
+            self._step_bldc(dt, throttle, sag, w_new, ang_new, thrust, contact_force, contact_torque)
+        s.rotor_w = np.array(w_new)
+        s.rotor_angle = np.array(ang_new)
+        self.last_thrust = np.array(thrust)
+        self._battery_scalar(thrust, dt)
+
+        # Forces and moments (eq. 3.8 geometry: M = r x F with F = -T b3).
+        t0, t1, t2, t3 = thrust
+        x0, x1, x2, x3 = self._rx
+        y0, y1, y2, y3 = self._ry
+        t_total = t0 + t1 + t2 + t3
+        ext_t = (self.external_torque_frd + self.hull_torque_frd).tolist()
+        m_x = -(y0 * t0 + y1 * t1 + y2 * t2 + y3 * t3) + ext_t[0] + contact_torque[0]
+        m_y = x0 * t0 + x1 * t1 + x2 * t2 + x3 * t3 + ext_t[1] + contact_torque[1]
+        m_z = self.c_mf * (t0 + t1 - t2 - t3) + ext_t[2] + contact_torque[2]
+
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = s.r.tolist()
+        vx, vy, vz = s.v.tolist()
+        px, py, pz = s.p.tolist()
+        wx, wy, wz = s.omega.tolist()
+        m = self.mass
+        ext_f = (self.external_force_ned + self.hull_force_ned).tolist()
+        if self._air is not None:
+            air = self._air.step(dt)
+            ext_f = [f + a for f, a in zip(ext_f, air, strict=True)]
+        cfx, cfy, cfz = contact_force  # body frame -> NED below
+        fx = -t_total * r02 + ext_f[0] + r00 * cfx + r01 * cfy + r02 * cfz
+        fy = -t_total * r12 + ext_f[1] + r10 * cfx + r11 * cfy + r12 * cfz
+        fz = -t_total * r22 + m * G + ext_f[2] + r20 * cfx + r21 * cfy + r22 * cfz
+        if self.config.drag:
+            c = af.drag_coeff * math.sqrt(vx * vx + vy * vy + vz * vz)
+            fx -= c * vx
+            fy -= c * vy
+            fz -= c * vz
+        ax, ay, az = fx / m, fy / m, fz / m
+        # IMU specific force in the body frame: R^T (a - g e3).
+        sx, sy, sz = ax, ay, az - G
+        s.accel_body = np.array(
+            [r00 * sx + r10 * sy + r20 * sz, r01 * sx + r11 * sy + r21 * sz, r02 * sx + r12 * sy + r22 * sz]
+        )
+        jx, jy, jz = self._j
+        # Eq. 3.6 with a diagonal J: Ω̇ = J^-1 (M - Ω x JΩ).
+        wx_new = wx + (m_x - (wy * jz * wz - wz * jy * wy)) / jx * dt
+        wy_new = wy + (m_y - (wz * jx * wx - wx * jz * wz)) / jy * dt
+        wz_new = wz + (m_z - (wx * jy * wy - wy * jx * wx)) / jz * dt
+        vx += ax * dt
+        vy += ay * dt
+        vz += az * dt
+        px += vx * dt
+        py += vy * dt
+        pz += vz * dt
+        rot = s.r @ expm_so3((wx_new * dt, wy_new * dt, wz_new * dt))
+        s.omega = np.array([wx_new, wy_new, wz_new])
+        s.v = np.array([vx, vy, vz])
+        s.p = np.array([px, py, pz])
+        s.r = rot
+
+        # Ground: no falling through the floor; resting on it holds the vehicle level.
+        s.in_contact = pz >= self.ground_z
+        if s.in_contact:
+            s.p[2] = self.ground_z
+            pushing_down = t_total < m * G
+            if vz > 0.0 or pushing_down:
+                s.v = np.zeros(3)
+                s.omega = np.zeros(3)
+                yaw = math.atan2(rot[1, 0], rot[0, 0])
+                c, sn = math.cos(yaw), math.sin(yaw)
+                s.r = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+                s.accel_body = np.array([0.0, 0.0, -G])
+            s.on_ground = pushing_down
+        else:
+            s.on_ground = False
+        s.t_s += dt
+        return s
+
+    def _step_bldc(
+        self,
+        dt: float,
+        throttle: list[float] | tuple[float, ...],
+        sag: float,
+        w_new: list[float],
+        ang_new: list[float],
+        thrust: list[float],
+        force: list[float],
+        torque: list[float],
+    ) -> None:
+        """Chapter-4.1 rotors: the ESC sets the voltage that gives the commanded speed at V_nom, scaled by
+        the battery; a rotor whose disc an obstacle crosses runs the full model and may be struck."""
+        curve = self.thrust_curve
+        (lo_a, lo_b), (hi_a, hi_b) = curve.low, curve.high
+        v_batt = self.state.voltage
+        for i, prop in enumerate(self.props):
+            x = min(100.0, max(0.0, float(throttle[i])))
+            t_nom = (lo_a * x + lo_b) * x if x < curve.split_pct else (hi_a * x + hi_b) * x
+            w_target = math.sqrt(t_nom / self.k_f_nominal)
+            v_motor = min(prop.voltage_for_speed(w_target) * sag, v_batt)
+            hit = self.disc_hits[i]
+            jammed = isinstance(prop, RigidPropeller) and prop.broken_t is not None
+            if prop.rigid and hit is None and not jammed:
+                prop.free_step(dt, v_motor)
+            else:
+                prop.step(dt, v_motor, hit.obstacle if hit is not None else None)
+            w = max(0.0, prop.w1)
+            w_new[i] = w
+            ang_new[i] = SPIN_F[i] * prop.angle_total
+            fold = 0.5 * (math.cos(prop.th2) ** 2 + math.cos(prop.th3) ** 2)  # a folded wing lifts less
+            scale = getattr(prop, "thrust_scale", 1.0) * max(0.0, fold)
+            k = self.k_f_nominal * (1.0 + self._bias[i] + self._slope[i] * (w / self.w_hover - 1.0))
+            thrust[i] = k * w * w * scale
+            if hit is None:
+                continue
+            for j, c in enumerate(prop.contacts):
+                if c.force_n <= 0.0:
+                    continue
+                # The wing is pushed back along its motion. The moment of that force about the rotor axis
+                # is what brakes the rotor (the propeller model has it); the airframe feels the force itself
+                # through the motor bearing, at the hub.
+                beta, _ = prop._strike_point(j, c.lever)
+                spin = SPIN_F[i]
+                px, py = self._rx[i], self._ry[i]
+                fx, fy = c.force_n * math.sin(beta), spin * c.force_n * math.cos(beta)
+                force[0] += fx
+                force[1] += fy
+                # In the rotor plane at the hub (z = 0): no roll or pitch moment, only yaw.
+                torque[2] += px * fy - py * fx
+                r = self.state.r
+                self.contact_impulses.append((hit, -(r @ np.array([fx, fy, 0.0])) * dt))
+
+    def _battery_scalar(self, thrust: list[float], dt: float) -> None:
+        af = self.config.airframe
+        s = self.state
+        power_w = sum(t**1.5 for t in thrust if t > 0.0) * self._power_scale
+        v_oc = af.v_nom - 2.0 * min(1.0, s.charge_used_ah / af.battery_capacity_ah)  # 16.8 V -> 14.8 V
+        current = power_w / max(s.voltage, 1.0)
+        s.current_a = current
+        s.charge_used_ah += current * dt / 3600.0
+        s.voltage = v_oc - current * af.battery_r_ohm if self.config.battery_sag else af.v_nom

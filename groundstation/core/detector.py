@@ -1,0 +1,311 @@
+"""Collision detectors: timestamped rotor speeds in, collision events out. No I/O, no clock.
+
+``SeedDetector`` is the seed's Algorithm 4.1 exactly (section 4.2.5): the mean
+of the four current speeds must exceed ``n_min_rpm`` (eq. 4.40, the speed that
+lifts 0.8 of the weight), each rotor's ratio of its current to its previous
+speed is computed (eq. 4.39, where the printed v_in/v_in is a typo for
+v_in/v_ip), any ratio at or below ``r_collision`` is a collision on the rotor
+with the smallest ratio, and then nothing is detected for ``holdoff_s``.
+
+``RotorResidualDetector`` ("ours") keeps the interface and fixes what chapter 4
+reports as the seed's limits: one global blind second after each detection,
+a ratio between consecutive samples that changes meaning with the sample rate,
+and controller-induced changes on the other rotors read as impacts.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any, ClassVar, Protocol
+
+from groundstation.core.frames import PROPELLERS
+
+
+@dataclass(frozen=True, slots=True)
+class Param:
+    """A detector parameter declared like a PX4 parameter: unit, bounds, default, meaning."""
+
+    default: float
+    unit: str
+    minimum: float
+    maximum: float
+    doc: str
+
+    def check(self, name: str, value: float) -> float:
+        value = float(value)
+        if not math.isfinite(value) or not self.minimum <= value <= self.maximum:
+            raise ValueError(f"{name}={value} {self.unit} is outside [{self.minimum}, {self.maximum}]")
+        return value
+
+
+@dataclass(frozen=True, slots=True)
+class CollisionEvent:
+    """A detection and the reasons behind it; the same names go to SQLite, Zenoh and Rerun."""
+
+    t_s: float
+    propeller: int  # 1..4, PX4 quad-X: 1 front-right, 2 rear-left, 3 front-left, 4 rear-right
+    ratio: float  # the ratio (or relative drop) that fired on that propeller
+    rpm: tuple[float, ...]  # the four speeds at detection
+    ratios: tuple[float, ...] = ()
+    mean_rpm: float = 0.0
+    detector: str = "seed"
+    confidence: float = 1.0
+    thresholds: dict[str, float] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["rpm"] = list(self.rpm)
+        d["ratios"] = [None if math.isinf(r) else r for r in self.ratios]
+        return d
+
+
+class Detector(Protocol):
+    name: str
+
+    def update(self, t_s: float, rpm: Sequence[float]) -> CollisionEvent | None: ...
+
+    def config(self) -> dict[str, float]: ...
+
+    def reconfigure(self, **values: float) -> None: ...
+
+    def reset(self) -> None: ...
+
+
+SEED_PARAMS: dict[str, Param] = {
+    "n_min_rpm": Param(3800.0, "rpm", 0.0, 20000.0, "mean speed that must be exceeded (eq. 4.40; 0.8 of the weight)"),
+    "r_collision": Param(0.9, "1", 0.05, 0.999, "ratio v_now/v_previous at or below which a rotor has collided"),
+    "holdoff_s": Param(1.0, "s", 0.0, 10.0, "no detection for this long after one (section 4.2.5.4)"),
+}
+
+
+class _Configurable:
+    PARAMS: ClassVar[dict[str, Param]] = {}
+
+    def _set(self, values: dict[str, float]) -> None:
+        unknown = set(values) - set(self.PARAMS)
+        if unknown:
+            raise ValueError(f"unknown parameter(s) {sorted(unknown)}; known: {sorted(self.PARAMS)}")
+        checked = {k: self.PARAMS[k].check(k, v) for k, v in values.items()}
+        for k, v in checked.items():
+            setattr(self, k, v)
+
+    def config(self) -> dict[str, float]:
+        return {k: getattr(self, k) for k in self.PARAMS}
+
+    def reconfigure(self, **values: float) -> None:
+        """Change parameters in place (all checked before any is applied)."""
+        self._set(values)
+
+
+class SeedDetector(_Configurable):
+    """Algorithm 4.1, sample by sample."""
+
+    PARAMS = SEED_PARAMS
+    name = "seed"
+
+    def __init__(self, n_min_rpm: float = 3800.0, r_collision: float = 0.9, holdoff_s: float = 1.0) -> None:
+        self.n_min_rpm = 0.0
+        self.r_collision = 0.0
+        self.holdoff_s = 0.0
+        self._set({"n_min_rpm": n_min_rpm, "r_collision": r_collision, "holdoff_s": holdoff_s})
+        self.reset()
+
+    def reset(self) -> None:
+        self._previous: tuple[float, ...] | None = None
+        self._last_detection_t: float | None = None
+
+    def update(self, t_s: float, rpm: Sequence[float]) -> CollisionEvent | None:
+        current = tuple(float(v) for v in rpm)
+        previous, self._previous = self._previous, current
+        if previous is None:
+            return None
+        if self._last_detection_t is not None and t_s - self._last_detection_t < self.holdoff_s:
+            return None  # step 8: wait for Δt before the next evaluation
+        mean = sum(current) / len(current)  # eq. 4.38
+        if not mean > self.n_min_rpm:  # eq. 4.40
+            return None
+        # eq. 4.39; a rotor that was stopped has no ratio ("*" in the seed's tables).
+        ratios = tuple(c / p if p > 0.0 else math.inf for c, p in zip(current, previous, strict=True))
+        smallest = min(range(len(ratios)), key=ratios.__getitem__)
+        if not ratios[smallest] <= self.r_collision:
+            return None
+        self._last_detection_t = t_s
+        return CollisionEvent(
+            t_s=t_s,
+            propeller=smallest + 1,
+            ratio=ratios[smallest],
+            rpm=current,
+            ratios=ratios,
+            mean_rpm=mean,
+            detector=self.name,
+            confidence=1.0,
+            thresholds=self.config(),
+        )
+
+
+OURS_PARAMS: dict[str, Param] = {
+    "n_min_rpm": Param(3300.0, "rpm", 0.0, 20000.0, "mean speed (now and at the reference) that must be exceeded"),
+    "drop_threshold": Param(0.05, "1", 0.01, 0.9, "single-rotor drop (relative, one rotor's worth) that fires"),
+    "horizon_s": Param(0.02, "s", 0.005, 0.5, "how far back the reference speed is taken"),
+    "rotor_holdoff_s": Param(0.6, "s", 0.0, 5.0, "per-rotor refractory time after a detection"),
+    "own_drop_share": Param(0.6, "1", 0.0, 1.0, "share of the estimated drop the struck rotor must itself show"),
+    "pattern_share": Param(0.5, "1", 0.0, 1.0, "yaw-mode estimate over the rotor's own drop (one rotor alone: 1)"),
+    "mode_share": Param(0.33, "1", 0.0, 1.0, "yaw-mode share of all four rotors' change (one rotor alone: 0.5)"),
+    "max_spread": Param(0.15, "1", 0.01, 5.0, "how far (relative) from the mean the rotor may have been running"),
+    "speed_window_s": Param(0.002, "s", 0.0005, 0.5, "speed window it reads (the frame period if longer)"),
+    "reaction_window_s": Param(0.5, "s", 0.0, 5.0, "after a detection, the diagonal rotor needs 3x the drop"),
+}
+
+#: PX4 quad-X: 1 front-right <-> 2 rear-left, 3 front-left <-> 4 rear-right (indices 0..3).
+DIAGONAL = (1, 0, 3, 2)
+#: Spin sense per rotor (frames.PROPELLERS, one fact): the yaw mode of the mixer is +1 +1 -1 -1.
+_SPIN = tuple(p.spin for p in PROPELLERS)
+
+
+class RotorResidualDetector(_Configurable):
+    """Single-rotor anomaly detector, rate-independent and per rotor ("ours").
+
+    What the controller does to the rotors lies in the mixer's modes: collective (+ + + +), roll
+    (- + + -), pitch (- + - +) and yaw (+ + - -) in PX4 quad-X order. Climbs, descents, steps, circles
+    and the rebalancing after a strike move the first three; the yaw mode stays small because the yaw
+    loop is slow and yaw is held. A rotor that an obstacle brakes on its own moves all four modes by a
+    quarter of its drop, so the yaw-mode component of the rotors' relative speed changes, times four,
+    is an estimate of a single rotor's drop that control manoeuvres do not produce. Its sign names
+    the pair (1, 2 or 3, 4: the diagonals, which share a spin sense); the rotor of that pair that
+    itself slowed is the one struck.
+
+    Three checks make it a single-rotor event: the estimate is at least ``pattern_share`` of that
+    rotor's own drop and at least ``mode_share`` of all four rotors' change (one rotor alone: 0.5),
+    and the rotor was running within ``max_spread`` of the mean before (a rotor the controller is
+    already slamming in a hard manoeuvre or a landing is not what a strike finds).
+
+    Relative changes are taken against each rotor's speed ``horizon_s`` ago (a time horizon, so 50 Hz
+    and 1 kHz mean the same), on a ``speed_window_s`` speed estimate (2 ms: at 1 kHz and 2048 PPR one
+    count is 0.1 % of hover speed; at 50 Hz it is the frame). Each rotor has its own hold-off, so a
+    second collision on another rotor during recovery is seen; for ``reaction_window_s`` after a
+    detection the rotors the controller rebalances with need three times the drop, the diagonal (which
+    it slows most, section 4.2.5.3) five times. Confidence grows with how far the estimate passes the
+    threshold. Thresholds were chosen on emulated flights (``tombo-gs bench detector``, seeds 0-9) and
+    checked on others (seeds 100-119); see the README.
+    """
+
+    PARAMS = OURS_PARAMS
+    name = "ours"
+
+    def __init__(
+        self,
+        n_min_rpm: float = 3300.0,
+        drop_threshold: float = 0.05,
+        horizon_s: float = 0.02,
+        rotor_holdoff_s: float = 0.6,
+        own_drop_share: float = 0.6,
+        reaction_window_s: float = 0.5,
+        pattern_share: float = 0.5,
+        speed_window_s: float = 0.002,
+        mode_share: float = 0.33,
+        max_spread: float = 0.15,
+    ) -> None:
+        self.n_min_rpm = self.drop_threshold = self.horizon_s = self.rotor_holdoff_s = 0.0
+        self.own_drop_share = self.reaction_window_s = self.pattern_share = self.speed_window_s = 0.0
+        self.mode_share = self.max_spread = 0.0
+        self._set(
+            {
+                "n_min_rpm": n_min_rpm,
+                "drop_threshold": drop_threshold,
+                "horizon_s": horizon_s,
+                "rotor_holdoff_s": rotor_holdoff_s,
+                "own_drop_share": own_drop_share,
+                "reaction_window_s": reaction_window_s,
+                "pattern_share": pattern_share,
+                "speed_window_s": speed_window_s,
+                "mode_share": mode_share,
+                "max_spread": max_spread,
+            }
+        )
+        self.reset()
+
+    def reset(self) -> None:
+        self._history: deque[tuple[float, tuple[float, ...]]] = deque()
+        self._last_fire: list[float] = [-math.inf] * 4
+
+    def _reference(self, t_s: float) -> tuple[float, ...] | None:
+        # Newest sample at least horizon_s old; older ones are no longer needed.
+        hist = self._history
+        while len(hist) > 1 and hist[1][0] <= t_s - self.horizon_s + 1e-9:
+            hist.popleft()
+        if hist and hist[0][0] <= t_s - self.horizon_s * 0.5:
+            return hist[0][1]
+        return None
+
+    def update(self, t_s: float, rpm: Sequence[float]) -> CollisionEvent | None:
+        current = tuple(float(v) for v in rpm)
+        reference = self._reference(t_s)
+        self._history.append((t_s, current))
+        if reference is None:
+            return None
+        mean = sum(current) / len(current)
+        if not mean > self.n_min_rpm or not sum(reference) > 4.0 * self.n_min_rpm or min(reference) <= 0.0:
+            return None
+        rel = [c / r - 1.0 for c, r in zip(current, reference, strict=True)]
+        # Yaw-mode component x 4 = the drop of one rotor of the pair its sign names.
+        yaw_mode = rel[0] * _SPIN[0] + rel[1] * _SPIN[1] + rel[2] * _SPIN[2] + rel[3] * _SPIN[3]
+        drop = abs(yaw_mode)
+        if drop < self.drop_threshold:
+            return None
+        pair = [i for i in range(4) if _SPIN[i] * yaw_mode < 0.0]  # rotors whose slowing explains it
+        hit = min(pair, key=rel.__getitem__)
+        # Single-rotor pattern: a braked rotor's own drop shows in full in the yaw-mode estimate; a roll or
+        # pitch manoeuvre moves single rotors a lot and the yaw mode little (it leaks in only through the
+        # nonlinearity of large commands), so its estimate is a small share of the rotor's change.
+        # A rotor the controller already drives far from the others (a hard manoeuvre, a landing) is not
+        # in the state a strike finds it in: hovering or cruising, near the mean.
+        ref_mean = sum(reference) / 4.0
+        if abs(reference[hit] / ref_mean - 1.0) > self.max_spread:
+            return None
+        norm = math.sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2] + rel[3] * rel[3])
+        if drop < self.pattern_share * -rel[hit] or drop < self.mode_share * 2.0 * norm:
+            return None  # (mode_share: of all four rotors' change, one rotor alone gives 0.5)
+        if t_s - self._last_fire[hit] < self.rotor_holdoff_s:
+            return None  # the rotor already being recovered explains the signature
+        # After a detection the controller rebalances hard for a while: the diagonal rotor it slows
+        # (section 4.2.5.3) must itself lose five times the threshold to count as struck, any other
+        # rotor three times.
+        if t_s - self._last_fire[DIAGONAL[hit]] < self.reaction_window_s:
+            need = 5.0 * self.drop_threshold
+        elif t_s - max(self._last_fire) < self.reaction_window_s:
+            need = 3.0 * self.drop_threshold
+        else:
+            need = 0.0
+        if -rel[hit] < max(need, self.own_drop_share * drop):
+            return None  # not braked enough itself: the others speeding up, or the controller's doing
+        self._last_fire[hit] = t_s
+        excess = drop / self.drop_threshold
+        confidence = max(0.0, min(1.0, 1.0 - math.exp(-(excess - 0.5) * 1.5)))
+        return CollisionEvent(
+            t_s=t_s,
+            propeller=hit + 1,
+            ratio=1.0 + rel[hit],
+            rpm=current,
+            ratios=tuple(1.0 + r for r in rel),
+            mean_rpm=mean,
+            detector=self.name,
+            confidence=confidence,
+            thresholds=self.config(),
+        )
+
+
+DETECTORS: dict[str, type[SeedDetector] | type[RotorResidualDetector]] = {
+    "seed": SeedDetector,
+    "ours": RotorResidualDetector,
+}
+
+
+def make_detector(name: str, **params: float) -> SeedDetector | RotorResidualDetector:
+    try:
+        cls = DETECTORS[name]
+    except KeyError:
+        raise ValueError(f"unknown detector {name!r}; choose one of {sorted(DETECTORS)}") from None
+    return cls(**params)

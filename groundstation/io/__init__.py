@@ -1,0 +1,1 @@
+"""The shell around the core: one outside system per module."""

@@ -1,0 +1,185 @@
+"""REST control (FastAPI, served by uvicorn inside the service).
+
+Reads are open on localhost; every mutating call needs ``Authorization: Bearer <token>`` (from the
+config or ``TOMBO_GS_TOKEN``; generated and printed at start when absent), compared in constant time,
+and checked before the body is parsed, so a request without a valid token gets 401 whatever it
+carries. Bad input is a 422 naming the field and changes nothing; a command the vehicle refuses is a
+409 with the autopilot's reason.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import json
+import logging
+import secrets
+from typing import Any, Literal, Protocol
+
+import numpy as np
+from fastapi import Depends, FastAPI, HTTPException, Request
+from fastapi.responses import JSONResponse, StreamingResponse
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from groundstation.core.frames import ned_to_enu
+from groundstation.core.reactions import Geofence
+
+log = logging.getLogger("tombo.api")
+
+
+class Controlled(Protocol):
+    """What the API needs from the running service (HILService satisfies it through ServiceAdapter)."""
+
+    def status(self) -> dict[str, Any]: ...
+
+    def events(self, since_id: int, limit: int) -> list[dict[str, Any]]: ...
+
+    def collision_map(self) -> list[dict[str, Any]]: ...
+
+    def detector_config(self) -> dict[str, Any]: ...
+
+    def set_detector_config(self, values: dict[str, float]) -> dict[str, Any]: ...
+
+    def set_mission(self, waypoints_enu: list[list[float]]) -> None: ...
+
+    async def command(self, name: str) -> None: ...
+
+
+class MissionBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    waypoints: list[list[float]] = Field(min_length=1, max_length=500)
+    frame: Literal["enu", "ned"] = "enu"
+
+    @field_validator("waypoints")
+    @classmethod
+    def _three_numbers(cls, v: list[list[float]]) -> list[list[float]]:
+        for i, w in enumerate(v):
+            if len(w) != 3 or not all(np.isfinite(w)):
+                raise ValueError(f"waypoint {i} must be three finite numbers [x, y, z] in metres")
+        return v
+
+
+COMMANDS = ("arm", "takeoff", "land", "hold", "start", "abort")
+
+
+def make_token() -> str:
+    return secrets.token_urlsafe(24)
+
+
+def create_app(service: Controlled, token: str, geofence: Geofence | None = None) -> FastAPI:
+    fence = geofence or Geofence()
+    app = FastAPI(title="tombo-gs", version="0.1.0", description="Tombo ground station REST control")
+
+    async def require_token(request: Request) -> None:
+        header = request.headers.get("authorization", "")
+        scheme, _, given = header.partition(" ")
+        if scheme.lower() != "bearer" or not hmac.compare_digest(given.encode(), token.encode()):
+            raise HTTPException(
+                status_code=401, detail="missing or wrong bearer token", headers={"WWW-Authenticate": "Bearer"}
+            )
+
+    auth = [Depends(require_token)]
+
+    @app.get("/health")
+    async def health() -> dict[str, Any]:
+        return {"ok": True}
+
+    @app.get("/status")
+    async def status() -> dict[str, Any]:
+        return service.status()
+
+    @app.get("/events")
+    async def events(since: int = 0, limit: int = 100) -> dict[str, Any]:
+        if since < 0 or not 1 <= limit <= 1000:
+            raise HTTPException(
+                status_code=422, detail=[{"loc": ["query", "limit"], "msg": "since >= 0, 1 <= limit <= 1000"}]
+            )
+        items = service.events(since, limit)
+        return {"events": items, "next": items[-1]["id"] if items else since}
+
+    @app.get("/stream")
+    async def stream(request: Request, rate_hz: float = 20.0, max_s: float | None = None) -> StreamingResponse:
+        """Server-sent events for dashboards: ``state`` (the status) at ``rate_hz`` and a ``collision``
+        event for each new detection, as they are stored. ``max_s`` ends the stream (scripts, tests)."""
+        if not 0.1 <= rate_hz <= 100.0 or (max_s is not None and max_s <= 0):
+            raise HTTPException(
+                status_code=422, detail=[{"loc": ["query", "rate_hz"], "msg": "0.1 <= rate_hz <= 100, max_s > 0"}]
+            )
+        since = 0  # the newest stored event: only what comes after it is news
+        while page := service.events(since, 1000):
+            since = page[-1]["id"]
+
+        async def frames():  # type: ignore[no-untyped-def]
+            nonlocal since
+            loop = asyncio.get_running_loop()
+            start = next_tick = loop.time()
+            seq = 0
+            while max_s is None or loop.time() - start < max_s:
+                if await request.is_disconnected():
+                    return
+                for ev in service.events(since, 100):
+                    since = ev["id"]
+                    yield f"event: collision\nid: c{ev['id']}\ndata: {json.dumps(ev, default=float)}\n\n"
+                seq += 1
+                yield f"event: state\nid: s{seq}\ndata: {json.dumps(service.status(), default=float)}\n\n"
+                next_tick += 1.0 / rate_hz
+                await asyncio.sleep(max(0.0, next_tick - loop.time()))
+
+        return StreamingResponse(frames(), media_type="text/event-stream", headers={"Cache-Control": "no-cache"})
+
+    @app.get("/collision-map")
+    async def collision_map() -> dict[str, Any]:
+        return {"obstacles": service.collision_map()}
+
+    @app.get("/detector/config")
+    async def get_detector_config() -> dict[str, Any]:
+        return service.detector_config()
+
+    @app.put("/detector/config", dependencies=auth)
+    async def put_detector_config(request: Request) -> dict[str, Any]:
+        try:
+            body = await request.json()
+        except ValueError:
+            raise HTTPException(status_code=422, detail=[{"loc": ["body"], "msg": "body must be JSON"}]) from None
+        if not isinstance(body, dict) or not body:
+            raise HTTPException(status_code=422, detail=[{"loc": ["body"], "msg": "expected an object of parameters"}])
+        values = {k: v for k, v in body.items() if k != "detector"}
+        for k, v in values.items():
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise HTTPException(status_code=422, detail=[{"loc": ["body", k], "msg": "must be a number"}])
+        try:
+            return service.set_detector_config({k: float(v) for k, v in values.items()})
+        except ValueError as exc:
+            field = next((k for k in values if k in str(exc)), "body")
+            raise HTTPException(status_code=422, detail=[{"loc": ["body", field], "msg": str(exc)}]) from None
+
+    @app.post("/mission", dependencies=auth)
+    async def mission(body: MissionBody) -> dict[str, Any]:
+        wps = [list(map(float, ned_to_enu(w))) if body.frame == "ned" else w for w in body.waypoints]
+        for i, w in enumerate(wps):
+            if not fence.contains(w) or w[2] < fence.min_altitude_m:
+                raise HTTPException(
+                    status_code=422,
+                    detail=[
+                        {"loc": ["body", "waypoints", i], "msg": f"outside the geofence {fence.lower}..{fence.upper}"}
+                    ],
+                )
+        service.set_mission(wps)
+        return {"accepted": len(wps), "frame": "enu", "waypoints": wps}
+
+    @app.post("/commands/{name}", dependencies=auth)
+    async def command(name: str) -> dict[str, Any]:
+        if name not in COMMANDS:
+            raise HTTPException(status_code=404, detail=f"unknown command {name!r}; known: {list(COMMANDS)}")
+        try:
+            await service.command(name)
+        except Exception as exc:  # the vehicle refused: say why
+            raise HTTPException(status_code=409, detail=f"{name}: {exc}") from None
+        return {"ok": True, "command": name}
+
+    @app.exception_handler(Exception)
+    async def unexpected(request: Request, exc: Exception) -> JSONResponse:  # never a bare 500 page
+        log.exception("unexpected error on %s", request.url.path)
+        return JSONResponse(status_code=500, content={"detail": f"internal error: {type(exc).__name__}"})
+
+    return app

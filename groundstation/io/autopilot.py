@@ -1,0 +1,212 @@
+"""MAVSDK bridge to PX4 (a real one, SITL, or ``emulators/px4.py``): connect, telemetry, arm, take off,
+offboard position setpoints streamed at 20 Hz, waypoint sequences, hold, land.
+
+Flight code reads like the MAVSDK examples: short awaited steps, one log line before each, the
+setpoint stream in its own task, every failure ending in a safe state. Positions cross this module's
+boundary in ENU (the seed's frame); NED stays inside, converted by ``groundstation.core.frames``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from groundstation.core.errors import LinkTimeoutError, UnavailableError
+from groundstation.core.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
+
+log = logging.getLogger("tombo.autopilot")
+
+
+class AutopilotCommandError(Exception):
+    """A command the vehicle refused: carries the call and the autopilot's result."""
+
+    def __init__(self, call: str, result: object) -> None:
+        super().__init__(f"{call} refused by the autopilot: {result}")
+        self.call = call
+        self.result = result
+
+
+@dataclass
+class Telemetry:
+    position_enu: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    velocity_enu: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    yaw_enu: float = 0.0
+    roll: float = 0.0
+    pitch: float = 0.0
+    armed: bool = False
+    flight_mode: str = "UNKNOWN"
+    landed: str = "UNKNOWN"
+    battery_v: float = 0.0
+    updated_s: float = 0.0  # monotonic time of the last position update
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "position": [round(float(x), 4) for x in self.position_enu],
+            "velocity": [round(float(x), 4) for x in self.velocity_enu],
+            "attitude": {"roll": self.roll, "pitch": self.pitch, "yaw": self.yaw_enu},
+            "armed": self.armed,
+            "mode": self.flight_mode,
+            "landed": self.landed,
+            "battery_v": self.battery_v,
+        }
+
+
+class AutopilotBridge:
+    def __init__(self, url: str = "udpin://0.0.0.0:14540", setpoint_hz: float = 20.0) -> None:
+        self.url = url
+        self.setpoint_hz = setpoint_hz
+        self.telemetry = Telemetry()
+        self.target_enu: np.ndarray | None = None
+        self.target_yaw_enu: float = 0.0
+        self._tasks: list[asyncio.Task[None]] = []
+        self._mavsdk = None
+        self.system = None
+        self.offboard_active = False
+
+    async def connect(self, timeout_s: float = 20.0) -> None:
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.offboard import OffboardAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        log.info("connecting to the autopilot at %s", self.url)
+        self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        await self._mavsdk.add_any_connection(self.url)
+        self.system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
+        if self.system is None:
+            raise UnavailableError(
+                f"no autopilot on {self.url} within {timeout_s:.0f} s — is PX4 (or `tombo-gs emulate drone`) "
+                "running and sending to this port?"
+            )
+        self.action = ActionAsync(self.system)
+        self.offboard = OffboardAsync(self.system)
+        self.tel = TelemetryAsync(self.system)
+        self._tasks = [
+            asyncio.create_task(self._watch_position()),
+            asyncio.create_task(self._watch_attitude()),
+            asyncio.create_task(self._watch_armed()),
+            asyncio.create_task(self._watch_mode()),
+            asyncio.create_task(self._watch_landed()),
+        ]
+        log.info("waiting for the autopilot to be healthy")
+        deadline = time.monotonic() + timeout_s
+        async for ok in self.tel.subscribe_health_all_ok():
+            if ok:
+                break
+            if time.monotonic() > deadline:
+                raise LinkTimeoutError("autopilot connected but never healthy (GPS/position estimate?)")
+
+    async def close(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+        self._tasks = []
+
+    # --- telemetry ------------------------------------------------------------------------
+
+    async def _watch_position(self) -> None:
+        async for pv in self.tel.subscribe_position_velocity_ned():
+            p, v = pv.position, pv.velocity
+            self.telemetry.position_enu = ned_to_enu([p.north_m, p.east_m, p.down_m])
+            self.telemetry.velocity_enu = ned_to_enu([v.north_m_s, v.east_m_s, v.down_m_s])
+            self.telemetry.updated_s = time.monotonic()
+
+    async def _watch_attitude(self) -> None:
+        async for e in self.tel.subscribe_attitude_euler():
+            self.telemetry.roll = math.radians(e.roll_deg)
+            self.telemetry.pitch = math.radians(e.pitch_deg)
+            self.telemetry.yaw_enu = yaw_ned_to_enu(math.radians(e.yaw_deg))
+
+    async def _watch_armed(self) -> None:
+        async for armed in self.tel.subscribe_armed():
+            self.telemetry.armed = bool(armed)
+
+    async def _watch_mode(self) -> None:
+        async for mode in self.tel.subscribe_flight_mode():
+            self.telemetry.flight_mode = getattr(mode, "name", str(mode))
+
+    async def _watch_landed(self) -> None:
+        async for landed in self.tel.subscribe_landed_state():
+            self.telemetry.landed = getattr(landed, "name", str(landed))
+
+    def telemetry_age_s(self) -> float:
+        return time.monotonic() - self.telemetry.updated_s if self.telemetry.updated_s else math.inf
+
+    # --- commands -------------------------------------------------------------------------
+
+    async def _call(self, name: str, coro) -> None:  # type: ignore[no-untyped-def]
+        log.info("%s", name)
+        try:
+            await coro
+        except Exception as exc:  # MAVSDK raises its own ActionError / OffboardError with a result
+            raise AutopilotCommandError(name, getattr(exc, "_result", exc)) from exc
+
+    async def arm(self) -> None:
+        await self._call("arm", self.action.arm())
+
+    async def takeoff(self, altitude_m: float) -> None:
+        await self._call(f"set takeoff altitude {altitude_m} m", self.action.set_takeoff_altitude(altitude_m))
+        await self._call("takeoff", self.action.takeoff())
+
+    async def land(self) -> None:
+        await self.stop_offboard()
+        await self._call("land", self.action.land())
+
+    async def hold(self) -> None:
+        await self.stop_offboard()
+        await self._call("hold", self.action.hold())
+
+    async def start_offboard(self, position_enu: np.ndarray | None = None) -> None:
+        """The documented sequence: a setpoint first, then start; then the stream keeps it alive."""
+        from mavsdk.asyncio.plugins.offboard import PositionNedYaw
+
+        self.target_enu = np.asarray(
+            position_enu if position_enu is not None else self.telemetry.position_enu, dtype=float
+        )
+        self.target_yaw_enu = self.telemetry.yaw_enu
+        n, e, d = enu_to_ned(self.target_enu)
+        await self.offboard.set_position_ned(PositionNedYaw(n, e, d, math.degrees(yaw_enu_to_ned(self.target_yaw_enu))))
+        await self._call("start offboard", self.offboard.start())
+        self.offboard_active = True
+        self._tasks.append(asyncio.create_task(self._stream_setpoints()))
+
+    async def stop_offboard(self) -> None:
+        if self.offboard_active:
+            self.offboard_active = False
+            with contextlib.suppress(Exception):
+                await self.offboard.stop()
+
+    def set_target(self, position_enu: np.ndarray, yaw_enu: float | None = None) -> None:
+        self.target_enu = np.asarray(position_enu, dtype=float)
+        if yaw_enu is not None:
+            self.target_yaw_enu = yaw_enu
+
+    async def _stream_setpoints(self) -> None:
+        """PX4 leaves offboard after COM_OF_LOSS_T without setpoints: keep sending at setpoint_hz."""
+        from mavsdk.asyncio.plugins.offboard import PositionNedYaw
+
+        period = 1.0 / self.setpoint_hz
+        while self.offboard_active:
+            if self.target_enu is not None:
+                n, e, d = enu_to_ned(self.target_enu)
+                with contextlib.suppress(Exception):
+                    await self.offboard.set_position_ned(
+                        PositionNedYaw(float(n), float(e), float(d), math.degrees(yaw_enu_to_ned(self.target_yaw_enu)))
+                    )
+            await asyncio.sleep(period)
+
+    async def wait_until_at(self, position_enu: np.ndarray, acceptance_m: float = 0.1, timeout_s: float = 30.0) -> bool:
+        target = np.asarray(position_enu, dtype=float)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if np.linalg.norm(self.telemetry.position_enu - target) < acceptance_m:
+                return True
+            await asyncio.sleep(0.05)
+        return False

@@ -1,0 +1,1 @@
+"""What needs the emulators: the emulated session and the benches."""

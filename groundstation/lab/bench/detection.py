@@ -1,0 +1,280 @@
+"""Detector evaluation (``tombo-gs bench detector``): both detectors on the same emulated flights, at the
+seed's 50 Hz and at 1 kHz, scored against the physics' ground truth.
+
+Flights, lock-step and headless (the rotor angles are recorded at every physics step and the encoder
+board samples them afterwards at each rate, with the AMT10E3's quantisation):
+
+* ``hover``: hovering at 1 m, a foam bar swings into a rotor; the swing rate and the bar's offset are
+  random per seed, from a graze of the blade tips (the seed's undetected hover impacts of 4.3.1.2 were
+  of that kind) to a full strike, and a swinging bar may come back for a second strike;
+* ``pass``: a flight past a hanging bar at 0.3-0.8 m/s with a random lateral offset;
+* ``clean``: no obstacle, flown hard: arming and takeoff from the ground, 1.5 m steps, a 1.5 m/s
+  circle, a fast climb and descent, landing. Every detection here is a false positive.
+
+Scores: an impact (one contact episode, ``emulators.scenario.collisions``) is detected when a
+detection on the right propeller follows it within 150 ms; localisation is that share among impacts
+with any detection in the window; latency is impact to detection; false positives are detections
+matching no impact, per flight hour over all flights.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from emulators.encoder_board import BoardSim
+from emulators.physics.flight import Flight, Setpoint, circle_reference
+from emulators.physics.params import S5_AIRFRAME, S5_GAINS, VehicleConfig, arena_noise, uncertain_tombo
+from emulators.physics.world import Bar, World
+from emulators.scenario import collisions
+from groundstation.core.detector import DETECTORS, make_detector
+from groundstation.core.pipeline import EncoderPipeline
+from groundstation.lab.scoring import MATCH_WINDOW_S
+
+KINDS = ("hover", "pass", "clean")
+
+
+def vehicle(arena_air: bool = False, seed: int = 0) -> VehicleConfig:
+    """The chapter-4 S5 drone with the hand-made Tombo set (hover ~4400 rpm, like the seed's flights);
+    ``arena_air`` adds the chapter-3 arena's slow air and the set's thrust wander (``params.ARENA_AIR_*``)."""
+    base = uncertain_tombo(True)
+    noise = arena_noise("tombo", seed) if arena_air else {}
+    return VehicleConfig(
+        **{
+            **base.__dict__,
+            "rotor_model": "bldc",
+            "airframe": S5_AIRFRAME,
+            "gains": S5_GAINS,
+            "propeller": "tombo",
+            **noise,
+        }
+    )
+
+
+@dataclass
+class RecordedFlight:
+    """Rotor angles at every physics step, and what really happened."""
+
+    kind: str
+    seed: int
+    t_s: np.ndarray
+    angles: np.ndarray  # (n, 4) rad, signed as the encoders count
+    impacts: list[tuple[float, int]]
+    duration_s: float
+    strikes: list[tuple[float, int]] = field(default_factory=list)  # every wing strike (t, propeller)
+
+    def angles_at(self, t_s: float) -> np.ndarray:
+        return interpolate_angles(self.t_s, self.angles, t_s)
+
+
+def interpolate_angles(times_s: Any, angles: Any, t_s: float) -> np.ndarray:
+    """Rotor angles at ``t_s`` between recorded physics steps (times ascending), held at either end: what
+    the emulated board reads when it samples between steps."""
+    k = int(np.searchsorted(times_s, t_s))
+    if k <= 0:
+        return np.array(angles[0], dtype=float)
+    if k >= len(times_s):
+        return np.array(angles[-1], dtype=float)
+    t0, t1 = times_s[k - 1], times_s[k]
+    u = (t_s - t0) / (t1 - t0)
+    return angles[k - 1] + u * (angles[k] - angles[k - 1])
+
+
+def hover_bar(rng: np.random.Generator) -> Bar:
+    """A bar hanging beside a front rotor of a drone hovering at the origin, swung in: the random offset
+    and swing rate set how deep and hard it hits, from a graze of the blade tips to a full strike."""
+    side = rng.choice([-1.0, 1.0])
+    offset = rng.uniform(0.33, 0.50)  # bar axis from the body centre, along body y
+    bar = Bar(pivot=np.array([0.17, side * offset, -2.2]), length_m=1.6, material="foam", mass_kg=0.15)
+    bar.swing_rate = np.array([side * math.radians(rng.uniform(15.0, 70.0)), 0.0])
+    return bar
+
+
+def _record(f: Flight, seconds: float, t: list[float], a: list[np.ndarray], setpoint=None) -> None:  # type: ignore[no-untyped-def]
+    for _ in range(round(seconds / f.ts)):
+        if setpoint is not None:
+            f.setpoint = setpoint(f.t_s)
+        f.step()
+        t.append(f.t_s)
+        a.append(f.state.rotor_angle.copy())
+
+
+def fly(kind: str, seed: int, arena_air: bool = False) -> RecordedFlight:
+    rng = np.random.default_rng(1000 * KINDS.index(kind) + seed)
+    world = World()
+    f = Flight(vehicle(arena_air, seed=1000 * KINDS.index(kind) + seed), world=world)
+    t: list[float] = [0.0]
+    a: list[np.ndarray] = [f.state.rotor_angle.copy()]
+    f.arm()
+    hover = np.array([0.0, 0.0, -1.0])
+    if kind == "clean":
+        f.setpoint = Setpoint(p=hover)
+        _record(f, 5.0, t, a)  # arming and takeoff from the ground
+        for _ in range(4):  # hard steps: up to 1.5 m sideways and 0.8 m up or down, 2.5-3.5 s apart
+            target = [rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), -rng.uniform(0.6, 1.8)]
+            f.setpoint = Setpoint(p=np.array(target))
+            _record(f, rng.uniform(2.5, 3.5), t, a)
+        t0 = f.t_s
+
+        def circle(now: float) -> Setpoint:
+            return Setpoint(reference=circle_reference(now - t0, 1.0, 1.5, 1.0))
+
+        _record(f, 2 * math.pi / 1.5 + 0.5, t, a, circle)
+        f.setpoint = Setpoint(p=np.array([f.state.p[0], f.state.p[1], math.nan]), v=np.array([0.0, 0.0, 0.7]))
+        _record(f, 3.0, t, a)  # landing
+    else:
+        f.setpoint = Setpoint(p=hover)
+        _record(f, 5.0, t, a)
+        if kind == "hover":
+            world.bars.append(hover_bar(rng))
+            _record(f, 4.0, t, a)
+        else:  # pass
+            speed = rng.uniform(0.3, 0.8)
+            offset = rng.choice([-1.0, 1.0]) * rng.uniform(0.12, 0.30)
+            world.bars.append(Bar(pivot=np.array([2.0, offset, -2.2]), length_m=1.6, material="foam", mass_kg=0.15))
+            f.controller.smoother.v_max_xy = speed
+            f.setpoint = Setpoint(p=np.array([4.0, 0.0, -1.0]))
+            _record(f, 4.0 / speed + 2.0, t, a)
+    strikes = sorted((tt, i + 1) for i, p in enumerate(f.vehicle.props) for tt in p.impact_times)
+    return RecordedFlight(kind, seed, np.array(t), np.array(a), collisions(f), f.t_s, strikes)
+
+
+@dataclass
+class Score:
+    impacts: int = 0
+    detected: int = 0
+    localised_of_seen: tuple[int, int] = (0, 0)
+    false_positives: int = 0
+    latencies_s: list[float] = field(default_factory=list)
+    flight_s: float = 0.0
+
+    @property
+    def precision(self) -> float:
+        tp = self.detected
+        return tp / (tp + self.false_positives) if tp + self.false_positives else 1.0
+
+    @property
+    def recall(self) -> float:
+        return self.detected / self.impacts if self.impacts else 1.0
+
+    @property
+    def f1(self) -> float:
+        p, r = self.precision, self.recall
+        return 2 * p * r / (p + r) if p + r else 0.0
+
+    @property
+    def fp_per_hour(self) -> float:
+        return self.false_positives / (self.flight_s / 3600.0) if self.flight_s else 0.0
+
+    def latency_ms(self, q: float) -> float:
+        return float(np.percentile(self.latencies_s, q) * 1e3) if self.latencies_s else float("nan")
+
+    def add(self, other: Score) -> None:
+        self.impacts += other.impacts
+        self.detected += other.detected
+        self.localised_of_seen = (
+            self.localised_of_seen[0] + other.localised_of_seen[0],
+            self.localised_of_seen[1] + other.localised_of_seen[1],
+        )
+        self.false_positives += other.false_positives
+        self.latencies_s += other.latencies_s
+        self.flight_s += other.flight_s
+
+
+def score(flight: RecordedFlight, detector: str, rate_hz: int, params: dict[str, float] | None = None) -> Score:
+    """Sample the recorded rotors as the board would at ``rate_hz`` and run one detector over them."""
+    board = BoardSim(flight, rate_hz=rate_hz, ppr=2048, seed=flight.seed)
+    pipe = EncoderPipeline(make_detector(detector, **(params or {})))
+    events = []
+    n = int(flight.duration_s * rate_hz)
+    for k in range(n):
+        res = pipe.process(board.sample(k / rate_hz))
+        if res.event is not None:
+            events.append(res.event)
+    boot = board.boot_t_us / 1e6
+    impacts = [(t + boot, p) for t, p in flight.impacts]
+    s = Score(impacts=len(impacts), flight_s=flight.duration_s)
+    unused = list(events)
+    seen = localised = 0
+    for t, prop in impacts:
+        in_window = [e for e in unused if t <= e.t_s <= t + MATCH_WINDOW_S]
+        if in_window:
+            seen += 1
+        hit = next((e for e in in_window if e.propeller == prop), None)
+        if hit is not None:
+            localised += 1
+            unused.remove(hit)
+            s.detected += 1
+            s.latencies_s.append(hit.t_s - t)
+        elif in_window:
+            unused.remove(in_window[0])  # seen at the right time on the wrong rotor: not a false alarm
+    s.localised_of_seen = (localised, seen)
+    # A detection on a rotor that really was struck just before it (a second rotor meeting the obstacle
+    # within one contact episode) is not a false alarm, though only the episode counts for recall.
+    struck = [(t + boot, p) for t, p in flight.strikes]
+    s.false_positives = sum(
+        not any(p == e.propeller and t <= e.t_s <= t + MATCH_WINDOW_S for t, p in struck) for e in unused
+    )
+    return s
+
+
+def evaluate(
+    flights: int = 10,
+    rates: tuple[int, ...] = (50, 1000),
+    params: dict[str, dict[str, float]] | None = None,
+    first_seed: int = 0,
+    arena_air: bool = False,
+) -> dict[tuple[str, int], Score]:
+    params = params or {}
+    recorded = [fly(kind, first_seed + seed, arena_air) for kind in KINDS for seed in range(flights)]
+    out: dict[tuple[str, int], Score] = {}
+    for det in DETECTORS:
+        for rate in rates:
+            total = Score()
+            for rec in recorded:
+                total.add(score(rec, det, rate, params.get(det)))
+            out[(det, rate)] = total
+    return out
+
+
+def render(results: dict[tuple[str, int], Score], flights: int, wall_s: float) -> str:
+    hours = next(iter(results.values())).flight_s / 3600.0
+    lines = [
+        f"Detector evaluation: {flights} flights each of hover strikes, bar passes and collision-free hard flying "
+        f"({hours * 60:.1f} min of flight, {next(iter(results.values())).impacts} impacts), {wall_s:.0f} s",
+        f"{'detector':<9}{'rate':>6}{'recall':>8}{'precision':>10}{'F1':>7}{'localised':>11}"
+        f"{'FP/h':>8}{'latency p50':>13}{'p99 [ms]':>10}",
+    ]
+    for (det, rate), s in results.items():
+        loc, seen = s.localised_of_seen
+        lines.append(
+            f"{det:<9}{rate:>6}{s.recall:8.2f}{s.precision:10.2f}{s.f1:7.2f}{(loc / seen if seen else 1.0):11.2f}"
+            f"{s.fp_per_hour:8.1f}{s.latency_ms(50):13.1f}{s.latency_ms(99):10.1f}"
+        )
+    return "\n".join(lines)
+
+
+def run(flights: int = 10) -> str:
+    t0 = time.perf_counter()
+    results = evaluate(flights)
+    return render(results, flights, time.perf_counter() - t0)
+
+
+def as_rows(results: dict[tuple[str, int], Score]) -> list[dict[str, Any]]:
+    return [
+        {
+            "detector": det,
+            "rate_hz": rate,
+            "recall": s.recall,
+            "precision": s.precision,
+            "f1": s.f1,
+            "fp_per_hour": s.fp_per_hour,
+            "latency_p50_ms": s.latency_ms(50),
+            "latency_p99_ms": s.latency_ms(99),
+        }
+        for (det, rate), s in results.items()
+    ]

@@ -1,0 +1,334 @@
+"""Reaction outcome (``tombo-gs bench reaction``): collisions with the detector and the planner in the
+loop, lock-step and headless, scored on what the reaction achieved.
+
+Two kinds of trial, both on the chapter-4 S5 drone. The emulated encoder board samples the rotors at
+``rate_hz``, the service's pipeline (speed estimate + detector) reads every frame, and each reaction
+reaches the flight controller ``link_delay_s`` after its detection (the MAVLink hop of a real session).
+
+* ``hover``: hovering at 1 m, a foam bar swings into a front rotor (the detector bench's hover flights,
+  from a blade-tip graze to a full strike); the first detection sends the section-4.3.1 hover
+  reaction x_r. Reached: within the HIL service's 0.1 m acceptance radius.
+* ``pass``: the default HIL scenario's second half, a flight along +y past a heavy hanging bar that the
+  front-left rotor sweeps, with random bar offset (0.22-0.28 m from the path) and cruise speed
+  (0.4-0.6 m/s); every detection goes through the service's reaction choice (``plan_reaction``) and the
+  waypoints are flown as the HIL service flies them. Reached: the mission's target.
+
+Per trial: the first collision (ground truth), whether and how fast it was detected on the right
+propeller, whether and when the reaction got there, repeat contacts, and crashes.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from emulators.encoder_board import BoardSim
+from emulators.physics.flight import Flight, Setpoint
+from emulators.physics.world import Bar, World
+from emulators.scenario import collisions
+from groundstation.config import Config
+from groundstation.core.detector import DETECTORS, CollisionEvent, make_detector
+from groundstation.core.frames import enu_to_ned, euler_from_rot, ned_to_enu, yaw_ned_to_enu
+from groundstation.core.pipeline import EncoderPipeline
+from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner, plan_reaction
+from groundstation.lab.bench.detection import hover_bar, interpolate_angles, vehicle
+from groundstation.lab.scoring import MATCH_WINDOW_S, match_detections, repeat_contacts
+from groundstation.lab.sim import arena_planner
+
+ACCEPT_RADIUS_M = WAYPOINT_ACCEPTANCE_M  # the HIL service's [m]
+#: After the reaction starts, a strike later than this counts as touching the obstacle again [s]
+#: (the first contact episode is over by then: ``emulators.scenario.collisions`` merges at 0.5 s).
+REPEAT_AFTER_S = 0.5
+CRASH_TILT_RAD = math.radians(70.0)
+#: Detection to setpoint at the autopilot: the MAVLink hop of a real session [s].
+LINK_DELAY_S = 0.02
+
+
+class _LiveRotors:
+    """The rotor angles the physics has produced so far, for the board to sample between steps."""
+
+    def __init__(self, t_s: float, angles: np.ndarray) -> None:
+        self.t = [t_s]
+        self.a = [angles.copy()]
+
+    def add(self, t_s: float, angles: np.ndarray) -> None:
+        self.t.append(t_s)
+        self.a.append(angles.copy())
+        if len(self.t) > 4:
+            del self.t[0], self.a[0]
+
+    def angles_at(self, t_s: float) -> np.ndarray:
+        return interpolate_angles(self.t, self.a, t_s)
+
+
+class _Rig:
+    """The emulated drone with the encoder board and the service's pipeline reading it, in lock-step."""
+
+    def __init__(self, world: World, seed: int, detector: str, rate_hz: int) -> None:
+        self.f = Flight(vehicle(), world=world)
+        self.seed, self.rate_hz = seed, rate_hz
+        self.detector = detector
+
+    def start_encoders(self) -> None:
+        f = self.f
+        self.live = _LiveRotors(f.t_s, f.state.rotor_angle)
+        self.board = BoardSim(self.live, rate_hz=self.rate_hz, ppr=2048, seed=self.seed)
+        self.t_boot = self.board.boot_t_us / 1e6
+        self.pipe = EncoderPipeline(make_detector(self.detector))
+        self.next_sample = f.t_s
+
+    def step(self) -> list[CollisionEvent]:
+        """One physics step; the detections of the frames the board sent during it."""
+        f = self.f
+        f.step()
+        self.live.add(f.t_s, f.state.rotor_angle)
+        events = []
+        while self.next_sample <= f.t_s:
+            res = self.pipe.process(self.board.sample(self.next_sample))
+            self.next_sample += 1.0 / self.rate_hz
+            if res.event is not None:
+                events.append(res.event)
+        return events
+
+    @property
+    def crashed(self) -> bool:
+        roll, pitch, _ = euler_from_rot(self.f.state.r)
+        return bool(self.f.state.in_contact or max(abs(roll), abs(pitch)) > CRASH_TILT_RAD)
+
+    def pose_enu(self) -> tuple[np.ndarray, float]:
+        return ned_to_enu(self.f.state.p), yaw_ned_to_enu(euler_from_rot(self.f.state.r)[2])
+
+    def result(
+        self, kind: str, first_event: CollisionEvent | None, reached_at: float | None, repeats: int, crashed: bool
+    ) -> ReactionResult:
+        """The trial's row: the ground truth of its first collision, and whether ``first_event`` was it."""
+        episodes = collisions(self.f)
+        impact_s, prop = episodes[0] if episodes else (None, None)
+        detected, latency_ms = False, None
+        if first_event is not None and impact_s is not None:
+            t_event = first_event.t_s - self.t_boot
+            detected = first_event.propeller == prop and impact_s <= t_event <= impact_s + MATCH_WINDOW_S
+            latency_ms = round((t_event - impact_s) * 1e3, 2) if detected else None
+        return ReactionResult(
+            kind=kind,
+            seed=self.seed,
+            detector=self.detector,
+            rate_hz=self.rate_hz,
+            impact_s=None if impact_s is None else round(impact_s, 4),
+            propeller=prop,
+            detected=detected,
+            latency_ms=latency_ms,
+            detected_propeller=None if first_event is None else first_event.propeller,
+            reached=reached_at is not None,
+            time_to_reach_s=None if reached_at is None or impact_s is None else round(reached_at - impact_s, 3),
+            repeat_contacts=repeats,
+            crashed=crashed,
+        )
+
+
+@dataclass
+class ReactionResult:
+    kind: str  # hover | pass
+    seed: int
+    detector: str
+    rate_hz: int
+    impact_s: float | None  # first collision, flight time
+    propeller: int | None  # struck first
+    detected: bool  # on the right propeller within the match window
+    latency_ms: float | None
+    detected_propeller: int | None  # the first detection's, right or wrong
+    reached: bool  # hover: x_r; pass: the mission's target
+    time_to_reach_s: float | None  # from the impact
+    repeat_contacts: int  # hover: strikes after the reaction; pass: contact episodes after a detected one
+    crashed: bool
+
+
+def run_reaction_trial(
+    seed: int,
+    detector: str = "ours",
+    rate_hz: int = 1000,
+    link_delay_s: float = LINK_DELAY_S,
+    after_s: float = 5.0,
+    kind: str = "hover",
+) -> ReactionResult:
+    if kind == "pass":
+        return run_pass_trial(seed, detector, rate_hz, link_delay_s)
+    rng = np.random.default_rng(1000 + seed)  # the detector bench's hover flights use 0..999
+    world = World()
+    rig = _Rig(world, seed, detector, rate_hz)
+    f = rig.f
+    f.arm()
+    f.setpoint = Setpoint(p=np.array([0.0, 0.0, -1.0]))
+    f.run(5.0)
+    world.bars.append(hover_bar(rng))
+    rig.start_encoders()
+    planner = ReactionPlanner()
+    first_event = None
+    x_r_ned: np.ndarray | None = None
+    send_at: float | None = None
+    sent_t: float | None = None
+    reached_at: float | None = None
+    crashed = False
+    end = f.t_s + 4.0
+    while f.t_s < end:
+        events = rig.step()
+        if events and first_event is None:
+            first_event = events[0]
+            x_c, yaw = rig.pose_enu()
+            plan = planner.hover(x_c, first_event.propeller, first_event.t_s, yaw)
+            if plan.waypoints:
+                x_r_ned = enu_to_ned(plan.waypoints[0])
+                send_at = f.t_s + link_delay_s
+                end = f.t_s + after_s
+        if x_r_ned is not None and sent_t is None and send_at is not None and f.t_s >= send_at:
+            f.setpoint = Setpoint(p=x_r_ned, yaw=f.setpoint.yaw)
+            sent_t = f.t_s
+        near = x_r_ned is not None and float(np.linalg.norm(f.state.p - x_r_ned)) < ACCEPT_RADIUS_M
+        if sent_t is not None and reached_at is None and near:
+            reached_at = f.t_s
+        if rig.crashed:
+            crashed = True
+            break
+    strikes = sorted(t for p in f.vehicle.props for t in p.impact_times)
+    repeat = sum(1 for t in strikes if sent_t is not None and t > sent_t + REPEAT_AFTER_S)
+    return rig.result("hover", first_event, reached_at, repeat, crashed)
+
+
+def run_pass_trial(
+    seed: int,
+    detector: str = "ours",
+    rate_hz: int = 1000,
+    link_delay_s: float = LINK_DELAY_S,
+    timeout_s: float = 30.0,
+    offset_m: float | None = None,
+    speed_mps: float | None = None,
+) -> ReactionResult:
+    """The HIL scenario's second half in lock-step: from hover at [0.5, 0, 1] (ENU) to [0.5, 5, 1] past the
+    heavy hanging bar the front-left rotor sweeps, with the service's trajectory reactions (section 4.3.2)
+    and waypoint sequencing. Random per seed: the bar's offset from the path and the cruise speed."""
+    rng = np.random.default_rng(5000 + seed)
+    world = World()
+    rig = _Rig(world, seed, detector, rate_hz)
+    f = rig.f
+    start, goal = np.array([0.5, 0.0, 1.0]), np.array([0.5, 5.0, 1.0])
+    f.arm()
+    f.setpoint = Setpoint(p=enu_to_ned(start))
+    f.run(6.0)
+    offset = rng.uniform(0.22, 0.28) if offset_m is None else offset_m  # bar axis left of the path
+    world.bars.append(Bar(pivot=enu_to_ned([start[0] - offset, 3.0, 2.2]), length_m=1.6, material="foam", mass_kg=2.0))
+    f.controller.smoother.v_max_xy = rng.uniform(0.4, 0.6) if speed_mps is None else speed_mps
+    rig.start_encoders()
+    planner = arena_planner(Config())
+    yaw_ned = f.setpoint.yaw
+    waypoints: list[np.ndarray] = []
+    pending: list[tuple[float, np.ndarray]] = []  # (when it reaches the vehicle, target ENU)
+    first_event = None
+    events: list[CollisionEvent] = []
+    reached_at: float | None = None
+    crashed = False
+    target = goal
+    f.setpoint = Setpoint(p=enu_to_ned(target), yaw=yaw_ned)
+    t_end = f.t_s + timeout_s
+    while f.t_s < t_end:
+        for event in rig.step():
+            first_event = first_event or event
+            events.append(event)
+            x_c, yaw = rig.pose_enu()
+            planned = plan_reaction(planner, "goto", x_c, event.propeller, event.t_s, yaw, goal, waypoints)
+            if planned is None:
+                continue
+            _, plan = planned
+            waypoints = [] if plan.hold else list(plan.waypoints)
+            pending.append((f.t_s + link_delay_s, x_c if plan.hold else waypoints[0] if waypoints else goal))
+        while pending and pending[0][0] <= f.t_s:
+            target = pending.pop(0)[1]
+            f.setpoint = Setpoint(p=enu_to_ned(target), yaw=yaw_ned)
+        p_enu = ned_to_enu(f.state.p)
+        if waypoints and float(np.linalg.norm(p_enu - waypoints[0])) < ACCEPT_RADIUS_M:
+            waypoints.pop(0)
+            target = waypoints[0] if waypoints else goal
+            f.setpoint = Setpoint(p=enu_to_ned(target), yaw=yaw_ned)
+        if not waypoints and float(np.linalg.norm(p_enu - goal)) < ACCEPT_RADIUS_M:
+            reached_at = f.t_s
+            break
+        if rig.crashed:
+            crashed = True
+            break
+    # The HIL summary's repeat contacts (one bar: every strike is on obstacle 0): contact episodes begun
+    # after a collision that was detected on its propeller.
+    strikes = [(t, 0) for p in f.vehicle.props for t in p.impact_times]
+    impacts = [(t + rig.t_boot, p) for t, p in collisions(f)]
+    matched, _, _ = match_detections(impacts, events)
+    repeats = repeat_contacts(strikes, [t - rig.t_boot for t, _, _ in matched])
+    return rig.result("pass", first_event, reached_at, len(repeats), crashed)
+
+
+def _trial(job: tuple[str, int, str, int]) -> ReactionResult:
+    kind, seed, det, rate_hz = job
+    return run_reaction_trial(seed, det, rate_hz, kind=kind)
+
+
+def run(  # type: ignore[no-untyped-def]
+    trials: int,
+    detectors: tuple[str, ...] = tuple(DETECTORS),
+    rate_hz: int = 1000,
+    workers: int | None = None,
+    kinds: tuple[str, ...] = ("hover", "pass"),
+):
+    jobs = [(kind, seed, det, rate_hz) for kind in kinds for det in detectors for seed in range(trials)]
+    with ProcessPoolExecutor(workers) as pool:
+        return list(pool.map(_trial, jobs, chunksize=2))
+
+
+def table(results: list[ReactionResult], wall_s: float | None = None) -> str:
+    head = f"Reaction outcome, {results[0].rate_hz} Hz encoders" if results else "Reaction outcome"
+    head += f", {len(results)} trials in {wall_s:.0f} s" if wall_s is not None else ""
+    lines = [
+        head,
+        f"{'flight':<6} {'detector':<9} {'struck':>6} {'detected':>9} {'latency p50':>12} {'reached':>8} "
+        f"{'time to it p50 / p90 [s]':>25} {'repeat contact':>15} {'crashed':>8}",
+    ]
+    for kind in dict.fromkeys(r.kind for r in results):
+        for det in dict.fromkeys(r.detector for r in results):
+            mine = [r for r in results if r.kind == kind and r.detector == det and r.impact_s is not None]
+            if not mine:
+                continue
+            n = len(mine)
+            lat = [r.latency_ms for r in mine if r.latency_ms is not None]
+            tx = [r.time_to_reach_s for r in mine if r.time_to_reach_s is not None]
+            p50 = f"{np.percentile(lat, 50):.1f} ms" if lat else "-"
+            txs = f"{np.percentile(tx, 50):.2f} / {np.percentile(tx, 90):.2f}" if tx else "-"
+            lines.append(
+                f"{kind:<6} {det:<9} {n:6d} {sum(r.detected for r in mine):5d}/{n:<3d} {p50:>12} "
+                f"{sum(r.reached for r in mine):4d}/{n:<3d} {txs:>25} "
+                f"{sum(r.repeat_contacts > 0 for r in mine):11d}/{n:<3d} {sum(r.crashed for r in mine):8d}"
+            )
+    lines.append(
+        f"reached: hover, the reaction's x_r within {ACCEPT_RADIUS_M} m (sent only after a detection); pass, "
+        f"the mission's target. repeat contact: hover, a strike more than {REPEAT_AFTER_S} s after the reaction "
+        "began; pass, a contact episode with the bar begun after a detected one (the HIL summary's). "
+        "Counts: trials the bar struck."
+    )
+    return "\n".join(lines)
+
+
+def write_csv(results: list[ReactionResult], path: str) -> None:
+    import csv
+
+    rows = [asdict(r) for r in results]
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else [])
+        w.writeheader()
+        w.writerows(rows)
+
+
+def timed_run(
+    trials: int, detectors: tuple[str, ...], rate_hz: int, workers: int | None, kinds: tuple[str, ...]
+) -> tuple[list[ReactionResult], float]:
+    t0 = time.perf_counter()
+    res = run(trials, detectors, rate_hz, workers, kinds)
+    return res, time.perf_counter() - t0

@@ -1,0 +1,438 @@
+"""``tombo-gs sim``: an emulated hardware-in-the-loop session in one process tree.
+
+The emulated encoder board on a real pty (opened through the same
+serial code as ``/dev/ttyUSB0``) streaming a profile with scripted impacts
+into the service, which prints live rotor speeds and detections, writes the
+raw frame log, and ends with a summary that matches detections to impacts.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import logging
+import tempfile
+import time
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from emulators.encoder_board import BoardSim, EncoderBoardServer, FaultPlan, ProfileAngles, PtyPort, make_profile
+from groundstation.config import Config
+from groundstation.core.detector import CollisionEvent
+from groundstation.core.errors import ConfigError
+from groundstation.io.sinks import ConsoleSink
+from groundstation.lab.scoring import MATCH_WINDOW_S, match_detections, repeat_contacts  # noqa: F401
+from groundstation.service import EncoderService, install_signal_handlers
+
+#: The emulated HIL arena (ENU corners), larger than the default fence (the seed's 5.7 x 4 m room): the
+#: default scenario flies 5 m along +y.
+ARENA_GEOFENCE = ("-3,-3,0", "3,6,2.5")
+
+
+def arena_planner(cfg: Config):  # type: ignore[no-untyped-def]
+    """The reaction planner of an emulated session: the configuration's, fenced by the emulated arena."""
+    return cfg.replace(geofence_lower=ARENA_GEOFENCE[0], geofence_upper=ARENA_GEOFENCE[1]).planner()
+
+
+log = logging.getLogger("tombo.sim")
+
+
+@dataclass
+class SimOptions:
+    """An encoder-profile session (scripted rpm, no flight): the ``[encoder]`` table of a scenario with
+    a ``profile`` key. Flight scenarios (world, vehicle, mission) go through ``run_flight_sim``."""
+
+    profile: str = "collision"
+    rate_hz: int = 1000
+    ppr: int = 2048
+    duration_s: float = 12.0
+    seed: int = 0
+    drop_prob: float = 0.0
+    corrupt_prob: float = 0.0
+
+    @classmethod
+    def from_scenario(cls, path: str | Path) -> SimOptions:
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"scenario file {path} not found") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"scenario {path}: {exc}") from None
+        section = dict(data.get("encoder", {}))
+        known = {f.name for f in fields(cls)}
+        unknown = set(section) - known
+        if unknown:
+            raise ConfigError(f"scenario {path}: unknown [encoder] keys {sorted(unknown)}; known: {sorted(known)}")
+        return cls(**section)
+
+
+@dataclass
+class SimSummary:
+    profile: str
+    duration_s: float
+    impacts: list[tuple[float, int]]
+    detections: list[CollisionEvent]
+    matched: list[tuple[float, int, float]] = field(default_factory=list)  # impact t, propeller, latency
+    missed: list[tuple[float, int]] = field(default_factory=list)
+    false_detections: list[CollisionEvent] = field(default_factory=list)
+    frames_sent: int = 0
+    frames_received: int = 0
+    frames_lost: int = 0
+    bad_frames: int = 0
+    raw_log: str = ""
+    wall_s: float = 0.0
+    crashed: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return not self.missed and not self.false_detections
+
+    def render(self) -> str:
+        lines = [
+            "",
+            f"=== tombo-gs sim summary: {self.profile}, {self.duration_s:.1f} s emulated in {self.wall_s:.1f} s ===",
+            f"encoder frames: sent {self.frames_sent}, received {self.frames_received}, lost {self.frames_lost}, "
+            f"bad {self.bad_frames}"
+            + (
+                f" ({self.frames_sent - self.frames_received - self.frames_lost} sent before the port was opened)"
+                if self.frames_sent > self.frames_received + self.frames_lost
+                else ""
+            ),
+            f"collisions: {len(self.impacts)}",
+            f"detections: {len(self.detections)}",
+        ]
+        for t, prop, latency in self.matched:
+            lines.append(
+                f"  impact t={t:7.3f} s on propeller {prop}: detected on propeller {prop} after {latency * 1e3:5.1f} ms"
+            )
+        for t, prop in self.missed:
+            lines.append(f"  impact t={t:7.3f} s on propeller {prop}: MISSED")
+        for e in self.false_detections:
+            lines.append(f"  detection t={e.t_s:7.3f} s on propeller {e.propeller} matches no impact")
+        lines.append("reactions sent: none (no PX4 link in this session; drop --no-autopilot for the full loop)")
+        if self.crashed:
+            lines.append("vehicle: CRASHED (a propeller broke)")
+        lines.append(f"raw frame log: {self.raw_log}  (tombo-gs replay {self.raw_log})")
+        lines.append(f"result: {'all impacts detected on the right propeller' if self.ok else 'MISMATCH'}")
+        return "\n".join(lines)
+
+
+def _flight_dir(cfg: Config) -> Path:
+    d = Path(cfg.data_dir) / cfg.vehicle_id / time.strftime("%Y%m%d-%H%M%S")
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+async def _stream_board_to_service(
+    cfg: Config,
+    sim: BoardSim,
+    duration_s: float,
+    raw_log: Path,
+    quiet: bool,
+    faults: FaultPlan | None = None,
+    bus: Any = None,
+) -> SimSummary:
+    """Run a board on a pty in real time, the encoder service on its other end, until the board is done;
+    return the summary fields both sims share (impacts are filled in by the caller). With ``bus``, the
+    service publishes its speeds, detections and link changes there, as beside a real drone."""
+    from groundstation.io.bus import BusSink
+
+    with tempfile.TemporaryDirectory(prefix="tombo-sim-") as tmp:
+        port = PtyPort(Path(tmp) / "encoder-board")
+        board = EncoderBoardServer(sim, port, faults=faults, duration_s=duration_s)
+        board.start()
+        sinks: list[Any] = [] if quiet else [ConsoleSink()]
+        if bus is not None:
+            sinks.append(BusSink(bus))
+        service = EncoderService(cfg.replace(serial=board.path, raw_log=str(raw_log)), sinks)
+        stop = asyncio.Event()
+        install_signal_handlers(stop)
+        loop = asyncio.get_running_loop()
+        t0 = time.monotonic()
+
+        async def stop_when_board_done() -> None:
+            await loop.run_in_executor(None, board.wait)
+            await asyncio.sleep(0.3)  # let the last bytes arrive
+            stop.set()
+
+        watcher = asyncio.create_task(stop_when_board_done())
+        try:
+            stats = await service.run(stop)
+        finally:
+            board.stop()
+            watcher.cancel()
+        wall = time.monotonic() - t0
+    dec = service.pipeline.decoder.stats
+    return SimSummary(
+        profile="",
+        duration_s=duration_s,
+        impacts=[],
+        detections=stats.events,
+        frames_sent=board.stats.frames_written,
+        frames_received=dec.frames,
+        frames_lost=dec.frames_lost,
+        bad_frames=dec.errors,
+        raw_log=str(raw_log),
+        wall_s=wall,
+    )
+
+
+def _with_impacts(summary: SimSummary, name: str, impacts: list[tuple[float, int]]) -> SimSummary:
+    summary.profile = name
+    summary.impacts = impacts
+    summary.matched, summary.missed, summary.false_detections = match_detections(impacts, summary.detections)
+    return summary
+
+
+async def run_sim(cfg: Config, opts: SimOptions, *, quiet: bool = False, bus: Any = None) -> SimSummary:
+    try:
+        profile = make_profile(opts.profile, opts.duration_s)
+        sim = BoardSim(ProfileAngles(profile, seed=opts.seed), rate_hz=opts.rate_hz, ppr=opts.ppr, seed=opts.seed)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    faults = FaultPlan(drop_prob=opts.drop_prob, corrupt_prob=opts.corrupt_prob, seed=opts.seed)
+    summary = await _stream_board_to_service(
+        cfg, sim, profile.duration_s, _flight_dir(cfg) / "frames.tomboraw", quiet, faults, bus
+    )
+    boot_s = sim.boot_t_us / 1e6
+    return _with_impacts(summary, profile.name, [(imp.t_s + boot_s, imp.propeller) for imp in profile.impacts])
+
+
+async def run_fleet_sim(cfg: Config, opts: SimOptions, vehicles: int, *, quiet: bool = False) -> list[SimSummary]:
+    """``vehicles`` emulated boards and encoder services side by side (ids tombo1..N, each with its own
+    board seed), all publishing on the bus under their own keys: the first service's Zenoh peer listens
+    where ``cfg`` says, the others connect to it, as a fleet's ground stations would to a router."""
+    from groundstation.flight import open_bus
+
+    joined = ",".join(Config.endpoints(cfg.zenoh_listen))
+    configs = [cfg.replace(vehicle_id=f"tombo{i + 1}") for i in range(vehicles)]
+    buses = [open_bus(c if i == 0 else c.replace(zenoh_listen="", zenoh_connect=joined)) for i, c in enumerate(configs)]
+    try:
+        runs = (
+            run_sim(c, dataclasses.replace(opts, seed=opts.seed + i), quiet=quiet or vehicles > 1, bus=bus)
+            for i, (c, bus) in enumerate(zip(configs, buses, strict=True))
+        )
+        return list(await asyncio.gather(*runs))
+    finally:
+        for b in buses:
+            b.close()
+
+
+def is_profile_scenario(path: str | Path | None) -> bool:
+    if path is None:
+        return False
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except (FileNotFoundError, tomllib.TOMLDecodeError):
+        return False
+    return "profile" in data.get("encoder", {})
+
+
+async def run_flight_sim(
+    cfg: Config, scenario_path: str | Path | None, *, quiet: bool = False, duration_s: float | None = None
+) -> SimSummary:
+    """A scenario flown by the emulated drone (physics, controller, world) whose rotors drive the emulated
+    encoder board on a pty, read by the service through the same serial code as a real board."""
+    from emulators.encoder_board import FlightAngles
+    from emulators.scenario import MissionRunner, collisions, load
+
+    sc = load(scenario_path)
+    if duration_s is not None:
+        sc.duration_s = duration_s
+    flight = sc.make_flight()
+    try:
+        sim = BoardSim(FlightAngles(flight, MissionRunner(sc)), rate_hz=sc.rate_hz, ppr=sc.ppr, seed=sc.seed)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    from groundstation.flight import open_bus
+
+    bus = open_bus(cfg)
+    try:
+        summary = await _stream_board_to_service(
+            cfg, sim, sc.duration_s, _flight_dir(cfg) / "frames.tomboraw", quiet, bus=bus
+        )
+    finally:
+        bus.close()
+    boot_s = sim.boot_t_us / 1e6
+    summary = _with_impacts(summary, sc.name, [(t + boot_s, prop) for t, prop in collisions(flight)])
+    summary.crashed = bool(flight.state.in_contact and any(getattr(p, "broken", False) for p in flight.vehicle.props))
+    return summary
+
+
+@dataclass
+class HILSummary:
+    scenario: str
+    collisions: list[tuple[float, int]]
+    detections: list[CollisionEvent]
+    reactions: list[str]
+    reached: list[tuple[str, list[float]]]
+    final_position: list[float]
+    target: list[float] | None
+    frames_sent: int
+    frames_received: int
+    frames_lost: int
+    store: str
+    raw_log: str
+    wall_s: float
+    crashed: bool = False
+    matched: list[tuple[float, int, float]] = field(default_factory=list)
+    missed: list[tuple[float, int]] = field(default_factory=list)
+    recording: str | None = None
+    #: contact episodes with an obstacle after a detected collision with that same obstacle
+    repeat_contacts: list[tuple[float, int]] = field(default_factory=list)
+
+    @property
+    def target_reached(self) -> bool:
+        if self.target is None:
+            return True
+        return float(np.linalg.norm(np.asarray(self.final_position) - np.asarray(self.target))) < 0.15
+
+    @property
+    def ok(self) -> bool:
+        return not self.missed and self.target_reached and not self.crashed and not self.repeat_contacts
+
+    def render(self) -> str:
+        lines = [
+            "",
+            f"=== tombo-gs sim summary: {self.scenario} ({self.wall_s:.1f} s) ===",
+            f"encoder frames: sent {self.frames_sent}, received {self.frames_received}, lost {self.frames_lost}",
+            f"collisions: {len(self.collisions)}",
+        ]
+        for t, prop, lat in self.matched:
+            lines.append(f"  t={t:7.3f} s propeller {prop}: detected on propeller {prop} after {lat * 1e3:5.1f} ms")
+        for t, prop in self.missed:
+            lines.append(f"  t={t:7.3f} s propeller {prop}: MISSED")
+        lines.append(f"detections: {len(self.detections)}")
+        lines.append(f"reactions sent: {len(self.reactions)}")
+        lines += [f"  {r}" for r in self.reactions]
+        lines.append(f"repeat contacts with a known obstacle: {len(self.repeat_contacts)}")
+        lines += [f"  t={t:7.3f} s obstacle {k + 1} struck again" for t, k in self.repeat_contacts]
+        for step, wp in self.reached:
+            lines.append(f"  reached {step} waypoint {np.round(wp, 3).tolist()}")
+        lines.append(f"final position (ENU): {np.round(self.final_position, 3).tolist()}")
+        if self.target is not None:
+            lines.append(
+                f"target {np.round(self.target, 3).tolist()}: {'reached' if self.target_reached else 'NOT reached'}"
+            )
+        if self.crashed:
+            lines.append("vehicle: CRASHED")
+        lines.append(f"store: {self.store}   raw frame log: {self.raw_log}")
+        if self.recording:
+            lines.append(f"Rerun recording: {self.recording}   (view it: rerun {self.recording})")
+        lines.append(f"result: {'ok' if self.ok else 'MISMATCH'}")
+        return "\n".join(lines)
+
+
+async def run_hil_sim(
+    cfg: Config, scenario_path: str | Path | None, *, quiet: bool = False, keep_running: bool = False
+) -> HILSummary:
+    """Emulated PX4 (UDP, MAVSDK) + emulated encoder board (pty) + the full service, one process tree."""
+    import socket
+
+    from emulators.encoder_board import PhysicsClockedBoard
+    from emulators.px4 import PX4Emulator
+    from emulators.scenario import collisions, load, release_bars
+    from groundstation.core.frames import ned_to_enu
+    from groundstation.flight import HILService, open_bus_with_view, serve_api, stop_api
+    from groundstation.io.autopilot import AutopilotBridge
+    from groundstation.io.store import Store
+
+    sc = load(scenario_path, hil=True)
+    flight = sc.make_flight()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        mav_port = s.getsockname()[1]
+    emu = PX4Emulator(flight=flight, target_port=mav_port)
+    flight_dir = _flight_dir(cfg)
+    raw_log = flight_dir / "frames.tomboraw"
+    store_path = flight_dir / "groundstation.sqlite"
+    rrd_path = flight_dir / "flight.rrd"
+    t0 = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="tombo-sim-") as tmp:
+        board = PhysicsClockedBoard(flight, PtyPort(Path(tmp) / "encoder-board"), rate_hz=sc.rate_hz, ppr=sc.ppr)
+        board.start()
+
+        strikes_seen = [0, 0, 0, 0]
+        obstacle_strikes: list[tuple[float, int]] = []  # (flight time, index of the bar struck)
+        bars = [spec.bar for spec in sc.bars]
+
+        def world_events(core) -> None:  # type: ignore[no-untyped-def]
+            release_bars(sc.bars, core.t_s, flight.state.p, flight.state.v)
+            for i, prop in enumerate(flight.vehicle.props):
+                if len(prop.impact_times) > strikes_seen[i]:
+                    strikes_seen[i] = len(prop.impact_times)
+                    hit = flight.vehicle.disc_hits[i]
+                    if hit is not None and any(hit.source is b for b in bars):
+                        obstacle_strikes.append(
+                            (prop.impact_times[-1], next(k for k, b in enumerate(bars) if b is hit.source))
+                        )
+            board.on_physics_step(core.t_s)
+
+        emu.hooks.append(world_events)
+        emu.start()
+        store = Store(store_path)
+        bridge = AutopilotBridge(f"udpin://0.0.0.0:{mav_port}")
+        service_cfg = cfg.replace(serial=board.path, raw_log=str(raw_log))
+        try:
+            await bridge.connect(timeout_s=20.0)
+            planner = arena_planner(cfg)
+            bus = open_bus_with_view(cfg, rrd_path)
+            hil = HILService(service_cfg, bridge, planner, store, sc.mission, [] if quiet else [ConsoleSink()], bus=bus)
+            api = await serve_api(hil)
+            stop = asyncio.Event()
+            install_signal_handlers(stop)
+            loop = asyncio.get_running_loop()
+            if keep_running:
+                log.info("--keep-running: the service, REST API and bus stay up after the mission; Ctrl-C stops")
+            else:
+                loop.call_later(sc.duration_s + 30.0, stop.set)  # a hard limit in wall time
+            await hil.run(stop, exit_after_mission=not keep_running)
+            await asyncio.sleep(0.5)
+            await stop_api(api)
+            bus.close()
+        finally:
+            await bridge.close()
+            emu.stop()
+            board.stop()
+            store.close()
+    wall = time.monotonic() - t0
+    truth = collisions(flight)
+    boot = board.sim.boot_t_us / 1e6
+    impacts = [(t + boot, p) for t, p in truth]
+    matched, missed, _ = match_detections(impacts, hil.encoder.stats.events)
+    repeats = repeat_contacts(obstacle_strikes, [t - boot for t, _, _ in matched])
+    goal = next((step["position"] for step in reversed(sc.mission) if step["do"] == "goto"), None)
+    reactions = [
+        f"{r.mode} reaction to propeller {r.event.propeller} at {np.round(r.x_c, 3).tolist()}: "
+        + (
+            "HOLD (" + r.plan.reason + ")"
+            if r.plan.hold
+            else f"waypoints {[np.round(w, 3).tolist() for w in r.plan.waypoints]}"
+        )
+        for r in hil.state.reactions
+    ]
+    dec = hil.encoder.pipeline.decoder.stats
+    return HILSummary(
+        scenario=sc.name,
+        collisions=impacts,
+        detections=hil.encoder.stats.events,
+        reactions=reactions,
+        reached=hil.state.reached,
+        final_position=[float(v) for v in ned_to_enu(flight.state.p)],
+        target=[float(v) for v in goal] if goal is not None else None,
+        frames_sent=board.stats.frames_written,
+        frames_received=dec.frames,
+        frames_lost=dec.frames_lost,
+        store=str(store_path),
+        raw_log=str(raw_log),
+        wall_s=wall,
+        recording=str(rrd_path) if cfg.viewer == "rrd" and rrd_path.exists() else None,
+        crashed=bool(any(getattr(p, "broken", False) for p in flight.vehicle.props)),
+        matched=matched,
+        missed=missed,
+        repeat_contacts=repeats,
+    )
