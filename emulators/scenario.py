@@ -54,7 +54,9 @@ from emulators.physics.flight import Flight, Setpoint
 from emulators.physics.params import AIRFRAME, S5_AIRFRAME, S5_GAINS, VehicleConfig, arena_noise, uncertain_tombo
 from emulators.physics.world import MATERIALS, Bar, Wall, World
 from groundstation.core.errors import ConfigError
-from groundstation.core.frames import enu_to_ned
+from groundstation.core.frames import enu_to_ned, euler_from_rot, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
+from groundstation.core.mission import Command, MissionSequencer, Output, VehicleView, parse_mission
+from groundstation.core.mission import Setpoint as MissionSetpoint
 
 #: The built-in scenarios are package data (``emulators/scenarios/``): files a lab copies to start its own.
 SCENARIO_DIR = resources.files("emulators") / "scenarios"
@@ -205,9 +207,7 @@ def parse(text: str, origin: str = "scenario") -> Scenario:
         for k, w in enumerate(data.get("walls", []))
     ]
     mission = list(data.get("mission", []))
-    for k, step in enumerate(mission):
-        if step.get("do") not in ("takeoff", "hover", "goto", "circle", "land"):
-            raise ConfigError(f"{origin}: mission[{k}].do must be takeoff, hover, goto, circle or land")
+    parse_mission(mission, f"{origin}: mission")  # the core's one parser: a bad step fails here, named
     return Scenario(
         name=str(sc.get("name", origin)),
         duration_s=float(sc.get("duration_s", 15.0)),
@@ -235,60 +235,77 @@ def load(path: str | Path | None, hil: bool = False) -> Scenario:
 
 
 class MissionRunner:
-    """Turns the mission list into setpoints on the flight clock (called before every control step)."""
+    """The service's own mission sequencer, flown in lock-step on the emulator's flight clock (called
+    before every control step). Autopilot commands act on the flight directly, as PX4 would carry them
+    out: arm, takeoff (climb to the altitude above where it stands), offboard (the sequencer's
+    setpoints), hold (stay here), land (descend at 0.7 m/s, disarm on the ground)."""
 
     def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario
-        self.index = 0
-        self.step_started_s: float | None = None
+        self.sequencer = MissionSequencer(parse_mission(scenario.mission, "scenario mission"))
         self.done = False
-        self._takeoff_xy = (0.0, 0.0)
+        self._started = False
+        self._mode = "STANDBY"
 
-    def _arrived(self, f: Flight, target_ned: np.ndarray) -> bool:
-        return bool(np.linalg.norm(f.state.p - target_ned) < 0.15 and np.linalg.norm(f.state.v) < 0.3)
+    @property
+    def index(self) -> int:
+        return self.sequencer.index
+
+    def _view(self, f: Flight) -> VehicleView:
+        return VehicleView(
+            t_s=f.t_s,
+            position_enu=ned_to_enu(f.state.p),
+            yaw_enu=yaw_ned_to_enu(euler_from_rot(f.state.r)[2]),
+            flight_mode=self._mode,
+            on_ground=bool(f.state.in_contact),
+        )
+
+    def _apply(self, f: Flight, out: Output) -> None:
+        while True:
+            if out.setpoint is not None and self._mode == "OFFBOARD":
+                self._track(f, out.setpoint)
+            for cmd in out.commands:
+                self._command(f, cmd, out.setpoint)
+            if not out.commands:
+                return
+            out = self.sequencer.commands_done(self._view(f))
+
+    def _track(self, f: Flight, sp: MissionSetpoint) -> None:
+        yaw = f.setpoint.yaw if sp.yaw_enu is None else yaw_enu_to_ned(sp.yaw_enu)
+        v = None if sp.velocity_enu is None else enu_to_ned(sp.velocity_enu)
+        f.setpoint = Setpoint(p=enu_to_ned(sp.position_enu), v=v, yaw=yaw)
+
+    def _command(self, f: Flight, cmd: Command, sp: MissionSetpoint | None) -> None:
+        if cmd.name == "arm":
+            f.arm()
+        elif cmd.name == "takeoff":
+            self._mode = "TAKEOFF"
+            alt = cmd.altitude_m if cmd.altitude_m is not None else 1.0
+            f.setpoint = Setpoint(p=np.array([f.state.p[0], f.state.p[1], -alt]), yaw=f.setpoint.yaw)
+        elif cmd.name == "start_offboard":
+            self._mode = "OFFBOARD"
+            if self.sequencer.setpoint is not None:
+                self._track(f, self.sequencer.setpoint)
+        elif cmd.name == "hold":
+            self._mode = "HOLD"
+            f.setpoint = Setpoint(p=f.state.p.copy(), yaw=f.setpoint.yaw)
+        elif cmd.name == "land":
+            self._mode = "LAND"
+            f.setpoint = Setpoint(p=np.array([f.state.p[0], f.state.p[1], math.nan]), v=np.array([0.0, 0.0, 0.7]))
 
     def __call__(self, f: Flight) -> None:
         release_bars(self.scenario.bars, f.t_s, f.state.p, f.state.v)
-        if not f.armed and not self.done:
-            f.arm()
-        if self.index >= len(self.scenario.mission):
-            self.done = True
+        if self.done:
             return
-        step = self.scenario.mission[self.index]
-        if self.step_started_s is None:
-            self.step_started_s = f.t_s
-        elapsed = f.t_s - self.step_started_s
-        kind = step["do"]
-        finished = False
-        if kind == "takeoff":
-            if elapsed == 0.0:
-                self._takeoff_xy = (float(f.state.p[0]), float(f.state.p[1]))
-            target = np.array([*self._takeoff_xy, -float(step.get("altitude_m", 1.0))])
-            f.setpoint = Setpoint(p=target)
-            finished = self._arrived(f, target)
-        elif kind == "hover":
-            finished = elapsed >= float(step.get("seconds", 5.0))
-        elif kind == "goto":
-            target = enu_to_ned(_vec(step.get("position"), "mission goto position"))
-            f.setpoint = Setpoint(p=target)
-            finished = self._arrived(f, target)
-        elif kind == "circle":
-            c = enu_to_ned(_vec(step.get("center", [0.0, 0.0, 1.0]), "mission circle center"))
-            radius, speed = float(step.get("radius_m", 1.0)), float(step.get("speed_mps", 1.0))
-            w = speed / radius
-            f.setpoint = Setpoint(
-                p=c + radius * np.array([math.cos(w * elapsed), math.sin(w * elapsed), 0.0]),
-                v=radius * w * np.array([-math.sin(w * elapsed), math.cos(w * elapsed), 0.0]),
-            )
-            finished = elapsed >= float(step.get("laps", 1.0)) * 2 * math.pi / w
-        elif kind == "land":
-            f.setpoint = Setpoint(p=np.array([f.state.p[0], f.state.p[1], math.nan]), v=np.array([0.0, 0.0, 0.7]))
-            finished = f.state.in_contact and elapsed > 1.0
-            if finished:
+        if not self._started:
+            self._started = True
+            self._apply(f, self.sequencer.start(self._view(f)))
+        else:
+            self._apply(f, self.sequencer.tick(self._view(f)))
+        if not self.sequencer.flying:
+            self.done = True
+            if self._mode == "LAND":
                 f.disarm()
-        if finished:
-            self.index += 1
-            self.step_started_s = None
 
 
 def collisions(flight: Flight, merge_s: float = 0.5) -> list[tuple[float, int]]:

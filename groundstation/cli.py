@@ -132,47 +132,25 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 async def _run_with_autopilot(cfg: config.Config, args: argparse.Namespace, flight_id: str) -> int:
-    from emulators.scenario import load
-    from groundstation.flight import HILService, open_bus_with_view, serve_api, stop_api
-    from groundstation.io.autopilot import AutopilotBridge
+    from groundstation.app import SessionPlan, fly_session
     from groundstation.io.sinks import ConsoleSink
-    from groundstation.io.store import Store
-    from groundstation.service import install_signal_handlers
 
-    mission = load(args.mission).mission if args.mission else []
+    mission = config.load_mission_file(args.mission) if args.mission else []
     store_path = Path(args.store or Path(cfg.data_dir) / cfg.vehicle_id / flight_id / "groundstation.sqlite")
-    store = Store(store_path)
-    bridge = AutopilotBridge(cfg.mavlink)
-    try:
-        await bridge.connect(timeout_s=args.connect_timeout)
-        bus = open_bus_with_view(cfg, store_path.parent / "flight.rrd")
-        hil = HILService(cfg, bridge, cfg.planner(), store, mission, [ConsoleSink()], bus=bus)
-        api = await serve_api(hil)
-        stop = asyncio.Event()
-        install_signal_handlers(stop)
-        if args.duration is not None:
-            asyncio.get_running_loop().call_later(args.duration, stop.set)
-        log.info("flying %d mission steps; events go to %s", len(mission), store_path)
-        await hil.run(stop, exit_after_mission=False)
-        await _shutdown_action(cfg, bridge)
-        await stop_api(api)
-        bus.close()
-    finally:
-        await bridge.close()
-        store.close()
+    plan = SessionPlan(
+        cfg,
+        cfg.mavlink,
+        store_path,
+        mission,
+        cfg.planner(),
+        rrd_path=store_path.parent / "flight.rrd",
+        sinks=[ConsoleSink()],
+        connect_timeout_s=args.connect_timeout,
+        duration_s=args.duration,
+        exit_after_mission=False,
+    )
+    await fly_session(plan)
     return 0
-
-
-async def _shutdown_action(cfg: config.Config, bridge) -> None:  # type: ignore[no-untyped-def]
-    """Stopping the service must not leave PX4 in offboard with no setpoints: hold (or land) first."""
-    tel = bridge.telemetry
-    if cfg.on_shutdown == "none" or not tel.armed or tel.landed == "ON_GROUND":
-        return
-    log.warning("service stopping while the vehicle flies: commanding %s (on_shutdown)", cfg.on_shutdown)
-    try:
-        await (bridge.hold() if cfg.on_shutdown == "hold" else bridge.land())
-    except Exception as exc:  # the link may be what failed: say so, do not hide the stop
-        log.error("could not command %s on shutdown: %s", cfg.on_shutdown, exc)
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
@@ -542,6 +520,19 @@ def cmd_bench_reaction(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_latency(args: argparse.Namespace) -> int:
+    from groundstation.lab.bench.latency import plot, run
+
+    _build_config(args)
+    if args.rate_hz < 1 or args.impacts < 1 or args.vehicles < 1:
+        raise ConfigError("--rate-hz, --impacts and --vehicles must be at least 1")
+    result = run(args.rate_hz, args.impacts, args.detector, args.vehicles, args.load)
+    if args.png:
+        print(f"histogram: {plot(result, args.png)}")
+    print(result.render())
+    return 0 if result.setpoints_matched else 1
+
+
 def cmd_bench_step(args: argparse.Namespace) -> int:
     from groundstation.lab.bench.drone import step_responses
 
@@ -752,6 +743,17 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     b.add_argument("--csv", default=None, help="also write every trial to this CSV file")
     b.set_defaults(func=cmd_bench_reaction)
+    b = bsub.add_parser(
+        "latency", help="impact -> setpoint on the UDP socket through the real pty, service and emulated drone"
+    )
+    _add_common(b)
+    b.add_argument("--rate-hz", type=int, default=1000, help="encoder frame rate (default 1000)")
+    b.add_argument("--impacts", type=int, default=50, help="impacts per vehicle, 1.3 s apart (default 50)")
+    b.add_argument("--detector", choices=["seed", "ours"], default="ours", help="collision detector (default ours)")
+    b.add_argument("--vehicles", type=int, default=1, help="boards + drones into one service process (default 1)")
+    b.add_argument("--load", action="store_true", help="with the Zenoh bus, the Rerun view and a REST client at 50 Hz")
+    b.add_argument("--png", default=None, help="save the latency histograms here")
+    b.set_defaults(func=cmd_bench_latency)
     b = bsub.add_parser("step", help="step responses of the emulated drone, plotted")
     _add_common(b)
     b.add_argument("--png", default="docs/step_response.png", help="where to save the plot")

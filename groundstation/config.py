@@ -145,3 +145,21 @@ def load(
     if cfg.viewer not in ("none", "rrd", "native", "web"):
         raise ConfigError(f"viewer must be none, rrd, native or web, got {cfg.viewer!r}")
     return cfg
+
+
+def load_mission_file(path: str | Path):  # type: ignore[no-untyped-def]
+    """The ``[[mission]]`` steps of a TOML file (a scenario file or a mission of its own), typed by the
+    core's one mission parser."""
+    from groundstation.core.mission import parse_mission
+
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"mission file {p} not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"mission file {p}: {exc}") from None
+    steps = data.get("mission")
+    if not steps:
+        raise ConfigError(f'mission file {p} has no [[mission]] steps (e.g. [[mission]] do = "takeoff")')
+    return parse_mission(steps, f"{p}: mission")

@@ -1,9 +1,13 @@
-"""The full service: encoder link -> detector -> reaction planner -> PX4 offboard, with the store.
+"""The flight service: detections -> mission sequencer -> autopilot, with failsafes and the store.
 
-``HILService`` is what runs beside a real drone (``tombo-gs run --serial ... --mavlink ...``) and in
-``tombo-gs sim`` against the emulators. The detection -> reaction path stays inside this process: the
-event is written to SQLite, the plan is computed (pure), the setpoint target changes, and the 20 Hz
-stream carries it to PX4.
+``HILService`` is what flies beside a real drone (``tombo-gs run --serial ... --mavlink ...``) and in
+``tombo-gs sim`` against the emulators. The hot path is one synchronous call chain on the event loop:
+the detector's event -> ``MissionSequencer.on_collision`` (pure) -> ``AutopilotBridge.send_setpoint``
+(MAVLink handed to the transport). Only then is anything stored, published or logged: the encoder
+service feeds its sinks (this service's tap among them) on the next turn of the loop.
+
+Every command to the autopilot goes through one ``Commander`` task: serialised, awaited with a
+timeout, logged and stored; Hold and Land are retried and their failure raised as an incident.
 """
 
 from __future__ import annotations
@@ -12,9 +16,10 @@ import asyncio
 import contextlib
 import logging
 import math
-import sqlite3
+import time
 from collections import deque
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,19 +27,45 @@ import numpy as np
 
 from groundstation.config import Config
 from groundstation.core.detector import CollisionEvent
+from groundstation.core.errors import GroundStationError
+from groundstation.core.mission import (
+    Command,
+    Goto,
+    MissionSequencer,
+    Output,
+    Step,
+    VehicleView,
+    parse_mission,
+    step_table,
+)
 from groundstation.core.pipeline import FrameResult
-from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, Plan, ReactionPlanner, plan_reaction
-from groundstation.io.autopilot import AutopilotBridge
+from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, Plan, ReactionPlanner
+from groundstation.io.autopilot import AutopilotBridge, AutopilotCommandError
 from groundstation.io.bus import Bus, BusSink, NullBus
 from groundstation.io.link import LinkEvent
 from groundstation.io.store import Store
 from groundstation.io.viewer import RecordingBus
-from groundstation.service import EncoderService, Sink
+from groundstation.service import EncoderService, Sink, StageStamps
 
-log = logging.getLogger("tombo.hil")
+log = logging.getLogger("tombo.flight")
 
 #: How long after a detection the stored speed window reaches (section 4.3.2.2's sequences span ~0.2 s).
 SPEEDS_AFTER_S = 0.5
+#: The sequencer's tick: arrival checks and the circle's moving setpoint (reactions do not wait for it).
+TICK_S = 0.05
+#: Hold / Land: tries before the failure is raised as an incident, and the pause between them.
+SAFETY_TRIES = 3
+SAFETY_RETRY_S = 0.3
+#: Detection -> setpoint-handed latencies kept for the histogram on the bus and in /status.
+LATENCY_WINDOW = 1000
+
+
+class MissionError(GroundStationError):
+    """The mission cannot go on (a refused arm, a takeoff that never got there)."""
+
+
+class CommandRefused(GroundStationError):
+    """A command that makes no sense in this state (a second start): the REST API answers 409."""
 
 
 @dataclass
@@ -43,15 +74,52 @@ class ReactionRecord:
     x_c: list[float]
     plan: Plan
     mode: str
+    stages_ms: dict[str, float | None]
 
 
-@dataclass
-class HILState:
-    step: str = "idle"
-    waypoints: list[np.ndarray] = field(default_factory=list)
-    goal: np.ndarray | None = None
-    reactions: list[ReactionRecord] = field(default_factory=list)
-    reached: list[tuple[str, list[float]]] = field(default_factory=list)
+class Commander:
+    """The one path of commands to the autopilot: one at a time, each awaited with a timeout, its result
+    logged and stored; Hold and Land retried ``SAFETY_TRIES`` times, then stored as an incident."""
+
+    def __init__(self, bridge: AutopilotBridge, incident: Callable[[str, str, str], None]) -> None:
+        self.bridge = bridge
+        self.incident = incident
+        self._lock = asyncio.Lock()
+        self.failures = 0
+
+    async def run(self, cmd: Command) -> None:
+        async with self._lock:
+            tries = SAFETY_TRIES if cmd.safety else 1
+            for attempt in range(1, tries + 1):
+                try:
+                    await self._send(cmd)
+                    if attempt > 1:
+                        self.incident("autopilot", "command_retried", f"{cmd.name} acknowledged on try {attempt}")
+                    return
+                except AutopilotCommandError as exc:
+                    self.failures += 1
+                    log.error("%s (try %d/%d)", exc, attempt, tries)
+                    if attempt == tries:
+                        self.incident("autopilot", "command_failed", f"{exc} after {tries} tries")
+                        raise
+                    await asyncio.sleep(SAFETY_RETRY_S)
+
+    async def _send(self, cmd: Command) -> None:
+        b = self.bridge
+        if cmd.name == "arm":
+            await b.arm()
+        elif cmd.name == "disarm":
+            await b.disarm()
+        elif cmd.name == "takeoff":
+            await b.takeoff(cmd.altitude_m if cmd.altitude_m is not None else 1.0)
+        elif cmd.name == "start_offboard":
+            await b.start_offboard(b.target_enu, b.target_yaw_enu)
+        elif cmd.name == "hold":
+            await b.hold()
+        elif cmd.name == "land":
+            await b.land()
+        else:
+            raise AutopilotCommandError(cmd.name, "unknown command")
 
 
 class HILService:
@@ -61,7 +129,7 @@ class HILService:
         bridge: AutopilotBridge,
         planner: ReactionPlanner,
         store: Store,
-        mission: list[dict[str, Any]],
+        mission: Sequence[dict[str, Any]] | Sequence[Step],
         sinks: list[Sink] | None = None,
         acceptance_m: float = WAYPOINT_ACCEPTANCE_M,
         bus: Bus | NullBus | RecordingBus | None = None,
@@ -70,150 +138,230 @@ class HILService:
         self.bridge = bridge
         self.planner = planner
         self.store = store
-        self.mission = mission
-        self.acceptance_m = acceptance_m
-        self.state = HILState()
+        raw = list(mission)
+        steps = raw if all(not isinstance(s, dict) for s in raw) else parse_mission(raw)
+        self.sequencer = MissionSequencer(steps, planner, acceptance_m)  # type: ignore[arg-type]
         self.bus = bus or NullBus()
-        # The tap (store + reaction) comes first: an event is in SQLite before anyone hears of it.
-        self.encoder = EncoderService(cfg, [_EventTap(self), BusSink(self.bus), *(sinks or [])])
+        # The tap (store + bus of detections) comes first among the sinks: an event is in SQLite before
+        # anyone hears of it. The reaction itself does not wait for any sink (``_on_detection``).
+        self.encoder = EncoderService(
+            cfg, [_EventTap(self), BusSink(self.bus), *(sinks or [])], on_detection=self._on_detection
+        )
+        self.commander = Commander(bridge, self.incident)
         self.link_recoveries = 0
+        self.reactions: list[ReactionRecord] = []
+        self.latencies_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         #: 20 ms window speeds [t_s, rpm x4] of the last second, for the stored window around a detection
         self.recent_speeds: deque[tuple[float, ...]] = deque(maxlen=50)
         self.flight = store.start_flight(cfg.vehicle_id + "-" + str(id(self)), cfg.vehicle_id, cfg.raw_log)
+        self._pending: dict[int, tuple[list[float], Output, StageStamps]] = {}  # id(event) -> hot-path result
+        self._tasks: set[asyncio.Task[Any]] = set()
+        self._mission_task: asyncio.Task[None] | None = None
+        self.failure: str | None = None
 
-    # --- reactions (called on the event loop, from the encoder path) --------------------------
+    # --- state the API and the summary read -------------------------------------------------
+
+    @property
+    def mission(self) -> list[dict[str, Any]]:
+        return [step_table(s) for s in self.sequencer.steps]
+
+    @property
+    def step(self) -> str:
+        return self.sequencer.state
+
+    def view(self) -> VehicleView:
+        tel = self.bridge.telemetry
+        return VehicleView(
+            t_s=time.monotonic(),
+            position_enu=tel.position_enu.copy(),
+            yaw_enu=tel.yaw_enu,
+            flight_mode=tel.flight_mode,
+            on_ground=tel.landed == "ON_GROUND",
+        )
+
+    def incident(self, link: str, kind: str, detail: str) -> None:
+        self.store.add_link_incident(self.flight, link, kind, detail)
+        self.bus.publish("health", {"ok": False, "link": link, "kind": kind, "detail": detail})
+
+    # --- the hot path -----------------------------------------------------------------------
+
+    def _on_detection(self, result: FrameResult, stamps: StageStamps) -> None:
+        """Detection -> plan -> setpoint on the transport, synchronously; bookkeeping goes to the tap."""
+        event = result.event
+        assert event is not None
+        v = self.view()
+        out = self.sequencer.on_collision(event.t_s, event.propeller, v)
+        stamps.planned_ns = time.monotonic_ns()
+        if out.setpoint is not None:
+            try:
+                stamps.handed_ns = self.bridge.send_setpoint(out.setpoint)
+            except AutopilotCommandError as exc:
+                out.notices.append(f"reaction setpoint not sent: {exc} (the keep-alive stream resends it)")
+        self._own(self._commands(out.commands))
+        self._pending[id(event)] = ([float(x) for x in v.position_enu], out, stamps)
 
     def on_collision(self, event: CollisionEvent) -> None:
-        tel = self.bridge.telemetry
-        x_c = tel.position_enu.copy()
+        """A detection from outside the encoder path (tests, replays): the same hot path, then the tap."""
+        now = time.monotonic_ns()
+        self._on_detection(FrameResult(frame=None, event=event), StageStamps(now, now, now))  # type: ignore[arg-type]
+        self._record_detection(event)
+
+    def _record_detection(self, event: CollisionEvent) -> None:
+        """After the setpoint left: store the event with its stage times, the reaction, the map; publish."""
+        x_c, out, stamps = self._pending.pop(id(event), (None, Output(), None))
+        stages = stamps.as_ms() if stamps is not None else {}
         before = [list(row) for row in self.recent_speeds]
-        event_id = self.store.add_event(self.flight, event, position_enu=[float(v) for v in x_c], speeds=before)
-        # The speeds after it arrive over the next half second: the stored window is completed then.
-        asyncio.get_running_loop().call_later(
-            SPEEDS_AFTER_S, lambda: self._complete_speeds(event_id, event.t_s, before)
-        )
-        planned = plan_reaction(
-            self.planner, self.state.step, x_c, event.propeller, event.t_s, tel.yaw_enu,
-            self.state.goal, self.state.waypoints,
-        )  # fmt: skip
-        if planned is None:
-            log.info("collision on propeller %d while %s: no reaction", event.propeller, self.state.step)
+        event_id = self.store.add_event(self.flight, event, position_enu=x_c, speeds=before, stages_ms=stages)
+        self._own(self._complete_speeds_later(event_id, event.t_s, before))
+        if stages.get("handed") is not None:
+            self.latencies_ms.append(stages["handed"] - stages["detected"])  # type: ignore[operator]
+        for notice in out.notices:
+            log.warning("%s", notice)
+        if out.reaction is None:
+            self._publish_latency()
             return
-        mode, plan = planned
-        self.store.add_reaction(
-            self.flight, event_id, mode, [[float(v) for v in w] for w in plan.waypoints], plan.hold, plan.reason
-        )
+        mode, plan = out.reaction
+        wps = [[float(v) for v in w] for w in plan.waypoints]
+        self.store.add_reaction(self.flight, event_id, mode, wps, plan.hold, plan.reason)
         if plan.obstacle is not None:
             ob = plan.obstacle
             self.store.add_obstacle(
                 self.flight, ob.t_s, ob.propeller, [float(v) for v in ob.position], ob.confidence, ob.hits
             )
-        self.state.reactions.append(ReactionRecord(event, [float(v) for v in x_c], plan, mode))
+        self.reactions.append(ReactionRecord(event, x_c or [], plan, mode, stages))
         self.bus.publish(
             "reaction/setpoint",
             {
                 "kind": mode,
-                "waypoints": [[float(v) for v in w] for w in plan.waypoints],
+                "waypoints": wps,
                 "hold": plan.hold,
                 "reason": plan.reason,
                 "t_s": event.t_s,
                 "propeller": event.propeller,
-                "x_c": [float(v) for v in x_c],
+                "x_c": x_c,
                 "obstacle": None if plan.obstacle is None else [float(v) for v in plan.obstacle.position],
+                "stages_ms": stages,
             },
         )
-        if plan.hold:
-            log.warning("reaction cannot be made safe (%s): Hold", plan.reason)
-            asyncio.get_running_loop().create_task(self.bridge.hold())
-            self.state.waypoints = []
-            return
+        self._publish_latency()
         log.info(
-            "collision on propeller %d at %s: %s via %s",
+            "collision on propeller %d at %s: %s via %s (detected -> handed %.3f ms)",
             event.propeller,
-            np.round(x_c, 3).tolist(),
+            np.round(x_c or [0, 0, 0], 3).tolist(),
             mode,
             [np.round(w, 3).tolist() for w in plan.waypoints],
+            (stages.get("handed") or math.nan) - (stages.get("detected") or 0.0),
         )
-        self.state.waypoints = list(plan.waypoints)
-        self.bridge.set_target(self.state.waypoints[0])
 
-    def _complete_speeds(self, event_id: int, t_s: float, before: list[list[float]], tries: int = 30) -> None:
+    def latency_summary(self) -> dict[str, Any]:
+        lat = np.asarray(self.latencies_ms, dtype=float)
+        if lat.size == 0:
+            return {"n": 0}
+        edges = [0.0, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, math.inf]
+        counts, _ = np.histogram(lat, bins=edges)
+        return {
+            "n": int(lat.size),
+            "p50_ms": round(float(np.percentile(lat, 50)), 4),
+            "p99_ms": round(float(np.percentile(lat, 99)), 4),
+            "max_ms": round(float(lat.max()), 4),
+            "histogram": {"edges_ms": edges[:-1], "counts": [int(c) for c in counts]},
+        }
+
+    def _publish_latency(self) -> None:
+        self.bus.publish("detector/latency", {"stage": "detected->handed", **self.latency_summary()})
+
+    async def _complete_speeds_later(self, event_id: int, t_s: float, before: list[list[float]]) -> None:
         """Store the window once the board's clock has passed SPEEDS_AFTER_S after the detection (it can
-        lag the wall clock); checked again every 0.1 s, and stored with what there is after ``tries``."""
-        after = [list(row) for row in self.recent_speeds if row[0] > t_s]
-        if (not after or after[-1][0] < t_s + SPEEDS_AFTER_S) and tries > 0:
-            with contextlib.suppress(RuntimeError):  # the loop is closing: keep what was stored
-                asyncio.get_running_loop().call_later(
-                    0.1, lambda: self._complete_speeds(event_id, t_s, before, tries - 1)
-                )
-                return
+        lag the wall clock); checked every 0.1 s for 3 s, then stored with what there is."""
+        for _ in range(30):
+            after = [r for r in self.recent_speeds if r[0] > t_s]
+            if after and after[-1][0] >= t_s + SPEEDS_AFTER_S:
+                break
+            await asyncio.sleep(0.1)
         last = before[-1][0] if before else -math.inf
-        try:
-            self.store.set_event_speeds(event_id, before + [r for r in after if r[0] > last])
-        except sqlite3.ProgrammingError:  # the store closed first (service stopping): the before-window stays
-            log.debug("store closed before the speeds after event %d were stored", event_id)
+        after_rows = [list(r) for r in self.recent_speeds if r[0] > max(t_s, last)]
+        self.store.set_event_speeds(event_id, before + after_rows)
 
-    # --- mission ------------------------------------------------------------------------------
+    # --- tasks ------------------------------------------------------------------------------
 
-    async def _fly_waypoints(self, timeout_s: float = 60.0) -> None:
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout_s
-        while self.state.waypoints and loop.time() < deadline:
-            wp = self.state.waypoints[0]
-            self.bridge.set_target(wp)
-            if np.linalg.norm(self.bridge.telemetry.position_enu - wp) < self.acceptance_m:
-                self.state.reached.append((self.state.step, [float(v) for v in wp]))
-                self.state.waypoints.pop(0)
-            await asyncio.sleep(0.05)
+    def _own(self, coro: Any) -> None:
+        """Start a task that the service keeps, awaits on stop, and whose failure is logged."""
+        task = asyncio.get_running_loop().create_task(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._task_done)
 
-    async def _take_off(self, alt: float, timeout_s: float = 30.0, tries: int = 3) -> None:
-        """Arm and take off, waiting for the altitude; a takeoff that PX4 ended on the ground (a Hold from
-        elsewhere, a refused arm) is commanded again, and one that never gets there is an error."""
-        b = self.bridge
-        loop = asyncio.get_running_loop()
-        for attempt in range(1, tries + 1):
-            await b.arm()
-            await b.takeoff(alt)
-            deadline = loop.time() + timeout_s
-            started = loop.time()
-            while b.telemetry.position_enu[2] < alt - 0.1 and loop.time() < deadline:
-                stalled = loop.time() - started > 2.0 and b.telemetry.flight_mode != "TAKEOFF"
-                if stalled and b.telemetry.position_enu[2] < 0.2:
-                    log.warning("takeoff ended on the ground (mode %s): again (%d/%d)", b.telemetry.flight_mode,
-                                attempt, tries)  # fmt: skip
+    def _task_done(self, task: asyncio.Task[Any]) -> None:
+        self._tasks.discard(task)
+        if not task.cancelled() and task.exception() is not None:
+            exc = task.exception()
+            if not isinstance(exc, AutopilotCommandError):  # those are logged and stored by the commander
+                log.error("service task failed: %r", exc, exc_info=exc)
+
+    async def _commands(self, commands: list[Command]) -> None:
+        for cmd in commands:
+            await self.commander.run(cmd)
+
+    async def apply(self, out: Output) -> None:
+        """Carry out one sequencer output: the setpoint at once, notices logged and stored, commands in
+        order (each result fed back to the sequencer), a failure raised as MissionError."""
+        while True:
+            if out.setpoint is not None and self.bridge.offboard_active:
+                try:
+                    self.bridge.send_setpoint(out.setpoint)
+                except AutopilotCommandError as exc:
+                    log.error("%s (the keep-alive stream resends it)", exc)
+            elif out.setpoint is not None:
+                self.bridge.target_enu = np.asarray(out.setpoint.position_enu, dtype=float)
+                if out.setpoint.yaw_enu is not None:
+                    self.bridge.target_yaw_enu = out.setpoint.yaw_enu
+            for notice in out.notices:
+                log.info("%s", notice)
+            if out.failed is not None:
+                raise MissionError(out.failed)
+            if not out.commands:
+                return
+            nxt: Output | None = None
+            for cmd in out.commands:
+                try:
+                    await self.commander.run(cmd)
+                except AutopilotCommandError as exc:
+                    nxt = self.sequencer.command_failed(cmd, str(exc.result), self.view())
                     break
-                await asyncio.sleep(0.05)
-            else:
-                if b.telemetry.position_enu[2] >= alt - 0.1:
-                    return
-                raise RuntimeError(f"takeoff to {alt} m did not get there in {timeout_s:.0f} s")
-        raise RuntimeError(f"takeoff to {alt} m failed {tries} times")
+            out = nxt if nxt is not None else self.sequencer.commands_done(self.view())
 
     async def fly_mission(self) -> None:
-        b = self.bridge
-        for step in self.mission:
-            kind = step["do"]
-            self.state.step = kind
-            if kind == "takeoff":
-                alt = float(step.get("altitude_m", 1.0))
-                await self._take_off(alt)
-                await b.start_offboard()
-            elif kind == "hover":
-                end = asyncio.get_running_loop().time() + float(step.get("seconds", 5.0))
-                while asyncio.get_running_loop().time() < end:
-                    if self.state.waypoints:
-                        await self._fly_waypoints(timeout_s=end - asyncio.get_running_loop().time())
-                    await asyncio.sleep(0.05)
-            elif kind == "goto":
-                goal = np.asarray(step["position"], dtype=float)
-                self.state.goal = goal
-                self.state.waypoints = [goal]
-                await self._fly_waypoints()
-                self.state.goal = None
-            elif kind == "land":
-                await b.land()
-        self.state.step = "done"
-        log.info("mission done (%d steps)", len(self.mission))
+        """The mission, start to end, through the sequencer; ``abort`` ends it after the current command."""
+        seq = self.sequencer
+        await self.apply(seq.start(self.view()))
+        while seq.flying:
+            await asyncio.sleep(TICK_S)
+            await self.apply(seq.tick(self.view()))
+        if seq.state == "failed":
+            raise MissionError(self.failure or "mission failed")
+
+    def start_mission(self) -> asyncio.Task[None]:
+        if self.sequencer.flying or (self._mission_task is not None and not self._mission_task.done()):
+            raise CommandRefused(f"a mission is already flying ({self.sequencer.state}): abort it first")
+        self._mission_task = asyncio.get_running_loop().create_task(self.fly_mission(), name="mission")
+        return self._mission_task
+
+    async def abort(self, reason: str = "abort") -> None:
+        out = self.sequencer.abort(reason)
+        log.warning("%s", out.notices[0])
+        self.incident("mission", "aborted", reason)
+        await self.commander.run(out.commands[0])
+
+    async def failsafe(self, action: str, reason: str) -> None:
+        """The configured action for a lost link: hold, land or continue (logged and stored either way)."""
+        self.incident("failsafe", action, reason)
+        if action == "continue":
+            log.warning("%s: keeping the plan (failsafe action continue)", reason)
+            return
+        log.warning("%s: commanding %s", reason, action)
+        self.sequencer.abort(reason)
+        await self.commander.run(Command(action))
+
+    # --- watchdogs --------------------------------------------------------------------------
 
     async def _watch_autopilot_link(self, stop: asyncio.Event, stall_s: float = 1.5) -> None:
         """Failsafe: MAVLink silence (telemetry stops) is recorded; when the link returns, command Hold,
@@ -242,9 +390,11 @@ class HILService:
                     continue
                 log.warning("MAVLink back after %.1f s: commanding Hold", down)
                 self.store.add_link_incident(self.flight, "mavlink", "restored", f"back after {down:.1f} s; Hold")
-                self.state.waypoints = []
-                with contextlib.suppress(Exception):
-                    await self.bridge.hold()
+                self.sequencer.abort("MAVLink link lost and back")
+                # A Hold that fails every try is logged and stored as an incident by the commander; the
+                # watchdog goes on watching the link.
+                with contextlib.suppress(AutopilotCommandError):
+                    await self.commander.run(Command("hold"))
             await asyncio.sleep(0.1)
 
     async def _publish_state(self, stop: asyncio.Event, rate_hz: float = 60.0) -> None:
@@ -272,31 +422,53 @@ class HILService:
 
     async def run(self, stop: asyncio.Event, exit_after_mission: bool = True) -> None:
         """Fly the mission while the encoder path runs; with ``exit_after_mission`` False (``tombo-gs run``)
-        keep watching after it (or with no mission at all) until ``stop``."""
-        encoder = asyncio.create_task(self.encoder.run(stop))
-        publisher = asyncio.create_task(self._publish_state(stop))
-        watchdog = asyncio.create_task(self._watch_autopilot_link(stop))
+        keep watching after it (or with no mission at all) until ``stop``. An encoder task that dies runs
+        the ``on_encoder_loss`` action; a mission that fails raises MissionError after Hold."""
+        encoder = asyncio.create_task(self.encoder.run(stop), name="encoder")
+        publisher = asyncio.create_task(self._publish_state(stop), name="state publisher")
+        watchdog = asyncio.create_task(self._watch_autopilot_link(stop), name="mavlink watchdog")
+        stopper = asyncio.create_task(stop.wait(), name="stop")
         self.bus.serve_status(lambda: ServiceAdapter(self).status())
-        mission = asyncio.create_task(self.fly_mission())
+        mission = self.start_mission() if self.sequencer.steps else None
         try:
-            done, _ = await asyncio.wait({encoder, mission}, return_when=asyncio.FIRST_COMPLETED)
-            if mission in done:
-                mission.result()
-                if not exit_after_mission:
-                    await encoder
+            pending = {encoder, stopper} | ({mission} if mission is not None else set())
+            while True:
+                done, _ = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
+                if encoder in done:
+                    exc = None if encoder.cancelled() else encoder.exception()
+                    if exc is not None:
+                        log.error("encoder path died: %r", exc)
+                        await self.failsafe(self.cfg.on_encoder_loss, f"encoder task died ({exc!r})")
+                    break
+                if stopper in done:
+                    break
+                if mission is not None and mission in done:
+                    pending.discard(mission)
+                    if mission.exception() is not None:
+                        raise mission.exception()  # type: ignore[misc]
+                    if exit_after_mission:
+                        break
+                    mission = None
+        except MissionError as exc:
+            self.failure = str(exc)
+            self.incident("mission", "failed", str(exc))
+            raise
         finally:
             stop.set()
-            with contextlib.suppress(Exception):
-                await encoder
-            for task in (publisher, watchdog):
-                task.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await task
+            for task in (self._mission_task, publisher, watchdog, stopper):
+                if task is not None and not task.done():
+                    task.cancel()
+            await asyncio.gather(encoder, publisher, watchdog, stopper, return_exceptions=True)
+            if self._mission_task is not None:
+                await asyncio.gather(self._mission_task, return_exceptions=True)
+            self.encoder.drain()
+            if self._tasks:  # commands in flight finish; the speed windows are stored with what there is
+                await asyncio.wait(set(self._tasks), timeout=2 * SAFETY_TRIES * SAFETY_RETRY_S + 6.0)
             self.store.end_flight(self.flight)
 
 
 class _EventTap:
-    """A sink that hands detections to the reaction path (the only sink with a side effect)."""
+    """The first sink: the recent speeds, each detection's record (after its setpoint left), link loss."""
 
     def __init__(self, hil: HILService) -> None:
         self.hil = hil
@@ -307,21 +479,20 @@ class _EventTap:
             self.hil.recent_speeds.append((round(sp.block_t_s, 4), *(round(v, 1) for v in sp.block_rpm)))
 
     def on_event(self, event: CollisionEvent) -> None:
-        self.hil.on_collision(event)
+        self.hil._record_detection(event)
 
     def on_link(self, event: LinkEvent) -> None:
         if event.kind != "disconnected":
             return
         hil = self.hil
         action = hil.cfg.on_encoder_loss
-        hil.store.add_link_incident(hil.flight, "encoder", event.kind, f"{event.detail}; action {action}")
+        detail = f"{event.detail}; action {action}"
+        log.warning("encoder link lost during flight: detection is OFF until it returns (action %s)", action)
         if action == "continue":
-            log.warning("encoder link lost during flight: keeping the plan, detection is OFF until it returns")
+            hil.incident("encoder", event.kind, detail)
             return
-        log.warning("encoder link lost during flight: detection is OFF; commanding %s (on_encoder_loss)", action)
-        hil.state.waypoints = []
-        command = hil.bridge.hold if action == "hold" else hil.bridge.land
-        asyncio.get_running_loop().create_task(command())
+        hil.store.add_link_incident(hil.flight, "encoder", event.kind, detail)
+        hil._own(hil.failsafe(action, "encoder link lost"))
 
 
 class ServiceAdapter:
@@ -329,21 +500,23 @@ class ServiceAdapter:
 
     def __init__(self, hil: HILService) -> None:
         self.hil = hil
-        self._mission_task: asyncio.Task[None] | None = None
 
     def status(self) -> dict[str, Any]:
         h = self.hil
+        last = h.reactions[-1].stages_ms if h.reactions else None
         return {
             "vehicle_id": h.cfg.vehicle_id,
             "flight": h.flight,
-            "step": h.state.step,
-            "waypoints": [[float(v) for v in w] for w in h.state.waypoints],
+            "step": h.step,
+            "waypoints": [[float(v) for v in w] for w in h.sequencer.waypoints],
             "vehicle": h.bridge.telemetry.as_dict(),
             "telemetry_age_s": h.bridge.telemetry_age_s(),
             "encoder_link": h.encoder.link.stats.as_dict(),
             "decoder": h.encoder.pipeline.decoder.stats.as_dict(),
             "detector": h.encoder.pipeline.detector.name,
             "detections": len(h.encoder.stats.events),
+            "latency": {"last_stages_ms": last, "detected_to_handed": h.latency_summary()},
+            "command_failures": h.commander.failures,
         }
 
     def events(self, since_id: int, limit: int) -> list[dict[str, Any]]:
@@ -361,30 +534,28 @@ class ServiceAdapter:
         return self.detector_config()
 
     def set_mission(self, waypoints_enu: list[list[float]]) -> None:
-        self.hil.mission = [{"do": "goto", "position": w} for w in waypoints_enu]
+        try:
+            self.hil.sequencer.replace_steps([Goto((w[0], w[1], w[2])) for w in waypoints_enu])
+        except RuntimeError as exc:
+            raise CommandRefused(str(exc)) from None
 
     async def command(self, name: str) -> None:
-        b = self.hil.bridge
-        if name == "arm":
-            await b.arm()
-        elif name == "takeoff":
-            await b.takeoff(1.0)
-        elif name == "land":
-            await b.land()
-        elif name == "hold":
-            await b.hold()
-        elif name == "start":
-            if not b.offboard_active:
-                await b.start_offboard()
-            self._mission_task = asyncio.get_running_loop().create_task(self.hil.fly_mission())
+        h = self.hil
+        if name == "start":
+            h.start_mission()
         elif name == "abort":
-            if self._mission_task is not None:
-                self._mission_task.cancel()
-            self.hil.state.waypoints = []
-            await b.hold()
+            await h.abort("REST abort")
+        elif name == "takeoff":
+            await h.commander.run(Command("takeoff", 1.0))
+        elif name in ("arm", "land", "hold"):
+            if name in ("land", "hold") and h.sequencer.flying:
+                h.sequencer.abort(f"REST {name}")
+            await h.commander.run(Command(name))
 
 
 def _embedded_server_class():  # type: ignore[no-untyped-def]
+    import contextlib
+
     import uvicorn
 
     class _EmbeddedServer(uvicorn.Server):

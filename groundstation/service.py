@@ -1,10 +1,10 @@
-"""The asyncio service: owns the loop, the port, the clock and the sinks, and wires the pure stages.
+"""The encoder service: link -> decoder -> speed -> detector, the hot hand-off, then the sinks.
 
-For now it runs the encoder path (link -> decoder -> speed -> detector) and
-hands every result to sinks (console, JSON lines, live table). Sinks are null
-objects when off, never ``if enabled`` checks in the hot path. The first
-SIGINT/SIGTERM drains (stops reading, flushes the raw log, closes the port);
-the second forces exit.
+Each detection goes to ``on_detection`` (the flight service's reaction path) the moment the detector
+returns it, with its stage timestamps; the sinks (store tap, bus, console, JSON lines, live table) are
+fed afterwards from a queue drained on the next turn of the loop, so nothing they do delays a
+reaction. Sinks are null objects when off, never ``if enabled`` checks in the hot path. The first
+SIGINT/SIGTERM drains (stops reading, flushes the raw log, closes the port); the second forces exit.
 """
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ import logging
 import os
 import signal
 import time
-from collections.abc import Sequence
+from collections import deque
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -48,6 +49,31 @@ class NullSink:
         pass
 
 
+@dataclass(slots=True)
+class StageStamps:
+    """Monotonic-clock timestamps (ns) of one detection on its way to the autopilot. ``planned`` and
+    ``handed`` (the setpoint given to the transport) are filled in by the flight service."""
+
+    received_ns: int
+    decoded_ns: int
+    detected_ns: int
+    planned_ns: int | None = None
+    handed_ns: int | None = None
+
+    def as_ms(self) -> dict[str, float | None]:
+        """Each stage after ``received``, in ms from it."""
+        t0 = self.received_ns
+        out: dict[str, float | None] = {"received_mono_ns": t0}
+        for name in ("decoded", "detected", "planned", "handed"):
+            v = getattr(self, name + "_ns")
+            out[name] = None if v is None else round((v - t0) / 1e6, 4)
+        return out
+
+
+#: The hot hand-off: a detection, its frame's result and its timestamps, before any sink sees them.
+DetectionHandler = Callable[[FrameResult, StageStamps], None]
+
+
 @dataclass
 class ServiceStats:
     chunks: int = 0
@@ -62,7 +88,14 @@ class ServiceStats:
 class EncoderService:
     """Link + pipeline + sinks for one vehicle's encoder board."""
 
-    def __init__(self, cfg: Config, sinks: Sequence[Sink] = (), *, keep_timings: bool = False) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        sinks: Sequence[Sink] = (),
+        *,
+        keep_timings: bool = False,
+        on_detection: DetectionHandler | None = None,
+    ) -> None:
         self.cfg = cfg
         self.pipeline = EncoderPipeline(
             make_detector(cfg.detector, **cfg.detector_params), window_s=cfg.window_ms / 1000.0, ppr=cfg.ppr
@@ -75,6 +108,10 @@ class EncoderService:
         self._seq = 0
         self.first_seq: int | None = None  # board seq of the first and last frame seen (benchmarks count loss)
         self.last_seq: int | None = None
+        self.on_detection = on_detection
+        #: results waiting for the sinks; drained by ``drain`` after the hot path of their chunk
+        self._for_sinks: deque[FrameResult] = deque()
+        self._drain_scheduled = False
 
     def send(self, body: HelloRequest) -> bool:
         self._seq = (self._seq + 1) & 0xFFFF
@@ -82,13 +119,31 @@ class EncoderService:
 
     def _handle_chunk(self, chunk: Chunk) -> None:
         t0 = time.perf_counter_ns()
-        results = self.pipeline.feed(chunk.data)
-        if results and self.keep_timings:
-            per = (time.perf_counter_ns() - t0) // len(results)
-            self.stats.frame_ns.extend([per] * len(results))
+        frames = self.pipeline.decoder.feed(chunk.data)
+        decoded_ns = time.monotonic_ns()
         self.stats.chunks += 1
-        self.stats.frames += len(results)
-        for result in results:
+        for frame in frames:
+            result = self.pipeline.process(frame)
+            if result.event is not None and self.on_detection is not None:
+                stamps = StageStamps(chunk.t_mono_ns or decoded_ns, decoded_ns, time.monotonic_ns())
+                self.on_detection(result, stamps)
+            self._for_sinks.append(result)
+        if frames and self.keep_timings:
+            per = (time.perf_counter_ns() - t0) // len(frames)
+            self.stats.frame_ns.extend([per] * len(frames))
+        self.stats.frames += len(frames)
+        if frames and not self._drain_scheduled:
+            self._drain_scheduled = True
+            try:
+                asyncio.get_running_loop().call_soon(self.drain)
+            except RuntimeError:  # no loop (a replay feeding chunks by hand): feed the sinks now
+                self.drain()
+
+    def drain(self) -> None:
+        """Feed the sinks every result the hot path has finished with, in order."""
+        self._drain_scheduled = False
+        while self._for_sinks:
+            result = self._for_sinks.popleft()
             if self.first_seq is None:
                 self.first_seq = result.frame.seq
             self.last_seq = result.frame.seq
@@ -106,6 +161,7 @@ class EncoderService:
                     sink.on_event(result.event)
 
     def _handle_link(self, event: LinkEvent) -> None:
+        self.drain()  # the frames before a link change reach the sinks before the change does
         if event.kind == "connected":
             if self.link.stats.connects > 1:
                 self.stats.reconnects += 1
@@ -124,6 +180,7 @@ class EncoderService:
                 task.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
                     await task
+            self.drain()  # nothing decoded is lost at shutdown
             if reader in done and reader.exception() is not None:
                 raise reader.exception()  # type: ignore[misc]
         return self.stats

@@ -9,7 +9,6 @@ boundary in ENU (the seed's frame); NED stays inside, converted by ``groundstati
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import math
 import time
@@ -19,12 +18,17 @@ import numpy as np
 
 from groundstation.core.errors import LinkTimeoutError, UnavailableError
 from groundstation.core.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
+from groundstation.core.mission import Setpoint
 
 log = logging.getLogger("tombo.autopilot")
 
 
+#: How long a command may wait for PX4's acknowledgement (MAVSDK's own command timeout is ~0.5 s x 3).
+COMMAND_TIMEOUT_S = 5.0
+
+
 class AutopilotCommandError(Exception):
-    """A command the vehicle refused: carries the call and the autopilot's result."""
+    """A command the vehicle refused or never acknowledged: carries the call and the autopilot's result."""
 
     def __init__(self, call: str, result: object) -> None:
         super().__init__(f"{call} refused by the autopilot: {result}")
@@ -62,18 +66,24 @@ class AutopilotBridge:
         self.url = url
         self.setpoint_hz = setpoint_hz
         self.telemetry = Telemetry()
+        #: the last setpoint handed to the transport (a copy of the sequencer's; the stream repeats it)
         self.target_enu: np.ndarray | None = None
         self.target_yaw_enu: float = 0.0
+        self.target_velocity_enu: np.ndarray | None = None
         self._tasks: list[asyncio.Task[None]] = []
+        self._stream: asyncio.Task[None] | None = None
         self._mavsdk = None
         self.system = None
         self.offboard_active = False
+        #: setpoint sends that failed (the keep-alive stream retries within one period)
+        self.setpoint_errors = 0
+        self.last_setpoint_error: str | None = None
 
     async def connect(self, timeout_s: float = 20.0) -> None:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
         from mavsdk.asyncio.plugins.action import ActionAsync
-        from mavsdk.asyncio.plugins.offboard import OffboardAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+        from mavsdk.plugins.offboard import Offboard
 
         log.info("connecting to the autopilot at %s", self.url)
         self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
@@ -85,7 +95,11 @@ class AutopilotBridge:
                 "running and sending to this port?"
             )
         self.action = ActionAsync(self.system)
-        self.offboard = OffboardAsync(self.system)
+        # One offboard plugin, used blocking: each plugin instance streams its own last setpoint, so an
+        # asyncio one beside it would fight this one. mavsdk's asyncio System wraps the native System and
+        # offers no accessor for it; its own OffboardAsync builds the plugin from the same ``_system``
+        # (tests/test_px4.py fails if a release renames it).
+        self.offboard = Offboard(self.system._system)
         self.tel = TelemetryAsync(self.system)
         self._tasks = [
             asyncio.create_task(self._watch_position()),
@@ -103,11 +117,14 @@ class AutopilotBridge:
                 raise LinkTimeoutError("autopilot connected but never healthy (GPS/position estimate?)")
 
     async def close(self) -> None:
-        for t in self._tasks:
+        self.offboard_active = False
+        tasks = [*self._tasks, *([self._stream] if self._stream is not None else [])]
+        for t in tasks:
             t.cancel()
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await t
-        self._tasks = []
+        for t, result in zip(tasks, await asyncio.gather(*tasks, return_exceptions=True), strict=True):
+            if isinstance(result, Exception):
+                log.error("autopilot task %s had failed: %r", t.get_name(), result)
+        self._tasks, self._stream = [], None
 
     # --- telemetry ------------------------------------------------------------------------
 
@@ -141,15 +158,20 @@ class AutopilotBridge:
 
     # --- commands -------------------------------------------------------------------------
 
-    async def _call(self, name: str, coro) -> None:  # type: ignore[no-untyped-def]
+    async def _call(self, name: str, coro, timeout_s: float = COMMAND_TIMEOUT_S) -> None:  # type: ignore[no-untyped-def]
         log.info("%s", name)
         try:
-            await coro
+            await asyncio.wait_for(coro, timeout_s)
+        except TimeoutError:
+            raise AutopilotCommandError(name, f"no answer in {timeout_s:.1f} s (MAVLink link down?)") from None
         except Exception as exc:  # MAVSDK raises its own ActionError / OffboardError with a result
             raise AutopilotCommandError(name, getattr(exc, "_result", exc)) from exc
 
     async def arm(self) -> None:
         await self._call("arm", self.action.arm())
+
+    async def disarm(self) -> None:
+        await self._call("disarm", self.action.disarm())
 
     async def takeoff(self, altitude_m: float) -> None:
         await self._call(f"set takeoff altitude {altitude_m} m", self.action.set_takeoff_altitude(altitude_m))
@@ -163,43 +185,71 @@ class AutopilotBridge:
         await self.stop_offboard()
         await self._call("hold", self.action.hold())
 
-    async def start_offboard(self, position_enu: np.ndarray | None = None) -> None:
+    async def start_offboard(self, position_enu: np.ndarray | None = None, yaw_enu: float | None = None) -> None:
         """The documented sequence: a setpoint first, then start; then the stream keeps it alive."""
-        from mavsdk.asyncio.plugins.offboard import PositionNedYaw
-
-        self.target_enu = np.asarray(
-            position_enu if position_enu is not None else self.telemetry.position_enu, dtype=float
+        here = position_enu if position_enu is not None else self.telemetry.position_enu
+        self.send_setpoint(
+            Setpoint(np.asarray(here, dtype=float), self.telemetry.yaw_enu if yaw_enu is None else yaw_enu)
         )
-        self.target_yaw_enu = self.telemetry.yaw_enu
-        n, e, d = enu_to_ned(self.target_enu)
-        await self.offboard.set_position_ned(PositionNedYaw(n, e, d, math.degrees(yaw_enu_to_ned(self.target_yaw_enu))))
-        await self._call("start offboard", self.offboard.start())
+        await self._call("start offboard", asyncio.to_thread(self.offboard.start))
         self.offboard_active = True
-        self._tasks.append(asyncio.create_task(self._stream_setpoints()))
+        if self._stream is None or self._stream.done():
+            self._stream = asyncio.create_task(self._stream_setpoints(), name="setpoint keep-alive")
 
     async def stop_offboard(self) -> None:
-        if self.offboard_active:
-            self.offboard_active = False
-            with contextlib.suppress(Exception):
-                await self.offboard.stop()
+        """Leave offboard (before Hold or Land). A refusal is logged and does not stop the Hold or Land
+        that follows: that command changes the mode whatever offboard said."""
+        if not self.offboard_active:
+            return
+        self.offboard_active = False
+        try:
+            await self._call("stop offboard", asyncio.to_thread(self.offboard.stop))
+        except AutopilotCommandError as exc:
+            log.warning("%s; going on with the next command", exc)
+
+    def send_setpoint(self, sp: Setpoint) -> int:
+        """Hand ``sp`` to the transport now; returns the monotonic time (ns) it was handed over. Raises
+        AutopilotCommandError if MAVSDK refused it (the keep-alive stream tries again within a period)."""
+        from mavsdk.plugins.offboard import PositionNedYaw, VelocityNedYaw
+
+        self.target_enu = np.asarray(sp.position_enu, dtype=float)
+        if sp.yaw_enu is not None:
+            self.target_yaw_enu = sp.yaw_enu
+        self.target_velocity_enu = None if sp.velocity_enu is None else np.asarray(sp.velocity_enu, dtype=float)
+        n, e, d = (float(x) for x in enu_to_ned(self.target_enu))
+        yaw_deg = math.degrees(yaw_enu_to_ned(self.target_yaw_enu))
+        try:
+            if self.target_velocity_enu is None:
+                self.offboard.set_position_ned(PositionNedYaw(n, e, d, yaw_deg))
+            else:
+                vn, ve, vd = (float(x) for x in enu_to_ned(self.target_velocity_enu))
+                self.offboard.set_position_velocity_ned(
+                    PositionNedYaw(n, e, d, yaw_deg), VelocityNedYaw(vn, ve, vd, yaw_deg)
+                )
+        except Exception as exc:
+            self.setpoint_errors += 1
+            self.last_setpoint_error = str(exc)
+            raise AutopilotCommandError("set offboard setpoint", getattr(exc, "_result", exc)) from exc
+        return time.monotonic_ns()
 
     def set_target(self, position_enu: np.ndarray, yaw_enu: float | None = None) -> None:
-        self.target_enu = np.asarray(position_enu, dtype=float)
-        if yaw_enu is not None:
-            self.target_yaw_enu = yaw_enu
+        """Send a position setpoint now (REST and tests; the flight service goes through its sequencer)."""
+        self.send_setpoint(Setpoint(np.asarray(position_enu, dtype=float), yaw_enu))
 
     async def _stream_setpoints(self) -> None:
-        """PX4 leaves offboard after COM_OF_LOSS_T without setpoints: keep sending at setpoint_hz."""
-        from mavsdk.asyncio.plugins.offboard import PositionNedYaw
-
+        """PX4 leaves offboard after COM_OF_LOSS_T without setpoints: repeat the last one at setpoint_hz.
+        A failed send is counted and logged (once a second at most), never hidden."""
         period = 1.0 / self.setpoint_hz
+        last_logged = 0.0
         while self.offboard_active:
             if self.target_enu is not None:
-                n, e, d = enu_to_ned(self.target_enu)
-                with contextlib.suppress(Exception):
-                    await self.offboard.set_position_ned(
-                        PositionNedYaw(float(n), float(e), float(d), math.degrees(yaw_enu_to_ned(self.target_yaw_enu)))
-                    )
+                sp = Setpoint(self.target_enu, self.target_yaw_enu, self.target_velocity_enu)
+                try:
+                    self.send_setpoint(sp)
+                except AutopilotCommandError as exc:
+                    if time.monotonic() - last_logged > 1.0:
+                        last_logged = time.monotonic()
+                        log.error("%s (%d failed sends so far)", exc, self.setpoint_errors)
             await asyncio.sleep(period)
 
     async def wait_until_at(self, position_enu: np.ndarray, acceptance_m: float = 0.1, timeout_s: float = 30.0) -> bool:

@@ -76,8 +76,9 @@ def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout_s: float = 0.1) ->
 
 @dataclass(frozen=True, slots=True)
 class Chunk:
-    t_rx_ns: int
+    t_rx_ns: int  # wall clock, as in the raw log
     data: bytes
+    t_mono_ns: int = 0  # monotonic clock at the read: the first stage timestamp of the hot path
 
 
 @dataclass(frozen=True, slots=True)
@@ -210,12 +211,13 @@ class SerialLink:
     # --- connection supervisor ---------------------------------------------------
 
     def _received(self, data: bytes) -> Chunk:
+        t_mono = time.monotonic_ns()
         t = time.time_ns()
         self.stats.bytes_rx += len(data)
         self.stats.chunks_rx += 1
         if self.raw_log is not None:
             self.raw_log.write(t, data)
-        return Chunk(t, data)
+        return Chunk(t, data, t_mono)
 
     def _attach(self, port: serial.SerialBase) -> None:
         with self._port_lock:

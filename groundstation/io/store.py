@@ -68,6 +68,10 @@ MIGRATIONS: list[str] = [
     );
     CREATE INDEX events_flight ON events(flight, t_s);
     """,
+    # 2: each detection's stage times on its way to the autopilot (ms after the frame was read)
+    """
+    ALTER TABLE events ADD COLUMN stages_json TEXT;
+    """,
 ]
 
 
@@ -109,10 +113,11 @@ class Store:
         event: CollisionEvent,
         position_enu: list[float] | None = None,
         speeds: list[list[float]] | None = None,
+        stages_ms: dict[str, float | None] | None = None,
     ) -> int:
         cur = self.db.execute(
             "INSERT INTO events (flight, t_s, wall_s, propeller, ratio, detector, confidence, position_json,"
-            " event_json, speeds_json) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            " event_json, speeds_json, stages_json) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             (
                 flight,
                 event.t_s,
@@ -124,9 +129,15 @@ class Store:
                 json.dumps(position_enu) if position_enu is not None else None,
                 json.dumps(event.as_dict()),
                 json.dumps(speeds) if speeds is not None else None,
+                json.dumps(stages_ms) if stages_ms is not None else None,
             ),
         )
         return int(cur.lastrowid)  # type: ignore[arg-type]
+
+    def event_stages(self, event_id: int) -> dict[str, float | None] | None:
+        """Ms after the frame was read: decoded, detected, planned, handed (the setpoint to the transport)."""
+        row = self.db.execute("SELECT stages_json FROM events WHERE id = ?", (event_id,)).fetchone()
+        return json.loads(row[0]) if row and row[0] else None
 
     def set_event_speeds(self, event_id: int, speeds: list[list[float]]) -> None:
         """The speeds around a detection, once the ones after it have arrived ([t_s, rpm1..rpm4] rows)."""

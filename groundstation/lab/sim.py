@@ -336,10 +336,8 @@ async def run_hil_sim(
     from emulators.encoder_board import PhysicsClockedBoard
     from emulators.px4 import PX4Emulator
     from emulators.scenario import collisions, load, release_bars
+    from groundstation.app import SessionPlan, fly_session
     from groundstation.core.frames import ned_to_enu
-    from groundstation.flight import HILService, open_bus_with_view, serve_api, stop_api
-    from groundstation.io.autopilot import AutopilotBridge
-    from groundstation.io.store import Store
 
     sc = load(scenario_path, hil=True)
     flight = sc.make_flight()
@@ -374,31 +372,24 @@ async def run_hil_sim(
 
         emu.hooks.append(world_events)
         emu.start()
-        store = Store(store_path)
-        bridge = AutopilotBridge(f"udpin://0.0.0.0:{mav_port}")
-        service_cfg = cfg.replace(serial=board.path, raw_log=str(raw_log))
+        if keep_running:
+            log.info("--keep-running: the service, REST API and bus stay up after the mission; Ctrl-C stops")
+        plan = SessionPlan(
+            cfg.replace(serial=board.path, raw_log=str(raw_log)),
+            f"udpin://0.0.0.0:{mav_port}",
+            store_path,
+            sc.mission,
+            arena_planner(cfg),
+            rrd_path=rrd_path,
+            sinks=[] if quiet else [ConsoleSink()],
+            duration_s=None if keep_running else sc.duration_s + 30.0,  # a hard limit in wall time
+            exit_after_mission=not keep_running,
+        )
         try:
-            await bridge.connect(timeout_s=20.0)
-            planner = arena_planner(cfg)
-            bus = open_bus_with_view(cfg, rrd_path)
-            hil = HILService(service_cfg, bridge, planner, store, sc.mission, [] if quiet else [ConsoleSink()], bus=bus)
-            api = await serve_api(hil)
-            stop = asyncio.Event()
-            install_signal_handlers(stop)
-            loop = asyncio.get_running_loop()
-            if keep_running:
-                log.info("--keep-running: the service, REST API and bus stay up after the mission; Ctrl-C stops")
-            else:
-                loop.call_later(sc.duration_s + 30.0, stop.set)  # a hard limit in wall time
-            await hil.run(stop, exit_after_mission=not keep_running)
-            await asyncio.sleep(0.5)
-            await stop_api(api)
-            bus.close()
+            hil = await fly_session(plan)
         finally:
-            await bridge.close()
             emu.stop()
             board.stop()
-            store.close()
     wall = time.monotonic() - t0
     truth = collisions(flight)
     boot = board.sim.boot_t_us / 1e6
@@ -413,7 +404,7 @@ async def run_hil_sim(
             if r.plan.hold
             else f"waypoints {[np.round(w, 3).tolist() for w in r.plan.waypoints]}"
         )
-        for r in hil.state.reactions
+        for r in hil.reactions
     ]
     dec = hil.encoder.pipeline.decoder.stats
     return HILSummary(
@@ -421,7 +412,7 @@ async def run_hil_sim(
         collisions=impacts,
         detections=hil.encoder.stats.events,
         reactions=reactions,
-        reached=hil.state.reached,
+        reached=hil.sequencer.reached,
         final_position=[float(v) for v in ned_to_enu(flight.state.p)],
         target=[float(v) for v in goal] if goal is not None else None,
         frames_sent=board.stats.frames_written,

@@ -1,0 +1,98 @@
+"""The session lifecycle, written once: open store, autopilot link, bus and view, flight service and
+REST API; run; then in ``finally`` the shutdown action and every close, whatever ended the run.
+
+``tombo-gs run`` (beside a real drone) and ``tombo-gs sim`` (against the emulators) both fly through
+``fly_session``; neither writes its own start-up or shutdown.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from groundstation.config import Config
+from groundstation.core.mission import Step
+from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner
+from groundstation.flight import HILService, open_bus_with_view, serve_api, stop_api
+from groundstation.io.autopilot import AutopilotBridge
+from groundstation.io.store import Store
+from groundstation.service import Sink, install_signal_handlers
+
+log = logging.getLogger("tombo.app")
+
+
+@dataclass
+class SessionPlan:
+    """What one session flies and where it keeps its records."""
+
+    cfg: Config
+    mavlink_url: str
+    store_path: Path
+    mission: Sequence[Step] | Sequence[dict[str, Any]]
+    planner: ReactionPlanner
+    rrd_path: Path | None = None
+    sinks: Sequence[Sink] = ()
+    connect_timeout_s: float = 20.0
+    #: stop after this many wall seconds (None: at Ctrl-C, or when the mission ends with exit_after_mission)
+    duration_s: float | None = None
+    exit_after_mission: bool = True
+    acceptance_m: float = WAYPOINT_ACCEPTANCE_M
+
+
+async def shutdown_action(cfg: Config, bridge: AutopilotBridge) -> None:
+    """Stopping the service must not leave PX4 in offboard with no setpoints: hold (or land) first,
+    retried; a failure is logged with what the operator must do, and the stop goes on."""
+    tel = bridge.telemetry
+    if bridge.system is None or cfg.on_shutdown == "none" or not tel.armed or tel.landed == "ON_GROUND":
+        return
+    log.warning("service stopping while the vehicle flies: commanding %s (on_shutdown)", cfg.on_shutdown)
+    command = bridge.hold if cfg.on_shutdown == "hold" else bridge.land
+    for attempt in range(1, 4):
+        try:
+            await command()
+            return
+        except Exception as exc:  # the link may be what failed: say so, never hide the stop
+            log.error("could not command %s on shutdown (try %d/3): %s", cfg.on_shutdown, attempt, exc)
+            await asyncio.sleep(0.3)
+    log.error("vehicle NOT told to %s: take it over with the RC transmitter", cfg.on_shutdown)
+
+
+async def fly_session(plan: SessionPlan, on_service: Callable[[HILService], None] | None = None) -> HILService:
+    """Open everything, fly, close everything. Returns the flight service (for the sim's summary); an
+    error (no autopilot, a refused arm) propagates after the shutdown action and the closes ran."""
+    cfg = plan.cfg
+    stop = asyncio.Event()
+    install_signal_handlers(stop)
+    store: Store | None = None
+    bridge: AutopilotBridge | None = None
+    bus: Any = None
+    api: tuple[object, asyncio.Task[None]] | None = None
+    hil: HILService | None = None
+    try:
+        store = Store(plan.store_path)
+        bridge = AutopilotBridge(plan.mavlink_url)
+        await bridge.connect(timeout_s=plan.connect_timeout_s)
+        bus = open_bus_with_view(cfg, plan.rrd_path)
+        hil = HILService(cfg, bridge, plan.planner, store, plan.mission, list(plan.sinks), plan.acceptance_m, bus)
+        if on_service is not None:
+            on_service(hil)
+        api = await serve_api(hil)
+        if plan.duration_s is not None:
+            asyncio.get_running_loop().call_later(plan.duration_s, stop.set)
+        log.info("flying %d mission steps; events go to %s", len(hil.sequencer.steps), plan.store_path)
+        await hil.run(stop, exit_after_mission=plan.exit_after_mission)
+        return hil
+    finally:
+        if bridge is not None:
+            await shutdown_action(cfg, bridge)
+        await stop_api(api)
+        if bus is not None:
+            bus.close()
+        if bridge is not None:
+            await bridge.close()
+        if store is not None:
+            store.close()
