@@ -175,6 +175,9 @@ class PX4Core:
     events: list[str] = field(default_factory=list)
     offboard_lost_t_s: float | None = None
     commands_rx: list[tuple[float, int, float, float]] = field(default_factory=list)  # (wall time, id, p2, p3)
+    #: fault injection: MAV_CMD id -> how many more of them to deny (-1: all), as PX4 denies an arm whose
+    #: preflight checks fail or a mode switch it cannot make
+    deny_commands: dict[int, int] = field(default_factory=dict)
     _takeoff_alt: float = 0.0
     _heartbeat_now: bool = False
 
@@ -413,6 +416,12 @@ class PX4Core:
         p = [msg.param1, msg.param2, msg.param3, msg.param4]
         p7 = msg.param7 if kind == "COMMAND_LONG" else msg.z
         accepted = mavlink.MAV_RESULT_ACCEPTED
+        left = self.deny_commands.get(int(cmd), 0)
+        if left != 0:
+            self.deny_commands[int(cmd)] = left - 1 if left > 0 else left
+            self.events.append(f"denied command {int(cmd)}")
+            self._ack(cmd, mavlink.MAV_RESULT_DENIED)
+            return
         if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             arm = _nan_to(p[0], 0.0) >= 0.5
             force = int(_nan_to(p[1], 0.0)) == 21196

@@ -291,6 +291,8 @@ def cmd_emulate_drone(args: argparse.Namespace) -> int:
         raise ConfigError(f"--props {args.props!r}: choose tombo or rigid")
     config = VehicleConfig(propeller=args.props, l1=args.l1 == "on")
     emu = PX4Emulator(config, target_port=args.udp, bind_port=args.bind_port, speed=args.speed)
+    if args.deny_arm:
+        emu.core.deny_commands[400] = -1  # MAV_CMD_COMPONENT_ARM_DISARM
     print(
         json.dumps(
             {"px4_emulator": f"udp://127.0.0.1:{emu.port}", "sends_to": args.udp, "props": args.props, "l1": args.l1}
@@ -681,6 +683,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--l1", choices=["on", "off"], default="on", help="L1 adaptive augmentation (default on)")
     e.add_argument("--speed", type=float, default=1.0, help="time factor (2 = twice real time)")
     e.add_argument("--duration", type=float, help="stop after this many emulated seconds")
+    e.add_argument(
+        "--deny-arm", action="store_true", help="refuse every arm command (as PX4 does when a preflight check fails)"
+    )
     e.set_defaults(func=cmd_emulate_drone)
 
     p = sub.add_parser("bench", help="benchmarks that print figures")

@@ -61,6 +61,78 @@ async def api(tmp_path: Path):  # type: ignore[no-untyped-def]
     store.close()
 
 
+@pytest.fixture
+async def flying(tmp_path: Path):  # type: ignore[no-untyped-def]
+    """The whole flight service (``HILService.run``) flying a mission like ``tombo-gs run --mission``:
+    take off, hover 30 s, then a goto that only an un-aborted mission would reach."""
+    mav_port = free_port(socket.SOCK_DGRAM)
+    emu = PX4Emulator(target_port=mav_port, speed=1.0).start()
+    board = EncoderBoardServer(BoardSim(ProfileAngles(make_profile("hover", 90.0)), rate_hz=100), PtyPort()).start()
+    store = Store(tmp_path / "gs.sqlite")
+    bridge = AutopilotBridge(f"udpin://0.0.0.0:{mav_port}")
+    await bridge.connect()
+    mission = [{"do": "takeoff", "altitude_m": 1.0}, {"do": "hover", "seconds": 30.0}, {"do": "goto", "position": GOAL}]
+    hil = HILService(Config(serial=board.path), bridge, ReactionPlanner(), store, mission)
+    stop = asyncio.Event()
+    runner = asyncio.create_task(hil.run(stop, exit_after_mission=False))
+    fence = Geofence(lower=(-3, -3, 0), upper=(3, 3, 2.5))
+    port = free_port()
+    server = uvicorn.Server(
+        uvicorn.Config(create_app(ServiceAdapter(hil), TOKEN, fence), port=port, log_level="warning")
+    )
+    serve = asyncio.create_task(server.serve())
+    while not server.started:
+        await asyncio.sleep(0.05)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and hil.step != "hover":
+        await asyncio.sleep(0.05)
+    assert hil.step == "hover", hil.step
+    async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=20) as client:
+        yield client, hil, emu
+    server.should_exit = True
+    await serve
+    stop.set()
+    await runner
+    await bridge.close()
+    board.stop()
+    emu.stop()
+    store.close()
+
+
+GOAL = [0.0, 1.5, 1.0]
+
+
+async def test_abort_stops_the_mission_it_did_not_start_and_holds(flying) -> None:  # type: ignore[no-untyped-def]
+    client, hil, emu = flying
+    r = await client.post("/commands/start", headers=AUTH)
+    assert r.status_code == 409 and "already flying" in r.json()["detail"]
+    r = await client.post("/commands/abort", headers=AUTH)
+    assert r.status_code == 200
+    assert emu.core.mode == "HOLD" and hil.step == "aborted"
+    await asyncio.sleep(1.0)
+    assert hil.sequencer.index == 1  # still the hover step: the goto never ran
+    assert hil.bridge.target_enu is not None and abs(hil.bridge.target_enu[1] - GOAL[1]) > 1.0
+    assert [i["kind"] for i in hil.store.link_incidents(hil.flight)] == ["aborted"]
+    # Once aborted, a new start flies the (same) mission again from where the vehicle is.
+    assert (await client.post("/commands/start", headers=AUTH)).status_code == 200
+
+
+async def test_a_refused_hold_is_retried_and_stored_as_an_incident(flying) -> None:  # type: ignore[no-untyped-def]
+    client, hil, emu = flying
+    # DO_SET_MODE refused twice (the offboard stop before the Hold is one too), then accepted
+    emu.core.deny_commands[176] = 2
+    assert (await client.post("/commands/hold", headers=AUTH)).status_code == 200
+    assert emu.core.mode == "HOLD" and emu.core.deny_commands[176] == 0
+    incidents = hil.store.link_incidents(hil.flight)
+    assert any(i["kind"] == "command_retried" and "hold acknowledged on try" in i["detail"] for i in incidents)
+    emu.core.deny_commands[176] = -1  # and now never
+    r = await client.post("/commands/hold", headers=AUTH)
+    assert r.status_code == 409 and "hold" in r.json()["detail"]
+    incidents = hil.store.link_incidents(hil.flight)
+    assert any(i["kind"] == "command_failed" and "after 3 tries" in i["detail"] for i in incidents), incidents
+    assert (await client.get("/status")).json()["command_failures"] >= 4
+
+
 async def take_off_into_offboard(client, hil, emu) -> None:  # type: ignore[no-untyped-def]
     """Arm and take off through REST, then hand the vehicle to the bridge's offboard stream."""
     assert (await client.post("/commands/arm", headers=AUTH)).status_code == 200

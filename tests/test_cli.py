@@ -341,3 +341,41 @@ def test_sim_keep_running_stays_up_after_the_mission_until_interrupted(tombo_gs:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0 and "tombo-gs sim summary: takeoff and hover" in out
+
+
+def test_run_with_a_refused_arm_ends_in_one_error_line_not_a_traceback(tombo_gs: list[str], tmp_path: Path) -> None:
+    """PX4 refuses to arm (a failed preflight check): the mission's takeoff is tried three times, then
+    `tombo-gs run --mission` ends with exit 1 and one line that says what failed; the store keeps it."""
+    import socket
+    import sqlite3
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    drone = subprocess.Popen(
+        [*tombo_gs, "emulate", "drone", "--udp", str(port), "--deny-arm", "--log-level", "WARNING"],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    board, path = start_board(tombo_gs, "--profile", "hover", "--rate", "100", "--duration", "40")
+    store = tmp_path / "gs.sqlite"
+    try:
+        out = subprocess.run(
+            [
+                *tombo_gs, "run", "--serial", path, "--mavlink", f"udpin://0.0.0.0:{port}",
+                "--mission", str(ROOT / "scenarios" / "hover_mission.toml"), "--store", str(store),
+                "--api-port", "0", "--no-bus",
+            ],
+            capture_output=True, text=True, timeout=90,
+        )  # fmt: skip
+    finally:
+        for proc in (drone, board):
+            proc.terminate()
+            proc.wait(10)
+            proc.stdout.close()  # type: ignore[union-attr]
+    assert out.returncode == 1, out.stderr[-3000:]
+    assert "Traceback" not in out.stderr, out.stderr[-3000:]
+    errors = [line for line in out.stderr.splitlines() if line.startswith("tombo-gs run: error:")]
+    assert len(errors) == 1 and "takeoff to 1.0 m failed 3 times" in errors[0] and "arm" in errors[0], errors
+    con = sqlite3.connect(store)
+    kinds = [r[0] for r in con.execute("SELECT kind FROM link_incidents ORDER BY id")]
+    assert kinds.count("command_failed") == 3 and kinds[-1] == "failed", kinds

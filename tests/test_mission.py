@@ -1,0 +1,178 @@
+"""The mission sequencer, pure: typed steps, the one owner of the setpoint, reactions inserted at once."""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from groundstation.core.errors import ConfigError
+from groundstation.core.mission import (
+    Circle,
+    Goto,
+    Hover,
+    Land,
+    MissionSequencer,
+    Takeoff,
+    VehicleView,
+    parse_mission,
+    parse_step,
+    step_table,
+)
+from groundstation.core.reactions import ReactionPlanner, hover_reaction
+
+
+def view(t: float, x: float = 0.0, y: float = 0.0, z: float = 0.0, mode: str = "OFFBOARD", ground: bool = False):  # type: ignore[no-untyped-def]
+    return VehicleView(t, np.array([x, y, z]), 0.0, mode, ground)
+
+
+def airborne(steps: list, t: float = 0.0) -> MissionSequencer:  # type: ignore[type-arg]
+    """A sequencer past its takeoff: armed, climbed to 1 m, offboard started."""
+    seq = MissionSequencer([Takeoff(1.0), *steps], ReactionPlanner())
+    out = seq.start(view(t, mode="HOLD", ground=True))
+    assert [c.name for c in out.commands] == ["arm", "takeoff"]
+    assert seq.commands_done(view(t, mode="TAKEOFF")).commands == []
+    out = seq.tick(view(t + 2.0, z=0.95, mode="TAKEOFF"))
+    assert [c.name for c in out.commands] == ["start_offboard"]
+    assert out.setpoint is not None and out.setpoint.position_enu[2] == 1.0  # the takeoff's target, not 0.95
+    seq.commands_done(view(t + 2.0, z=0.95))
+    return seq
+
+
+def test_parse_mission_types_every_step_and_names_the_bad_one() -> None:
+    steps = parse_mission(
+        [
+            {"do": "takeoff", "altitude_m": 1.5},
+            {"do": "hover", "seconds": 2},
+            {"do": "goto", "position": [0.5, 5.0, 1.0]},
+            {"do": "circle", "center": [0, 0, 1], "radius_m": 0.8, "speed_mps": 0.5, "laps": 2},
+            {"do": "land"},
+        ]
+    )
+    assert steps == [Takeoff(1.5), Hover(2.0), Goto((0.5, 5.0, 1.0)), Circle((0.0, 0.0, 1.0), 0.8, 0.5, 2.0), Land()]
+    for bad, words in (
+        ({"do": "fly"}, "mission[0].do"),
+        ({"do": "goto"}, "needs position"),
+        ({"do": "goto", "position": [0, 0]}, "three numbers"),
+        ({"do": "hover", "seconds": -1}, "> 0"),
+        ({"do": "hover", "seconds": math.nan}, "finite"),
+        ({"do": "takeoff", "altitude": 1.0}, "unknown keys"),
+    ):
+        with pytest.raises(ConfigError, match=re.escape(words)):
+            parse_mission([bad])
+
+
+@given(
+    st.one_of(
+        st.builds(Takeoff, st.floats(0.1, 50.0)),
+        st.builds(Hover, st.floats(0.01, 1e4)),
+        st.builds(Goto, st.tuples(*[st.floats(-1e3, 1e3)] * 3)),
+        st.builds(Circle, st.tuples(*[st.floats(-1e3, 1e3)] * 3), *[st.floats(0.01, 100.0)] * 3),
+        st.just(Land()),
+    )
+)
+def test_a_step_written_as_a_table_reads_back_the_same(step) -> None:  # type: ignore[no-untyped-def]
+    assert parse_step(step_table(step)) == step
+
+
+def test_hover_then_goto_then_land_in_order_with_the_setpoint_at_each_goal() -> None:
+    seq = airborne([Hover(3.0), Goto((0.0, 2.0, 1.0)), Land()])
+    assert seq.state == "hover"
+    assert seq.tick(view(4.0, z=1.0)).setpoint is None  # hovering: nothing changes
+    out = seq.tick(view(5.1, z=1.0))
+    assert seq.state == "goto" and out.setpoint is not None
+    assert np.allclose(out.setpoint.position_enu, [0.0, 2.0, 1.0])
+    assert seq.tick(view(6.0, y=1.0, z=1.0)).commands == []  # on the way
+    out = seq.tick(view(7.0, y=1.97, z=1.0))
+    assert seq.state == "land" and [c.name for c in out.commands] == ["land"]
+    assert seq.reached == [("goto", [0.0, 2.0, 1.0])]
+    seq.commands_done(view(7.0, y=2.0, z=1.0, mode="LAND"))
+    seq.tick(view(9.0, y=2.0, z=0.0, mode="LAND", ground=True))
+    assert seq.state == "done" and not seq.flying
+
+
+def test_a_collision_in_hover_becomes_the_setpoint_in_the_same_call() -> None:
+    seq = airborne([Hover(10.0)])
+    out = seq.on_collision(3.0, 3, view(3.0, z=1.0))
+    assert out.reaction is not None and out.reaction[0] == "hover"
+    assert out.setpoint is not None
+    assert np.allclose(out.setpoint.position_enu, hover_reaction([0.0, 0.0, 1.0], 3))
+    assert seq.setpoint is out.setpoint  # the sequencer owns it
+
+
+def test_a_collision_during_a_goto_detours_and_still_ends_at_the_goal() -> None:
+    seq = airborne([Goto((0.0, 1.5, 1.0))])
+    out = seq.on_collision(3.0, 2, view(3.0, y=0.3, z=1.0))  # propeller 2 faces +y: the obstacle is ahead
+    assert out.reaction is not None and out.reaction[0] == "trajectory" and not out.reaction[1].hold
+    assert len(seq.waypoints) > 1 and np.allclose(seq.waypoints[-1], [0.0, 1.5, 1.0])
+    assert out.setpoint is not None and np.allclose(out.setpoint.position_enu, seq.waypoints[0])
+
+
+def test_a_reaction_outside_the_geofence_holds_instead() -> None:
+    seq = airborne([Hover(10.0)])
+    # At the default fence's +x edge (2.85 m), struck on propeller 4: x_r is 0.5 m further out.
+    out = seq.on_collision(3.0, 4, view(3.0, x=2.8, z=1.0))
+    assert out.reaction is not None and out.reaction[1].hold and "geofence" in out.reaction[1].reason
+    assert [c.name for c in out.commands] == ["hold"] and out.setpoint is None
+
+
+def test_a_collision_while_taking_off_gets_no_reaction() -> None:
+    seq = MissionSequencer([Takeoff(1.0), Hover(5.0)])
+    seq.start(view(0.0, mode="HOLD", ground=True))
+    out = seq.on_collision(0.5, 1, view(0.5, z=0.3, mode="TAKEOFF"))
+    assert out.reaction is None and out.setpoint is None and "no reaction" in out.notices[0]
+
+
+def test_abort_holds_and_no_later_step_runs() -> None:
+    seq = airborne([Hover(2.0), Goto((0.0, 2.0, 1.0))])
+    out = seq.abort("operator")
+    assert [c.name for c in out.commands] == ["hold"] and seq.state == "aborted"
+    for t in (5.0, 10.0, 20.0):
+        assert seq.tick(view(t, z=1.0)).setpoint is None
+    assert seq.state == "aborted" and seq.setpoint is not None and seq.setpoint.position_enu[1] == 0.0
+
+
+def test_a_second_start_while_flying_is_refused() -> None:
+    seq = airborne([Hover(5.0)])
+    with pytest.raises(RuntimeError, match="already flying"):
+        seq.start(view(3.0, z=1.0))
+    with pytest.raises(RuntimeError, match="abort it"):
+        seq.replace_steps([Goto((1.0, 1.0, 1.0))])
+
+
+def test_a_refused_arm_is_tried_again_then_fails_the_mission() -> None:
+    seq = MissionSequencer([Takeoff(1.0), Hover(5.0)])
+    out = seq.start(view(0.0, mode="HOLD", ground=True))
+    for attempt in (2, 3):
+        out = seq.command_failed(out.commands[0], "DENIED", view(float(attempt), mode="HOLD", ground=True))
+        assert [c.name for c in out.commands] == ["arm", "takeoff"] and f"({attempt}/3)" in out.notices[0]
+    out = seq.command_failed(out.commands[0], "DENIED", view(4.0, mode="HOLD", ground=True))
+    assert out.failed is not None and "failed 3 times" in out.failed and seq.state == "failed"
+
+
+def test_a_takeoff_that_ends_on_the_ground_is_commanded_again() -> None:
+    seq = MissionSequencer([Takeoff(1.0)])
+    seq.start(view(0.0, mode="HOLD", ground=True))
+    seq.commands_done(view(0.0, mode="TAKEOFF"))
+    assert seq.tick(view(1.0, z=0.0, mode="TAKEOFF")).commands == []
+    out = seq.tick(view(2.5, z=0.0, mode="HOLD"))  # PX4 dropped to Hold on the ground
+    assert [c.name for c in out.commands] == ["arm", "takeoff"]
+
+
+def test_a_circle_streams_setpoints_with_velocity_feed_forward_and_ends_after_its_laps() -> None:
+    seq = airborne([Circle((0.0, 0.0, 1.0), radius_m=1.0, speed_mps=1.0, laps=1.0)])
+    positions = []
+    t = 2.0
+    while seq.flying:
+        t += 0.05
+        out = seq.tick(view(t, z=1.0))
+        if out.setpoint is not None:
+            positions.append(out.setpoint.position_enu)
+            assert out.setpoint.velocity_enu is not None
+            assert np.linalg.norm(out.setpoint.velocity_enu) == pytest.approx(1.0)
+    assert np.allclose([np.linalg.norm(p[:2]) for p in positions], 1.0)
+    assert t - 2.0 == pytest.approx(2 * math.pi, abs=0.1)
