@@ -55,8 +55,9 @@ from emulators.physics.params import AIRFRAME, S5_AIRFRAME, S5_GAINS, VehicleCon
 from emulators.physics.world import MATERIALS, Bar, Wall, World
 from groundstation.core.errors import ConfigError
 from groundstation.core.frames import enu_to_ned, euler_from_rot, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
-from groundstation.core.mission import Command, MissionSequencer, Output, VehicleView, parse_mission
+from groundstation.core.mission import Command, MissionSequencer, Output, Step, VehicleView, parse_mission
 from groundstation.core.mission import Setpoint as MissionSetpoint
+from groundstation.core.reactions import ReactionPlanner
 
 #: The built-in scenarios are package data (``emulators/scenarios/``): files a lab copies to start its own.
 SCENARIO_DIR = resources.files("emulators") / "scenarios"
@@ -238,18 +239,39 @@ class MissionRunner:
     """The service's own mission sequencer, flown in lock-step on the emulator's flight clock (called
     before every control step). Autopilot commands act on the flight directly, as PX4 would carry them
     out: arm, takeoff (climb to the altitude above where it stands), offboard (the sequencer's
-    setpoints), hold (stay here), land (descend at 0.7 m/s, disarm on the ground)."""
+    setpoints), hold (stay here), land (descend at 0.7 m/s, disarm on the ground).
 
-    def __init__(self, scenario: Scenario) -> None:
-        self.scenario = scenario
-        self.sequencer = MissionSequencer(parse_mission(scenario.mission, "scenario mission"))
+    ``link_delay_s`` holds back every setpoint and command that long (the MAVLink hop of a session);
+    ``tick_s`` ticks the sequencer at the service's rate instead of every step. ``on_collision`` hands
+    the runner a detection, as the flight service's hot path does."""
+
+    def __init__(
+        self,
+        scenario: Scenario | None = None,
+        *,
+        steps: list[Step] | None = None,
+        planner: ReactionPlanner | None = None,
+        link_delay_s: float = 0.0,
+        tick_s: float = 0.0,
+    ) -> None:
+        self.bars = scenario.bars if scenario is not None else []
+        mission = parse_mission(scenario.mission, "scenario mission") if scenario is not None else list(steps or [])
+        self.sequencer = MissionSequencer(mission, planner)
+        self.link_delay_s = link_delay_s
+        self.tick_s = tick_s
         self.done = False
         self._started = False
         self._mode = "STANDBY"
+        self._next_tick_s = -math.inf
+        self._in_flight: list[tuple[float, MissionSetpoint | Command]] = []  # (due time, what), in order
 
     @property
     def index(self) -> int:
         return self.sequencer.index
+
+    @property
+    def mode(self) -> str:
+        return self._mode
 
     def _view(self, f: Flight) -> VehicleView:
         return VehicleView(
@@ -260,22 +282,39 @@ class MissionRunner:
             on_ground=bool(f.state.in_contact),
         )
 
+    def on_collision(self, f: Flight, t_s: float, propeller: int) -> Output:
+        out = self.sequencer.on_collision(t_s, propeller, self._view(f))
+        self._apply(f, out)
+        return out
+
     def _apply(self, f: Flight, out: Output) -> None:
         while True:
-            if out.setpoint is not None and self._mode == "OFFBOARD":
-                self._track(f, out.setpoint)
+            if out.setpoint is not None:
+                self._send(f, out.setpoint)
             for cmd in out.commands:
-                self._command(f, cmd, out.setpoint)
+                self._send(f, cmd)
             if not out.commands:
                 return
             out = self.sequencer.commands_done(self._view(f))
+
+    def _send(self, f: Flight, what: MissionSetpoint | Command) -> None:
+        if self.link_delay_s > 0.0 or self._in_flight:
+            self._in_flight.append((f.t_s + self.link_delay_s, what))
+        else:
+            self._arrive(f, what)
+
+    def _arrive(self, f: Flight, what: MissionSetpoint | Command) -> None:
+        if isinstance(what, Command):
+            self._command(f, what)
+        elif self._mode == "OFFBOARD":
+            self._track(f, what)
 
     def _track(self, f: Flight, sp: MissionSetpoint) -> None:
         yaw = f.setpoint.yaw if sp.yaw_enu is None else yaw_enu_to_ned(sp.yaw_enu)
         v = None if sp.velocity_enu is None else enu_to_ned(sp.velocity_enu)
         f.setpoint = Setpoint(p=enu_to_ned(sp.position_enu), v=v, yaw=yaw)
 
-    def _command(self, f: Flight, cmd: Command, sp: MissionSetpoint | None) -> None:
+    def _command(self, f: Flight, cmd: Command) -> None:
         if cmd.name == "arm":
             f.arm()
         elif cmd.name == "takeoff":
@@ -294,14 +333,18 @@ class MissionRunner:
             f.setpoint = Setpoint(p=np.array([f.state.p[0], f.state.p[1], math.nan]), v=np.array([0.0, 0.0, 0.7]))
 
     def __call__(self, f: Flight) -> None:
-        release_bars(self.scenario.bars, f.t_s, f.state.p, f.state.v)
+        release_bars(self.bars, f.t_s, f.state.p, f.state.v)
+        while self._in_flight and self._in_flight[0][0] <= f.t_s:
+            self._arrive(f, self._in_flight.pop(0)[1])
         if self.done:
             return
         if not self._started:
             self._started = True
             self._apply(f, self.sequencer.start(self._view(f)))
-        else:
+        elif f.t_s >= self._next_tick_s:
             self._apply(f, self.sequencer.tick(self._view(f)))
+        if self.tick_s > 0.0 and f.t_s >= self._next_tick_s:
+            self._next_tick_s = f.t_s + self.tick_s
         if not self.sequencer.flying:
             self.done = True
             if self._mode == "LAND":

@@ -82,6 +82,7 @@ class ServiceStats:
     #: processing time per frame in ns (decode + speed + detect), for the link benchmark
     frame_ns: list[int] = field(default_factory=list)
     reconnects: int = 0
+    sink_errors: int = 0
     started_wall_s: float = field(default_factory=time.time)
 
 
@@ -148,7 +149,7 @@ class EncoderService:
                 self.first_seq = result.frame.seq
             self.last_seq = result.frame.seq
             for sink in self.sinks:
-                sink.on_frame(result)
+                self._feed(sink.on_frame, result)
             if result.event is not None:
                 self.stats.events.append(result.event)
                 log.info(
@@ -158,7 +159,17 @@ class EncoderService:
                     extra={"t_s": round(result.event.t_s, 4), "detector": result.event.detector},
                 )
                 for sink in self.sinks:
-                    sink.on_event(result.event)
+                    self._feed(sink.on_event, result.event)
+
+    def _feed(self, handler: Callable[[object], None], item: object) -> None:
+        """One sink's failure is logged (the first and then every 1000th) and counted, and the other
+        sinks still get the item: a broken viewer must not keep a detection from the store or the bus."""
+        try:
+            handler(item)
+        except Exception:
+            self.stats.sink_errors += 1
+            if self.stats.sink_errors % 1000 == 1:
+                log.exception("a sink failed (%d so far); the other sinks go on", self.stats.sink_errors)
 
     def _handle_link(self, event: LinkEvent) -> None:
         self.drain()  # the frames before a link change reach the sinks before the change does

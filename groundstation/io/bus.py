@@ -23,6 +23,8 @@ SCHEMAS: dict[str, tuple[str, ...]] = {
     "encoders": ("t_s", "rpm"),
     "detector/event": ("t_s", "propeller", "ratio", "detector"),
     "reaction/setpoint": ("kind", "waypoints", "hold"),
+    # detection -> setpoint handed to the transport, over the last detections: p50/p99/max and a histogram
+    "detector/latency": ("stage", "n"),
     "state": ("position", "velocity", "attitude", "armed", "mode"),
     "link/stats": ("url", "connected", "bytes_rx"),
     "health": ("ok",),

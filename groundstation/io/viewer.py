@@ -59,6 +59,7 @@ def blueprint(vehicles: list[str] | None = None):  # type: ignore[no-untyped-def
                 rrb.TimeSeriesView(origin="/rpm", name="rotor speed (rpm)"),
                 rrb.TimeSeriesView(origin="/ratio", name="speed ratio r_i"),
                 rrb.TimeSeriesView(origin="/position", name="altitude and setpoint error (m)"),
+                rrb.TimeSeriesView(origin="/latency", name="detection -> setpoint handed (ms)"),
                 rrb.TextLogView(origin="/events", name="events"),
             ),
             column_shares=[3, 2],
@@ -191,6 +192,11 @@ class FlightView:
                 rec.log(f"world/{vehicle}/obstacles", rr.LineStrips3D(posts, colors=[(200, 50, 200)], radii=0.02))
             what = "HOLD: " + str(body.get("reason", "")) if body["hold"] else f"{len(wps)} waypoint(s)"
             rec.log(f"events/{vehicle}", rr.TextLog(f"{body['kind']} reaction: {what}", level="INFO"))
+        elif topic == "detector/latency":
+            # One point per detection: where the reaction path stands (the last 1000 detections).
+            for name in ("p50_ms", "p99_ms", "max_ms"):
+                if body.get(name) is not None:
+                    rec.log(f"latency/{vehicle}/{name[:-3]}", rr.Scalars(float(body[name])))
         elif topic == "health":
             level = "INFO" if body["ok"] else "ERROR"
             rec.log(f"events/{vehicle}", rr.TextLog(f"health: {body.get('link', body['ok'])}", level=level))

@@ -195,7 +195,8 @@ class LatencyResult:
     impact_to_socket_ms: list[float]
     stages_ms: dict[str, list[float]]
     frames_written: int
-    frames_lost: int
+    frames_lost: int  # the first vehicle's decoder: sequence gaps
+    frames_received: int
     wall_s: float
     api_polls: int = 0
 
@@ -207,7 +208,8 @@ class LatencyResult:
         )
         lines = [
             head,
-            f"  frames written {self.frames_written}, lost {self.frames_lost}; detections {self.detections}; "
+            f"  frames written {self.frames_written}, decoded by vehicle 1 {self.frames_received}, lost "
+            f"{self.frames_lost}; detections {self.detections}; "
             f"impacts with a new setpoint on the socket {self.setpoints_matched}"
             + (f"; REST polls answered {self.api_polls}" if self.load else ""),
             f"  {'stage (ms)':<40} {'p50':>8} {'p99':>8} {'max':>8} {'n':>5}",
@@ -292,6 +294,15 @@ def _wait_hovering(api_port: int, procs: list[subprocess.Popen[bytes]], timeout_
     raise RuntimeError(f"the service was not hovering in offboard after {timeout_s:.0f} s")
 
 
+def _decoder_stats(api_port: int) -> dict[str, Any]:
+    import httpx
+
+    try:
+        return dict(httpx.get(f"http://127.0.0.1:{api_port}/status", timeout=5.0).json()["decoder"])
+    except (httpx.HTTPError, ValueError, KeyError):
+        return {}
+
+
 def _poll_status(api_port: int, stop: threading.Event, counter: list[int], rate_hz: float = 50.0) -> None:
     import httpx
 
@@ -332,6 +343,8 @@ def run(
     service_ports = []
     queues = []
     files = contextlib.ExitStack()  # the processes' logs, kept in the run's folder
+    decoder: dict[str, Any] = {}
+    polls = [0]
     try:
         for i in range(len(boards)):
             relay_port, service_port = free_port(), free_port()
@@ -375,7 +388,6 @@ def run(
         procs.append(service)
         _wait_hovering(api_port, procs)
         poll_stop = threading.Event()
-        polls = [0]
         poller = None
         if load:
             poller = threading.Thread(target=_poll_status, args=(api_port, poll_stop, polls), daemon=True)
@@ -388,6 +400,7 @@ def run(
             if progress and (k + 1) % 10 == 0:
                 print(f"  {k + 1}/{impacts} impacts", file=sys.stderr, flush=True)
         time.sleep(0.5)
+        decoder = _decoder_stats(api_port)
         poll_stop.set()
         if poller is not None:
             poller.join(timeout=3)
@@ -427,10 +440,6 @@ def run(
         ],
         **stages,
     }
-    lost = 0
-    for s in stores:
-        if s.exists():
-            lost += 0  # frame loss is the decoder's count, logged by the service; counted in the link bench
     return LatencyResult(
         rate_hz=rate_hz,
         detector=detector,
@@ -442,7 +451,8 @@ def run(
         impact_to_socket_ms=lat,
         stages_ms=stages,
         frames_written=sum(b.frames_written for b in boards),
-        frames_lost=lost,
+        frames_lost=int(decoder.get("frames_lost", -1)),
+        frames_received=int(decoder.get("frames", -1)),
         wall_s=time.monotonic() - t_start,
         api_polls=polls[0] if load else 0,
     )

@@ -2,16 +2,18 @@
 loop, lock-step and headless, scored on what the reaction achieved.
 
 Two kinds of trial, both on the chapter-4 S5 drone. The emulated encoder board samples the rotors at
-``rate_hz``, the service's pipeline (speed estimate + detector) reads every frame, and each reaction
-reaches the flight controller ``link_delay_s`` after its detection (the MAVLink hop of a real session).
+``rate_hz``, and the service's pipeline (speed estimate + detector) reads every frame.
 
 * ``hover``: hovering at 1 m, a foam bar swings into a front rotor (the detector bench's hover flights,
   from a blade-tip graze to a full strike); the first detection sends the section-4.3.1 hover
-  reaction x_r. Reached: within the HIL service's 0.1 m acceptance radius.
+  reaction x_r. Reached: within the service's 0.1 m acceptance radius.
 * ``pass``: the default HIL scenario's second half, a flight along +y past a heavy hanging bar that the
   front-left rotor sweeps, with random bar offset (0.22-0.28 m from the path) and cruise speed
-  (0.4-0.6 m/s); every detection goes through the service's reaction choice (``plan_reaction``) and the
-  waypoints are flown as the HIL service flies them. Reached: the mission's target.
+  (0.4-0.6 m/s). Reached: the mission's target.
+
+Both are flown by the service's own mission sequencer (``core.mission``, through the emulator's
+``MissionRunner``): every detection goes to it, its setpoints and commands reach the flight controller
+``link_delay_s`` later, and it is ticked at the service's rate.
 
 Per trial: the first collision (ground truth), whether and how fast it was detected on the right
 propeller, whether and when the reaction got there, repeat contacts, and crashes.
@@ -29,12 +31,14 @@ import numpy as np
 from emulators.encoder_board import BoardSim
 from emulators.physics.flight import Flight, Setpoint
 from emulators.physics.world import Bar, World
-from emulators.scenario import collisions
+from emulators.scenario import MissionRunner, collisions
 from groundstation.config import Config
 from groundstation.core.detector import DETECTORS, CollisionEvent, make_detector
 from groundstation.core.frames import enu_to_ned, euler_from_rot, ned_to_enu, yaw_ned_to_enu
+from groundstation.core.mission import Goto, Hover
 from groundstation.core.pipeline import EncoderPipeline
-from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner, plan_reaction
+from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner
+from groundstation.flight import TICK_S
 from groundstation.lab.bench.detection import hover_bar, interpolate_angles, vehicle
 from groundstation.lab.scoring import MATCH_WINDOW_S, match_detections, repeat_contacts
 from groundstation.lab.sim import arena_planner
@@ -44,8 +48,10 @@ ACCEPT_RADIUS_M = WAYPOINT_ACCEPTANCE_M  # the HIL service's [m]
 #: (the first contact episode is over by then: ``emulators.scenario.collisions`` merges at 0.5 s).
 REPEAT_AFTER_S = 0.5
 CRASH_TILT_RAD = math.radians(70.0)
-#: Detection to setpoint at the autopilot: the MAVLink hop of a real session [s].
-LINK_DELAY_S = 0.02
+#: Detection to setpoint at the autopilot [s]: ``tombo-gs bench latency`` at 1 kHz measures frame read ->
+#: setpoint handed to the transport p99 1.1 ms and impact -> setpoint on the UDP socket p99 3.8 ms
+#: (which includes the detector's own frames, simulated here); 4 ms covers the hop with margin.
+LINK_DELAY_S = 0.004
 
 
 class _LiveRotors:
@@ -166,29 +172,23 @@ def run_reaction_trial(
     f.run(5.0)
     world.bars.append(hover_bar(rng))
     rig.start_encoders()
-    planner = ReactionPlanner()
+    # The service's sequencer, hovering in offboard: every detection goes to it, as in the service.
+    runner = MissionRunner(steps=[Hover(3600.0)], planner=ReactionPlanner(), link_delay_s=link_delay_s, tick_s=TICK_S)
     first_event = None
-    x_r_ned: np.ndarray | None = None
-    send_at: float | None = None
-    sent_t: float | None = None
+    sent_t: float | None = None  # when the first reaction's setpoint reaches the vehicle
     reached_at: float | None = None
     crashed = False
     end = f.t_s + 4.0
     while f.t_s < end:
-        events = rig.step()
-        if events and first_event is None:
-            first_event = events[0]
-            x_c, yaw = rig.pose_enu()
-            plan = planner.hover(x_c, first_event.propeller, first_event.t_s, yaw)
-            if plan.waypoints:
-                x_r_ned = enu_to_ned(plan.waypoints[0])
-                send_at = f.t_s + link_delay_s
+        runner(f)
+        for event in rig.step():
+            if first_event is None:
+                first_event = event
                 end = f.t_s + after_s
-        if x_r_ned is not None and sent_t is None and send_at is not None and f.t_s >= send_at:
-            f.setpoint = Setpoint(p=x_r_ned, yaw=f.setpoint.yaw)
-            sent_t = f.t_s
-        near = x_r_ned is not None and float(np.linalg.norm(f.state.p - x_r_ned)) < ACCEPT_RADIUS_M
-        if sent_t is not None and reached_at is None and near:
+            out = runner.on_collision(f, event.t_s, event.propeller)
+            if out.setpoint is not None and sent_t is None:
+                sent_t = f.t_s + link_delay_s
+        if sent_t is not None and reached_at is None and runner.sequencer.reached:
             reached_at = f.t_s
         if rig.crashed:
             crashed = True
@@ -208,8 +208,9 @@ def run_pass_trial(
     speed_mps: float | None = None,
 ) -> ReactionResult:
     """The HIL scenario's second half in lock-step: from hover at [0.5, 0, 1] (ENU) to [0.5, 5, 1] past the
-    heavy hanging bar the front-left rotor sweeps, with the service's trajectory reactions (section 4.3.2)
-    and waypoint sequencing. Random per seed: the bar's offset from the path and the cruise speed."""
+    heavy hanging bar the front-left rotor sweeps, flown by the service's mission sequencer (its goto,
+    its trajectory reactions, its waypoint sequencing). Random per seed: the bar's offset from the path
+    and the cruise speed."""
     rng = np.random.default_rng(5000 + seed)
     world = World()
     rig = _Rig(world, seed, detector, rate_hz)
@@ -222,37 +223,24 @@ def run_pass_trial(
     world.bars.append(Bar(pivot=enu_to_ned([start[0] - offset, 3.0, 2.2]), length_m=1.6, material="foam", mass_kg=2.0))
     f.controller.smoother.v_max_xy = rng.uniform(0.4, 0.6) if speed_mps is None else speed_mps
     rig.start_encoders()
-    planner = arena_planner(Config())
-    yaw_ned = f.setpoint.yaw
-    waypoints: list[np.ndarray] = []
-    pending: list[tuple[float, np.ndarray]] = []  # (when it reaches the vehicle, target ENU)
+    runner = MissionRunner(
+        steps=[Goto((float(goal[0]), float(goal[1]), float(goal[2])))],
+        planner=arena_planner(Config()),
+        link_delay_s=link_delay_s,
+        tick_s=TICK_S,
+    )
     first_event = None
     events: list[CollisionEvent] = []
     reached_at: float | None = None
     crashed = False
-    target = goal
-    f.setpoint = Setpoint(p=enu_to_ned(target), yaw=yaw_ned)
     t_end = f.t_s + timeout_s
     while f.t_s < t_end:
+        runner(f)
         for event in rig.step():
             first_event = first_event or event
             events.append(event)
-            x_c, yaw = rig.pose_enu()
-            planned = plan_reaction(planner, "goto", x_c, event.propeller, event.t_s, yaw, goal, waypoints)
-            if planned is None:
-                continue
-            _, plan = planned
-            waypoints = [] if plan.hold else list(plan.waypoints)
-            pending.append((f.t_s + link_delay_s, x_c if plan.hold else waypoints[0] if waypoints else goal))
-        while pending and pending[0][0] <= f.t_s:
-            target = pending.pop(0)[1]
-            f.setpoint = Setpoint(p=enu_to_ned(target), yaw=yaw_ned)
-        p_enu = ned_to_enu(f.state.p)
-        if waypoints and float(np.linalg.norm(p_enu - waypoints[0])) < ACCEPT_RADIUS_M:
-            waypoints.pop(0)
-            target = waypoints[0] if waypoints else goal
-            f.setpoint = Setpoint(p=enu_to_ned(target), yaw=yaw_ned)
-        if not waypoints and float(np.linalg.norm(p_enu - goal)) < ACCEPT_RADIUS_M:
+            runner.on_collision(f, event.t_s, event.propeller)
+        if runner.sequencer.state == "done":
             reached_at = f.t_s
             break
         if rig.crashed:
