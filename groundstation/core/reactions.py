@@ -146,9 +146,13 @@ class CollisionMap:
         return ob
 
     def near(self, position: np.ndarray) -> MapObstacle | None:
-        """The obstacle an estimate at ``position`` merges into (the first within ``merge_m``), if any."""
-        p = np.asarray(position, dtype=float)
-        return next((ob for ob in self.obstacles if np.linalg.norm(ob.position[:2] - p[:2]) < self.merge_m), None)
+        """The obstacle an estimate at ``position`` merges into (the first within ``merge_m``), if any.
+        (Plain floats: this runs on the reaction's hot path, where numpy's per-call cost dominates.)"""
+        x, y = float(position[0]), float(position[1])
+        for ob in self.obstacles:
+            if math.hypot(float(ob.position[0]) - x, float(ob.position[1]) - y) < self.merge_m:
+                return ob
+        return None
 
     def clearance_violations(self, a: np.ndarray, b: np.ndarray, clearance_m: float) -> list[MapObstacle]:
         """Known obstacles within ``clearance_m`` (horizontally) of the segment a -> b."""
@@ -178,10 +182,10 @@ class Geofence:
         return bool(np.all(x >= np.asarray(self.lower)) and np.all(x <= np.asarray(self.upper)))
 
     def clamp(self, p: Sequence[float] | np.ndarray) -> np.ndarray:
-        lo = np.asarray(self.lower, dtype=float) + self.margin_m
-        hi = np.asarray(self.upper, dtype=float) - self.margin_m
-        lo[2] = max(lo[2], self.min_altitude_m)
-        return np.minimum(np.maximum(np.asarray(p, dtype=float), lo), hi)
+        m = self.margin_m
+        lo = [self.lower[0] + m, self.lower[1] + m, max(self.lower[2] + m, self.min_altitude_m)]
+        hi = [u - m for u in self.upper]
+        return np.array([min(max(float(p[k]), lo[k]), hi[k]) for k in range(3)])
 
 
 @dataclass
@@ -221,10 +225,12 @@ class ReactionPlanner:
     _backing_off: tuple[MapObstacle, np.ndarray] | None = field(default=None, init=False, repr=False)
 
     def hover(self, x_c: np.ndarray, propeller: int, t_s: float, yaw: float = 0.0, confidence: float = 1.0) -> Plan:
-        x_r = hover_reaction(x_c, propeller, self.d_hover_m, yaw)
+        x = np.asarray(x_c, dtype=float)
+        x_r = hover_reaction(x, propeller, self.d_hover_m, yaw)
         # In hover the obstacle is on the struck propeller's side: at l_a from x_c, opposite to x_r.
-        away = (x_r - np.asarray(x_c, dtype=float)) / np.linalg.norm(x_r - np.asarray(x_c, dtype=float))
-        ob = self.collision_map.add(np.asarray(x_c, dtype=float) - self.l_a_m * away, t_s, propeller, confidence)
+        step = x_r - x
+        away = step / math.sqrt(float(step[0]) ** 2 + float(step[1]) ** 2 + float(step[2]) ** 2)
+        ob = self.collision_map.add(x - self.l_a_m * away, t_s, propeller, confidence)
         return self._safe([x_r], ob)
 
     def trajectory(
@@ -354,7 +360,7 @@ class ReactionPlanner:
         safe = []
         for w in waypoints:
             c = self.geofence.clamp(w)
-            if np.linalg.norm(c - w) > self.max_clamp_m:
+            if math.dist(c, w) > self.max_clamp_m:
                 return Plan(
                     [], hold=True, reason=f"waypoint {np.round(w, 3).tolist()} is outside the geofence", obstacle=ob
                 )

@@ -1,13 +1,15 @@
 """Reaction latency (``tombo-gs bench latency``): impact -> setpoint on the UDP socket, in real time,
-through the real ports, with the service and the emulated drone as processes of their own.
+through the real ports, with the service, the emulated drone and the board as processes of their own.
 
-The bench process writes encoder frames into a pty at ``rate_hz`` (a hover at 4600 rpm, then a sharp
-single-rotor drop every ``spacing_s``, the rotors taken in turn), and relays MAVLink between the
-service (``tombo-gs run``) and the emulated drone (``tombo-gs emulate drone``) through a relay process
-that timestamps every SET_POSITION_TARGET_LOCAL_NED the service sends. An impact's clock starts when
-the first frame of its drop has been written to the pty and stops when the first setpoint with the new
-target reaches the relay's socket. The service's own stage timestamps (frame read, decoded, detected,
-planned, handed to the transport) come from its SQLite store. All clocks are CLOCK_MONOTONIC.
+A board process per vehicle writes encoder frames into a pty at ``rate_hz`` (a hover at 4600 rpm, then
+a sharp single-rotor drop every ``spacing_s``, the rotors taken in turn), and a relay process passes
+MAVLink between the service (``tombo-gs run``) and the emulated drone (``tombo-gs emulate drone``),
+timestamping every SET_POSITION_TARGET_LOCAL_NED the service sends. An impact's clock starts when the
+first frame of its drop has been written to the pty and stops when the first setpoint with the new
+target reaches the relay's socket; the table also gives the time from the moment the drop began
+(between two frames), which adds the wait for the next frame, up to one frame period. The service's
+own stage timestamps (frame read, decoded, detected, planned, handed to the transport) come from its
+SQLite store. All clocks are CLOCK_MONOTONIC, shared by the processes.
 
 ``--load`` runs the service with the Zenoh bus and the Rerun view (rrd) and a REST client polling
 ``/status`` at 50 Hz; ``--vehicles N`` runs N boards, N drones and N flight services in one service
@@ -31,7 +33,7 @@ import tempfile
 import threading
 import time
 import tty
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -104,80 +106,63 @@ def _relay(drone_side_port: int, service_port: int, out: Any, stop: Any) -> None
     b.close()
 
 
-# --- the board writer (a thread of the bench process) ----------------------------------------------
+# --- the board (its own process, as a real board is its own hardware) ------------------------------
 
 
-@dataclass
-class Board:
-    """One emulated board writing into a pty master; impacts are scheduled while it runs."""
-
-    rate_hz: int
-    seed: int = 0
-    impacts_write_ns: list[tuple[int, int]] = field(default_factory=list)  # (ns written, propeller)
-    frames_written: int = 0
-
-    def __post_init__(self) -> None:
-        self.master, slave = os.openpty()
-        tty.setraw(self.master)
-        tty.setraw(slave)
-        self.path = os.ttyname(slave)
-        self._slave = slave
-        base_t = np.array([0.0, 0.3, 1.8, 1e6])
-        level = np.array([0.0, 0.0, HOVER_RPM, HOVER_RPM])
-        self.profile = RpmProfile("latency", base_t, np.repeat(level[:, None], 4, axis=1), duration_s=1e6)
-        self.sim = BoardSim(ProfileAngles(self.profile, seed=self.seed), rate_hz=self.rate_hz, seed=self.seed)
-        self._pending: list[tuple[float, int]] = []  # (board time of the impact, propeller) not yet written
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._t0 = time.monotonic()
-        self.thread = threading.Thread(target=self._run, name=f"board-{self.seed}", daemon=True)
-
-    def start(self) -> Board:
-        self.thread.start()
-        return self
-
-    def now_s(self) -> float:
-        return time.monotonic() - self._t0
-
-    def schedule_impact(self, propeller: int, in_s: float = 0.05) -> None:
-        """An impact on the board's frame grid: the next frame after it is the first to carry the drop."""
-        t = math.ceil((self.now_s() + in_s) * self.rate_hz) / self.rate_hz
-        with self._lock:
-            # Impacts long past are dropped: the profile evaluates every impact it holds at every sample.
-            done = t - 1.0
-            self.profile.impacts[:] = [i for i in self.profile.impacts if i.t_s > done]
-            self.profile.impacts.append(ScriptedImpact(t, propeller, DROP_SHAPE, DROP_STEP_S, mode="hold"))
-            self._pending.append((t, propeller))
-
-    def _run(self) -> None:
-        period = 1.0 / self.rate_hz
-        k = 0
-        while not self._stop.is_set():
-            t_board = k * period
-            wait = t_board - self.now_s()
-            if wait > 0:
-                time.sleep(wait)
-            with self._lock:
-                frame = self.sim.sample(t_board)
-                due = [p for p in self._pending if p[0] < t_board - 1e-9]
-                for p in due:
-                    self._pending.remove(p)
-            try:
-                os.write(self.master, encode_frame(frame))
-            except OSError:
-                return
-            written = time.monotonic_ns()
-            self.frames_written += 1
-            for _, prop in due:
-                self.impacts_write_ns.append((written, prop))
-            k += 1
-
-    def stop(self) -> None:
-        self._stop.set()
-        self.thread.join(timeout=2.0)
-        for fd in (self.master, self._slave):
-            with contextlib.suppress(OSError):  # already closed
-                os.close(fd)
+def _board(rate_hz: int, seed: int, impacts: int, spacing_s: float, out: Any, start: Any, stop: Any) -> None:
+    """Write frames into a pty at ``rate_hz`` until ``stop``; once ``start`` is set, a drop every
+    ``spacing_s`` on the rotors in turn. Reports the pty path first, then per impact (when the drop
+    began, when its first frame was written, propeller), then (frames written,)."""
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    os.set_blocking(master, False)  # a UART sends whether anyone listens: a full pty drops the frame
+    out.put(os.ttyname(slave))
+    base_t = np.array([0.0, 0.3, 1.8, 1e6])
+    level = np.array([0.0, 0.0, HOVER_RPM, HOVER_RPM])
+    profile = RpmProfile("latency", base_t, np.repeat(level[:, None], 4, axis=1), duration_s=1e6)
+    sim = BoardSim(ProfileAngles(profile, seed=seed), rate_hz=rate_hz, seed=seed)
+    rng = np.random.default_rng(seed)
+    t0 = time.monotonic()
+    period = 1.0 / rate_hz
+    pending: list[tuple[float, int]] = []  # (board time the drop begins, propeller), not yet written
+    next_impact_s: float | None = None
+    done_impacts = 0
+    frames = 0
+    k = 0
+    while not stop.is_set():
+        t_board = k * period
+        wait = t_board - (time.monotonic() - t0)
+        if wait > 0:
+            time.sleep(wait)
+        if start.is_set() and next_impact_s is None:
+            next_impact_s = t_board + 0.5
+        if next_impact_s is not None and done_impacts < impacts and t_board + 0.05 >= next_impact_s:
+            # at a random phase of the frame period, so the wait for the next frame is part of the figure
+            t_imp = next_impact_s + float(rng.uniform(0.0, period))
+            prop = 1 + done_impacts % 4
+            profile.impacts[:] = [i for i in profile.impacts if i.t_s > t_board - 1.0]  # each is evaluated per sample
+            profile.impacts.append(ScriptedImpact(t_imp, prop, DROP_SHAPE, DROP_STEP_S, mode="hold"))
+            pending.append((t_imp, prop))
+            done_impacts += 1
+            next_impact_s += spacing_s
+        frame = sim.sample(t_board)
+        try:
+            os.write(master, encode_frame(frame))
+            frames += 1
+        except BlockingIOError:
+            pass
+        except OSError:
+            break
+        written = time.monotonic_ns()
+        for item in [p for p in pending if p[0] < t_board]:
+            pending.remove(item)
+            out.put((int((t0 + item[0]) * 1e9), written, item[1]))
+        k += 1
+    out.put((frames,))
+    for fd in (master, slave):
+        with contextlib.suppress(OSError):  # already closed
+            os.close(fd)
 
 
 # --- one run ---------------------------------------------------------------------------------------
@@ -192,7 +177,8 @@ class LatencyResult:
     impacts: int
     detections: int
     setpoints_matched: int
-    impact_to_socket_ms: list[float]
+    impact_to_socket_ms: list[float]  # the first frame of the drop written -> the setpoint on the socket
+    true_impact_to_socket_ms: list[float]  # the drop beginning (between frames) -> the setpoint on the socket
     stages_ms: dict[str, list[float]]
     frames_written: int
     frames_lost: int  # the first vehicle's decoder: sequence gaps
@@ -216,6 +202,7 @@ class LatencyResult:
         ]
         for name, vals in self.stages_ms.items():
             lines.append(_row(name, vals))
+        lines.append(_row("drop begins -> setpoint on the socket", self.true_impact_to_socket_ms))
         lines.append(_row("impact -> setpoint on the socket", self.impact_to_socket_ms))
         lat = self.impact_to_socket_ms
         p50, p99 = (np.percentile(lat, 50), np.percentile(lat, 99)) if lat else (math.nan, math.nan)
@@ -261,7 +248,7 @@ def _stages_from_store(paths: list[Path]) -> tuple[dict[str, list[float]], int, 
     return out, n, read_ns
 
 
-def _match(impacts: list[tuple[int, int]], setpoints: list[tuple[int, float, float, float]]) -> list[float]:
+def _match(impacts_ns: list[int], setpoints: list[tuple[int, float, float, float]]) -> list[float]:
     """Impact -> the first setpoint after it whose target moved from the one before it (ms)."""
     changes: list[int] = []
     prev: tuple[float, float, float] | None = None
@@ -270,7 +257,7 @@ def _match(impacts: list[tuple[int, int]], setpoints: list[tuple[int, float, flo
             changes.append(t)
         prev = (x, y, z)
     out = []
-    for t_imp, _ in impacts:
+    for t_imp in impacts_ns:
         nxt = next((t for t in changes if t >= t_imp), None)
         if nxt is not None and nxt - t_imp < 0.5e9:
             out.append((nxt - t_imp) / 1e6)
@@ -333,7 +320,15 @@ def run(
     ctx = mp.get_context("fork")
     setpoints_q = ctx.Queue()
     stop_relay = ctx.Event()
-    boards = [Board(rate_hz, seed=i).start() for i in range(vehicles)]
+    start_impacts, stop_boards = ctx.Event(), ctx.Event()
+    board_qs = [ctx.Queue() for _ in range(vehicles)]
+    board_procs = [
+        ctx.Process(target=_board, args=(rate_hz, i, impacts, spacing_s, q, start_impacts, stop_boards), daemon=True)
+        for i, q in enumerate(board_qs)
+    ]
+    for bp in board_procs:
+        bp.start()
+    board_paths = [q.get(timeout=10) for q in board_qs]
     procs: list[subprocess.Popen[bytes]] = []
     relays = []
     api_port = free_port(socket.SOCK_STREAM)
@@ -346,7 +341,7 @@ def run(
     decoder: dict[str, Any] = {}
     polls = [0]
     try:
-        for i in range(len(boards)):
+        for i in range(vehicles):
             relay_port, service_port = free_port(), free_port()
             service_ports.append(service_port)
             q = setpoints_q if i == 0 else ctx.Queue()
@@ -365,7 +360,7 @@ def run(
         stores = [tmp / f"v{i}" / "gs.sqlite" for i in range(vehicles)]
         if vehicles == 1:
             cmd = [
-                *gs, "run", "--serial", boards[0].path, "--mavlink", f"udpin://127.0.0.1:{service_ports[0]}",
+                *gs, "run", "--serial", board_paths[0], "--mavlink", f"udpin://127.0.0.1:{service_ports[0]}",
                 "--mission", str(tmp / "mission.toml"), "--store", str(stores[0]), "--detector", detector,
                 "--api-port", str(api_port), "--log-level", "WARNING", "--on-shutdown", "none",
             ]  # fmt: skip
@@ -374,8 +369,8 @@ def run(
                 cmd += ["--zenoh-listen", f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"]
         else:
             spec = [
-                {"serial": b.path, "mavlink": f"udpin://127.0.0.1:{p}", "store": str(s)}
-                for b, p, s in zip(boards, service_ports, stores, strict=True)
+                {"serial": b, "mavlink": f"udpin://127.0.0.1:{p}", "store": str(s)}
+                for b, p, s in zip(board_paths, service_ports, stores, strict=True)
             ]
             (tmp / "fleet.json").write_text(json.dumps(spec))
             cmd = [
@@ -392,14 +387,13 @@ def run(
         if load:
             poller = threading.Thread(target=_poll_status, args=(api_port, poll_stop, polls), daemon=True)
             poller.start()
-        time.sleep(1.0)
+        time.sleep(1.0 if vehicles == 1 else 5.0)  # the other vehicles take off too
+        start_impacts.set()
         for k in range(impacts):
-            for board in boards:
-                board.schedule_impact(1 + k % 4, in_s=0.05 + 0.0003 * board.seed)
             time.sleep(spacing_s)
             if progress and (k + 1) % 10 == 0:
                 print(f"  {k + 1}/{impacts} impacts", file=sys.stderr, flush=True)
-        time.sleep(0.5)
+        time.sleep(1.0)
         decoder = _decoder_stats(api_port)
         poll_stop.set()
         if poller is not None:
@@ -412,10 +406,17 @@ def run(
                 p.wait(timeout=15)
             except subprocess.TimeoutExpired:
                 p.kill()
-        for b in boards:
-            b.stop()
+        stop_boards.set()
         files.close()
-    setpoints: list[list[tuple[int, float, float, float]]] = [[] for _ in boards]
+    board_reports: list[list[tuple[int, ...]]] = [[] for _ in range(vehicles)]
+    for i, q in enumerate(board_qs):
+        while True:
+            item = q.get(timeout=10)
+            board_reports[i].append(item)
+            if len(item) == 1:
+                break
+        board_procs[i].join(timeout=5)
+    setpoints: list[list[tuple[int, float, float, float]]] = [[] for _ in range(vehicles)]
     for i, q in enumerate(queues):
         while True:
             try:
@@ -426,10 +427,12 @@ def run(
     for r in relays:
         r.join(timeout=3)
     lat: list[float] = []
-    for board, sps in zip(boards, setpoints, strict=True):
-        lat += _match(board.impacts_write_ns, sps)
+    true_lat: list[float] = []
+    for reports, sps in zip(board_reports, setpoints, strict=True):
+        lat += _match([r[1] for r in reports if len(r) == 3], sps)
+        true_lat += _match([r[0] for r in reports if len(r) == 3], sps)
     stages, detections, read_ns = _stages_from_store([s for s in stores if s.exists()])
-    impacts_ns = sorted(t for b in boards for t, _ in b.impacts_write_ns)
+    impacts_ns = sorted(r[1] for reports in board_reports for r in reports if len(r) == 3)
     # the pty hop and the detector's own confirmation: impact written -> the detecting frame read
     stages = {
         "impact written -> detecting frame read": [
@@ -449,8 +452,9 @@ def run(
         detections=detections,
         setpoints_matched=len(lat),
         impact_to_socket_ms=lat,
+        true_impact_to_socket_ms=true_lat,
         stages_ms=stages,
-        frames_written=sum(b.frames_written for b in boards),
+        frames_written=sum(r[0] for reports in board_reports for r in reports if len(r) == 1),
         frames_lost=int(decoder.get("frames_lost", -1)),
         frames_received=int(decoder.get("frames", -1)),
         wall_s=time.monotonic() - t_start,
