@@ -76,7 +76,9 @@ async def fly_session(plan: SessionPlan, on_service: Callable[[HILService], None
         store = Store(plan.store_path)
         bridge = AutopilotBridge(plan.mavlink_url)
         await bridge.connect(timeout_s=plan.connect_timeout_s)
-        bus = open_bus_with_view(cfg, plan.rrd_path)
+        # Opening Zenoh and Rerun takes seconds: not on the loop, where it starved the MAVLink telemetry
+        # (a 2.3 s block read as "MAVLink silent" at every start).
+        bus = await asyncio.to_thread(open_bus_with_view, cfg, plan.rrd_path)
         hil = HILService(cfg, bridge, plan.planner, store, plan.mission, list(plan.sinks), plan.acceptance_m, bus)
         if on_service is not None:
             on_service(hil)

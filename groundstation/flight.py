@@ -158,6 +158,7 @@ class HILService:
         self._tasks: set[asyncio.Task[Any]] = set()
         self._mission_task: asyncio.Task[None] | None = None
         self.failure: str | None = None
+        self._latency: dict[str, Any] = {"n": 0}
 
     # --- state the API and the summary read -------------------------------------------------
 
@@ -215,6 +216,7 @@ class HILService:
         self._own(self._complete_speeds_later(event_id, event.t_s, before))
         if stages.get("handed") is not None:
             self.latencies_ms.append(stages["handed"] - stages["detected"])  # type: ignore[operator]
+        self._latency = self._summarise_latency()
         for notice in out.notices:
             log.warning("%s", notice)
         if out.reaction is None:
@@ -254,6 +256,11 @@ class HILService:
         )
 
     def latency_summary(self) -> dict[str, Any]:
+        """Detected -> handed over the last LATENCY_WINDOW detections (computed once per detection: the
+        REST status and the bus read it often)."""
+        return self._latency
+
+    def _summarise_latency(self) -> dict[str, Any]:
         lat = np.asarray(self.latencies_ms, dtype=float)
         if lat.size == 0:
             return {"n": 0}

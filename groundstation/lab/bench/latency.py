@@ -311,6 +311,7 @@ def run(
     detector: str = "ours",
     vehicles: int = 1,
     load: bool = False,
+    load_parts: tuple[str, ...] = ("bus", "viewer", "rest"),
     spacing_s: float = SPACING_S,
     progress: bool = True,
 ) -> LatencyResult:
@@ -364,8 +365,10 @@ def run(
                 "--mission", str(tmp / "mission.toml"), "--store", str(stores[0]), "--detector", detector,
                 "--api-port", str(api_port), "--log-level", "WARNING", "--on-shutdown", "none",
             ]  # fmt: skip
-            cmd += ["--viewer", "rrd"] if load else ["--no-bus"]
-            if load:
+            parts = load_parts if load else ()
+            cmd += ["--viewer", "rrd"] if "viewer" in parts else []
+            cmd += [] if "bus" in parts else ["--no-bus"]
+            if "bus" in parts:
                 cmd += ["--zenoh-listen", f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"]
         else:
             spec = [
@@ -384,7 +387,7 @@ def run(
         _wait_hovering(api_port, procs)
         poll_stop = threading.Event()
         poller = None
-        if load:
+        if load and "rest" in load_parts:
             poller = threading.Thread(target=_poll_status, args=(api_port, poll_stop, polls), daemon=True)
             poller.start()
         time.sleep(1.0 if vehicles == 1 else 5.0)  # the other vehicles take off too
