@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 HOST := firmware_esp32/host
 
-.PHONY: sim test venv firmware firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
+.PHONY: docs-latency sim test venv firmware firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
 
 # The emulated HIL session end to end: PX4 emulator on UDP (MAVSDK), encoder board on a pty clocked by
 # the same physics, obstacles striking the rotors, the service detecting, reacting through offboard,
@@ -65,3 +65,17 @@ docs-screenshot: $(STAMP)
 	rm -rf /tmp/tombo-docs-sim && mkdir -p /tmp/tombo-docs-sim
 	cd /tmp/tombo-docs-sim && $(CURDIR)/$(VENV)/bin/tombo-gs sim --quiet --api-port 0 --no-bus | tail -3
 	$(PY) -m groundstation.lab.bench.viewer_screenshot $$(ls /tmp/tombo-docs-sim/runs/*/*/flight.rrd | tail -1) docs/rerun_view.png
+
+# docs/latency: `tombo-gs bench latency` at 1 kHz (ours, plain and loaded, 4 vehicles) and at 50 Hz (seed),
+# each output with its command line, then the README block regenerated from them.
+LATENCY_RUNS := ours_1000hz:--rate-hz=1000=--detector=ours ours_1000hz_load:--rate-hz=1000=--detector=ours=--load \
+	seed_50hz:--rate-hz=50=--detector=seed ours_1000hz_4vehicles:--rate-hz=1000=--detector=ours=--vehicles=4
+docs-latency: $(STAMP)
+	mkdir -p docs/latency
+	for run in $(LATENCY_RUNS); do \
+	  name=$${run%%:*}; args=$$(echo $${run#*:} | tr '=' ' '); \
+	  echo "$$ tombo-gs bench latency $$args --impacts 50" > docs/latency/$$name.txt; \
+	  $(VENV)/bin/tombo-gs bench latency $$args --impacts 50 --png docs/latency/$$name.png | grep -v '^histogram:' >> docs/latency/$$name.txt; \
+	done
+	$(PY) -m groundstation.lab.bench.readme_block latency docs/latency/ours_1000hz.txt docs/latency/ours_1000hz_load.txt \
+	  docs/latency/seed_50hz.txt docs/latency/ours_1000hz_4vehicles.txt

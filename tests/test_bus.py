@@ -72,8 +72,12 @@ async def test_a_second_process_receives_every_detection_and_the_speeds_at_1khz_
     received = sorted((round(t, 6), p) for t, p in seen["events"])
     assert published and received == published  # every detection of both vehicles, none lost
     assert seen["vehicles"] == ["tombo1", "tombo2"]  # two vehicles, separate keys
-    t = sorted(seen["encoders"])
-    assert len(t) / 2 / 6.5 >= 50.0  # per vehicle, per second: one speed per 20 ms window
+    # One speed per 20 ms window per vehicle, none missing, over the span each service read (when a
+    # loaded machine let it open its pty is not what this pins: pyserial drops what came before).
+    for vehicle, times in seen["by_vehicle"].items():
+        t = sorted(times)
+        windows = round((t[-1] - t[0]) / 0.02) + 1
+        assert windows > 250 and len(t) == windows, (vehicle, len(t), windows)
     assert seen["bad"] == 0
 
 

@@ -17,7 +17,10 @@ conf.insert_json5("mode", '"peer"')
 conf.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
 conf.insert_json5("scouting/multicast/enabled", "false")
 session = zenoh.open(conf)
-seen: dict = {"encoders": [], "events": [], "state": [], "state_rx": [], "reactions": 0, "bad": 0, "vehicles": set()}
+seen: dict = {
+    "encoders": [], "by_vehicle": {}, "events": [], "state": [], "state_rx": [], "reactions": 0, "bad": 0,
+    "vehicles": set(),
+}  # fmt: skip
 
 
 def on(sample) -> None:  # type: ignore[no-untyped-def]
@@ -29,6 +32,7 @@ def on(sample) -> None:  # type: ignore[no-untyped-def]
     seen["vehicles"].add(vehicle)
     if topic == "encoders":
         seen["encoders"].append(body["t_s"])
+        seen["by_vehicle"].setdefault(vehicle, []).append(body["t_s"])
     elif topic == "detector/event":
         seen["events"].append([body["t_s"], body["propeller"]])
     elif topic == "state":
