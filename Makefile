@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 HOST := firmware_esp32/host
 
-.PHONY: docs-latency sim test venv firmware firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
+.PHONY: docs-latency docs-reaction sim test venv firmware firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
 
 # The emulated HIL session end to end: PX4 emulator on UDP (MAVSDK), encoder board on a pty clocked by
 # the same physics, obstacles striking the rotors, the service detecting, reacting through offboard,
@@ -79,3 +79,10 @@ docs-latency: $(STAMP)
 	done
 	$(PY) -m groundstation.lab.bench.readme_block latency docs/latency/ours_1000hz.txt docs/latency/ours_1000hz_load.txt \
 	  docs/latency/seed_50hz.txt docs/latency/ours_1000hz_4vehicles.txt
+
+# docs/reaction: the reaction outcome, 30 trials per flight and detector, and the README block from it.
+docs-reaction: $(STAMP)
+	mkdir -p docs/reaction
+	echo '$$ tombo-gs bench reaction --trials 30 --csv docs/reaction/trials.csv' > docs/reaction/summary.txt
+	$(VENV)/bin/tombo-gs bench reaction --trials 30 --csv docs/reaction/trials.csv >> docs/reaction/summary.txt
+	$(PY) -m groundstation.lab.bench.readme_block reaction docs/reaction/summary.txt

@@ -385,7 +385,13 @@ class MissionSequencer:
         assert isinstance(step, Takeoff)
         if self._tries >= TAKEOFF_TRIES:
             self.state = "failed"
-            return Output(failed=f"takeoff to {step.altitude_m} m failed {self._tries} times ({why})")
+            fix = (
+                " — PX4 refused to arm: a preflight check failed (its reason is in QGroundControl's messages, or"
+                " run `commander check` in the PX4 shell)"
+                if why.startswith("arm failed")
+                else ""
+            )
+            return Output(failed=f"takeoff to {step.altitude_m} m failed {self._tries} times ({why}){fix}")
         self._tries += 1
         self._step_started_s = v.t_s
         self.waiting = True
