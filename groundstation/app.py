@@ -8,6 +8,7 @@ REST API; run; then in ``finally`` the shutdown action and every close, whatever
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -83,6 +84,9 @@ async def fly_session(plan: SessionPlan, on_service: Callable[[HILService], None
         if on_service is not None:
             on_service(hil)
         api = await serve_api(hil)
+        # Everything opened so far lives as long as the session: out of the collector's reach, a full
+        # collection no longer walks it, and one that lands on the reaction path stays short.
+        gc.freeze()
         if plan.duration_s is not None:
             asyncio.get_running_loop().call_later(plan.duration_s, stop.set)
         log.info("flying %d mission steps; events go to %s", len(hil.sequencer.steps), plan.store_path)

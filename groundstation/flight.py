@@ -16,6 +16,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import os
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -632,14 +633,94 @@ def open_bus(cfg: Config) -> Bus | NullBus:
     return bus
 
 
-def open_bus_with_view(cfg: Config, rrd_path: Path | None) -> Bus | NullBus | RecordingBus:
+#: How long the view process may take to start and subscribe before the flight goes on without waiting.
+VIEW_START_TIMEOUT_S = 20.0
+#: Scheduling priority of the view process (the service's is 0; 19 is the lowest).
+VIEW_NICE = 10
+
+
+class ViewedBus:
+    """The service's bus with the Rerun view in a process of its own (``tombo-gs view``), subscribed to
+    this service's keys: the view's Rerun calls cost the reaction path nothing. Close stops the view,
+    which flushes its recording."""
+
+    def __init__(self, bus: Bus, proc: Any, log_path: Path) -> None:
+        self.bus = bus
+        self.proc = proc
+        self.log_path = log_path
+        self.vehicle_id = bus.vehicle_id
+
+    @property
+    def sent(self) -> int:
+        return int(self.bus.sent)
+
+    def publish(self, topic: str, body: dict[str, Any]) -> None:
+        self.bus.publish(topic, body)
+
+    def serve_status(self, status: Callable[[], dict[str, Any]]) -> None:
+        self.bus.serve_status(status)
+
+    def close(self) -> None:
+        import signal
+        import subprocess
+
+        self.bus.close()
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=30.0)
+            except subprocess.TimeoutExpired:
+                log.error("the view process did not stop in 30 s; killed (its recording may be cut short)")
+                self.proc.kill()
+        if self.proc.returncode not in (0, None):
+            log.error("the view process ended with %s: see %s", self.proc.returncode, self.log_path)
+
+
+def _start_view_process(cfg: Config, bus: Bus, rrd_path: Path | None) -> ViewedBus | None:
+    """``tombo-gs view`` on this service's listen endpoint, once it has subscribed; None if it cannot."""
+    import subprocess
+    import sys
+
+    listen = Config.endpoints(cfg.zenoh_listen)
+    if not listen:
+        return None
+    log_path = (rrd_path.parent if rrd_path is not None else Path(cfg.data_dir)) / "view.log"
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [
+        sys.executable, "-m", "groundstation.cli", "view", "--viewer", cfg.viewer, "--vehicle", cfg.vehicle_id,
+        "--zenoh-connect", listen[0].replace("0.0.0.0", "127.0.0.1"), "--log-level", "INFO",
+    ]  # fmt: skip
+    if rrd_path is not None:
+        cmd += ["--save", str(rrd_path)]
+    with log_path.open("wb") as out:
+        # An observer: below the service's priority, so drawing never takes a core the reactions need.
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, preexec_fn=lambda: os.nice(VIEW_NICE))
+    deadline = time.monotonic() + VIEW_START_TIMEOUT_S
+    while time.monotonic() < deadline and proc.poll() is None:
+        if b"viewing tombo/" in log_path.read_bytes():
+            return ViewedBus(bus, proc, log_path)
+        time.sleep(0.05)
+    log.error("the view process did not start (see %s): drawing in this process instead", log_path)
+    if proc.poll() is None:
+        proc.kill()
+    return None
+
+
+def open_bus_with_view(cfg: Config, rrd_path: Path | None) -> Bus | NullBus | RecordingBus | ViewedBus:
     """The bus, with the Rerun view attached when ``cfg.viewer`` asks for one (rrd: written to
-    ``rrd_path``). A view that cannot start is logged and the flight goes on without it."""
+    ``rrd_path``). With the bus on, the view is a process of its own subscribed to it; without, it
+    draws in this process. A view that cannot start is logged and the flight goes on without it."""
     from groundstation.io.viewer import FlightView, RecordingBus, open_recording
 
     bus = open_bus(cfg)
     if cfg.viewer == "none":
         return bus
+    if isinstance(bus, Bus):
+        viewed = _start_view_process(cfg, bus, rrd_path)
+        if viewed is not None:
+            if cfg.viewer == "rrd":
+                log.info("Rerun recording: %s (open it with: rerun %s)", rrd_path, rrd_path)
+            return viewed
     try:
         rec = open_recording(cfg.viewer, rrd_path)
     except Exception as exc:  # a viewer binary or port problem must not stop a flight

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -237,14 +238,25 @@ def open_recording(mode: str, rrd_path: str | Path | None = None, web_port: int 
     return rec
 
 
+#: The service's own view draws the vehicle's state at this rate at most [Hz] (the bus carries 60 Hz).
+#: Its Rerun calls run on the event loop that carries the reactions: at 60 Hz the 3D state was most of
+#: the loop's load (bench latency --load). Speeds and events are drawn in full: the ratio plot is
+#: between consecutive 20 ms windows. ``tombo-gs view`` in its own process draws everything.
+EMBEDDED_VIEW_MAX_HZ = {"state": 20.0}
+#: Topics the view has nothing to draw for.
+NOT_DRAWN = frozenset({"link/stats", "status"})
+
+
 class RecordingBus:
-    """The service's bus with a view attached: every publish also goes to the view, in order, on the
-    publishing thread (the event loop). Status queries and close pass through."""
+    """The service's bus with a view attached: every publish goes to the bus, and what the view draws
+    to the view, in order, on the publishing thread (the event loop). Status queries and close pass
+    through."""
 
     def __init__(self, bus: Any, view: FlightView) -> None:
         self.bus = bus
         self.view = view
         self.vehicle_id = getattr(bus, "vehicle_id", "")
+        self._last_drawn_s: dict[str, float] = {}
 
     @property
     def sent(self) -> int:
@@ -252,6 +264,14 @@ class RecordingBus:
 
     def publish(self, topic: str, body: dict[str, Any]) -> None:
         self.bus.publish(topic, body)
+        if topic in NOT_DRAWN:
+            return
+        max_hz = EMBEDDED_VIEW_MAX_HZ.get(topic)
+        if max_hz is not None:
+            now = time.monotonic()
+            if now - self._last_drawn_s.get(topic, -math.inf) < 1.0 / max_hz:
+                return
+            self._last_drawn_s[topic] = now
         self.view.handle(self.vehicle_id, topic, body)
 
     def serve_status(self, status: Callable[[], dict[str, Any]]) -> None:

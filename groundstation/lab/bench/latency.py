@@ -51,6 +51,10 @@ DROP_STEP_S = 0.004
 #: Between impacts: longer than either detector's hold-off (1 s) and the reaction's flight.
 SPACING_S = 1.3
 SET_POSITION_TARGET_LOCAL_NED = 84
+#: Scheduling priority of the emulated hardware, the drones and the boards (0 = the service's own; 19 =
+#: lowest). They stand in for separate hardware: at a lower priority they cannot take the ground
+#: station's cores (a board process alone takes half a core at 1 kHz, a drone a fifth).
+EMULATED_HARDWARE_NICE = 10
 #: A setpoint this far from the previous one carries a new target [m] (a hover reaction moves 0.7 m).
 NEW_TARGET_M = 0.05
 MISSION_TOML = """
@@ -113,6 +117,7 @@ def _board(rate_hz: int, seed: int, impacts: int, spacing_s: float, out: Any, st
     """Write frames into a pty at ``rate_hz`` until ``stop``; once ``start`` is set, a drop every
     ``spacing_s`` on the rotors in turn. Reports the pty path first, then per impact (when the drop
     began, when its first frame was written, propeller), then (frames written,)."""
+    os.nice(EMULATED_HARDWARE_NICE)
     master, slave = os.openpty()
     tty.setraw(master)
     tty.setraw(slave)
@@ -353,6 +358,7 @@ def run(
             procs.append(
                 subprocess.Popen(
                     [*gs, "emulate", "drone", "--udp", str(relay_port), "--log-level", "WARNING"],
+                    preexec_fn=lambda: os.nice(EMULATED_HARDWARE_NICE),
                     stdout=subprocess.DEVNULL,
                     stderr=files.enter_context((tmp / f"drone{i}.log").open("wb")),
                     env=env,
