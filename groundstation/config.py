@@ -117,14 +117,8 @@ def load(
     names = {f.name for f in fields(Config)}
     layers: list[tuple[str, Mapping[str, Any]]] = []
     if file:
-        path = Path(file)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"config file {path} not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"config file {path}: {exc}") from None
-        layers.append((str(path), data.get("groundstation", data)))
+        data = read_toml(file, "config file")
+        layers.append((str(file), data.get("groundstation", data)))
     if env:
         layers.append(
             ("environment", {k[len(ENV_PREFIX) :].lower(): v for k, v in env.items() if k.startswith(ENV_PREFIX)})
@@ -147,19 +141,24 @@ def load(
     return cfg
 
 
+def read_toml(path: str | Path, what: str) -> dict[str, Any]:
+    """A TOML file's tables, or a ConfigError that names the file and what is wrong with it."""
+    p = Path(path)
+    try:
+        return tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{what} {p} not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{what} {p}: {exc}") from None
+
+
 def load_mission_file(path: str | Path):  # type: ignore[no-untyped-def]
     """The ``[[mission]]`` steps of a TOML file (a scenario file or a mission of its own), typed by the
     core's one mission parser."""
     from groundstation.core.mission import parse_mission
 
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"mission file {p} not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"mission file {p}: {exc}") from None
-    steps = data.get("mission")
+    steps = read_toml(p, "mission file").get("mission")
     if not steps:
         raise ConfigError(f'mission file {p} has no [[mission]] steps (e.g. [[mission]] do = "takeoff")')
     return parse_mission(steps, f"{p}: mission")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import socket
 import time
 from pathlib import Path
@@ -30,51 +31,20 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture
-async def api(tmp_path: Path):  # type: ignore[no-untyped-def]
+@contextlib.asynccontextmanager
+async def served(tmp_path: Path, mission: list, speed: float, run_service: bool):  # type: ignore[no-untyped-def,type-arg]
+    """The PX4 emulator (UDP), an encoder board (pty), the flight service and its REST API through
+    uvicorn. ``run_service``: the whole service (``HILService.run``, flying ``mission``) instead of its
+    encoder path alone."""
     mav_port = free_port(socket.SOCK_DGRAM)
-    emu = PX4Emulator(target_port=mav_port, speed=2.0).start()
-    board = EncoderBoardServer(BoardSim(ProfileAngles(make_profile("hover", 60.0)), rate_hz=100), PtyPort()).start()
-    store = Store(tmp_path / "gs.sqlite")
-    bridge = AutopilotBridge(f"udpin://0.0.0.0:{mav_port}")
-    await bridge.connect()
-    hil = HILService(Config(serial=board.path), bridge, ReactionPlanner(), store, [])
-    stop = asyncio.Event()
-    runner = asyncio.create_task(hil.encoder.run(stop))
-    fence = Geofence(lower=(-3, -3, 0), upper=(3, 3, 2.5))
-    port = free_port()
-    server = uvicorn.Server(
-        uvicorn.Config(create_app(ServiceAdapter(hil), TOKEN, fence), port=port, log_level="warning")
-    )
-    serve = asyncio.create_task(server.serve())
-    while not server.started:
-        await asyncio.sleep(0.05)
-    async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=20) as client:
-        yield client, hil, emu, board
-    server.should_exit = True
-    await serve
-    stop.set()
-    await runner
-    await bridge.close()
-    board.stop()
-    emu.stop()
-    store.close()
-
-
-@pytest.fixture
-async def flying(tmp_path: Path):  # type: ignore[no-untyped-def]
-    """The whole flight service (``HILService.run``) flying a mission like ``tombo-gs run --mission``:
-    take off, hover 30 s, then a goto that only an un-aborted mission would reach."""
-    mav_port = free_port(socket.SOCK_DGRAM)
-    emu = PX4Emulator(target_port=mav_port, speed=1.0).start()
+    emu = PX4Emulator(target_port=mav_port, speed=speed).start()
     board = EncoderBoardServer(BoardSim(ProfileAngles(make_profile("hover", 90.0)), rate_hz=100), PtyPort()).start()
     store = Store(tmp_path / "gs.sqlite")
     bridge = AutopilotBridge(f"udpin://0.0.0.0:{mav_port}")
     await bridge.connect()
-    mission = [{"do": "takeoff", "altitude_m": 1.0}, {"do": "hover", "seconds": 30.0}, {"do": "goto", "position": GOAL}]
     hil = HILService(Config(serial=board.path), bridge, ReactionPlanner(), store, mission)
     stop = asyncio.Event()
-    runner = asyncio.create_task(hil.run(stop, exit_after_mission=False))
+    runner = asyncio.create_task(hil.run(stop, exit_after_mission=False) if run_service else hil.encoder.run(stop))
     fence = Geofence(lower=(-3, -3, 0), upper=(3, 3, 2.5))
     port = free_port()
     server = uvicorn.Server(
@@ -83,20 +53,37 @@ async def flying(tmp_path: Path):  # type: ignore[no-untyped-def]
     serve = asyncio.create_task(server.serve())
     while not server.started:
         await asyncio.sleep(0.05)
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and hil.step != "hover":
-        await asyncio.sleep(0.05)
-    assert hil.step == "hover", hil.step
-    async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=20) as client:
+    try:
+        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=20) as client:
+            yield client, hil, emu, board
+    finally:
+        server.should_exit = True
+        await serve
+        stop.set()
+        await runner
+        await bridge.close()
+        board.stop()
+        emu.stop()
+        store.close()
+
+
+@pytest.fixture
+async def api(tmp_path: Path):  # type: ignore[no-untyped-def]
+    async with served(tmp_path, [], speed=2.0, run_service=False) as parts:
+        yield parts
+
+
+@pytest.fixture
+async def flying(tmp_path: Path):  # type: ignore[no-untyped-def]
+    """The whole flight service flying a mission like ``tombo-gs run --mission``: take off, hover 30 s,
+    then a goto that only an un-aborted mission would reach."""
+    mission = [{"do": "takeoff", "altitude_m": 1.0}, {"do": "hover", "seconds": 30.0}, {"do": "goto", "position": GOAL}]
+    async with served(tmp_path, mission, speed=1.0, run_service=True) as (client, hil, emu, _board):
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and hil.step != "hover":
+            await asyncio.sleep(0.05)
+        assert hil.step == "hover", hil.step
         yield client, hil, emu
-    server.should_exit = True
-    await serve
-    stop.set()
-    await runner
-    await bridge.close()
-    board.stop()
-    emu.stop()
-    store.close()
 
 
 GOAL = [0.0, 1.5, 1.0]

@@ -256,37 +256,49 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
         assert entity in entities, (entity, sorted(entities))
 
 
-def test_run_with_mavlink_reacts_to_each_detection_with_the_hover_reaction(tombo_gs: list[str], tmp_path: Path) -> None:
-    """Three processes, as beside a real drone: PX4 emulator (UDP), encoder board (pty), and `tombo-gs run`."""
-    import math
+def run_beside_emulators(
+    tombo_gs: list[str], drone_args: list[str], board_args: list[str], run_args: list[str], store: Path
+) -> subprocess.CompletedProcess[str]:
+    """Three processes, as beside a real drone: the PX4 emulator (UDP), an encoder board (pty), and
+    `tombo-gs run --mission` flying the hover mission into ``store``."""
     import socket
-    import sqlite3
-
-    import numpy as np
-
-    from groundstation.core.reactions import hover_reaction
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     drone = subprocess.Popen(
-        [*tombo_gs, "emulate", "drone", "--udp", str(port), "--log-level", "WARNING"], stdout=subprocess.PIPE, text=True
-    )
-    board, path = start_board(tombo_gs, "--profile", "collision", "--rate", "200", "--duration", "16")
-    store = tmp_path / "gs.sqlite"
+        [*tombo_gs, "emulate", "drone", "--udp", str(port), "--log-level", "WARNING", *drone_args],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    board, path = start_board(tombo_gs, *board_args)
     try:
-        out = subprocess.run(
+        return subprocess.run(
             [
                 *tombo_gs, "run", "--serial", path, "--mavlink", f"udpin://0.0.0.0:{port}",
-                "--mission", str(ROOT / "scenarios" / "hover_mission.toml"), "--duration", "12", "--store", str(store),
+                "--mission", str(ROOT / "scenarios" / "hover_mission.toml"), "--store", str(store), *run_args,
             ],
-            capture_output=True, text=True, timeout=60,
+            capture_output=True, text=True, timeout=90,
         )  # fmt: skip
     finally:
         for proc in (drone, board):
             proc.terminate()
             proc.wait(10)
             proc.stdout.close()  # type: ignore[union-attr]
+
+
+def test_run_with_mavlink_reacts_to_each_detection_with_the_hover_reaction(tombo_gs: list[str], tmp_path: Path) -> None:
+    """Three processes, as beside a real drone: PX4 emulator (UDP), encoder board (pty), and `tombo-gs run`."""
+    import math
+    import sqlite3
+
+    import numpy as np
+
+    from groundstation.core.reactions import hover_reaction
+
+    store = tmp_path / "gs.sqlite"
+    out = run_beside_emulators(
+        tombo_gs, [], ["--profile", "collision", "--rate", "200", "--duration", "16"], ["--duration", "12"], store
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     # Stopped (--duration) mid-hover: the vehicle is told to hold rather than left in offboard.
     assert "commanding hold (on_shutdown)" in out.stderr
@@ -346,32 +358,13 @@ def test_sim_keep_running_stays_up_after_the_mission_until_interrupted(tombo_gs:
 def test_run_with_a_refused_arm_ends_in_one_error_line_not_a_traceback(tombo_gs: list[str], tmp_path: Path) -> None:
     """PX4 refuses to arm (a failed preflight check): the mission's takeoff is tried three times, then
     `tombo-gs run --mission` ends with exit 1 and one line that says what failed; the store keeps it."""
-    import socket
     import sqlite3
 
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    drone = subprocess.Popen(
-        [*tombo_gs, "emulate", "drone", "--udp", str(port), "--deny-arm", "--log-level", "WARNING"],
-        stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    board, path = start_board(tombo_gs, "--profile", "hover", "--rate", "100", "--duration", "40")
     store = tmp_path / "gs.sqlite"
-    try:
-        out = subprocess.run(
-            [
-                *tombo_gs, "run", "--serial", path, "--mavlink", f"udpin://0.0.0.0:{port}",
-                "--mission", str(ROOT / "scenarios" / "hover_mission.toml"), "--store", str(store),
-                "--api-port", "0", "--no-bus",
-            ],
-            capture_output=True, text=True, timeout=90,
-        )  # fmt: skip
-    finally:
-        for proc in (drone, board):
-            proc.terminate()
-            proc.wait(10)
-            proc.stdout.close()  # type: ignore[union-attr]
+    out = run_beside_emulators(
+        tombo_gs, ["--deny-arm"], ["--profile", "hover", "--rate", "100", "--duration", "40"],
+        ["--api-port", "0", "--no-bus"], store,
+    )  # fmt: skip
     assert out.returncode == 1, out.stderr[-3000:]
     assert "Traceback" not in out.stderr, out.stderr[-3000:]
     errors = [line for line in out.stderr.splitlines() if line.startswith("tombo-gs run: error:")]
