@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 HOST := firmware_esp32/host
 
-.PHONY: docs-latency docs-reaction sim test venv firmware firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
+.PHONY: docs-latency docs-reaction sim test venv firmware firmware-main firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
 
 # The emulated HIL session end to end: PX4 emulator on UDP (MAVSDK), encoder board on a pty clocked by
 # the same physics, obstacles striking the rotors, the service detecting, reacting through offboard,
@@ -26,7 +26,11 @@ venv: $(STAMP)
 firmware:
 	$(MAKE) -C $(HOST) all
 
-firmware-test: firmware
+# firmware_esp32/main/ compiled on the host against the declared ESP-IDF v5 API (part of make test).
+firmware-main:
+	$(MAKE) -C $(HOST) main
+
+firmware-test: firmware firmware-main
 	$(MAKE) -C $(HOST) test
 
 # The core for a 32-bit freestanding target like the ESP32's; installs the cross compiler if missing.

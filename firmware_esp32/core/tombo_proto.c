@@ -330,9 +330,70 @@ void tombo_accum_overflow(struct tombo_accum *acc, int32_t limit)
     acc->last_raw = 0;
 }
 
+void tombo_counter_init(struct tombo_counter *c, int32_t limit, int32_t raw, int32_t resets_total)
+{
+    c->total = 0u;
+    c->last_raw = raw;
+    c->resets_seen = resets_total;
+    c->credit = 0;
+    c->limit = limit;
+}
+
+int32_t tombo_counter_read(struct tombo_counter *c, int32_t raw, int32_t resets_total)
+{
+    int32_t reported = resets_total - c->resets_seen;
+    c->resets_seen = resets_total;
+    if (c->credit != 0 && reported != 0) {
+        /* The interrupt of a reset already counted has run: it is not new. */
+        int32_t used = reported > 0 ? (c->credit > 0 ? 1 : 0) : (c->credit < 0 ? -1 : 0);
+        reported -= used;
+        c->credit -= used;
+    }
+    int32_t delta = raw - c->last_raw + reported * c->limit;
+    int32_t half = c->limit / 2;
+    if (delta < -half) {
+        delta += c->limit; /* counted up through +limit, reset to 0, interrupt pending */
+        c->credit += 1;
+    } else if (delta > half) {
+        delta -= c->limit; /* counted down through -limit */
+        c->credit -= 1;
+    }
+    c->total += (uint32_t)delta;
+    c->last_raw = raw;
+    return u32_to_i32(c->total);
+}
+
+uint16_t tombo_reads_per_frame(uint16_t rate_hz)
+{
+    if (rate_hz == 0u || rate_hz >= TOMBO_MIN_READ_HZ) {
+        return 1u;
+    }
+    return (uint16_t)((TOMBO_MIN_READ_HZ + rate_hz - 1u) / rate_hz);
+}
+
+uint32_t tombo_glitch_ns(uint16_t ppr, uint32_t max_rpm)
+{
+    if (ppr == 0u || max_rpm == 0u) {
+        return TOMBO_GLITCH_MAX_NS;
+    }
+    uint64_t level_ns = 60000000000ull / ((uint64_t)max_rpm * ppr * 2ull);
+    uint64_t ns = level_ns / 2ull;
+    return ns > TOMBO_GLITCH_MAX_NS ? TOMBO_GLITCH_MAX_NS : (uint32_t)ns;
+}
+
+uint16_t tombo_max_rate_hz(uint32_t baud)
+{
+    uint32_t hz = baud / (10u * TOMBO_COUNTS_WIRE_MAX);
+    if (hz > TOMBO_RATE_MAX_HZ) {
+        hz = TOMBO_RATE_MAX_HZ;
+    }
+    return (uint16_t)hz;
+}
+
 void tombo_board_init(struct tombo_board *board)
 {
     board->rate_hz = TOMBO_DEFAULT_RATE_HZ;
+    board->max_rate_hz = TOMBO_RATE_MAX_HZ;
     board->ppr = TOMBO_DEFAULT_PPR;
     board->tx_seq = 0u;
     board->config_changed = false;
@@ -357,6 +418,12 @@ static void status_reply(struct tombo_board *board, uint32_t t_us, uint8_t code,
     reply->body.status.value = value;
 }
 
+void tombo_board_status_frame(struct tombo_board *board, uint32_t t_us, uint8_t code, uint8_t arg, uint32_t value,
+                              struct tombo_frame *out)
+{
+    status_reply(board, t_us, code, arg, value, out);
+}
+
 int tombo_board_handle_command(struct tombo_board *board, const uint8_t *wire, size_t len,
                                uint32_t now_us, struct tombo_frame *reply, bool *has_reply)
 {
@@ -372,6 +439,12 @@ int tombo_board_handle_command(struct tombo_board *board, const uint8_t *wire, s
             status_reply(board, now_us, TOMBO_STATUS_NACK, cmd.type, TOMBO_ERR_RANGE, reply);
             *has_reply = true;
             return TOMBO_ERR_RANGE;
+        }
+        if (cmd.body.rate_hz > board->max_rate_hz) {
+            /* More frames than the UART carries: they would queue and be dropped. */
+            status_reply(board, now_us, TOMBO_STATUS_NACK, cmd.type, TOMBO_ERR_BAUD, reply);
+            *has_reply = true;
+            return TOMBO_ERR_BAUD;
         }
         board->config_changed = board->config_changed || board->rate_hz != cmd.body.rate_hz;
         board->rate_hz = cmd.body.rate_hz;

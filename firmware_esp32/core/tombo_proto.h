@@ -61,7 +61,8 @@ enum tombo_error {
     TOMBO_ERR_VERSION = 4,   /* unknown protocol version */
     TOMBO_ERR_TYPE = 5,      /* unknown frame type */
     TOMBO_ERR_RANGE = 6,     /* a field is out of its allowed range */
-    TOMBO_ERR_BUFFER = 7     /* output buffer too small */
+    TOMBO_ERR_BUFFER = 7,    /* output buffer too small */
+    TOMBO_ERR_BAUD = 8       /* the rate asked for needs more than the UART's baud rate carries */
 };
 
 #define TOMBO_HEADER_LEN 8u
@@ -149,11 +150,57 @@ int32_t tombo_accum_sample(struct tombo_accum *acc, int16_t raw);
 /* The hardware counter hit limit (+limit or -limit) and was reset to 0. */
 void tombo_accum_overflow(struct tombo_accum *acc, int32_t limit);
 
+/*
+ * The race-free read of a PCNT unit that resets to 0 at +-limit. The overflow
+ * ISR only counts the resets it saw (resets_total: +1 at +limit, -1 at
+ * -limit); the sampler reads the hardware counter and resets_total in one
+ * critical section and hands both here. A reset the hardware made but whose
+ * interrupt has not run yet (masked by that critical section) shows as a jump
+ * of more than limit/2; it is counted at once and not again when the ISR
+ * reports it. Correct while a rotor moves less than limit/2 counts between
+ * two samples. (The older tombo_accum_sample/_overflow pair needed the ISR to
+ * run exactly between two reads: an overflow between the read and the
+ * accumulation counted a whole limit twice.)
+ */
+struct tombo_counter {
+    uint32_t total;       /* unsigned so that wrap-around is defined behaviour */
+    int32_t last_raw;
+    int32_t resets_seen;  /* resets_total at the last read */
+    int32_t credit;       /* resets counted ahead of their interrupt */
+    int32_t limit;
+};
+
+void tombo_counter_init(struct tombo_counter *c, int32_t limit, int32_t raw, int32_t resets_total);
+int32_t tombo_counter_read(struct tombo_counter *c, int32_t raw, int32_t resets_total);
+
+/*
+ * The counters are read at least TOMBO_MIN_READ_HZ whatever the frame rate, so
+ * that a rotor moves less than limit/2 between two reads (at 200 Hz: 5120
+ * counts at 7500 rpm, 2048 PPR x4, against 15000); a frame goes out every
+ * tombo_reads_per_frame() reads.
+ */
+#define TOMBO_MIN_READ_HZ 200u
+uint16_t tombo_reads_per_frame(uint16_t rate_hz);
+
+/* PCNT's glitch filter takes at most 1023 APB cycles (80 MHz): 12787 ns. */
+#define TOMBO_GLITCH_MAX_NS 12787u
+/*
+ * Glitch filter width for ppr at max_rpm: half of the shortest level of a
+ * channel (60e9 / (rpm * ppr * 2) ns), clamped to what the hardware takes.
+ */
+uint32_t tombo_glitch_ns(uint16_t ppr, uint32_t max_rpm);
+
+/* The longest counts frame on the wire (COBS worst case + delimiter), and the
+ * highest rate a UART at baud carries with 8N1 (10 bits a byte). */
+#define TOMBO_COUNTS_WIRE_MAX 30u
+uint16_t tombo_max_rate_hz(uint32_t baud);
+
 /* Board configuration that station commands change. */
 struct tombo_board {
     uint16_t rate_hz;
     uint16_t ppr;
     uint16_t tx_seq;
+    uint16_t max_rate_hz; /* from the UART baud rate: SET_RATE above it is refused (TOMBO_ERR_BAUD) */
     bool config_changed;
     bool hello_requested;
 };
@@ -174,6 +221,9 @@ void tombo_board_counts_frame(struct tombo_board *board, uint32_t t_us,
                               const int32_t counts[TOMBO_NUM_ROTORS], uint8_t flags,
                               struct tombo_frame *out);
 void tombo_board_hello_frame(struct tombo_board *board, uint32_t t_us, struct tombo_frame *out);
+/* A status frame (e.g. TOMBO_STATUS_TX_OVERRUN with the number of frames dropped). */
+void tombo_board_status_frame(struct tombo_board *board, uint32_t t_us, uint8_t code, uint8_t arg, uint32_t value,
+                              struct tombo_frame *out);
 
 #define TOMBO_FW_MAJOR 1u
 #define TOMBO_FW_MINOR 0u

@@ -5,7 +5,7 @@ CORE := ../core
 BUILD := build
 VECTORS := $(CORE)/vectors/frames.txt
 
-.PHONY: all test clean cross-rv32
+.PHONY: all test clean cross-rv32 main
 
 all: $(BUILD)/test_core $(BUILD)/tombo_sil
 
@@ -18,8 +18,16 @@ $(BUILD)/test_core: test_core.c $(CORE)/tombo_proto.c $(CORE)/tombo_proto.h | $(
 $(BUILD)/tombo_sil: sil.c $(CORE)/tombo_proto.c $(CORE)/tombo_proto.h | $(BUILD)
 	$(CC) $(CFLAGS) -I$(CORE) sil.c $(CORE)/tombo_proto.c -o $@
 
-test: $(BUILD)/test_core
+test: $(BUILD)/test_core main
 	./$(BUILD)/test_core $(VECTORS)
+
+# main/ (the ESP-IDF glue) compiled against idf_shim/, the ESP-IDF v5 declarations it uses: checks our
+# code against that API (types, arguments, warnings); the real build is `idf.py build` (see README).
+MAIN_CFLAGS ?= -std=gnu17 -Wall -Wextra -Werror -Wconversion -O2
+main: $(BUILD)/main.o
+$(BUILD)/main.o: ../main/main.c ../main/board_config.h $(CORE)/tombo_proto.h $(wildcard idf_shim/*.h idf_shim/*/*.h) | $(BUILD)
+	$(CC) $(MAIN_CFLAGS) -Iidf_shim -I$(CORE) -I../main -c ../main/main.c -o $@
+	@echo "main/ compiles against the ESP-IDF v5 API shim: $@"
 
 # The core alone for a 32-bit freestanding RISC-V target (ESP32-C3 class):
 # catches int-width assumptions. Needs Debian's gcc-riscv64-linux-gnu.

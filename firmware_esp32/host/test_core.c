@@ -267,6 +267,80 @@ static size_t make_cmd(uint8_t type, uint32_t value, uint8_t *wire)
     return tombo_encode_frame(&f, wire, TOMBO_MAX_WIRE);
 }
 
+/*
+ * A PCNT unit that resets to 0 at +-limit, read by the sampler while the overflow interrupt is
+ * delayed by 0..3 samples (masked by the sampler's critical section, or just late): every delta must
+ * be the true motion, with no spike of a whole limit, forwards and backwards.
+ */
+static void test_counter_read_survives_a_late_overflow_interrupt(void)
+{
+    const int32_t limit = 30000;
+    for (int dir = -1; dir <= 1; dir += 2) {
+        for (int32_t speed = 1; speed < limit / 2; speed = speed * 3 + 7) {
+            for (int delay = 0; delay <= 3; ++delay) {
+                int32_t hw = 0;            /* the hardware counter */
+                int32_t resets_hw = 0;     /* resets the hardware made */
+                int32_t resets_isr = 0;    /* resets the ISR has reported */
+                int pending_for[8] = {0};  /* samples each unreported reset still waits */
+                int n_pending = 0;
+                struct tombo_counter c;
+                tombo_counter_init(&c, limit, hw, resets_isr);
+                int32_t prev = 0;
+                bool ok = true;
+                for (int k = 0; k < 400 && ok; ++k) {
+                    hw += dir * speed;
+                    if (hw >= limit || hw <= -limit) {
+                        hw -= (hw > 0 ? limit : -limit);
+                        resets_hw += hw >= 0 && dir > 0 ? 1 : -1;
+                        if (n_pending < 8) {
+                            pending_for[n_pending++] = delay;
+                        }
+                    }
+                    /* interrupts whose delay has run out are handled before this read */
+                    for (int i = 0; i < n_pending;) {
+                        if (pending_for[i] == 0) {
+                            resets_isr += dir;
+                            pending_for[i] = pending_for[--n_pending];
+                        } else {
+                            pending_for[i]--;
+                            ++i;
+                        }
+                    }
+                    int32_t total = tombo_counter_read(&c, hw, resets_isr);
+                    ok = (total - prev) == dir * speed;
+                    prev = total;
+                }
+                (void)resets_hw;
+                CHECK(ok);
+            }
+        }
+    }
+}
+
+static void test_glitch_filter_and_rate_limits_follow_the_hardware(void)
+{
+    CHECK(tombo_glitch_ns(2048u, 7500u) == 976u);                /* half of a 1953 ns level */
+    CHECK(tombo_glitch_ns(48u, 7500u) == TOMBO_GLITCH_MAX_NS);   /* 41666 ns asked: clamped */
+    CHECK(tombo_glitch_ns(100u, 7500u) == TOMBO_GLITCH_MAX_NS);
+    CHECK(tombo_reads_per_frame(50u) == 4u && tombo_reads_per_frame(1000u) == 1u && tombo_reads_per_frame(150u) == 2u);
+    CHECK(tombo_max_rate_hz(921600u) == 3072u);                  /* 30-byte frames, 10 bits a byte */
+    CHECK(tombo_max_rate_hz(115200u) == 384u);
+    struct tombo_board b;
+    tombo_board_init(&b);
+    b.max_rate_hz = tombo_max_rate_hz(115200u);
+    uint8_t wire[TOMBO_MAX_WIRE];
+    struct tombo_frame cmd = {.version = TOMBO_PROTO_VERSION, .type = TOMBO_CMD_SET_RATE, .seq = 1u, .t_us = 0u};
+    cmd.body.rate_hz = 1000u;
+    size_t n = tombo_encode_frame(&cmd, wire, sizeof wire);
+    struct tombo_frame reply;
+    bool has_reply = false;
+    CHECK(tombo_board_handle_command(&b, wire, n - 1u, 0u, &reply, &has_reply) == TOMBO_ERR_BAUD);
+    CHECK(has_reply && reply.type == TOMBO_TYPE_STATUS && reply.body.status.code == TOMBO_STATUS_NACK);
+    CHECK(reply.body.status.value == TOMBO_ERR_BAUD && b.rate_hz == TOMBO_DEFAULT_RATE_HZ);
+    tombo_board_status_frame(&b, 5u, TOMBO_STATUS_TX_OVERRUN, 0u, 17u, &reply);
+    CHECK(reply.body.status.code == TOMBO_STATUS_TX_OVERRUN && reply.body.status.value == 17u);
+}
+
 static void test_command_parser(void)
 {
     struct tombo_board board;
@@ -373,6 +447,8 @@ int main(int argc, char **argv)
     test_cobs_known_answers();
     test_shared_vectors(vectors);
     test_accumulator_wraps();
+    test_counter_read_survives_a_late_overflow_interrupt();
+    test_glitch_filter_and_rate_limits_follow_the_hardware();
     test_command_parser();
     test_random_round_trip_and_garbage();
     printf("%d passed, %d failed\n", passed, failed);

@@ -18,12 +18,8 @@
 #define TOMBO_PCNT_HIGH_LIMIT 30000
 #define TOMBO_PCNT_LOW_LIMIT (-30000)
 
-/*
- * Glitch filter: at TOMBO_MAX_RPM a channel level lasts half a pulse period,
- * 60e9 / (rpm * ppr * 2) ns (1953 ns at 7500 rpm, 2048 PPR). Reject anything
- * shorter than half of that, so real edges always pass.
- */
-#define TOMBO_GLITCH_NS(ppr) ((uint32_t)(60000000000ULL / ((unsigned long long)TOMBO_MAX_RPM * (ppr) * 2ULL) / 2ULL))
+/* The glitch filter width is tombo_glitch_ns(ppr, TOMBO_MAX_RPM) (core): half the shortest channel
+ * level at TOMBO_MAX_RPM, clamped to the 12.8 us the PCNT hardware takes. */
 
 static const int tombo_gpio_a[4] = {CONFIG_TOMBO_GPIO_ROTOR1_A, CONFIG_TOMBO_GPIO_ROTOR2_A,
                                     CONFIG_TOMBO_GPIO_ROTOR3_A, CONFIG_TOMBO_GPIO_ROTOR4_A};

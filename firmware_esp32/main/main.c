@@ -8,6 +8,7 @@
 #include "board_config.h"
 #include "driver/pulse_cnt.h"
 #include "driver/uart.h"
+#include "esp_attr.h"
 #include "esp_log.h"
 #include "esp_timer.h"
 #include "freertos/FreeRTOS.h"
@@ -18,14 +19,18 @@
 static const char *TAG = "tombo";
 
 static pcnt_unit_handle_t s_units[TOMBO_NUM_ROTORS];
-static struct tombo_accum s_accum[TOMBO_NUM_ROTORS];
-static portMUX_TYPE s_accum_lock = portMUX_INITIALIZER_UNLOCKED;
+static struct tombo_counter s_counter[TOMBO_NUM_ROTORS];
+/* Resets each counter made at its limits, as the overflow interrupt saw them (+1 high, -1 low). */
+static volatile int32_t s_resets[TOMBO_NUM_ROTORS];
+static portMUX_TYPE s_count_lock = portMUX_INITIALIZER_UNLOCKED;
 static struct tombo_board s_board;
 static portMUX_TYPE s_board_lock = portMUX_INITIALIZER_UNLOCKED;
 static esp_timer_handle_t s_sample_timer;
 static QueueHandle_t s_tx_queue;
 static volatile uint8_t s_pending_flags;
 static int64_t s_next_deadline_us;
+static uint16_t s_read_index; /* reads since the last frame */
+static volatile uint32_t s_tx_dropped; /* frames the full TX queue refused since the last TX_OVERRUN */
 
 typedef struct {
     uint8_t len;
@@ -34,21 +39,48 @@ typedef struct {
 
 static bool IRAM_ATTR on_watch_point(pcnt_unit_handle_t unit, const pcnt_watch_event_data_t *ev, void *ctx)
 {
+    (void)unit;
     int rotor = (int)(intptr_t)ctx;
-    portENTER_CRITICAL_ISR(&s_accum_lock);
-    tombo_accum_overflow(&s_accum[rotor], ev->watch_point_value);
-    portEXIT_CRITICAL_ISR(&s_accum_lock);
+    portENTER_CRITICAL_ISR(&s_count_lock);
+    s_resets[rotor] += ev->watch_point_value > 0 ? 1 : -1;
+    portEXIT_CRITICAL_ISR(&s_count_lock);
     s_pending_flags |= TOMBO_FLAG_OVERFLOW;
     return false;
 }
 
-static void queue_frame(const struct tombo_frame *f)
+static bool queue_frame(const struct tombo_frame *f)
 {
     wire_msg_t msg;
     msg.len = (uint8_t)tombo_encode_frame(f, msg.bytes, sizeof msg.bytes);
     if (msg.len != 0 && xQueueSend(s_tx_queue, &msg, 0) != pdTRUE) {
         s_pending_flags |= TOMBO_FLAG_SAMPLE_LATE; /* UART could not keep up */
+        s_tx_dropped++;
+        return false;
     }
+    return true;
+}
+
+/* After an overflow of the TX queue, the first frame that fits again is a TX_OVERRUN status with
+ * the number of frames lost, so the station knows why its sequence numbers jumped. */
+static void report_tx_overrun(uint32_t now_us)
+{
+    uint32_t dropped = s_tx_dropped;
+    if (dropped == 0u || uxQueueSpacesAvailable(s_tx_queue) == 0u) {
+        return;
+    }
+    struct tombo_frame st;
+    portENTER_CRITICAL(&s_board_lock);
+    tombo_board_status_frame(&s_board, now_us, TOMBO_STATUS_TX_OVERRUN, 0u, dropped, &st);
+    portEXIT_CRITICAL(&s_board_lock);
+    if (queue_frame(&st)) {
+        s_tx_dropped -= dropped;
+    }
+}
+
+static void set_glitch_filter(int rotor, uint16_t ppr)
+{
+    pcnt_glitch_filter_config_t filter = {.max_glitch_ns = tombo_glitch_ns(ppr, TOMBO_MAX_RPM)};
+    ESP_ERROR_CHECK(pcnt_unit_set_glitch_filter(s_units[rotor], &filter));
 }
 
 static void setup_encoder(int rotor, uint16_t ppr)
@@ -58,8 +90,7 @@ static void setup_encoder(int rotor, uint16_t ppr)
         .low_limit = TOMBO_PCNT_LOW_LIMIT,
     };
     ESP_ERROR_CHECK(pcnt_new_unit(&unit_cfg, &s_units[rotor]));
-    pcnt_glitch_filter_config_t filter = {.max_glitch_ns = TOMBO_GLITCH_NS(ppr)};
-    ESP_ERROR_CHECK(pcnt_unit_set_glitch_filter(s_units[rotor], &filter));
+    set_glitch_filter(rotor, ppr);
 
     /* x4 decoding: both edges of both channels, direction from the other channel's level. */
     pcnt_chan_config_t a_cfg = {.edge_gpio_num = tombo_gpio_a[rotor], .level_gpio_num = tombo_gpio_b[rotor]};
@@ -80,7 +111,19 @@ static void setup_encoder(int rotor, uint16_t ppr)
     ESP_ERROR_CHECK(pcnt_unit_enable(s_units[rotor]));
     ESP_ERROR_CHECK(pcnt_unit_clear_count(s_units[rotor]));
     ESP_ERROR_CHECK(pcnt_unit_start(s_units[rotor]));
-    tombo_accum_init(&s_accum[rotor], 0);
+    tombo_counter_init(&s_counter[rotor], TOMBO_PCNT_HIGH_LIMIT, 0, 0);
+}
+
+/* SET_PPR: the glitch filter follows the new pulse width (the unit must be stopped and disabled). */
+static void apply_ppr(uint16_t ppr)
+{
+    for (int i = 0; i < (int)TOMBO_NUM_ROTORS; ++i) {
+        ESP_ERROR_CHECK(pcnt_unit_stop(s_units[i]));
+        ESP_ERROR_CHECK(pcnt_unit_disable(s_units[i]));
+        set_glitch_filter(i, ppr);
+        ESP_ERROR_CHECK(pcnt_unit_enable(s_units[i]));
+        ESP_ERROR_CHECK(pcnt_unit_start(s_units[i]));
+    }
 }
 
 static void sample_cb(void *arg)
@@ -88,34 +131,48 @@ static void sample_cb(void *arg)
     (void)arg;
     int64_t now = esp_timer_get_time();
     int32_t counts[TOMBO_NUM_ROTORS];
-    uint8_t flags = s_pending_flags;
-    s_pending_flags = 0;
+    uint8_t flags = 0u;
     for (int i = 0; i < (int)TOMBO_NUM_ROTORS; ++i) {
         int raw = 0;
-        if (pcnt_unit_get_count(s_units[i], &raw) != ESP_OK) {
+        /* The hardware count and the resets the interrupt has seen, read together: an overflow can
+         * no longer land between the read and its accumulation. */
+        portENTER_CRITICAL(&s_count_lock);
+        esp_err_t err = pcnt_unit_get_count(s_units[i], &raw);
+        counts[i] = tombo_counter_read(&s_counter[i], err == ESP_OK ? raw : s_counter[i].last_raw, s_resets[i]);
+        portEXIT_CRITICAL(&s_count_lock);
+        if (err != ESP_OK) {
             flags |= TOMBO_FLAG_ROTOR_ERROR(i);
         }
-        portENTER_CRITICAL(&s_accum_lock);
-        counts[i] = tombo_accum_sample(&s_accum[i], (int16_t)raw);
-        portEXIT_CRITICAL(&s_accum_lock);
     }
     struct tombo_frame f;
     portENTER_CRITICAL(&s_board_lock);
-    uint32_t period_us = 1000000u / s_board.rate_hz;
-    if (s_next_deadline_us != 0 && now - s_next_deadline_us > (int64_t)(period_us / 2u)) {
-        flags |= TOMBO_FLAG_SAMPLE_LATE;
+    uint16_t reads = tombo_reads_per_frame(s_board.rate_hz);
+    bool send = ++s_read_index >= reads;
+    if (send) {
+        s_read_index = 0u;
+        flags |= s_pending_flags;
+        s_pending_flags = 0u;
+        uint32_t period_us = 1000000u / s_board.rate_hz;
+        if (s_next_deadline_us != 0 && now - s_next_deadline_us > (int64_t)(period_us / 2u)) {
+            flags |= TOMBO_FLAG_SAMPLE_LATE;
+        }
+        s_next_deadline_us = now + period_us;
+        tombo_board_counts_frame(&s_board, (uint32_t)now, counts, flags, &f);
     }
-    s_next_deadline_us = now + period_us;
-    tombo_board_counts_frame(&s_board, (uint32_t)now, counts, flags, &f);
     portEXIT_CRITICAL(&s_board_lock);
-    queue_frame(&f);
+    if (send) {
+        report_tx_overrun((uint32_t)now);
+        (void)queue_frame(&f);
+    }
 }
 
 static void restart_timer(uint16_t rate_hz)
 {
-    esp_timer_stop(s_sample_timer); /* not running on first call: ignore the error */
+    (void)esp_timer_stop(s_sample_timer); /* not running on the first call: that error is expected */
     s_next_deadline_us = 0;
-    ESP_ERROR_CHECK(esp_timer_start_periodic(s_sample_timer, 1000000u / rate_hz));
+    s_read_index = 0u;
+    uint64_t read_period_us = 1000000u / ((uint32_t)rate_hz * tombo_reads_per_frame(rate_hz));
+    ESP_ERROR_CHECK(esp_timer_start_periodic(s_sample_timer, read_period_us));
 }
 
 static void tx_task(void *arg)
@@ -153,17 +210,22 @@ static void rx_task(void *arg)
             bool has_reply = false;
             portENTER_CRITICAL(&s_board_lock);
             uint16_t old_rate = s_board.rate_hz;
+            uint16_t old_ppr = s_board.ppr;
             int err = tombo_board_handle_command(&s_board, frame, n, (uint32_t)esp_timer_get_time(), &reply, &has_reply);
             uint16_t new_rate = s_board.rate_hz;
+            uint16_t new_ppr = s_board.ppr;
             portEXIT_CRITICAL(&s_board_lock);
             if (err != TOMBO_OK) {
                 ESP_LOGW(TAG, "command rejected: error %d", err);
+            }
+            if (new_ppr != old_ppr) {
+                apply_ppr(new_ppr);
             }
             if (new_rate != old_rate) {
                 restart_timer(new_rate);
             }
             if (has_reply) {
-                queue_frame(&reply);
+                (void)queue_frame(&reply);
             }
         }
         n = 0;
@@ -174,7 +236,8 @@ static void rx_task(void *arg)
 void app_main(void)
 {
     tombo_board_init(&s_board);
-    s_board.rate_hz = TOMBO_BOOT_RATE_HZ;
+    s_board.max_rate_hz = tombo_max_rate_hz(TOMBO_UART_BAUD);
+    s_board.rate_hz = TOMBO_BOOT_RATE_HZ <= s_board.max_rate_hz ? TOMBO_BOOT_RATE_HZ : s_board.max_rate_hz;
     s_board.ppr = tombo_ppr_valid(TOMBO_BOOT_PPR) ? TOMBO_BOOT_PPR : TOMBO_DEFAULT_PPR;
 
     uart_config_t uart_cfg = {
@@ -197,7 +260,7 @@ void app_main(void)
 
     struct tombo_frame hello;
     tombo_board_hello_frame(&s_board, (uint32_t)esp_timer_get_time(), &hello);
-    queue_frame(&hello);
+    (void)queue_frame(&hello);
 
     const esp_timer_create_args_t timer_args = {.callback = sample_cb, .name = "tombo_sample"};
     ESP_ERROR_CHECK(esp_timer_create(&timer_args, &s_sample_timer));

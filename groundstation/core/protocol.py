@@ -73,6 +73,9 @@ class DecodeError(enum.IntEnum):
     VERSION = 4
     TYPE = 5
     RANGE = 6
+    BUFFER = 7
+    #: a SET_RATE the board's UART cannot carry (core: tombo_max_rate_hz, 3072 Hz at 921600 baud)
+    BAUD = 8
 
 
 class FrameError(ValueError):

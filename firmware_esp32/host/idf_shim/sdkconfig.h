@@ -1,0 +1,14 @@
+/* The Kconfig defaults of firmware_esp32/main/Kconfig.projbuild, as idf.py would generate them. */
+#pragma once
+#define CONFIG_TOMBO_UART_BAUD 921600
+#define CONFIG_TOMBO_RATE_HZ 50
+#define CONFIG_TOMBO_PPR 2048
+#define CONFIG_TOMBO_MAX_RPM 7500
+#define CONFIG_TOMBO_GPIO_ROTOR1_A 32
+#define CONFIG_TOMBO_GPIO_ROTOR1_B 33
+#define CONFIG_TOMBO_GPIO_ROTOR2_A 25
+#define CONFIG_TOMBO_GPIO_ROTOR2_B 26
+#define CONFIG_TOMBO_GPIO_ROTOR3_A 27
+#define CONFIG_TOMBO_GPIO_ROTOR3_B 14
+#define CONFIG_TOMBO_GPIO_ROTOR4_A 18
+#define CONFIG_TOMBO_GPIO_ROTOR4_B 19
