@@ -56,6 +56,31 @@ def test_sil_board_accumulates_16_bit_counters_across_their_wrap(host_build: Non
     assert rpm[-1][1] == pytest.approx(7500.0)
 
 
+def test_sil_board_reads_pcnt_units_without_a_spike_when_the_overflow_interrupt_is_late(host_build: None) -> None:
+    """The board's PCNT units reset to 0 at +-30000 and the overflow interrupt can run after the next
+    read (masked by the sampler's critical section): the counts still advance by exactly the motion,
+    rotor 1 forwards at 7000 counts a read with its interrupt one read late, rotor 2 backwards with it
+    on time. (Read and accumulate apart, one such overflow added 30000 counts: a one-frame spike.)"""
+    limit, step = 30000, 7000
+    lines, hw, late = ["limit 30000"], [0, 0, 0, 0], []
+    for k in range(60):
+        hw[0] += step
+        if hw[0] >= limit:
+            hw[0] -= limit
+            late.append(k + 1)  # the interrupt arrives one read later
+        hw[1] -= step
+        if hw[1] <= -limit:
+            hw[1] += limit
+            lines.append("isr 1 -1")
+        lines += ["isr 0 1" for due in late if due == k]
+        lines.append(f"{k * 1000} {hw[0]} {hw[1]} 0 0")
+    frames = [f for f in _sil(lines) if isinstance(f.body, Counts)]
+    assert len(frames) == 60
+    counts = [f.body.counts for f in frames]
+    for a, b in zip(counts, counts[1:], strict=False):
+        assert (b[0] - a[0], b[1] - a[1]) == (step, -step)
+
+
 def test_sil_board_answers_commands_and_rejects_corrupt_ones(host_build: None) -> None:
     good = encode_frame(PyFrame(1, 0, SetRate(1000))).hex()
     ping = encode_frame(PyFrame(2, 0, Ping(0xCAFEF00D))).hex()

@@ -4,6 +4,9 @@
  * stdin, one command per line:
  *   t_us raw1 raw2 raw3 raw4     16-bit hardware counter readings at board time t_us
  *   ovf ROTOR LIMIT              the counter of ROTOR (0..3) hit LIMIT and was cleared
+ *   limit L                      from now on the counters are PCNT units that reset to 0 at +-L,
+ *                                read as the board reads them (tombo_counter_read)
+ *   isr ROTOR STEP               the overflow interrupt of ROTOR ran: STEP +1 (high limit) or -1
  *   cmd HEX                      a station->board wire frame (COBS bytes in hex)
  * stdout: the wire frames the board would send (binary), starting with a hello.
  */
@@ -35,6 +38,9 @@ int main(void)
 {
     struct tombo_board board;
     struct tombo_accum acc[TOMBO_NUM_ROTORS];
+    struct tombo_counter pcnt[TOMBO_NUM_ROTORS];
+    int32_t resets[TOMBO_NUM_ROTORS] = {0, 0, 0, 0};
+    long limit = 0; /* 0: free-running 16-bit counters (tombo_accum) */
     struct tombo_frame f;
     char line[512];
     bool started = false;
@@ -61,6 +67,19 @@ int main(void)
             }
             continue;
         }
+        if (strncmp(line, "limit ", 6) == 0) {
+            limit = strtol(line + 6, NULL, 10);
+            started = false;
+            continue;
+        }
+        if (strncmp(line, "isr ", 4) == 0) {
+            int rotor = 0;
+            long step = 0;
+            if (sscanf(line + 4, "%d %ld", &rotor, &step) == 2 && rotor >= 0 && rotor < 4) {
+                resets[rotor] += (int32_t)step;
+            }
+            continue;
+        }
         unsigned long t = 0;
         long raw[4];
         if (sscanf(line, "%lu %ld %ld %ld %ld", &t, &raw[0], &raw[1], &raw[2], &raw[3]) != 5) {
@@ -69,6 +88,13 @@ int main(void)
         }
         int32_t counts[TOMBO_NUM_ROTORS];
         for (unsigned i = 0; i < TOMBO_NUM_ROTORS; ++i) {
+            if (limit > 0) {
+                if (!started) {
+                    tombo_counter_init(&pcnt[i], (int32_t)limit, (int32_t)raw[i], resets[i]);
+                }
+                counts[i] = tombo_counter_read(&pcnt[i], (int32_t)raw[i], resets[i]);
+                continue;
+            }
             int16_t r = (int16_t)raw[i];
             if (!started) {
                 tombo_accum_init(&acc[i], r);
