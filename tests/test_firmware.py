@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import shutil
 import subprocess
 
@@ -77,7 +78,7 @@ def test_sil_board_reads_pcnt_units_without_a_spike_when_the_overflow_interrupt_
     frames = [f for f in _sil(lines) if isinstance(f.body, Counts)]
     assert len(frames) == 60
     counts = [f.body.counts for f in frames]
-    for a, b in zip(counts, counts[1:], strict=False):
+    for a, b in itertools.pairwise(counts):
         assert (b[0] - a[0], b[1] - a[1]) == (step, -step)
 
 
