@@ -27,6 +27,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 
 def _add_pipeline(p: argparse.ArgumentParser) -> None:
     p.add_argument("--detector", choices=["seed", "ours"], help="collision detector (default seed: Algorithm 4.1)")
+    p.add_argument("--board-rate", type=int, metavar="HZ", help="set the board's frame rate on connect (e.g. 1000)")
+    p.add_argument("--board-ppr", type=int, metavar="N", help="set the board's encoder PPR on connect")
     p.add_argument("--window-ms", type=float, help="speed window in ms (default 20, the seed's 50 Hz windows)")
     p.add_argument("--ppr", type=int, help="encoder PPR if the board sends no hello (default 2048)")
     p.add_argument(
@@ -81,6 +83,8 @@ def _build_config(args: argparse.Namespace, **extra: object) -> config.Config:
         "detector": getattr(args, "detector", None),
         "window_ms": getattr(args, "window_ms", None),
         "ppr": getattr(args, "ppr", None),
+        "board_rate": getattr(args, "board_rate", None),
+        "board_ppr": getattr(args, "board_ppr", None),
         "detector_params": params or None,
         **extra,
     }
@@ -150,6 +154,33 @@ async def _run_with_autopilot(cfg: config.Config, args: argparse.Namespace, flig
         exit_after_mission=False,
     )
     await fly_session(plan)
+    return 0
+
+
+def cmd_board(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    from groundstation.io.board import Board
+
+    _build_config(args)
+    with Board(args.url, args.baud) as board:
+        if args.board_command == "info":
+            hello = board.hello()
+        elif args.board_command == "set-rate":
+            hello = board.set_rate(args.hz)
+        elif args.board_command == "set-ppr":
+            hello = board.set_ppr(args.ppr)
+        else:
+            print(f"pong from {args.url} in {board.ping():.1f} ms")
+            return 0
+    info = {"url": args.url, **asdict(hello), "counts_per_rev": 4 * hello.ppr}
+    if getattr(args, "json", False):
+        print(json.dumps(info))
+    else:
+        print(
+            f"{args.url}: tombo firmware {hello.fw_major}.{hello.fw_minor}, {hello.n_rotors} rotors, "
+            f"{hello.rate_hz} Hz, {hello.ppr} PPR ({4 * hello.ppr} counts/rev, x4 decoding)"
+        )
     return 0
 
 
@@ -586,6 +617,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--api-port", type=int, help="REST API port (default 8000)")
     _add_bus(p, viewer_default="none")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("board", help="the encoder board as a device: its hello, rate, PPR, a ping")
+    bsub_board = p.add_subparsers(dest="board_command", metavar="ACTION", required=True)
+    for name, text in (
+        ("info", "print the board's hello: firmware, rate, PPR"),
+        ("set-rate", "set the frame rate (Hz) and confirm it from the next hello"),
+        ("set-ppr", "set the encoder PPR (the AMT10E3 DIP-switch setting) and confirm it"),
+        ("ping", "round trip of a ping"),
+    ):
+        b = bsub_board.add_parser(name, help=text)
+        _add_common(b)
+        b.add_argument("url", help="board URL: /dev/ttyUSB0, a pty path, socket://HOST:PORT")
+        b.add_argument("--baud", type=int, default=921600, help="serial baud rate (default 921600)")
+        if name == "info":
+            b.add_argument("--json", action="store_true", help="one JSON object")
+        elif name == "set-rate":
+            b.add_argument("hz", type=int, help="frames per second")
+        elif name == "set-ppr":
+            b.add_argument("ppr", type=int, help="pulses per revolution")
+        b.set_defaults(func=cmd_board)
 
     p = sub.add_parser("monitor", help="live rotor speeds, ratios and link errors of a board (--json for scripts)")
     _add_common(p)

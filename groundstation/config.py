@@ -44,6 +44,10 @@ class Config:
     #: what the vehicle does when the encoder link drops in flight: continue (fly the plan, detection off,
     #: warn), hold (PX4 Hold), land
     on_encoder_loss: str = "continue"
+    #: the board's frame rate [Hz] and encoder PPR the station sets on connect when its hello differs
+    #: (0: leave the board as it is)
+    board_rate: int = 0
+    board_ppr: int = 0
     #: what the vehicle is told when the service is stopped (SIGINT/SIGTERM) while flying: hold, land, none
     on_shutdown: str = "hold"
     #: Section 4.3 reaction distances: d for hover (4.3.1.1) and trajectory (4.3.2.1) reactions, and l_a,

@@ -23,7 +23,17 @@ from typing import Protocol
 from groundstation.config import Config
 from groundstation.core.detector import CollisionEvent, make_detector
 from groundstation.core.pipeline import EncoderPipeline, FrameResult
-from groundstation.core.protocol import Frame, HelloRequest, encode_frame
+from groundstation.core.protocol import (
+    Counts,
+    Frame,
+    Hello,
+    HelloRequest,
+    SetPpr,
+    SetRate,
+    Status,
+    StatusCode,
+    encode_frame,
+)
 from groundstation.io.link import Chunk, LinkEvent, SerialLink
 from groundstation.io.rawlog import RawLogWriter
 
@@ -110,11 +120,12 @@ class EncoderService:
         self.first_seq: int | None = None  # board seq of the first and last frame seen (benchmarks count loss)
         self.last_seq: int | None = None
         self.on_detection = on_detection
+        self._board_asked = False  # a SET_RATE/SET_PPR went out on this connection
         #: results waiting for the sinks; drained by ``drain`` after the hot path of their chunk
         self._for_sinks: deque[FrameResult] = deque()
         self._drain_scheduled = False
 
-    def send(self, body: HelloRequest) -> bool:
+    def send(self, body: HelloRequest | SetRate | SetPpr) -> bool:
         self._seq = (self._seq + 1) & 0xFFFF
         return self.link.write(encode_frame(Frame(self._seq, 0, body)))
 
@@ -124,6 +135,8 @@ class EncoderService:
         decoded_ns = time.monotonic_ns()
         self.stats.chunks += 1
         for frame in frames:
+            if type(frame.body) is not Counts:
+                self._board_frame(frame.body)
             result = self.pipeline.process(frame)
             if result.event is not None and self.on_detection is not None:
                 stamps = StageStamps(chunk.t_mono_ns or decoded_ns, decoded_ns, time.monotonic_ns())
@@ -171,9 +184,43 @@ class EncoderService:
             if self.stats.sink_errors % 1000 == 1:
                 log.exception("a sink failed (%d so far); the other sinks go on", self.stats.sink_errors)
 
+    def _board_frame(self, body: object) -> None:
+        """The board's hello and answers: set its rate and PPR to the configured ones (once per
+        connection), and confirm them from the hello that follows."""
+        cfg = self.cfg
+        if isinstance(body, Hello):
+            wrong = [
+                (name, want, have)
+                for name, want, have in (("rate", cfg.board_rate, body.rate_hz), ("PPR", cfg.board_ppr, body.ppr))
+                if want and want != have
+            ]
+            if not wrong:
+                if self._board_asked:
+                    log.info("board configured: %d Hz, %d PPR", body.rate_hz, body.ppr, extra={"url": self.link.url})
+                self._board_asked = False
+                return
+            if self._board_asked:
+                log.error(
+                    "the board still reports %s after being told; it keeps its setting",
+                    ", ".join(f"{n} {h} (asked {w})" for n, w, h in wrong),
+                    extra={"url": self.link.url},
+                )
+                return
+            self._board_asked = True
+            for name, want, have in wrong:
+                log.info("board %s is %s: setting %s", name, have, want, extra={"url": self.link.url})
+                self.send(SetRate(want) if name == "rate" else SetPpr(want))
+        elif isinstance(body, Status) and body.code in (StatusCode.ACK, StatusCode.NACK) and self._board_asked:
+            if body.code == StatusCode.NACK:
+                from groundstation.io.board import nack_reason
+
+                log.error("the board refused the command %#x: %s", body.arg, nack_reason(body))
+            self.send(HelloRequest())  # the hello after it says what the board runs now
+
     def _handle_link(self, event: LinkEvent) -> None:
         self.drain()  # the frames before a link change reach the sinks before the change does
         if event.kind == "connected":
+            self._board_asked = False
             if self.link.stats.connects > 1:
                 self.stats.reconnects += 1
                 self.pipeline.reset_stream()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import subprocess
 import sys
@@ -372,3 +373,45 @@ def test_run_with_a_refused_arm_ends_in_one_error_line_not_a_traceback(tombo_gs:
     con = sqlite3.connect(store)
     kinds = [r[0] for r in con.execute("SELECT kind FROM link_incidents ORDER BY id")]
     assert kinds.count("command_failed") == 3 and kinds[-1] == "failed", kinds
+
+
+def test_board_commands_read_and_set_the_emulated_board(tombo_gs: list[str]) -> None:
+    """`tombo-gs board`: hello, set-rate (confirmed by the next hello), a refused rate with its reason,
+    set-ppr and ping, against the emulated board on a pty as against a real one."""
+    board, path = start_board(tombo_gs, "--profile", "hover", "--rate", "100", "--duration", "30")
+    try:
+        info = subprocess.run([*tombo_gs, "board", "info", path, "--json"], capture_output=True, text=True, timeout=30)
+        assert info.returncode == 0, info.stderr
+        assert json.loads(info.stdout)["rate_hz"] == 100 and json.loads(info.stdout)["counts_per_rev"] == 8192
+        fast = subprocess.run([*tombo_gs, "board", "set-rate", path, "1000"], capture_output=True, text=True)
+        assert fast.returncode == 0 and "1000 Hz" in fast.stdout, fast.stderr
+        too_fast = subprocess.run([*tombo_gs, "board", "set-rate", path, "5000"], capture_output=True, text=True)
+        assert too_fast.returncode != 0 and "3072 Hz at most" in too_fast.stderr
+        ppr = subprocess.run([*tombo_gs, "board", "set-ppr", path, "1024"], capture_output=True, text=True)
+        assert ppr.returncode == 0 and "1024 PPR" in ppr.stdout, ppr.stderr
+        ping = subprocess.run([*tombo_gs, "board", "ping", path], capture_output=True, text=True, timeout=30)
+        assert ping.returncode == 0 and ping.stdout.startswith("pong from")
+    finally:
+        board.terminate()
+        board.wait(10)
+        board.stdout.close()  # type: ignore[union-attr]
+
+
+def test_monitor_sets_the_board_rate_on_connect(tombo_gs: list[str]) -> None:
+    """A board flashed at 100 Hz, `monitor --board-rate 500`: the station sets it on connect and the
+    frames that follow come 2 ms apart."""
+    board, path = start_board(tombo_gs, "--profile", "hover", "--rate", "100", "--duration", "30")
+    try:
+        out = subprocess.run(
+            [*tombo_gs, "monitor", path, "--json", "--board-rate", "500", "--duration", "3"],
+            capture_output=True, text=True, timeout=30,
+        )  # fmt: skip
+    finally:
+        board.terminate()
+        board.wait(10)
+        board.stdout.close()  # type: ignore[union-attr]
+    assert out.returncode == 0, out.stderr[-2000:]
+    t_us = [json.loads(line)["t_us"] for line in out.stdout.splitlines() if '"seq"' in line]
+    gaps = [b - a for a, b in itertools.pairwise(t_us[-200:])]
+    assert len(gaps) > 100 and sorted(gaps)[len(gaps) // 2] == 2000, gaps[:20]
+    assert "setting 500" in out.stderr and "board configured: 500 Hz" in out.stderr

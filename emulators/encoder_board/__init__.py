@@ -59,6 +59,10 @@ log = logging.getLogger("tombo.emulator.encoder")
 TWO_PI = 2.0 * math.pi
 
 
+#: What a 921600 baud UART carries of 30-byte frames (firmware core: tombo_max_rate_hz) [Hz].
+MAX_RATE_AT_921600_BAUD = 921600 // (10 * 30)
+
+
 class AngleSource(Protocol):
     """Rotor angles in radians at board time t_s; called with increasing t_s."""
 
@@ -307,6 +311,8 @@ class BoardSim:
             case SetRate(rate_hz=r):
                 if not RATE_MIN_HZ <= r <= RATE_MAX_HZ:
                     return Frame(self._next_seq(), t_us, Status(StatusCode.NACK, 0x10, 6))
+                if r > MAX_RATE_AT_921600_BAUD:  # the firmware's tombo_max_rate_hz(921600)
+                    return Frame(self._next_seq(), t_us, Status(StatusCode.NACK, 0x10, 8))
                 self.config_changed = self.config_changed or r != self.rate_hz
                 self.rate_hz = r
                 return Frame(self._next_seq(), t_us, Status(StatusCode.ACK, 0x10, 0))
