@@ -57,6 +57,8 @@ TICK_S = 0.05
 #: Hold / Land: tries before the failure is raised as an incident, and the pause between them.
 SAFETY_TRIES = 3
 SAFETY_RETRY_S = 0.3
+#: /health calls the MAVLink link degraded when telemetry is older than this [s] (the watchdog's 1.5 s).
+MAVLINK_STALE_S = 1.5
 #: Detection -> setpoint-handed latencies kept for the histogram on the bus and in /status.
 LATENCY_WINDOW = 1000
 
@@ -526,6 +528,32 @@ class ServiceAdapter:
             "latency": {"last_stages_ms": last, "detected_to_handed": h.latency_summary()},
             "command_failures": h.commander.failures,
         }
+
+    def health(self) -> dict[str, Any]:
+        """ok, and per check whether it is and why not: encoder link, MAVLink link, store, detector."""
+        h = self.hil
+        link = h.encoder.link.stats
+        age = h.bridge.telemetry_age_s()
+        checks: dict[str, dict[str, Any]] = {
+            "encoder_link": {"ok": bool(link.connected), "detail": link.url if link.connected else "not connected"},
+            "mavlink": {
+                "ok": age < MAVLINK_STALE_S,
+                "detail": f"telemetry {age:.2f} s old" if age != math.inf else "no telemetry yet",
+            },
+        }
+        try:
+            h.store.db.execute("SELECT 1").fetchone()
+            checks["store"] = {"ok": True, "detail": str(h.store.path)}
+        except Exception as exc:  # a closed or broken database is what this check is for
+            checks["store"] = {"ok": False, "detail": f"{type(exc).__name__}: {exc}"}
+        last_t = h.encoder.pipeline.speed.last_t_s
+        checks["detector"] = {
+            "ok": last_t is not None,
+            "detail": f"{h.encoder.pipeline.detector.name}, fed up to board time {last_t:.3f} s"
+            if last_t is not None
+            else "no speeds yet",
+        }
+        return {"ok": all(c["ok"] for c in checks.values()), "checks": checks}
 
     def events(self, since_id: int, limit: int) -> list[dict[str, Any]]:
         return self.hil.store.events(self.hil.flight, since_id, limit)

@@ -139,7 +139,11 @@ MUTATING = [
 
 async def test_reads_are_open_and_describe_the_service(api) -> None:  # type: ignore[no-untyped-def]
     client, _hil, _, _board = api
-    assert (await client.get("/health")).json() == {"ok": True}
+    deadline = time.monotonic() + 5
+    while (r := await client.get("/health")).status_code != 200 and time.monotonic() < deadline:
+        await asyncio.sleep(0.1)  # until the first speeds have come through
+    assert r.status_code == 200 and r.json()["ok"], r.json()
+    assert set(r.json()["checks"]) == {"encoder_link", "mavlink", "store", "detector"}
     status = (await client.get("/status")).json()
     assert status["detector"] == "seed" and "vehicle" in status and "encoder_link" in status
     assert (await client.get("/events")).json()["events"] == []
@@ -265,6 +269,23 @@ async def test_state_stream_sends_server_sent_events_with_state_and_new_collisio
     collision = json.loads(data[kinds.index("collision")])
     assert collision["propeller"] == 3 and collision["t_s"] == 12.5
     assert "vehicle" in json.loads(data[0])
+
+
+async def test_health_is_503_with_the_part_that_failed_when_the_encoder_link_is_down(api) -> None:  # type: ignore[no-untyped-def]
+    client, _hil, _emu, board = api
+    board.unplug(2.0)
+    deadline = time.monotonic() + 5
+    while (r := await client.get("/health")).status_code == 200 and time.monotonic() < deadline:
+        await asyncio.sleep(0.1)
+    assert r.status_code == 503
+    checks = r.json()["checks"]
+    assert not checks["encoder_link"]["ok"] and checks["mavlink"]["ok"] and checks["store"]["ok"]
+    # and healthy again once the board is back (the fixture must not stop mid-reconnect: that ended
+    # the process with a native crash at exit, see the session note)
+    deadline = time.monotonic() + 10
+    while (r := await client.get("/health")).status_code != 200 and time.monotonic() < deadline:
+        await asyncio.sleep(0.1)
+    assert r.status_code == 200
 
 
 async def test_encoder_loss_in_flight_runs_the_configured_action(api) -> None:  # type: ignore[no-untyped-def]

@@ -32,6 +32,8 @@ class Controlled(Protocol):
 
     def status(self) -> dict[str, Any]: ...
 
+    def health(self) -> dict[str, Any]: ...
+
     def events(self, since_id: int, limit: int) -> list[dict[str, Any]]: ...
 
     def collision_map(self) -> list[dict[str, Any]]: ...
@@ -81,8 +83,11 @@ def create_app(service: Controlled, token: str, geofence: Geofence | None = None
     auth = [Depends(require_token)]
 
     @app.get("/health")
-    async def health() -> dict[str, Any]:
-        return {"ok": True}
+    async def health() -> JSONResponse:
+        """Each part the flight depends on, and 503 when any is degraded (for a load balancer, a
+        dashboard or a script that must not start a mission on a half-working station)."""
+        body = service.health()
+        return JSONResponse(status_code=200 if body["ok"] else 503, content=body)
 
     @app.get("/status")
     async def status() -> dict[str, Any]:

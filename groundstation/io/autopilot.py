@@ -125,6 +125,16 @@ class AutopilotBridge:
             if isinstance(result, Exception):
                 log.error("autopilot task %s had failed: %r", t.get_name(), result)
         self._tasks, self._stream = [], None
+        # The native plugins, then the instance, in that order and now: left to the garbage collector at
+        # interpreter exit they were destroyed in any order, and a process that had opened many bridges
+        # (the test suite) ended in a native crash after its last test.
+        for name in ("tel", "action", "offboard"):
+            plugin = self.__dict__.pop(name, None)
+            if plugin is not None:
+                plugin.destroy()
+        if self._mavsdk is not None:
+            self._mavsdk.destroy()
+            self._mavsdk = None
 
     # --- telemetry ------------------------------------------------------------------------
 

@@ -79,6 +79,10 @@ class EncoderStatus:
             "detections": len(s.stats.events),
         }
 
+    def health(self) -> dict[str, object]:
+        connected = bool(self.service.link.stats.connected)
+        return {"ok": connected, "checks": {"encoder_link": {"ok": connected, "detail": self.service.link.url}}}
+
     def events(self, since_id: int, limit: int) -> list[dict[str, object]]:
         items = [{"id": k + 1, **e.as_dict()} for k, e in enumerate(self.service.stats.events)]
         return [e for e in items if int(e["id"]) > since_id][:limit]  # type: ignore[call-overload]
