@@ -151,15 +151,17 @@ def _board(rate_hz: int, seed: int, impacts: int, spacing_s: float, out: Any, st
             pending.append((t_imp, prop))
             done_impacts += 1
             next_impact_s += spacing_s
-        frame = sim.sample(t_board)
+        wire = encode_frame(sim.sample(t_board))
+        # Stamped before the write: this process runs below the service's priority, and a stamp taken
+        # after it could land after the service had already answered the frame.
+        written = time.monotonic_ns()
         try:
-            os.write(master, encode_frame(frame))
+            os.write(master, wire)
             frames += 1
         except BlockingIOError:
             pass
         except OSError:
             break
-        written = time.monotonic_ns()
         for item in [p for p in pending if p[0] < t_board]:
             pending.remove(item)
             out.put((int((t0 + item[0]) * 1e9), written, item[1]))
