@@ -73,11 +73,12 @@ async def test_a_second_process_receives_every_detection_and_the_speeds_at_1khz_
     assert published and received == published  # every detection of both vehicles, none lost
     assert seen["vehicles"] == ["tombo1", "tombo2"]  # two vehicles, separate keys
     # One speed per 20 ms window per vehicle, none missing, over the span each service read (when a
-    # loaded machine let it open its pty is not what this pins: pyserial drops what came before).
+    # loaded machine let it open its pty is not what this pins: pyserial drops what came before; a CI
+    # run once opened one 2.1 s late, so the span asked for is 3 s of the 7 s streamed).
     for vehicle, times in seen["by_vehicle"].items():
         t = sorted(times)
         windows = round((t[-1] - t[0]) / 0.02) + 1
-        assert windows > 250 and len(t) == windows, (vehicle, len(t), windows)
+        assert windows > 150 and len(t) == windows, (vehicle, len(t), windows)
     assert seen["bad"] == 0
 
 
