@@ -100,11 +100,22 @@ class RpmProfile:
     noise_rpm: float = 0.0
 
     def rpm(self, t_s: np.ndarray) -> np.ndarray:
-        """Speeds (len(t), 4) at the given times, vectorised."""
+        """Speeds (len(t), 4) at the given times, vectorised.
+
+        One segment search for the four rotors, and only the impacts whose shape overlaps the times
+        asked for: a board at 1 kHz calls this for every frame, so its cost is the board's CPU."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        out = np.stack([np.interp(t, self.base_t_s, self.base_rpm[:, i]) for i in range(NUM_ROTORS)], axis=1)
+        bt = self.base_t_s
+        # (np.minimum/np.maximum, not np.clip: clip's dtype checks cost more than the rest together)
+        i = np.minimum(np.maximum(np.searchsorted(bt, t, side="right"), 1), len(bt) - 1)
+        t0, t1 = bt[i - 1], bt[i]
+        w = np.minimum(np.maximum((t - t0) / np.where(t1 > t0, t1 - t0, 1.0), 0.0), 1.0)[:, None]
+        out = self.base_rpm[i - 1] * (1.0 - w) + self.base_rpm[i] * w
+        t_lo, t_hi = (float(t.min()), float(t.max())) if t.size > 1 else (float(t[0]), float(t[0]))
         for imp in self.impacts:
             shape = np.asarray(imp.shape)
+            if t_hi < imp.t_s or t_lo >= imp.t_s + imp.step_s * len(shape):
+                continue  # outside its shape the factor is 1 (hold and linear alike)
             if imp.mode == "hold":
                 k = np.floor((t - imp.t_s) / imp.step_s).astype(int)
                 inside = (k >= 0) & (k < len(shape))
@@ -200,14 +211,33 @@ class ProfileAngles:
     def angles_at(self, t_s: float) -> np.ndarray:
         if t_s > self._t:
             n = max(1, math.ceil((t_s - self._t) / self.max_step_s))
-            edges = np.linspace(self._t, t_s, n + 1)
-            mids = 0.5 * (edges[:-1] + edges[1:])
+            mids = self._t + (np.arange(n) + 0.5) * ((t_s - self._t) / n)
             rpm = self.profile.rpm(mids)
             if self.profile.noise_rpm > 0.0:
                 rpm = rpm + self._rng.normal(0.0, self.profile.noise_rpm, rpm.shape)
             self._angle = self._angle + SPIN * (rpm.sum(axis=0) * (t_s - self._t) / n) * TWO_PI / 60.0
             self._t = t_s
         return self._angle.copy()
+
+    def angles_at_many(self, times_s: np.ndarray) -> np.ndarray:
+        """The angles (len(times), 4) at increasing times, in one vectorised integration: the same
+        midpoint rule as ``angles_at`` with each interval cut into equal steps of at most
+        ``max_step_s``. A 1 kHz board costs ~0.2 ms a frame one at a time, mostly numpy call overhead."""
+        ts = np.asarray(times_s, dtype=float)
+        starts = np.concatenate(([self._t], ts[:-1]))
+        spans = ts - starts
+        if ts.size == 0 or np.any(spans < 0.0):
+            raise ValueError("angles_at_many needs increasing times after the last one asked for")
+        n = max(1, math.ceil(float(spans.max()) / self.max_step_s))
+        steps = spans / n
+        mids = starts[:, None] + (np.arange(n)[None, :] + 0.5) * steps[:, None]  # (m, n)
+        rpm = self.profile.rpm(mids.ravel()).reshape(ts.size, n, NUM_ROTORS)
+        if self.profile.noise_rpm > 0.0:
+            rpm = rpm + self._rng.normal(0.0, self.profile.noise_rpm, rpm.shape)
+        increments = SPIN * (rpm.sum(axis=1) * steps[:, None]) * TWO_PI / 60.0
+        angles = self._angle + np.cumsum(increments, axis=0)
+        self._angle, self._t = angles[-1].copy(), float(ts[-1])
+        return angles
 
 
 class FlightAngles:
@@ -302,6 +332,24 @@ class BoardSim:
 
     def step(self) -> Frame:
         return self.sample(self.t_s + self.period_s)
+
+    def sample_many(self, times_s: np.ndarray) -> list[Frame]:
+        """Counts frames at several increasing times at once, for a source with ``angles_at_many``
+        (the same frames ``sample`` would give, to rounding)."""
+        angles = self.source.angles_at_many(times_s)  # type: ignore[attr-defined]
+        raw = np.floor(angles / TWO_PI * counts_per_rev(self.ppr)).astype(np.int64)
+        if self._offset is None:
+            self._offset = raw[0].copy()
+        wrapped = ((raw - self._offset + (1 << 31)) % (1 << 32)) - (1 << 31)
+        frames = []
+        for t_s, counts in zip(np.asarray(times_s, dtype=float), wrapped.tolist(), strict=True):
+            flags = 0
+            if self.config_changed:
+                flags |= Flag.CONFIG_CHANGED
+                self.config_changed = False
+            frames.append(Frame(self._next_seq(), self.board_time_us(float(t_s)), Counts(tuple(counts), flags)))
+        self.t_s = float(times_s[-1])
+        return frames
 
     def handle(self, frame: Frame) -> Frame | None:
         """Answer a station command like tombo_board_handle_command."""

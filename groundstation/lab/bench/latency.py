@@ -27,13 +27,14 @@ import os
 import select
 import socket
 import sqlite3
+import struct
 import subprocess
 import sys
 import tempfile
 import threading
 import time
 import tty
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -51,10 +52,18 @@ DROP_STEP_S = 0.004
 #: Between impacts: longer than either detector's hold-off (1 s) and the reaction's flight.
 SPACING_S = 1.3
 SET_POSITION_TARGET_LOCAL_NED = 84
+#: Linux's socket option for kernel receive timestamps (struct timespec); Python does not name it
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 #: Scheduling priority of the emulated hardware, the drones and the boards (0 = the service's own; 19 =
 #: lowest). They stand in for separate hardware: at a lower priority they cannot take the ground
 #: station's cores (a board process alone takes half a core at 1 kHz, a drone a fifth).
 EMULATED_HARDWARE_NICE = 10
+#: Frames the board computes at once: one at a time a 1 kHz board took 0.2 ms of CPU a frame, most
+#: of it numpy call overhead, and two thirds of a core in all; ten at a time, 0.06 ms.
+CHUNK_FRAMES = 10
+CHUNK_S = 0.01  # ... and at most this far ahead: impacts are put in the profile 49 ms before they begin
+#: An impact counts as quiet when the hypervisor took less than this share of the CPU around it [%]
+QUIET_STEAL_PCT = 10.0
 #: A setpoint this far from the previous one carries a new target [m] (a hover reaction moves 0.7 m).
 NEW_TARGET_M = 0.05
 MISSION_TOML = """
@@ -85,14 +94,21 @@ def _relay(drone_side_port: int, service_port: int, out: Any, stop: Any) -> None
     a.bind(("127.0.0.1", drone_side_port))
     b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     b.bind(("127.0.0.1", 0))
+    # The kernel stamps each datagram from the service as it arrives (SO_TIMESTAMPNS, CLOCK_REALTIME):
+    # the relay's own wake-up on a busy machine is then not part of the figure.
+    b.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
     drone_addr: tuple[str, int] | None = None
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
     while not stop.is_set():
         ready, _, _ = select.select([a, b], [], [], 0.1)
         for s in ready:
-            data, addr = s.recvfrom(65536)
+            data, anc, _, addr = s.recvmsg(65536, socket.CMSG_SPACE(16))
             t = time.monotonic_ns()
+            for level, kind, stamp in anc:
+                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(stamp) >= 16:
+                    sec, nsec = struct.unpack("qq", stamp[:16])
+                    t = sec * 1_000_000_000 + nsec - (time.time_ns() - time.monotonic_ns())
             if s is a:
                 drone_addr = addr
                 b.sendto(data, ("127.0.0.1", service_port))
@@ -135,6 +151,8 @@ def _board(rate_hz: int, seed: int, impacts: int, spacing_s: float, out: Any, st
     done_impacts = 0
     frames = 0
     k = 0
+    chunk: list[bytes] = []
+    chunk_frames = max(1, min(CHUNK_FRAMES, round(CHUNK_S * rate_hz)))  # never past the impacts scheduled
     while not stop.is_set():
         t_board = k * period
         wait = t_board - (time.monotonic() - t0)
@@ -151,7 +169,9 @@ def _board(rate_hz: int, seed: int, impacts: int, spacing_s: float, out: Any, st
             pending.append((t_imp, prop))
             done_impacts += 1
             next_impact_s += spacing_s
-        wire = encode_frame(sim.sample(t_board))
+        if not chunk:  # the next frames, computed together (impacts are scheduled >= 49 ms ahead)
+            chunk = [encode_frame(f) for f in sim.sample_many(period * np.arange(k, k + chunk_frames))][::-1]
+        wire = chunk.pop()
         # Stamped before the write: this process runs below the service's priority, and a stamp taken
         # after it could land after the service had already answered the frame.
         written = time.monotonic_ns()
@@ -175,6 +195,29 @@ def _board(rate_hz: int, seed: int, impacts: int, spacing_s: float, out: Any, st
 # --- one run ---------------------------------------------------------------------------------------
 
 
+def _cpu_ticks() -> tuple[int, int]:
+    """(all, stolen) CPU ticks of the machine so far, from /proc/stat (0, 0 where there is none)."""
+    try:
+        with open("/proc/stat") as f:
+            values = [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return 0, 0
+    return sum(values[:8]), (values[7] if len(values) > 7 else 0)
+
+
+def _sample_steal(stop: threading.Event, out: list[tuple[int, int, int]], period_s: float = 0.05) -> None:
+    while not stop.is_set():
+        out.append((time.monotonic_ns(), *_cpu_ticks()))
+        stop.wait(period_s)
+
+
+def _steal_pct(samples: list[tuple[int, int, int]], t0_ns: int, t1_ns: int) -> float:
+    inside = [s for s in samples if t0_ns <= s[0] <= t1_ns]
+    if len(inside) < 2 or inside[-1][1] == inside[0][1]:
+        return math.nan
+    return 100.0 * (inside[-1][2] - inside[0][2]) / (inside[-1][1] - inside[0][1])
+
+
 @dataclass
 class LatencyResult:
     rate_hz: int
@@ -192,6 +235,10 @@ class LatencyResult:
     frames_received: int
     wall_s: float
     api_polls: int = 0
+    #: share of the machine's CPU time the hypervisor gave to other guests during the impacts [%]
+    steal_pct: float = math.nan
+    #: per impact, the steal share of the 0.1 s around it [%] (same order as impact_to_socket_ms)
+    impact_steal_pct: list[float] = field(default_factory=list)
 
     def render(self) -> str:
         head = (
@@ -212,6 +259,18 @@ class LatencyResult:
         lines.append(_row("drop begins -> setpoint on the socket", self.true_impact_to_socket_ms))
         lines.append(_row("impact -> setpoint on the socket", self.impact_to_socket_ms))
         lat = self.impact_to_socket_ms
+        if self.impact_steal_pct:
+            quiet = [x for x, st in zip(lat, self.impact_steal_pct, strict=True) if st < QUIET_STEAL_PCT]
+            lines.append(
+                f"  CPU time stolen by the hypervisor during the impacts: {self.steal_pct:.1f} % (a stolen core "
+                "runs nothing, whatever its priority); "
+                + (
+                    f"impact -> socket p99 over the {len(quiet)} impacts with < {QUIET_STEAL_PCT:.0f} % steal in "
+                    f"their 0.1 s: {np.percentile(quiet, 99):.2f} ms"
+                    if quiet
+                    else "no impact had a quiet 0.1 s"
+                )
+            )
         p50, p99 = (np.percentile(lat, 50), np.percentile(lat, 99)) if lat else (math.nan, math.nan)
         lines.append(f"impact->setpoint on the socket: p50 {p50:.2f} ms, p99 {p99:.2f} ms (n={len(lat)})")
         return "\n".join(lines)
@@ -255,8 +314,8 @@ def _stages_from_store(paths: list[Path]) -> tuple[dict[str, list[float]], int, 
     return out, n, read_ns
 
 
-def _match(impacts_ns: list[int], setpoints: list[tuple[int, float, float, float]]) -> list[float]:
-    """Impact -> the first setpoint after it whose target moved from the one before it (ms)."""
+def _match(impacts_ns: list[int], setpoints: list[tuple[int, float, float, float]]) -> list[tuple[int, float]]:
+    """(impact, ms to the first setpoint after it whose target moved from the one before it)."""
     changes: list[int] = []
     prev: tuple[float, float, float] | None = None
     for t, x, y, z in setpoints:
@@ -267,7 +326,7 @@ def _match(impacts_ns: list[int], setpoints: list[tuple[int, float, float, float
     for t_imp in impacts_ns:
         nxt = next((t for t in changes if t >= t_imp), None)
         if nxt is not None and nxt - t_imp < 0.5e9:
-            out.append((nxt - t_imp) / 1e6)
+            out.append((t_imp, (nxt - t_imp) / 1e6))
     return out
 
 
@@ -348,6 +407,7 @@ def run(
     files = contextlib.ExitStack()  # the processes' logs, kept in the run's folder
     decoder: dict[str, Any] = {}
     polls = [0]
+    steal_samples: list[tuple[int, int, int]] = []
     try:
         for i in range(vehicles):
             relay_port, service_port = free_port(), free_port()
@@ -399,6 +459,9 @@ def run(
             poller = threading.Thread(target=_poll_status, args=(api_port, poll_stop, polls), daemon=True)
             poller.start()
         time.sleep(1.0 if vehicles == 1 else 5.0)  # the other vehicles take off too
+        steal_stop = threading.Event()
+        sampler = threading.Thread(target=_sample_steal, args=(steal_stop, steal_samples), daemon=True)
+        sampler.start()
         start_impacts.set()
         for k in range(impacts):
             time.sleep(spacing_s)
@@ -406,6 +469,8 @@ def run(
                 print(f"  {k + 1}/{impacts} impacts", file=sys.stderr, flush=True)
         time.sleep(1.0)
         decoder = _decoder_stats(api_port)
+        steal_stop.set()
+        sampler.join(timeout=1)
         poll_stop.set()
         if poller is not None:
             poller.join(timeout=3)
@@ -439,9 +504,12 @@ def run(
         r.join(timeout=3)
     lat: list[float] = []
     true_lat: list[float] = []
+    impact_steal: list[float] = []
     for reports, sps in zip(board_reports, setpoints, strict=True):
-        lat += _match([r[1] for r in reports if len(r) == 3], sps)
-        true_lat += _match([r[0] for r in reports if len(r) == 3], sps)
+        pairs = _match([r[1] for r in reports if len(r) == 3], sps)
+        lat += [ms for _, ms in pairs]
+        impact_steal += [_steal_pct(steal_samples, t - 50_000_000, t + 50_000_000) for t, _ in pairs]
+        true_lat += [ms for _, ms in _match([r[0] for r in reports if len(r) == 3], sps)]
     stages, detections, read_ns = _stages_from_store([s for s in stores if s.exists()])
     impacts_ns = sorted(r[1] for reports in board_reports for r in reports if len(r) == 3)
     # the pty hop and the detector's own confirmation: impact written -> the detecting frame read
@@ -470,6 +538,8 @@ def run(
         frames_received=int(decoder.get("frames", -1)),
         wall_s=time.monotonic() - t_start,
         api_polls=polls[0] if load else 0,
+        steal_pct=_steal_pct(steal_samples, 0, time.monotonic_ns()),
+        impact_steal_pct=impact_steal,
     )
 
 
