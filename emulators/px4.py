@@ -33,6 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from emulators.physics.flight import Flight, Setpoint
 from emulators.physics.params import VehicleConfig
 from groundstation.core.frames import euler_from_rot, expm_so3, quat_from_rot, rot_from_quat
+from groundstation.core.preflight import offboard_loss_action
 
 log = logging.getLogger("tombo.emulator.px4")
 
@@ -93,25 +94,63 @@ class Param:
     kind: int  # MAV_PARAM_TYPE_REAL32 or _INT32
 
 
-def _params() -> dict[str, Param]:
+#: PX4's own defaults (v1.14+ parameter reference: commander, navigator/RTL, multicopter position
+#: control) for every parameter the emulation serves: what a freshly flashed Pixhawk answers.
+PX4_DEFAULTS: dict[str, tuple[float, bool]] = {  # name: (value, is INT32)
+    "COM_DISARM_LAND": (2.0, False),
+    "COM_DISARM_PRFLT": (10.0, False),
+    "COM_DL_LOSS_T": (10, True),
+    "COM_OBL_RC_ACT": (0, True),  # 0 = Position mode; without RC PX4 falls to NAV_RCL_ACT
+    "COM_OF_LOSS_T": (1.0, False),
+    "COM_RC_IN_MODE": (3, True),  # RC or MAVLink joystick, the first seen
+    "MAV_SYS_ID": (1, True),
+    "MIS_TAKEOFF_ALT": (2.5, False),
+    "MPC_LAND_SPEED": (0.7, False),
+    "MPC_XY_VEL_MAX": (12.0, False),
+    "MPC_Z_VEL_MAX_DN": (1.5, False),
+    "MPC_Z_VEL_MAX_UP": (3.0, False),
+    "NAV_ACC_RAD": (10.0, False),
+    "NAV_DLL_ACT": (0, True),  # no action on ground-station link loss
+    "NAV_RCL_ACT": (2, True),  # Return on manual-control loss
+    "RTL_RETURN_ALT": (30.0, False),
+    "SYS_AUTOSTART": (4001, True),
+    "TOMBO_L1_EN": (1, True),  # ours: the chapter-3 L1 augmentation on/off
+}
+#: The Tombo arena airframe, as a lab sets it once with `tombo-gs preflight --fix` (README, "Beside a
+#: real drone"), and what `tombo-gs emulate drone` serves unless told --px4-defaults: Hold when the
+#: station goes silent, no stick input, and the speeds the chapter-3/5 arena flights use.
+TOMBO_ARENA: dict[str, float] = {
+    "COM_OBL_RC_ACT": 5,
+    "COM_RC_IN_MODE": 4,
+    "MPC_XY_VEL_MAX": 2.0,
+    "MPC_Z_VEL_MAX_DN": 1.0,
+    "MPC_Z_VEL_MAX_UP": 1.0,
+    "NAV_ACC_RAD": 0.3,
+    "RTL_RETURN_ALT": 1.0,
+}
+
+
+def px4_params(airframe: dict[str, float] | None = None) -> dict[str, Param]:
     f, i = mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32
-    return {
-        "COM_DISARM_LAND": Param(2.0, f),
-        "COM_DISARM_PRFLT": Param(10.0, f),
-        "COM_OBL_RC_ACT": Param(5, i),  # 5 = Hold on offboard loss (PX4 enum)
-        "COM_OF_LOSS_T": Param(1.0, f),
-        "COM_RC_IN_MODE": Param(4, i),  # stick input disabled: this vehicle flies from a ground station
-        "MAV_SYS_ID": Param(1, i),
-        "MIS_TAKEOFF_ALT": Param(2.5, f),
-        "MPC_LAND_SPEED": Param(0.7, f),
-        "MPC_XY_VEL_MAX": Param(2.0, f),
-        "MPC_Z_VEL_MAX_DN": Param(1.0, f),
-        "MPC_Z_VEL_MAX_UP": Param(1.0, f),
-        "NAV_ACC_RAD": Param(0.3, f),
-        "RTL_RETURN_ALT": Param(10.0, f),
-        "SYS_AUTOSTART": Param(4001, i),
-        "TOMBO_L1_EN": Param(1, i),
-    }
+    values = {name: v for name, (v, _) in PX4_DEFAULTS.items()} | (TOMBO_ARENA if airframe is None else airframe)
+    return {name: Param(values[name], i if is_int else f) for name, (_, is_int) in PX4_DEFAULTS.items()}
+
+
+def set_params(params: dict[str, Param], assignments: list[str]) -> None:
+    """``NAME=VALUE`` assignments (``emulate drone --param``); an unknown name or a bad value is a
+    ValueError that lists what there is."""
+    for item in assignments:
+        name, sep, text = item.partition("=")
+        name = name.strip().upper()
+        if not sep or name not in params:
+            raise ValueError(f"--param {item!r}: expected NAME=VALUE with NAME one of {', '.join(sorted(params))}")
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(f"--param {item!r}: {text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise ValueError(f"--param {item!r}: the value must be finite")
+        params[name].value = float(int(value)) if params[name].kind == mavlink.MAV_PARAM_TYPE_INT32 else value
 
 
 def _to_wire(p: Param) -> float:
@@ -166,7 +205,7 @@ class PX4Core:
     flight: Flight
     sysid: int = 1
     compid: int = 1
-    params: dict[str, Param] = field(default_factory=_params)
+    params: dict[str, Param] = field(default_factory=px4_params)
     mode: str = "HOLD"
     landed_since_s: float | None = None
     offboard: OffboardTarget = field(default_factory=OffboardTarget)
@@ -400,6 +439,13 @@ class PX4Core:
             self._heartbeat_now = False
             self.outbox.append(self.heartbeat())
 
+    def load_params(self, params: dict[str, Param]) -> None:
+        """Serve ``params`` from now on, applied to the physics as a PARAM_SET of each would be."""
+        params["TOMBO_L1_EN"].value = 1 if self.flight.controller.l1_enabled else 0
+        self.params = params
+        for name in params:
+            self._param_changed(name)
+
     def _param_changed(self, name: str) -> None:
         if name == "TOMBO_L1_EN":
             self.flight.controller.l1_enabled = bool(self.params[name].value)
@@ -461,9 +507,7 @@ class PX4Core:
             self._start_land()
         elif cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             self._ack(cmd, accepted)
-            self.set_mode("RTL")
-            alt = max(-self.flight.state.p[2], 1.0)
-            self.flight.setpoint = Setpoint(p=np.array([0.0, 0.0, -alt]), yaw=self.flight.yaw)
+            self._start_rtl()
         elif cmd == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
             self._ack(cmd, accepted)
             self._hold()
@@ -535,6 +579,32 @@ class PX4Core:
         self.set_mode("HOLD")
         self.flight.hold_here()
 
+    def _start_rtl(self) -> None:
+        """Return: at RTL_RETURN_ALT or the current height, whichever is higher, over home, then land
+        (PX4's cone that lowers the return altitude near home is not modelled)."""
+        self.set_mode("RTL")
+        alt = max(-self.flight.state.p[2], self.params["RTL_RETURN_ALT"].value, 1.0)
+        self.flight.setpoint = Setpoint(p=np.array([0.0, 0.0, -alt]), yaw=self.flight.yaw)
+
+    def _offboard_lost(self) -> None:
+        """PX4's offboard-loss failsafe, the action read from the parameters as the station's preflight
+        reads it (no RC in this emulation)."""
+        values = {name: p.value for name, p in self.params.items()}
+        action = offboard_loss_action(values, rc_available=False)
+        log.warning("offboard setpoints stopped for more than COM_OF_LOSS_T: %s", action)
+        self.events.append("offboard lost")
+        self.offboard_lost_t_s = self.t_s
+        if action == "Land":
+            self._start_land()
+        elif action == "Return":
+            self._start_rtl()
+        elif action in ("Terminate", "Disarm"):
+            self.flight.disarm()
+            self.events.append("disarmed in the air")
+            self._heartbeat_now = True
+        else:
+            self._hold()
+
     def _start_land(self) -> None:
         self.set_mode("LAND")
         s = self.flight.state
@@ -605,10 +675,7 @@ class PX4Core:
         if self.mode == "RTL" and np.linalg.norm(s.p[:2]) < 0.3 and np.linalg.norm(s.v) < 0.3:
             self._start_land()
         if self.mode == "OFFBOARD" and self.t_s - self.offboard.t_s > self.params["COM_OF_LOSS_T"].value:
-            log.warning("offboard setpoints stopped for more than COM_OF_LOSS_T: Hold")
-            self.events.append("offboard lost")
-            self.offboard_lost_t_s = self.t_s
-            self._hold()
+            self._offboard_lost()
         if self.armed and s.in_contact and self.mode in ("LAND", "HOLD", "POSCTL", "RTL"):
             if self.landed_since_s is None:
                 self.landed_since_s = self.t_s

@@ -75,7 +75,7 @@ async def fly_session(plan: SessionPlan, on_service: Callable[[HILService], None
     hil: HILService | None = None
     try:
         store = Store(plan.store_path)
-        bridge = AutopilotBridge(plan.mavlink_url)
+        bridge = AutopilotBridge(plan.mavlink_url, forward=cfg.forward)
         await bridge.connect(timeout_s=plan.connect_timeout_s)
         # Opening Zenoh and Rerun takes seconds: not on the loop, where it starved the MAVLink telemetry
         # (a 2.3 s block read as "MAVLink silent" at every start).

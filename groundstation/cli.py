@@ -57,6 +57,24 @@ def _add_bus(p: argparse.ArgumentParser, viewer_default: str | None = None) -> N
         )
 
 
+def _add_flight(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--forward",
+        metavar="URL",
+        help="forward MAVLink to and from a second endpoint while flying, e.g. udpout://127.0.0.1:14550 (QGC)",
+    )
+    p.add_argument(
+        "--no-preflight", action="store_true", help="fly without judging PX4's failsafe parameters first (not advised)"
+    )
+
+
+def _flight_overrides(args: argparse.Namespace) -> dict[str, object]:
+    return {
+        "forward": getattr(args, "forward", None),
+        "preflight": False if getattr(args, "no_preflight", False) else None,
+    }
+
+
 def _bus_overrides(args: argparse.Namespace, viewer_default: str = "none") -> dict[str, object]:
     return {
         "zenoh_listen": getattr(args, "zenoh_listen", None),
@@ -121,6 +139,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         on_encoder_loss=args.on_encoder_loss,
         on_shutdown=args.on_shutdown,
         mavlink=args.mavlink,
+        **_flight_overrides(args),
         **_bus_overrides(args),
     )
     if not cfg.serial:
@@ -155,6 +174,54 @@ async def _run_with_autopilot(cfg: config.Config, args: argparse.Namespace, flig
     )
     await fly_session(plan)
     return 0
+
+
+def cmd_preflight(args: argparse.Namespace) -> int:
+    cfg = _build_config(args, mavlink=args.mavlink)
+    if not cfg.mavlink:
+        raise ConfigError("no autopilot: pass --mavlink URL (e.g. udpin://0.0.0.0:14540, serial:///dev/ttyACM0:921600)")
+    return asyncio.run(_preflight(cfg, args))
+
+
+def _confirm(question: str) -> bool:
+    """Ask on the terminal (or read the answer from a pipe); no answer is no."""
+    print(f"{question} [y/N] ", end="", file=sys.stderr, flush=True)
+    answer = sys.stdin.readline()
+    if not sys.stdin.isatty():
+        print(answer.strip(), file=sys.stderr)
+    return answer.strip().lower() in ("y", "yes")
+
+
+async def _preflight(cfg: config.Config, args: argparse.Namespace) -> int:
+    from groundstation.core.preflight import fmt_value
+    from groundstation.flight import preflight
+    from groundstation.io.autopilot import AutopilotBridge
+
+    bridge = AutopilotBridge(cfg.mavlink)
+    try:
+        await bridge.connect(timeout_s=args.connect_timeout, require_healthy=False)
+        findings = await preflight(bridge, cfg)
+        fixes = [f.fix for f in findings if not f.ok and f.fix is not None]
+        if args.fix and fixes:
+            for name, value in fixes:
+                if args.yes or _confirm(f"set {name} to {fmt_value(name, value)}?"):
+                    await bridge.set_param(name, value)
+                    log.warning("set %s to %s", name, fmt_value(name, value))
+            findings = await preflight(bridge, cfg)
+        failed = [f for f in findings if not f.ok]
+        for f in findings:
+            if f.ok:
+                log.info("ok: %s", f.line)
+        for f in failed:
+            print(f.line, flush=True)
+        if failed:
+            hint = "" if args.fix else f"; `tombo-gs preflight --mavlink {cfg.mavlink} --fix` sets the parameters"
+            log.error("preflight: %d of %d checks failed%s", len(failed), len(findings), hint)
+            return 1
+        log.info("preflight: ready to fly (%d checks)", len(findings))
+        return 0
+    finally:
+        await bridge.close()
 
 
 def cmd_board(args: argparse.Namespace) -> int:
@@ -315,13 +382,19 @@ def cmd_emulate_encoder(args: argparse.Namespace) -> int:
 
 def cmd_emulate_drone(args: argparse.Namespace) -> int:
     from emulators.physics.params import VehicleConfig
-    from emulators.px4 import PX4Emulator
+    from emulators.px4 import PX4Emulator, px4_params, set_params
 
     _build_config(args)
     if args.props not in ("tombo", "rigid"):
         raise ConfigError(f"--props {args.props!r}: choose tombo or rigid")
     config = VehicleConfig(propeller=args.props, l1=args.l1 == "on")
     emu = PX4Emulator(config, target_port=args.udp, bind_port=args.bind_port, speed=args.speed)
+    params = px4_params({} if args.px4_defaults else None)
+    try:
+        set_params(params, args.px4_param or [])
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    emu.core.load_params(params)
     if args.deny_arm:
         emu.core.deny_commands[400] = -1  # MAV_CMD_COMPONENT_ARM_DISARM
     print(
@@ -350,7 +423,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
         print(DEFAULT_SCENARIO if args.no_autopilot else DEFAULT_HIL_SCENARIO, end="")
         return 0
-    cfg = _build_config(args, api_host=args.api_host, api_port=args.api_port, **_bus_overrides(args, "rrd"))
+    cfg = _build_config(
+        args, api_host=args.api_host, api_port=args.api_port, **_flight_overrides(args), **_bus_overrides(args, "rrd")
+    )
     logs.set_context(flight_id=_flight_id())
     if is_profile_scenario(args.scenario) or args.profile is not None:
         opts = SimOptions.from_scenario(args.scenario) if args.scenario else SimOptions()
@@ -615,8 +690,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--api-host", help="REST API address (default 127.0.0.1)")
     p.add_argument("--api-port", type=int, help="REST API port (default 8000)")
+    _add_flight(p)
     _add_bus(p, viewer_default="none")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("preflight", help="PX4's failsafe parameters and state, judged for offboard flight")
+    _add_common(p)
+    p.add_argument(
+        "--mavlink", metavar="URL", help="PX4 link, e.g. udpin://0.0.0.0:14540 or serial:///dev/ttyACM0:921600"
+    )
+    p.add_argument("--connect-timeout", type=float, default=20.0, help="seconds to wait for the autopilot")
+    p.add_argument("--fix", action="store_true", help="offer to set each failed parameter, then check again")
+    p.add_argument("--yes", action="store_true", help="with --fix: set them without asking")
+    p.set_defaults(func=cmd_preflight)
 
     p = sub.add_parser("board", help="the encoder board as a device: its hello, rate, PPR, a ping")
     bsub_board = p.add_subparsers(dest="board_command", metavar="ACTION", required=True)
@@ -682,6 +768,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="print the built-in scenario (--no-autopilot: the lock-step one) as TOML and exit, to start your own",
     )
+    _add_flight(p)
     _add_bus(p, viewer_default="rrd")
     p.set_defaults(func=cmd_sim)
 
@@ -736,6 +823,14 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--duration", type=float, help="stop after this many emulated seconds")
     e.add_argument(
         "--deny-arm", action="store_true", help="refuse every arm command (as PX4 does when a preflight check fails)"
+    )
+    e.add_argument(
+        "--px4-defaults",
+        action="store_true",
+        help="serve stock PX4 parameters (a freshly flashed Pixhawk), not the Tombo arena airframe's",
+    )
+    e.add_argument(
+        "--px4-param", action="append", metavar="NAME=VALUE", help="set a PX4 parameter at start, e.g. COM_OF_LOSS_T=60"
     )
     e.set_defaults(func=cmd_emulate_drone)
 

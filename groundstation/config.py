@@ -48,6 +48,12 @@ class Config:
     #: (0: leave the board as it is)
     board_rate: int = 0
     board_ppr: int = 0
+    #: judge PX4's parameters and state before a mission flies (``tombo-gs preflight``); off only for a
+    #: vehicle whose failsafes are known to differ on purpose
+    preflight: bool = True
+    #: MAVLink forwarding while the station flies (QGroundControl, MAVProxy), a MAVSDK URL such as
+    #: udpout://127.0.0.1:14550 (empty: none)
+    forward: str = ""
     #: what the vehicle is told when the service is stopped (SIGINT/SIGTERM) while flying: hold, land, none
     on_shutdown: str = "hold"
     #: Section 4.3 reaction distances: d for hover (4.3.1.1) and trajectory (4.3.2.1) reactions, and l_a,

@@ -40,6 +40,7 @@ from groundstation.core.mission import (
     step_table,
 )
 from groundstation.core.pipeline import FrameResult
+from groundstation.core.preflight import Finding, Limits, judge
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, Plan, ReactionPlanner
 from groundstation.io.autopilot import AutopilotBridge, AutopilotCommandError
 from groundstation.io.bus import Bus, BusSink, NullBus
@@ -340,7 +341,19 @@ class HILService:
             out = nxt if nxt is not None else self.sequencer.commands_done(self.view())
 
     async def fly_mission(self) -> None:
-        """The mission, start to end, through the sequencer; ``abort`` ends it after the current command."""
+        """The mission, start to end, through the sequencer; ``abort`` ends it after the current command.
+        PX4's preflight first (``cfg.preflight``): a failed check ends the mission before the arm."""
+        if self.cfg.preflight:
+            failed = [f for f in await preflight(self.bridge, self.cfg) if not f.ok]
+            for f in failed:
+                log.error("preflight: %s", f.line)
+            if failed:
+                self.incident("preflight", "failed", "; ".join(f.line for f in failed))
+                raise MissionError(
+                    f"preflight failed ({len(failed)} check{'s' if len(failed) > 1 else ''}, above): set what they "
+                    f"name, or `tombo-gs preflight --mavlink {self.bridge.url} --fix`"
+                )
+            log.info("preflight: ready to fly")
         seq = self.sequencer
         await self.apply(seq.start(self.view()))
         while seq.flying:
@@ -475,6 +488,14 @@ class HILService:
             if self._tasks:  # commands in flight finish; the speed windows are stored with what there is
                 await asyncio.wait(set(self._tasks), timeout=2 * SAFETY_TRIES * SAFETY_RETRY_S + 6.0)
             self.store.end_flight(self.flight)
+
+
+async def preflight(bridge: AutopilotBridge, cfg: Config) -> list[Finding]:
+    """The vehicle's parameters and state judged against this station's reaction distances and
+    geofence ceiling (``core.preflight``)."""
+    facts = await bridge.preflight_facts()
+    limits = Limits(reaction_distance_m=max(cfg.d_hover_m, cfg.d_trajectory_m), ceiling_m=cfg.geofence().upper[2])
+    return judge(facts, limits)
 
 
 class _EventTap:

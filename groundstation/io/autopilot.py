@@ -19,6 +19,8 @@ import numpy as np
 from groundstation.core.errors import LinkTimeoutError, UnavailableError
 from groundstation.core.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
 from groundstation.core.mission import Setpoint
+from groundstation.core.preflight import PARAMS as PREFLIGHT_PARAMS
+from groundstation.core.preflight import VehicleFacts, fmt_value
 
 log = logging.getLogger("tombo.autopilot")
 
@@ -62,8 +64,10 @@ class Telemetry:
 
 
 class AutopilotBridge:
-    def __init__(self, url: str = "udpin://0.0.0.0:14540", setpoint_hz: float = 20.0) -> None:
+    def __init__(self, url: str = "udpin://0.0.0.0:14540", setpoint_hz: float = 20.0, forward: str = "") -> None:
         self.url = url
+        #: a second MAVLink connection that every message is forwarded to and from (QGroundControl)
+        self.forward = forward
         self.setpoint_hz = setpoint_hz
         self.telemetry = Telemetry()
         #: the last setpoint handed to the transport (a copy of the sequencer's; the stream repeats it)
@@ -79,15 +83,29 @@ class AutopilotBridge:
         self.setpoint_errors = 0
         self.last_setpoint_error: str | None = None
 
-    async def connect(self, timeout_s: float = 20.0) -> None:
-        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    async def connect(self, timeout_s: float = 20.0, require_healthy: bool = True) -> None:
+        """Connect and wait for the autopilot (and, with ``require_healthy``, for its health checks);
+        ``tombo-gs preflight`` connects without waiting, to report what is not healthy."""
+        from mavsdk.asyncio import ComponentType, Configuration, ForwardingOption, Mavsdk, MavsdkConnectionError
         from mavsdk.asyncio.plugins.action import ActionAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
         from mavsdk.plugins.offboard import Offboard
 
         log.info("connecting to the autopilot at %s", self.url)
         self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-        await self._mavsdk.add_any_connection(self.url)
+        forwarding = ForwardingOption.ON if self.forward else ForwardingOption.OFF
+        for url, what in ((self.url, "MAVLink connection"), (self.forward, "MAVLink forwarding")):
+            if not url:
+                continue
+            try:
+                await self._mavsdk.add_any_connection(url, forwarding)
+            except MavsdkConnectionError as exc:
+                raise UnavailableError(
+                    f"cannot open the {what} {url}: {exc} — URLs look like udpin://0.0.0.0:14540 (listen), "
+                    "udpout://HOST:14550 (send to), tcpout://HOST:5760 or serial:///dev/ttyACM0:921600"
+                ) from None
+            if url == self.forward:
+                log.info("forwarding MAVLink between %s and %s", self.url, url)
         self.system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
         if self.system is None:
             raise UnavailableError(
@@ -108,6 +126,8 @@ class AutopilotBridge:
             asyncio.create_task(self._watch_mode()),
             asyncio.create_task(self._watch_landed()),
         ]
+        if not require_healthy:
+            return
         log.info("waiting for the autopilot to be healthy")
         deadline = time.monotonic() + timeout_s
         async for ok in self.tel.subscribe_health_all_ok():
@@ -128,7 +148,7 @@ class AutopilotBridge:
         # The native plugins, then the instance, in that order and now: left to the garbage collector at
         # interpreter exit they were destroyed in any order, and a process that had opened many bridges
         # (the test suite) ended in a native crash after its last test.
-        for name in ("tel", "action", "offboard"):
+        for name in ("tel", "action", "offboard", "param"):
             plugin = self.__dict__.pop(name, None)
             if plugin is not None:
                 plugin.destroy()
@@ -165,6 +185,68 @@ class AutopilotBridge:
 
     def telemetry_age_s(self) -> float:
         return time.monotonic() - self.telemetry.updated_s if self.telemetry.updated_s else math.inf
+
+    # --- preflight ------------------------------------------------------------------------
+
+    def _params_plugin(self):  # type: ignore[no-untyped-def]
+        from mavsdk.asyncio.plugins.param import ParamAsync
+
+        if self.__dict__.get("param") is None:
+            self.param = ParamAsync(self.system)
+        return self.param
+
+    async def read_param(self, name: str, timeout_s: float = 3.0) -> float | None:
+        """One PX4 parameter (None when the autopilot does not answer or has no such parameter)."""
+        is_int = PREFLIGHT_PARAMS[name][0] if name in PREFLIGHT_PARAMS else False
+        plugin = self._params_plugin()
+        try:
+            get = plugin.get_param_int(name) if is_int else plugin.get_param_float(name)
+            return float(await asyncio.wait_for(get, timeout_s))
+        except Exception as exc:  # ParamError (no such parameter, wrong type) or a timeout: reported as unread
+            log.info("parameter %s not read: %s", name, getattr(exc, "_result", exc) or type(exc).__name__)
+            return None
+
+    async def set_param(self, name: str, value: float, timeout_s: float = 3.0) -> None:
+        is_int = PREFLIGHT_PARAMS[name][0] if name in PREFLIGHT_PARAMS else False
+        plugin = self._params_plugin()
+        setter = plugin.set_param_int(name, int(value)) if is_int else plugin.set_param_float(name, float(value))
+        await self._call(f"set {name} {fmt_value(name, value)}", setter, timeout_s)
+
+    async def _first(self, stream, timeout_s: float):  # type: ignore[no-untyped-def]
+        async def first():  # type: ignore[no-untyped-def]
+            async for item in stream:
+                return item
+            return None
+
+        try:
+            return await asyncio.wait_for(first(), timeout_s)
+        except Exception:  # not streamed on this link: the preflight reports it as not reported
+            return None
+
+    async def preflight_facts(self, timeout_s: float = 2.0) -> VehicleFacts:
+        """Parameters and state for ``core.preflight.judge``, read through MAVSDK's param and telemetry
+        plugins."""
+        params = {name: await self.read_param(name) for name in PREFLIGHT_PARAMS}
+        health, battery, rc = await asyncio.gather(
+            self._first(self.tel.subscribe_health(), timeout_s),
+            self._first(self.tel.subscribe_battery(), timeout_s),
+            self._first(self.tel.subscribe_rc_status(), timeout_s),
+        )
+        remaining = getattr(battery, "remaining_percent", None)
+        if remaining is not None and not math.isfinite(remaining):
+            remaining = None
+        age = self.telemetry_age_s()
+        return VehicleFacts(
+            params=params,
+            local_position_ok=None if health is None else bool(health.is_local_position_ok),
+            armable=None if health is None else bool(health.is_armable),
+            sensors_ok=None
+            if health is None
+            else bool(health.is_gyrometer_calibration_ok and health.is_accelerometer_calibration_ok),
+            rc_available=bool(getattr(rc, "is_available", False)),
+            battery_remaining=None if remaining is None else float(remaining) / 100.0,
+            position_age_s=None if math.isinf(age) else age,
+        )
 
     # --- commands -------------------------------------------------------------------------
 
