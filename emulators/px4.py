@@ -569,6 +569,8 @@ class PX4Core:
         elif name == "OFFBOARD":
             self.set_mode("OFFBOARD")
             self._apply_offboard()
+        elif name == "RTL":  # MAVSDK's return_to_launch is this mode switch, not MAV_CMD_NAV_RETURN_TO_LAUNCH
+            self._start_rtl()
         elif name == "POSCTL":
             self.set_mode("POSCTL")
             self.flight.hold_here()

@@ -13,7 +13,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from groundstation import __version__, config, logs
-from groundstation.core.errors import ConfigError, GroundStationError
+from groundstation.core.errors import ConfigError, GroundStationError, UnavailableError
+from groundstation.core.mission import OPERATOR_COMMANDS as API_COMMANDS
 
 log = logging.getLogger("tombo.cli")
 
@@ -222,6 +223,68 @@ async def _preflight(cfg: config.Config, args: argparse.Namespace) -> int:
         return 0
     finally:
         await bridge.close()
+
+
+def _api_call(api: str, method: str, path: str, token: str = "", body: dict[str, object] | None = None) -> object:
+    """One REST call to a running service (stdlib only: a companion install has no HTTP client)."""
+    import urllib.error
+    import urllib.request
+
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(f"{api.rstrip('/')}{path}", data=data, method=method)
+    req.add_header("Content-Type", "application/json")
+    if token:
+        req.add_header("Authorization", f"Bearer {token}")
+    try:
+        with urllib.request.urlopen(req, timeout=15) as resp:
+            return json.loads(resp.read() or b"null")
+    except urllib.error.HTTPError as exc:
+        try:
+            detail = json.loads(exc.read()).get("detail")
+        except (ValueError, AttributeError):
+            detail = exc.reason
+        if isinstance(detail, list):
+            detail = "; ".join(f"{'.'.join(map(str, d.get('loc', [])))}: {d.get('msg')}" for d in detail)
+        fix = " — pass --token or set TOMBO_GS_TOKEN (the service prints it at start)" if exc.code == 401 else ""
+        raise ConfigError(f"{method} {path}: HTTP {exc.code}: {detail}{fix}") from None
+    except (urllib.error.URLError, OSError) as exc:
+        reason = getattr(exc, "reason", exc)
+        raise UnavailableError(f"no service at {api} ({reason}): is `tombo-gs run` up, with --api-port?") from None
+
+
+def cmd_command(args: argparse.Namespace) -> int:
+    cfg = _build_config(args)
+    token = args.token or cfg.token
+    body: dict[str, object] = {}
+    if args.altitude_m is not None:
+        body["altitude_m"] = args.altitude_m
+    if args.position:
+        try:
+            body["position"] = [float(v) for v in args.position.split(",")]
+        except ValueError:
+            raise ConfigError(f"--position {args.position!r}: expected three numbers x,y,z in metres") from None
+        body["frame"] = args.frame
+    if args.confirm_kill:
+        body["confirm"] = "kill"
+    reply = _api_call(args.api, "POST", f"/commands/{args.name}", token, body or None)
+    print(json.dumps(reply))
+    return 0
+
+
+def cmd_mission(args: argparse.Namespace) -> int:
+    _build_config(args)
+    progress = _api_call(args.api, "GET", "/mission")
+    if args.json:
+        print(json.dumps(progress))
+        return 0
+    assert isinstance(progress, dict)
+    print(f"mission {progress['state']}" + (f", step {progress['step']}" if progress.get("step") else ""))
+    for i, row in enumerate(progress["steps"], start=1):
+        mark = ">" if progress.get("step") == i else " "
+        print(f"{mark} {i:>2}  {row}")
+    if progress.get("failure"):
+        print(f"failure: {progress['failure']}")
+    return 0
 
 
 def cmd_board(args: argparse.Namespace) -> int:
@@ -703,6 +766,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fix", action="store_true", help="offer to set each failed parameter, then check again")
     p.add_argument("--yes", action="store_true", help="with --fix: set them without asking")
     p.set_defaults(func=cmd_preflight)
+
+    p = sub.add_parser("command", help="an operator's command to a running service (REST): takeoff, goto, kill, ...")
+    _add_common(p)
+    p.add_argument("name", choices=list(API_COMMANDS), help="the command")
+    p.add_argument("--api", default="http://127.0.0.1:8000", help="the service's REST API (default localhost:8000)")
+    p.add_argument("--token", help="bearer token (default: TOMBO_GS_TOKEN / the config's token)")
+    p.add_argument("--altitude-m", type=float, help="takeoff: altitude in metres (default 1.0)")
+    p.add_argument("--position", metavar="X,Y,Z", help="goto: the target in metres")
+    p.add_argument("--frame", choices=["enu", "ned"], default="enu", help="goto: frame of --position (default enu)")
+    p.add_argument("--confirm-kill", action="store_true", help="kill: yes, stop the motors in the air")
+    p.set_defaults(func=cmd_command)
+
+    p = sub.add_parser("mission", help="the running service's mission: its steps and which one flies")
+    _add_common(p)
+    p.add_argument("--api", default="http://127.0.0.1:8000", help="the service's REST API (default localhost:8000)")
+    p.add_argument("--json", action="store_true", help="one JSON object")
+    p.set_defaults(func=cmd_mission)
 
     p = sub.add_parser("board", help="the encoder board as a device: its hello, rate, PPR, a ping")
     bsub_board = p.add_subparsers(dest="board_command", metavar="ACTION", required=True)

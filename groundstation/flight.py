@@ -122,6 +122,10 @@ class Commander:
             await b.hold()
         elif cmd.name == "land":
             await b.land()
+        elif cmd.name == "rtl":
+            await b.rtl()
+        elif cmd.name == "kill":
+            await b.kill()
         else:
             raise AutopilotCommandError(cmd.name, "unknown command")
 
@@ -340,10 +344,10 @@ class HILService:
                     break
             out = nxt if nxt is not None else self.sequencer.commands_done(self.view())
 
-    async def fly_mission(self) -> None:
+    async def fly_mission(self, preflight_first: bool = True) -> None:
         """The mission, start to end, through the sequencer; ``abort`` ends it after the current command.
         PX4's preflight first (``cfg.preflight``): a failed check ends the mission before the arm."""
-        if self.cfg.preflight:
+        if self.cfg.preflight and preflight_first:
             failed = [f for f in await preflight(self.bridge, self.cfg) if not f.ok]
             for f in failed:
                 log.error("preflight: %s", f.line)
@@ -362,11 +366,23 @@ class HILService:
         if seq.state == "failed":
             raise MissionError(self.failure or "mission failed")
 
-    def start_mission(self) -> asyncio.Task[None]:
+    def start_mission(self, preflight_first: bool = True) -> asyncio.Task[None]:
         if self.sequencer.flying or (self._mission_task is not None and not self._mission_task.done()):
             raise CommandRefused(f"a mission is already flying ({self.sequencer.state}): abort it first")
-        self._mission_task = asyncio.get_running_loop().create_task(self.fly_mission(), name="mission")
+        self._mission_task = asyncio.get_running_loop().create_task(self.fly_mission(preflight_first), name="mission")
         return self._mission_task
+
+    def mission_progress(self) -> dict[str, Any]:
+        """The mission as the sequencer holds it: every step, which one flies, what is reached."""
+        seq = self.sequencer
+        return {
+            "state": seq.state,
+            "flying": seq.flying,
+            "step": seq.index + 1 if 0 <= seq.index < len(seq.steps) else None,
+            "steps": [step_table(step) for step in seq.steps],
+            "reached": len(seq.reached),
+            "failure": self.failure,
+        }
 
     async def abort(self, reason: str = "abort") -> None:
         out = self.sequencer.abort(reason)
@@ -596,17 +612,38 @@ class ServiceAdapter:
         except RuntimeError as exc:
             raise CommandRefused(str(exc)) from None
 
-    async def command(self, name: str) -> None:
+    def mission_progress(self) -> dict[str, Any]:
+        return self.hil.mission_progress()
+
+    async def command(self, name: str, args: dict[str, Any] | None = None) -> None:
+        """An operator's command; ``args`` carries takeoff's ``altitude_m`` and goto's ``position_enu``
+        (validated by the API). Anything that takes the vehicle over stops the mission first."""
         h = self.hil
+        args = args or {}
         if name == "start":
             h.start_mission()
         elif name == "abort":
             await h.abort("REST abort")
         elif name == "takeoff":
-            await h.commander.run(Command("takeoff", 1.0))
-        elif name in ("arm", "land", "hold"):
-            if name in ("land", "hold") and h.sequencer.flying:
+            if h.sequencer.flying:
+                raise CommandRefused(f"a mission is flying ({h.sequencer.state}): abort it before a takeoff")
+            await h.commander.run(Command("takeoff", float(args.get("altitude_m") or 1.0)))
+        elif name == "goto":
+            if h.bridge.telemetry.landed == "ON_GROUND" or not h.bridge.telemetry.armed:
+                raise CommandRefused("the vehicle is on the ground: take off first")
+            if h.sequencer.flying:
+                out = h.sequencer.abort("REST goto")
+                log.warning("%s", out.notices[0])
+                await asyncio.gather(h._mission_task, return_exceptions=True)  # type: ignore[arg-type]
+            x, y, z = (float(v) for v in args["position_enu"])
+            h.sequencer.replace_steps([Goto((x, y, z))])
+            h.start_mission(preflight_first=False)
+        elif name in ("arm", "disarm", "land", "hold", "rtl", "kill"):
+            if name not in ("arm", "disarm") and h.sequencer.flying:
                 h.sequencer.abort(f"REST {name}")
+            if name == "kill":
+                log.critical("KILL from the operator: motors off")
+                h.incident("operator", "kill", "motors off on the operator's command")
             await h.commander.run(Command(name))
 
 

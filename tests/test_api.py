@@ -321,3 +321,49 @@ async def test_state_stream_starts_after_every_stored_event_even_past_one_page(a
             if line.startswith("event: "):
                 kinds.append(line[7:])
     assert "collision" not in kinds and kinds.count("state") >= 5
+
+
+async def wait_for(predicate, timeout_s: float) -> bool:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        await asyncio.sleep(0.05)
+    return bool(predicate())
+
+
+async def test_operator_commands_take_off_to_an_altitude_go_to_return_and_kill(api) -> None:  # type: ignore[no-untyped-def]
+    """takeoff with altitude_m, goto (read back through GET /mission), rtl to home, disarm; kill needs
+    its confirmation field, then stops the motors in the air."""
+    client, hil, emu, _board = api
+    state = emu.core.flight.state
+    assert (await client.post("/commands/arm", headers=AUTH)).status_code == 200
+    r = await client.post("/commands/takeoff", headers=AUTH, json={"altitude_m": 3.0})
+    assert r.status_code == 422 and "2.5" in r.text  # above the fence's ceiling: refused, nothing flown
+    r = await client.post("/commands/takeoff", headers=AUTH, json={"altitude_m": 1.6})
+    assert r.status_code == 200 and r.json()["altitude_m"] == 1.6
+    assert await wait_for(lambda: -state.p[2] > 1.5, 20), state.p
+    assert (await client.post("/commands/goto", headers=AUTH, json={})).status_code == 422
+    r = await client.post("/commands/goto", headers=AUTH, json={"position": [0.8, -0.5, 1.4]})
+    assert r.status_code == 200, r.text
+    progress = (await client.get("/mission")).json()
+    assert progress["steps"] == [{"do": "goto", "position": [0.8, -0.5, 1.4]}] and progress["flying"], progress
+    # the emulator is NED: east -0.5 is y = -0.5 ENU -> NED north = -0.5, east = 0.8
+    assert await wait_for(lambda: abs(state.p[0] + 0.5) < 0.15 and abs(state.p[1] - 0.8) < 0.15, 20), state.p
+    assert (await client.post("/commands/rtl", headers=AUTH)).status_code == 200
+    assert await wait_for(lambda: state.in_contact and abs(state.p[0]) < 0.35 and abs(state.p[1]) < 0.35, 40), state.p
+    assert emu.core.mode in ("LAND", "RTL")
+    assert not (await client.get("/mission")).json()["flying"]
+
+    if not await wait_for(lambda: not emu.core.armed, 15):  # PX4 disarms itself after COM_DISARM_LAND
+        assert (await client.post("/commands/disarm", headers=AUTH)).status_code == 200
+    assert (await client.post("/commands/hold", headers=AUTH)).status_code == 200  # PX4 arms in Hold, not Land
+    assert (await client.post("/commands/arm", headers=AUTH)).status_code == 200
+    assert (await client.post("/commands/takeoff", headers=AUTH)).status_code == 200
+    assert await wait_for(lambda: -state.p[2] > 0.9, 20)
+    r = await client.post("/commands/kill", headers=AUTH)
+    assert r.status_code == 422 and "confirm" in r.json()["detail"][0]["msg"] and emu.core.armed
+    assert (await client.post("/commands/kill", headers=AUTH, json={"confirm": "kill"})).status_code == 200
+    assert await wait_for(lambda: not emu.core.armed, 5)
+    kinds = [(i["link"], i["kind"]) for i in hil.store.link_incidents(hil.flight)]
+    assert ("operator", "kill") in kinds

@@ -3,6 +3,7 @@ forwarding to a second client (QGroundControl's place) while the station flies."
 
 from __future__ import annotations
 
+import json
 import socket
 import subprocess
 import time
@@ -93,21 +94,26 @@ def test_forwarding_lets_a_second_client_watch_and_command_the_vehicle_the_stati
 ) -> None:
     """`tombo-gs run --forward udpout://127.0.0.1:P`: a pymavlink client on P sees the vehicle's
     heartbeats and positions and its command (a parameter read) reaches the vehicle and is answered."""
+    import os
+
     from pymavlink import mavutil
 
+    from tests.conftest import free_tcp_port
     from tests.test_cli import start_board
 
-    drone_port, qgc_port = udp_port(), udp_port()
+    drone_port, qgc_port, api_port = udp_port(), udp_port(), free_tcp_port()
+    env = {**os.environ, "TOMBO_GS_TOKEN": "forward-test"}
+    api = ["--api", f"http://127.0.0.1:{api_port}"]
     qgc = mavutil.mavlink_connection(f"udpin:127.0.0.1:{qgc_port}", source_system=255, source_component=190)
     drone = start_drone(tombo_gs, drone_port)
     board, path = start_board(tombo_gs, "--profile", "hover", "--rate", "100", "--duration", "60")
     service = subprocess.Popen(
         [
             *tombo_gs, "run", "--serial", path, "--mavlink", f"udpin://0.0.0.0:{drone_port}", "--no-bus",
-            "--api-port", "0", "--store", str(tmp_path / "gs.sqlite"), "--forward", f"udpout://127.0.0.1:{qgc_port}",
+            "--api-port", str(api_port), "--store", str(tmp_path / "gs.sqlite"), "--forward", f"udpout://127.0.0.1:{qgc_port}",
             "--duration", "30",
         ],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
     try:
         seen: dict[str, int] = {}
@@ -128,6 +134,27 @@ def test_forwarding_lets_a_second_client_watch_and_command_the_vehicle_the_stati
                 answer = msg
         assert seen.get("HEARTBEAT", 0) >= 1 and seen.get("LOCAL_POSITION_NED", 0) > 10, seen
         assert answer is not None and abs(answer.param_value - 1.0) < 1e-6, seen
+
+        # The operator's commands from the CLI, through the service's REST API
+        def command(*args: str) -> subprocess.CompletedProcess[str]:
+            return subprocess.run([*tombo_gs, *args, *api], capture_output=True, text=True, timeout=30, env=env)
+
+        up = time.monotonic() + 30
+        while time.monotonic() < up and command("mission", "--json").returncode != 0:
+            time.sleep(0.3)  # the REST API opens after the MAVLink link
+        unconfirmed = command("command", "kill")
+        assert unconfirmed.returncode != 0 and "confirm" in unconfirmed.stderr, unconfirmed.stderr
+        assert len(unconfirmed.stderr.strip().splitlines()) == 1 and "Traceback" not in unconfirmed.stderr
+        wrong_token = subprocess.run(
+            [*tombo_gs, "command", "arm", *api, "--token", "nope"], capture_output=True, text=True, timeout=30
+        )
+        assert (
+            wrong_token.returncode != 0 and "HTTP 401" in wrong_token.stderr and "TOMBO_GS_TOKEN" in wrong_token.stderr
+        )
+        armed = command("command", "arm")
+        assert armed.returncode == 0 and json.loads(armed.stdout) == {"ok": True, "command": "arm"}, armed.stderr
+        mission = command("mission", "--json")
+        assert mission.returncode == 0 and json.loads(mission.stdout)["state"] == "idle", mission.stdout
     finally:
         service.terminate()
         _, err = service.communicate(timeout=30)

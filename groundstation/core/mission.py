@@ -143,17 +143,23 @@ class Setpoint:
     reason: str = ""
 
 
+#: What an operator may ask of a running service (REST ``POST /commands/{name}``, ``tombo-gs command``)
+OPERATOR_COMMANDS = ("arm", "disarm", "takeoff", "land", "hold", "rtl", "kill", "goto", "start", "abort")
+
+
 @dataclass(frozen=True)
 class Command:
-    """An autopilot command for the shell to await: arm, takeoff, start_offboard, hold, land."""
+    """An autopilot command for the shell to await: arm, disarm, takeoff, start_offboard, hold, land,
+    rtl, kill (the motors off in the air: the operator's emergency stop)."""
 
     name: str
     altitude_m: float | None = None
 
     @property
     def safety(self) -> bool:
-        """Hold and land are retried until they are acknowledged; the others fail the step."""
-        return self.name in ("hold", "land")
+        """Commands that make the vehicle safer are retried until they are acknowledged; the others fail
+        the step."""
+        return self.name in ("hold", "land", "rtl", "kill")
 
 
 @dataclass

@@ -22,6 +22,7 @@ from fastapi.responses import JSONResponse, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from groundstation.core.frames import ned_to_enu
+from groundstation.core.mission import OPERATOR_COMMANDS
 from groundstation.core.reactions import Geofence
 
 log = logging.getLogger("tombo.api")
@@ -44,7 +45,9 @@ class Controlled(Protocol):
 
     def set_mission(self, waypoints_enu: list[list[float]]) -> None: ...
 
-    async def command(self, name: str) -> None: ...
+    def mission_progress(self) -> dict[str, Any]: ...
+
+    async def command(self, name: str, args: dict[str, Any] | None = None) -> None: ...
 
 
 class MissionBody(BaseModel):
@@ -61,7 +64,25 @@ class MissionBody(BaseModel):
         return v
 
 
-COMMANDS = ("arm", "takeoff", "land", "hold", "start", "abort")
+class CommandBody(BaseModel):
+    """Arguments of a command, all optional: takeoff's altitude, goto's position, kill's confirmation."""
+
+    model_config = ConfigDict(extra="forbid")
+    altitude_m: float | None = Field(default=None, gt=0.0, le=100.0, allow_inf_nan=False)
+    position: list[float] | None = Field(default=None, min_length=3, max_length=3)
+    frame: Literal["enu", "ned"] = "enu"
+    #: kill must be confirmed by name: {"confirm": "kill"}
+    confirm: str | None = None
+
+    @field_validator("position")
+    @classmethod
+    def _finite(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and not all(np.isfinite(v)):
+            raise ValueError("position must be three finite numbers [x, y, z] in metres")
+        return v
+
+
+COMMANDS = OPERATOR_COMMANDS
 
 
 def make_token() -> str:
@@ -172,15 +193,39 @@ def create_app(service: Controlled, token: str, geofence: Geofence | None = None
         service.set_mission(wps)
         return {"accepted": len(wps), "frame": "enu", "waypoints": wps}
 
+    @app.get("/mission")
+    async def mission_progress() -> dict[str, Any]:
+        return service.mission_progress()
+
+    def invalid(field: str, msg: str) -> HTTPException:
+        return HTTPException(status_code=422, detail=[{"loc": ["body", field], "msg": msg}])
+
     @app.post("/commands/{name}", dependencies=auth)
-    async def command(name: str) -> dict[str, Any]:
+    async def command(name: str, body: CommandBody | None = None) -> dict[str, Any]:
         if name not in COMMANDS:
             raise HTTPException(status_code=404, detail=f"unknown command {name!r}; known: {list(COMMANDS)}")
+        body = body or CommandBody()
+        args: dict[str, Any] = {}
+        if name == "kill" and body.confirm != "kill":
+            raise invalid("confirm", 'kill stops the motors in the air: send {"confirm": "kill"} to mean it')
+        if name == "takeoff" and body.altitude_m is not None:
+            if not fence.min_altitude_m <= body.altitude_m <= fence.upper[2]:
+                raise invalid(
+                    "altitude_m", f"takeoff altitude must be within {fence.min_altitude_m}..{fence.upper[2]} m"
+                )
+            args["altitude_m"] = body.altitude_m
+        if name == "goto":
+            if body.position is None:
+                raise invalid("position", "goto needs a position [x, y, z] in metres")
+            p = list(map(float, ned_to_enu(body.position))) if body.frame == "ned" else body.position
+            if not fence.contains(p) or p[2] < fence.min_altitude_m:
+                raise invalid("position", f"outside the geofence {fence.lower}..{fence.upper}")
+            args["position_enu"] = p
         try:
-            await service.command(name)
+            await service.command(name, args)
         except Exception as exc:  # the vehicle refused: say why
             raise HTTPException(status_code=409, detail=f"{name}: {exc}") from None
-        return {"ok": True, "command": name}
+        return {"ok": True, "command": name, **args}
 
     @app.exception_handler(Exception)
     async def unexpected(request: Request, exc: Exception) -> JSONResponse:  # never a bare 500 page

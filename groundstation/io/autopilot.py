@@ -277,6 +277,15 @@ class AutopilotBridge:
         await self.stop_offboard()
         await self._call("hold", self.action.hold())
 
+    async def rtl(self) -> None:
+        await self.stop_offboard()
+        await self._call("return to launch", self.action.return_to_launch())
+
+    async def kill(self) -> None:
+        """Motors off now, in the air too (MAVSDK's kill: a forced disarm)."""
+        self.offboard_active = False
+        await self._call("kill", self.action.kill())
+
     async def start_offboard(self, position_enu: np.ndarray | None = None, yaw_enu: float | None = None) -> None:
         """The documented sequence: a setpoint first, then start; then the stream keeps it alive."""
         here = position_enu if position_enu is not None else self.telemetry.position_enu

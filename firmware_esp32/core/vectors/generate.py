@@ -20,7 +20,7 @@ import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[3]))
 
-from groundstation.protocol import (  # noqa: E402
+from groundstation.core.protocol import (  # noqa: E402
     CRC,
     HEADER,
     Counts,
