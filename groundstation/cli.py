@@ -148,6 +148,22 @@ def cmd_run(args: argparse.Namespace) -> int:
     flight_id = _flight_id()
     logs.set_context(flight_id=flight_id)
     if not cfg.mavlink:
+        ignored = [
+            flag
+            for flag, given in (
+                ("--mission", args.mission), ("--store", args.store), ("--forward", args.forward),
+                ("--no-preflight", args.no_preflight), ("--on-shutdown", args.on_shutdown),
+                ("--on-encoder-loss", args.on_encoder_loss), ("--api-host", args.api_host),
+                ("--api-port", args.api_port), ("--viewer", args.viewer), ("--zenoh-listen", args.zenoh_listen),
+                ("--zenoh-connect", args.zenoh_connect), ("--no-bus", args.no_bus),
+            )
+            if given not in (None, False)
+        ]  # fmt: skip
+        if ignored:
+            raise ConfigError(
+                f"{', '.join(ignored)} need{'s' if len(ignored) == 1 else ''} the autopilot link: add --mavlink URL "
+                "(without it `run` only reads the board and logs its detections)"
+            )
         log.info("running encoder path on %s (no --mavlink: detections are logged, nothing is flown)", cfg.serial)
         stats, _ = asyncio.run(_serve(cfg, [ConsoleSink()], args.duration))  # type: ignore[misc]
         log.info("stopped: %d frames, %d detections", stats.frames, len(stats.events))
@@ -287,13 +303,33 @@ def cmd_mission(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_config_show(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    cfg, origins = config.load_with_origins(getattr(args, "config", None), os.environ)
+    rows = {}
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if f.name == "token" and value:
+            value = "(set)"  # a secret: where it came from, not what it is
+        rows[f.name] = {"value": value, "origin": origins[f.name].layer, "source": origins[f.name].source}
+    if args.json:
+        print(json.dumps(rows))
+        return 0
+    width = max(len(k) for k in rows)
+    for key, row in rows.items():
+        origin = row["origin"] + (f" {row['source']}" if row["source"] else "")
+        print(f"{key:<{width}}  {json.dumps(row['value'])}  [{origin}]")
+    return 0
+
+
 def cmd_board(args: argparse.Namespace) -> int:
     from dataclasses import asdict
 
     from groundstation.io.board import Board
 
-    _build_config(args)
-    with Board(args.url, args.baud) as board:
+    cfg = _build_config(args, baud=args.baud)
+    with Board(args.url, cfg.baud) as board:
         if args.board_command == "info":
             hello = board.hello()
         elif args.board_command == "set-rate":
@@ -490,7 +526,19 @@ def cmd_sim(args: argparse.Namespace) -> int:
         args, api_host=args.api_host, api_port=args.api_port, **_flight_overrides(args), **_bus_overrides(args, "rrd")
     )
     logs.set_context(flight_id=_flight_id())
-    if is_profile_scenario(args.scenario) or args.profile is not None:
+    encoder_only = is_profile_scenario(args.scenario) or args.profile is not None
+    no_link = [
+        flag
+        for flag, given in (("--forward", args.forward), ("--no-preflight", args.no_preflight),
+                            ("--keep-running", args.keep_running))
+        if given
+    ]  # fmt: skip
+    if (encoder_only or args.no_autopilot) and no_link:
+        why = "an --profile session has no drone" if encoder_only else "--no-autopilot flies without a PX4 link"
+        raise ConfigError(f"{', '.join(no_link)}: {why}, so there is nothing to apply it to")
+    if args.vehicles > 1 and not encoder_only:
+        raise ConfigError("--vehicles N runs N encoder boards: it needs --profile (e.g. --profile collision)")
+    if encoder_only:
         opts = SimOptions.from_scenario(args.scenario) if args.scenario else SimOptions()
         if args.profile is not None:
             opts.profile = args.profile
@@ -526,13 +574,23 @@ def cmd_view(args: argparse.Namespace) -> int:
     from groundstation.io.viewer import FlightView, open_recording, subscribe
 
     cfg = _build_config(args)
+    if args.connect and (args.viewer or args.save):
+        raise ConfigError("--connect streams to a viewer elsewhere: --viewer and --save do not apply with it")
+    if args.save and (args.viewer or "native") != "rrd":
+        raise ConfigError("--save is the file of --viewer rrd: add --viewer rrd, or drop --save")
+    args.viewer = args.viewer or "native"
+    args.save = args.save or "view.rrd"
     vehicle = "*" if args.all else (args.vehicle or cfg.vehicle_id)
     selector = f"tombo/{vehicle}/**"
-    session = _zenoh_session("peer", [], config.Config.endpoints(args.zenoh_connect))
-    rec = open_recording(args.viewer, args.save, web_port=args.web_port)
+    # where the service listens (its zenoh_listen) unless told where to connect: a flag, the config's
+    # zenoh_connect (a fleet's routers), or TOMBO_GS_ZENOH_CONNECT
+    cfg = cfg.replace(zenoh_connect=args.zenoh_connect) if args.zenoh_connect else cfg
+    connect = cfg.zenoh_connect or cfg.zenoh_listen
+    session = _zenoh_session("peer", [], config.Config.endpoints(connect))
+    rec = open_recording(args.viewer, args.save, web_port=args.web_port, connect_url=args.connect)
     view = FlightView(rec)
     sub_ = subscribe(session, selector, view)
-    log.info("viewing %s from %s (%s)", selector, args.zenoh_connect, args.viewer)
+    log.info("viewing %s from %s (%s)", selector, connect, "connect " + args.connect if args.connect else args.viewer)
     try:
         _wait(args.duration)
     finally:
@@ -540,7 +598,7 @@ def cmd_view(args: argparse.Namespace) -> int:
         session.close()
         rec.flush()
     log.info("view: %d messages shown, %d rejected", view.messages, view.rejected)
-    if args.viewer == "rrd":
+    if args.viewer == "rrd" and not args.connect:
         print(f"recording: {args.save}")
     return 0
 
@@ -732,7 +790,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     _add_pipeline(p)
     p.add_argument("--serial", help="board URL: /dev/ttyUSB0, a pty path, socket://HOST:PORT, loop://")
-    p.add_argument("--baud", type=int, default=921600, help="serial baud rate (default 921600)")
+    p.add_argument("--baud", type=int, help="serial baud rate (default 921600, or the config's baud)")
     p.add_argument("--raw-log", metavar="FILE", help="write the exact received bytes here for replay")
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     p.add_argument(
@@ -767,6 +825,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--yes", action="store_true", help="with --fix: set them without asking")
     p.set_defaults(func=cmd_preflight)
 
+    p = sub.add_parser("config", help="the effective configuration and where each setting came from")
+    csub = p.add_subparsers(dest="config_command", metavar="ACTION", required=True)
+    c = csub.add_parser("show", help="every setting with its layer: default, file, env (like git config --show-origin)")
+    c.add_argument("--config", metavar="FILE", help="TOML config file (section [groundstation] or top level)")
+    c.add_argument("--json", action="store_true", help="one JSON object: {key: {value, origin, source}}")
+    c.set_defaults(func=cmd_config_show)
+
     p = sub.add_parser("command", help="an operator's command to a running service (REST): takeoff, goto, kill, ...")
     _add_common(p)
     p.add_argument("name", choices=list(API_COMMANDS), help="the command")
@@ -795,7 +860,7 @@ def build_parser() -> argparse.ArgumentParser:
         b = bsub_board.add_parser(name, help=text)
         _add_common(b)
         b.add_argument("url", help="board URL: /dev/ttyUSB0, a pty path, socket://HOST:PORT")
-        b.add_argument("--baud", type=int, default=921600, help="serial baud rate (default 921600)")
+        b.add_argument("--baud", type=int, help="serial baud rate (default 921600, or the config's baud)")
         if name == "info":
             b.add_argument("--json", action="store_true", help="one JSON object")
         elif name == "set-rate":
@@ -808,7 +873,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     _add_pipeline(p)
     p.add_argument("url", help="board URL: /dev/ttyUSB0, a pty path, socket://HOST:PORT")
-    p.add_argument("--baud", type=int, default=921600, help="serial baud rate (default 921600)")
+    p.add_argument("--baud", type=int, help="serial baud rate (default 921600, or the config's baud)")
     p.add_argument("--json", action="store_true", help="one JSON object per frame and per detection on stdout")
     p.add_argument("--raw-log", metavar="FILE", help="write the exact received bytes here for replay")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
@@ -857,14 +922,21 @@ def build_parser() -> argparse.ArgumentParser:
     who = p.add_mutually_exclusive_group()
     who.add_argument("--vehicle", metavar="ID", help="the vehicle to show (default: the --vehicle-id, tombo1)")
     who.add_argument("--all", action="store_true", help="every vehicle on the bus")
-    p.add_argument("--viewer", choices=["native", "web", "rrd"], default="native", help="how (default native)")
-    p.add_argument("--save", metavar="FILE", default="view.rrd", help="recording file for --viewer rrd")
+    p.add_argument("--viewer", choices=["native", "web", "rrd"], help="how (default native)")
+    p.add_argument("--save", metavar="FILE", help="recording file for --viewer rrd (default view.rrd)")
     p.add_argument("--web-port", type=int, default=9090, help="web viewer port (default 9090)")
+    p.add_argument(
+        "--connect",
+        nargs="?",
+        const="rerun+http://127.0.0.1:9876/proxy",
+        metavar="URL",
+        help="stream to a Rerun viewer elsewhere (run `rerun` there), e.g. rerun+http://LAPTOP:9876/proxy",
+    )
     p.add_argument(
         "--zenoh-connect",
         metavar="EP[,EP]",
-        default="tcp/127.0.0.1:7447",
-        help="where the service (or a router) listens (default tcp/127.0.0.1:7447)",
+        help="where the service (or a router) listens (default: the config's zenoh_connect, else its zenoh_listen, "
+        "tcp/127.0.0.1:7447)",
     )
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     p.set_defaults(func=cmd_view)

@@ -103,6 +103,15 @@ class Config:
 
 
 def _coerce(name: str, value: Any, current: Any) -> Any:
+    if isinstance(current, dict):
+        if isinstance(value, str):  # the environment's form: NAME=VALUE[,NAME=VALUE]
+            value = dict(item.split("=", 1) for item in value.split(",") if "=" in item)
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{name} must be a table of NAME = number, got {value!r}")
+        try:
+            return {str(k).strip(): float(v) for k, v in value.items()}
+        except (TypeError, ValueError):
+            raise ConfigError(f"{name}: every value must be a number, got {dict(value)!r}") from None
     if isinstance(current, bool):
         if isinstance(value, str):
             return value.strip().lower() in ("1", "true", "yes", "on")
@@ -120,35 +129,59 @@ def _coerce(name: str, value: Any, current: Any) -> Any:
     return value
 
 
+@dataclass(frozen=True)
+class Origin:
+    """Where a setting's value came from: the layer, and the file, variable or flag within it."""
+
+    layer: str  # default | file | env | flag
+    source: str = ""
+
+    def __str__(self) -> str:
+        return self.layer if not self.source else f"{self.layer} ({self.source})"
+
+
 def load(
     file: str | Path | None = None, env: Mapping[str, str] | None = None, overrides: Mapping[str, Any] | None = None
 ) -> Config:
+    return load_with_origins(file, env, overrides)[0]
+
+
+def load_with_origins(
+    file: str | Path | None = None, env: Mapping[str, str] | None = None, overrides: Mapping[str, Any] | None = None
+) -> tuple[Config, dict[str, Origin]]:
+    """The configuration and, per setting, the layer it came from (``tombo-gs config show``). A layer
+    sets only what it names: a flag counts only when it was given (the CLI passes None otherwise)."""
     cfg = Config()
     names = {f.name for f in fields(Config)}
-    layers: list[tuple[str, Mapping[str, Any]]] = []
+    origins = {name: Origin("default") for name in names}
+    layers: list[tuple[str, str, Mapping[str, Any]]] = []
     if file:
         data = read_toml(file, "config file")
-        layers.append((str(file), data.get("groundstation", data)))
+        layers.append(("file", str(file), data.get("groundstation", data)))
     if env:
         layers.append(
-            ("environment", {k[len(ENV_PREFIX) :].lower(): v for k, v in env.items() if k.startswith(ENV_PREFIX)})
+            ("env", ENV_PREFIX, {k[len(ENV_PREFIX) :].lower(): v for k, v in env.items() if k.startswith(ENV_PREFIX)})
         )
     if overrides:
-        layers.append(("command line", {k: v for k, v in overrides.items() if v is not None}))
-    for origin, layer in layers:
-        for key, value in layer.items():
+        layers.append(("flag", "", {k: v for k, v in overrides.items() if v is not None}))
+    for layer, source, values in layers:
+        for key, value in values.items():
             if key not in names:
-                if origin == "environment":
-                    continue  # unrelated TOMBO_GS_* variables (e.g. the API token) belong to other parts
-                raise ConfigError(f"{origin}: unknown setting {key!r}; known: {sorted(names)}")
+                if layer == "env":
+                    continue  # unrelated TOMBO_GS_* variables belong to other parts
+                where = source if layer == "file" else "command line"
+                raise ConfigError(f"{where}: unknown setting {key!r}; known: {sorted(names)}")
             cfg = cfg.replace(**{key: _coerce(key, value, getattr(cfg, key))})
+            flag = "--param" if key == "detector_params" else "--" + key.replace("_", "-")
+            detail = {"file": source, "env": f"{ENV_PREFIX}{key.upper()}", "flag": flag}
+            origins[key] = Origin(layer, detail[layer])
     if cfg.on_encoder_loss not in ("continue", "hold", "land"):
         raise ConfigError(f"on_encoder_loss must be continue, hold or land, got {cfg.on_encoder_loss!r}")
     if cfg.on_shutdown not in ("hold", "land", "none"):
         raise ConfigError(f"on_shutdown must be hold, land or none, got {cfg.on_shutdown!r}")
     if cfg.viewer not in ("none", "rrd", "native", "web"):
         raise ConfigError(f"viewer must be none, rrd, native or web, got {cfg.viewer!r}")
-    return cfg
+    return cfg, origins
 
 
 def read_toml(path: str | Path, what: str) -> dict[str, Any]:

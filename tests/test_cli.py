@@ -7,6 +7,7 @@ import itertools
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -415,3 +416,62 @@ def test_monitor_sets_the_board_rate_on_connect(tombo_gs: list[str]) -> None:
     gaps = [b - a for a, b in itertools.pairwise(t_us[-200:])]
     assert len(gaps) > 100 and sorted(gaps)[len(gaps) // 2] == 2000, gaps[:20]
     assert "setting 500" in out.stderr and "board configured: 500 Hz" in out.stderr
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (
+            ["run", "--serial", "loop://", "--mission", "m.toml", "--api-port", "9"],
+            "--mission, --api-port need the autopilot",
+        ),
+        (["run", "--serial", "loop://", "--viewer", "rrd"], "--viewer needs the autopilot link: add --mavlink"),
+        (
+            ["sim", "--profile", "collision", "--forward", "udpout://127.0.0.1:14550"],
+            "an --profile session has no drone",
+        ),
+        (["sim", "--no-autopilot", "--no-preflight"], "--no-autopilot flies without a PX4 link"),
+        (["sim", "--vehicles", "2"], "it needs --profile"),
+        (["view", "--connect", "--viewer", "web"], "--viewer and --save do not apply"),
+        (["view", "--save", "x.rrd"], "add --viewer rrd"),
+        (["view", "--connect", "http://laptop:9876"], "rerun+http://HOST:9876/proxy"),
+    ],
+)
+def test_flags_that_would_be_ignored_are_refused_with_the_reason(
+    tombo_gs: list[str], argv: list[str], message: str
+) -> None:
+    out = subprocess.run([*tombo_gs, *argv], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, (out.returncode, out.stderr[-2000:])
+    lines = out.stderr.strip().splitlines()
+    assert message in lines[-1] and "Traceback" not in out.stderr, out.stderr[-2000:]
+
+
+def test_view_connect_streams_the_bus_to_a_rerun_viewer_elsewhere(tombo_gs: list[str], tmp_path: Path) -> None:
+    """`tombo-gs view --connect URL`: what a viewer on the operator's laptop receives (a headless `rerun`
+    saving what reaches its port) holds the speeds and ratios of a session on the bus."""
+    rrd = tmp_path / "laptop.rrd"
+    port, zenoh = free_tcp_port(), f"tcp/127.0.0.1:{free_tcp_port()}"
+    rerun = Path(sys.executable).parent / "rerun"
+    viewer = subprocess.Popen([str(rerun), "--port", str(port), "--save", str(rrd)], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)  # fmt: skip
+    sim = subprocess.Popen(
+        [*tombo_gs, "sim", "--profile", "collision", "--duration", "12", "--zenoh-listen", zenoh, "--quiet"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        time.sleep(1.0)
+        view = subprocess.run(
+            [*tombo_gs, "view", "--connect", f"rerun+http://127.0.0.1:{port}/proxy", "--zenoh-connect", zenoh,
+             "--duration", "6"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert view.returncode == 0, view.stderr[-2000:]
+        assert "streaming to the Rerun viewer" in view.stderr
+        time.sleep(1.0)
+    finally:
+        sim.terminate()
+        sim.wait(15)
+        viewer.terminate()
+        viewer.wait(15)
+    entities = rrd_entities(rrd)
+    assert {"/rpm/tombo1/p1", "/ratio/tombo1/p1", "/ratio/tombo1/threshold"} <= entities, sorted(entities)

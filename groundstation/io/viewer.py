@@ -49,6 +49,11 @@ def propeller_points_enu(position: list[float], attitude: dict[str, float], arm_
     return np.asarray(position, dtype=float) + arms @ r.T
 
 
+#: The ratio plot's y range: strikes drop r_i to 0.5-0.9 (seed Table 4.1/4.2), clean flight stays in
+#: 0.95-1.05; the upper margin shows a rotor recovering.
+RATIO_AXIS = (0.4, 1.3)
+
+
 def blueprint(vehicles: list[str] | None = None):  # type: ignore[no-untyped-def]
     """3D scene on the left; speeds, ratios and position on the right; the event log below them."""
     import rerun.blueprint as rrb
@@ -58,7 +63,11 @@ def blueprint(vehicles: list[str] | None = None):  # type: ignore[no-untyped-def
             rrb.Spatial3DView(origin="/world", name="flight (ENU)"),
             rrb.Vertical(
                 rrb.TimeSeriesView(origin="/rpm", name="rotor speed (rpm)"),
-                rrb.TimeSeriesView(origin="/ratio", name="speed ratio r_i"),
+                # The band where strikes and thresholds live: a start-up ratio of 10+ (a rotor spinning up
+                # from rest) otherwise sets the range and flattens every strike to a line.
+                rrb.TimeSeriesView(
+                    origin="/ratio", name="speed ratio r_i", axis_y=rrb.ScalarAxis(range=RATIO_AXIS, zoom_lock=False)
+                ),
                 rrb.TimeSeriesView(origin="/position", name="altitude and setpoint error (m)"),
                 rrb.TimeSeriesView(origin="/latency", name="detection -> setpoint handed (ms)"),
                 rrb.TextLogView(origin="/events", name="events"),
@@ -213,9 +222,12 @@ class FlightView:
         )
 
 
-def open_recording(mode: str, rrd_path: str | Path | None = None, web_port: int = 9090) -> Any:
+def open_recording(
+    mode: str, rrd_path: str | Path | None = None, web_port: int = 9090, connect_url: str | None = None
+) -> Any:
     """A recording stream for ``mode``: rrd (write a file), native (spawn the viewer) or web (serve the
-    web viewer on localhost). The blueprint goes with it in every mode."""
+    web viewer on localhost); with ``connect_url`` (rerun+http://HOST:9876/proxy) it streams to a Rerun
+    viewer elsewhere instead, e.g. on the operator's laptop. The blueprint goes with it in every mode."""
     import rerun as rr
 
     if mode not in VIEWER_MODES:
@@ -224,7 +236,17 @@ def open_recording(mode: str, rrd_path: str | Path | None = None, web_port: int 
         raise ConfigError(f"viewer must be one of {', '.join(VIEWER_MODES)}, got {mode!r}")
     rec = rr.RecordingStream("tombo-gs")
     bp = blueprint()
-    if mode == "rrd":
+    if connect_url:
+        if not connect_url.startswith(("rerun://", "rerun+http://", "rerun+https://")):
+            from groundstation.core.errors import ConfigError
+
+            raise ConfigError(
+                f"--connect {connect_url!r}: a Rerun viewer URL looks like rerun+http://HOST:9876/proxy "
+                "(start the viewer there with `rerun`)"
+            )
+        rec.connect_grpc(connect_url, default_blueprint=bp)
+        log.info("streaming to the Rerun viewer at %s", connect_url)
+    elif mode == "rrd":
         if rrd_path is None:
             raise ValueError("rrd mode needs a path")
         Path(rrd_path).parent.mkdir(parents=True, exist_ok=True)
