@@ -1064,6 +1064,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: The optional package each extra brings (pyproject.toml), for the error that names the extra to install
+EXTRA_OF = {
+    "rerun": "view",
+    "pymavlink": "emulators",
+    "scipy": "bench",
+    "matplotlib": "bench",
+    "httpx": "bench",
+    "dask": "cluster",
+    "distributed": "cluster",
+}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -1072,6 +1084,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except GroundStationError as exc:
         print(f"tombo-gs {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except ModuleNotFoundError as exc:
+        extra = EXTRA_OF.get((exc.name or "").split(".")[0])
+        if extra is None:
+            raise
+        print(
+            f"tombo-gs {args.command}: error: this needs the [{extra}] extra ({exc.name} is not installed): "
+            f"pip install 'tombo-gs[{extra}]'",
+            file=sys.stderr,
+        )
+        return 2
     except KeyboardInterrupt:
         return 130
 
