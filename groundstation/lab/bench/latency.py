@@ -90,6 +90,9 @@ def _relay(drone_side_port: int, service_port: int, out: Any, stop: Any) -> None
     ``service_port``); report (monotonic ns, north, east, down) of every position setpoint."""
     from pymavlink.dialects.v20 import common as mavlink
 
+    # The network between station and drone: it forwards at the emulated hardware's priority, and the
+    # kernel stamps each setpoint's arrival, so its own scheduling is in neither figure.
+    os.nice(EMULATED_HARDWARE_NICE)
     a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     a.bind(("127.0.0.1", drone_side_port))
     b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -243,7 +246,11 @@ class LatencyResult:
     def render(self) -> str:
         head = (
             f"bench latency: {self.rate_hz} Hz frames, detector {self.detector}, {self.vehicles} vehicle(s)"
-            + (", with bus + Rerun view + REST client polling /status at 50 Hz" if self.load else "")
+            + (
+                ", with bus + Rerun view + a REST client (own process, nice 10) polling /status at 50 Hz"
+                if self.load
+                else ""
+            )
             + f"; {self.impacts} impacts in {self.wall_s:.0f} s"
         )
         lines = [
@@ -356,15 +363,19 @@ def _decoder_stats(api_port: int) -> dict[str, Any]:
         return {}
 
 
-def _poll_status(api_port: int, stop: threading.Event, counter: list[int], rate_hz: float = 50.0) -> None:
+def _poll_status(api_port: int, stop: Any, answered: Any, rate_hz: float = 50.0) -> None:
+    """The operator's dashboard: /status at ``rate_hz``, in a process of its own at the emulated
+    hardware's priority (it stands for a laptop; the service's side of each request is the load)."""
     import httpx
 
+    os.nice(EMULATED_HARDWARE_NICE)
     with httpx.Client(base_url=f"http://127.0.0.1:{api_port}", timeout=2.0) as client:
         next_t = time.monotonic()
         while not stop.is_set():
             try:
                 if client.get("/status").status_code == 200:
-                    counter[0] += 1
+                    with answered.get_lock():
+                        answered.value += 1
             except httpx.HTTPError:
                 pass
             next_t += 1.0 / rate_hz
@@ -406,7 +417,7 @@ def run(
     queues = []
     files = contextlib.ExitStack()  # the processes' logs, kept in the run's folder
     decoder: dict[str, Any] = {}
-    polls = [0]
+    polls = ctx.Value("i", 0)
     steal_samples: list[tuple[int, int, int]] = []
     try:
         for i in range(vehicles):
@@ -453,10 +464,10 @@ def run(
         )
         procs.append(service)
         _wait_hovering(api_port, procs)
-        poll_stop = threading.Event()
+        poll_stop = ctx.Event()
         poller = None
         if load and "rest" in load_parts:
-            poller = threading.Thread(target=_poll_status, args=(api_port, poll_stop, polls), daemon=True)
+            poller = ctx.Process(target=_poll_status, args=(api_port, poll_stop, polls), daemon=True)
             poller.start()
         time.sleep(1.0 if vehicles == 1 else 5.0)  # the other vehicles take off too
         steal_stop = threading.Event()
@@ -537,7 +548,7 @@ def run(
         frames_lost=int(decoder.get("frames_lost", -1)),
         frames_received=int(decoder.get("frames", -1)),
         wall_s=time.monotonic() - t_start,
-        api_polls=polls[0] if load else 0,
+        api_polls=polls.value if load else 0,
         steal_pct=_steal_pct(steal_samples, 0, time.monotonic_ns()),
         impact_steal_pct=impact_steal,
     )
