@@ -11,6 +11,10 @@ target reaches the relay's socket; the table also gives the time from the moment
 own stage timestamps (frame read, decoded, detected, planned, handed to the transport) come from its
 SQLite store. All clocks are CLOCK_MONOTONIC, shared by the processes.
 
+A control process, at the service's priority and doing nothing but read, gets each frame's write stamp
+from the board through a pipe: its written -> read delay is what the machine itself costs under the same
+load, frame by frame, beside the service's.
+
 ``--load`` runs the service with the Zenoh bus and the Rerun view (rrd) and a REST client polling
 ``/status`` at 50 Hz; ``--vehicles N`` runs N boards, N drones and N flight services in one service
 process (``python -m groundstation.lab.bench.latency --fleet``).
@@ -132,11 +136,16 @@ def _relay(drone_side_port: int, service_port: int, out: Any, stop: Any) -> None
 # --- the board (its own process, as a real board is its own hardware) ------------------------------
 
 
-def _board(rate_hz: int, seed: int, impacts: int, spacing_s: float, out: Any, start: Any, stop: Any) -> None:
+def _board(
+    rate_hz: int, seed: int, impacts: int, spacing_s: float, out: Any, start: Any, stop: Any, probe_fd: int = -1
+) -> None:
     """Write frames into a pty at ``rate_hz`` until ``stop``; once ``start`` is set, a drop every
     ``spacing_s`` on the rotors in turn. Reports the pty path first, then per impact (when the drop
-    began, when its first frame was written, propeller), then (frames written,)."""
+    began, when its first frame was written, propeller), then (frames written,). With ``probe_fd``,
+    each frame's write stamp also goes down that pipe to the control reader (``_probe``)."""
     os.nice(EMULATED_HARDWARE_NICE)
+    if probe_fd >= 0:
+        os.set_blocking(probe_fd, False)
     master, slave = os.openpty()
     tty.setraw(master)
     tty.setraw(slave)
@@ -185,6 +194,9 @@ def _board(rate_hz: int, seed: int, impacts: int, spacing_s: float, out: Any, st
             pass
         except OSError:
             break
+        if probe_fd >= 0:
+            with contextlib.suppress(BlockingIOError):  # a control reader that fell behind loses a stamp
+                os.write(probe_fd, struct.pack("q", written))
         for item in [p for p in pending if p[0] < t_board]:
             pending.remove(item)
             out.put((int((t0 + item[0]) * 1e9), written, item[1]))
@@ -193,6 +205,31 @@ def _board(rate_hz: int, seed: int, impacts: int, spacing_s: float, out: Any, st
     for fd in (master, slave):
         with contextlib.suppress(OSError):  # already closed
             os.close(fd)
+
+
+# --- the control: a bare reader at the service's priority --------------------------------------------
+
+
+def _probe(read_fd: int, out: Any, stop: Any) -> None:
+    """Read the board's write stamps from a pipe and note when each arrived: the wake-up of a process
+    that does nothing else, at the service's priority, on this machine under this load. Reports an
+    int64 array of (write stamp, arrival) pairs at the end."""
+    stamps: list[int] = []
+    buf = b""
+    while not stop.is_set():
+        ready, _, _ = select.select([read_fd], [], [], 0.1)
+        if not ready:
+            continue
+        data = os.read(read_fd, 4096)
+        t = time.monotonic_ns()
+        if not data:
+            break
+        buf += data
+        whole = len(buf) // 8 * 8
+        for (w,) in struct.iter_unpack("q", buf[:whole]):
+            stamps += (w, t)
+        buf = buf[whole:]
+    out.put(np.asarray(stamps, dtype=np.int64).tobytes())
 
 
 # --- one run ---------------------------------------------------------------------------------------
@@ -242,6 +279,9 @@ class LatencyResult:
     steal_pct: float = math.nan
     #: per impact, the steal share of the 0.1 s around it [%] (same order as impact_to_socket_ms)
     impact_steal_pct: list[float] = field(default_factory=list)
+    #: the control reader's written -> read (ms): every frame, and the impacts' first frames
+    control_ms: list[float] = field(default_factory=list)
+    control_at_impacts_ms: list[float] = field(default_factory=list)
 
     def render(self) -> str:
         head = (
@@ -263,6 +303,13 @@ class LatencyResult:
         ]
         for name, vals in self.stages_ms.items():
             lines.append(_row(name, vals))
+        if self.control_ms:
+            lines.append(_row("control: written -> read, all frames", self.control_ms))
+            lines.append(_row("control: written -> read, impact frames", self.control_at_impacts_ms))
+            lines.append(
+                "  (control: a process that only reads, at the service's priority, fed each frame's write stamp "
+                "by the board through a pipe — this machine's own wake-up delay under the same load)"
+            )
         lines.append(_row("drop begins -> setpoint on the socket", self.true_impact_to_socket_ms))
         lines.append(_row("impact -> setpoint on the socket", self.impact_to_socket_ms))
         lat = self.impact_to_socket_ms
@@ -400,12 +447,21 @@ def run(
     stop_relay = ctx.Event()
     start_impacts, stop_boards = ctx.Event(), ctx.Event()
     board_qs = [ctx.Queue() for _ in range(vehicles)]
+    probe_r, probe_w = os.pipe()
+    probe_q, probe_stop = ctx.Queue(), ctx.Event()
     board_procs = [
-        ctx.Process(target=_board, args=(rate_hz, i, impacts, spacing_s, q, start_impacts, stop_boards), daemon=True)
+        ctx.Process(
+            target=_board,
+            args=(rate_hz, i, impacts, spacing_s, q, start_impacts, stop_boards, probe_w if i == 0 else -1),
+            daemon=True,
+        )
         for i, q in enumerate(board_qs)
     ]
+    probe = ctx.Process(target=_probe, args=(probe_r, probe_q, probe_stop), daemon=True)
+    probe.start()
     for bp in board_procs:
         bp.start()
+    os.close(probe_w)
     board_paths = [q.get(timeout=10) for q in board_qs]
     procs: list[subprocess.Popen[bytes]] = []
     relays = []
@@ -513,6 +569,15 @@ def run(
     stop_relay.set()
     for r in relays:
         r.join(timeout=3)
+    probe_stop.set()
+    pairs_ns = np.frombuffer(probe_q.get(timeout=10), dtype=np.int64).reshape(-1, 2)
+    probe.join(timeout=3)
+    os.close(probe_r)
+    control = {int(w): (int(a) - int(w)) / 1e6 for w, a in pairs_ns}
+    written_at = [r[1] for r in board_reports[0] if len(r) == 3]
+    if written_at:  # the impacts' span (take-off and shutdown are not the load the figures are about)
+        lo, hi = min(written_at) - 1_000_000_000, max(written_at) + 1_000_000_000
+        control = {w: ms for w, ms in control.items() if lo <= w <= hi}
     lat: list[float] = []
     true_lat: list[float] = []
     impact_steal: list[float] = []
@@ -522,6 +587,8 @@ def run(
         impact_steal += [_steal_pct(steal_samples, t - 50_000_000, t + 50_000_000) for t, _ in pairs]
         true_lat += [ms for _, ms in _match([r[0] for r in reports if len(r) == 3], sps)]
     stages, detections, read_ns = _stages_from_store([s for s in stores if s.exists()])
+    first_written = [r[1] for r in board_reports[0] if len(r) == 3]
+    control_at_impacts = [control[w] for w in first_written if w in control]
     impacts_ns = sorted(r[1] for reports in board_reports for r in reports if len(r) == 3)
     # the pty hop and the detector's own confirmation: impact written -> the detecting frame read
     stages = {
@@ -551,6 +618,8 @@ def run(
         api_polls=polls.value if load else 0,
         steal_pct=_steal_pct(steal_samples, 0, time.monotonic_ns()),
         impact_steal_pct=impact_steal,
+        control_ms=list(control.values()),
+        control_at_impacts_ms=control_at_impacts,
     )
 
 
