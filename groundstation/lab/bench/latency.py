@@ -282,6 +282,8 @@ class LatencyResult:
     #: the control reader's written -> read (ms): every frame, and the impacts' first frames
     control_ms: list[float] = field(default_factory=list)
     control_at_impacts_ms: list[float] = field(default_factory=list)
+    #: vehicle 1's impact -> socket less the control's written -> read of the same frame (ms)
+    own_cost_ms: list[float] = field(default_factory=list)
 
     def render(self) -> str:
         head = (
@@ -313,6 +315,12 @@ class LatencyResult:
         lines.append(_row("drop begins -> setpoint on the socket", self.true_impact_to_socket_ms))
         lines.append(_row("impact -> setpoint on the socket", self.impact_to_socket_ms))
         lat = self.impact_to_socket_ms
+        if self.own_cost_ms:
+            ours = self.own_cost_ms
+            lines.append(
+                f"  impact -> socket less the control's wake-up at the same frame (the path's own cost): "
+                f"p50 {np.percentile(ours, 50):.2f} ms, p99 {np.percentile(ours, 99):.2f} ms"
+            )
         if self.impact_steal_pct:
             quiet = [x for x, st in zip(lat, self.impact_steal_pct, strict=True) if st < QUIET_STEAL_PCT]
             lines.append(
@@ -581,8 +589,11 @@ def run(
     lat: list[float] = []
     true_lat: list[float] = []
     impact_steal: list[float] = []
-    for reports, sps in zip(board_reports, setpoints, strict=True):
+    own_cost: list[float] = []
+    for i, (reports, sps) in enumerate(zip(board_reports, setpoints, strict=True)):
         pairs = _match([r[1] for r in reports if len(r) == 3], sps)
+        if i == 0:  # the control reads vehicle 1's board
+            own_cost = [ms - control[t] for t, ms in pairs if t in control]
         lat += [ms for _, ms in pairs]
         impact_steal += [_steal_pct(steal_samples, t - 50_000_000, t + 50_000_000) for t, _ in pairs]
         true_lat += [ms for _, ms in _match([r[0] for r in reports if len(r) == 3], sps)]
@@ -620,6 +631,7 @@ def run(
         impact_steal_pct=impact_steal,
         control_ms=list(control.values()),
         control_at_impacts_ms=control_at_impacts,
+        own_cost_ms=own_cost,
     )
 
 
