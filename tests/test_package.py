@@ -20,13 +20,17 @@ def test_the_wheel_without_extras_runs_monitor_and_run_and_names_missing_extras(
     assert built.returncode == 0, built.stderr[-3000:]
     (wheel,) = wheels.glob("tombo_gs-*.whl")
     env_dir = tmp_path / "venv"
-    venv.EnvBuilder(with_pip=True).create(env_dir)
+    venv.EnvBuilder(with_pip=False).create(env_dir)
     py = env_dir / "bin" / "python"
+    # this checkout's pip installs into the clean venv (pip --python): no ensurepip, no byte-compiling
     installed = subprocess.run(
-        [str(py), "-m", "pip", "install", "-q", str(wheel)], capture_output=True, text=True, timeout=600
-    )
+        [sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-compile", str(wheel)],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
     assert installed.returncode == 0, installed.stderr[-3000:]
-    listed = subprocess.run([str(py), "-m", "pip", "list"], capture_output=True, text=True).stdout.lower()
+    listed = subprocess.run(
+        [sys.executable, "-m", "pip", "--python", str(py), "list"], capture_output=True, text=True
+    ).stdout.lower()
     for heavy in ("rerun-sdk", "matplotlib", "scipy", "pymavlink"):
         assert heavy not in listed, heavy  # not pulled in by the base install
     gs = [str(env_dir / "bin" / "tombo-gs")]
