@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 from pathlib import Path
 
 import pytest
@@ -152,3 +153,38 @@ async def test_service_survives_unplug_and_resumes_detection(tmp_path: Path) -> 
     props = [e.propeller for e in stats.events]
     # Impacts at 3.0 (P3), 5.5 (P1), 8.0 (P4): the one before and the two after the unplug.
     assert props == [3, 1, 4]
+
+
+async def test_a_replugged_board_is_read_again_within_half_a_second_of_coming_back(tmp_path: Path) -> None:
+    """Unplugs of 1 s and 2.5 s with the default back-off (2 s at most): the link watches the device
+    path and reconnects soon after it reappears, not on the back-off's schedule (it took 0.6 and 0.7 s)."""
+    import threading
+
+    srv = board(PtyPort(tmp_path / "board"))
+    path = tmp_path / "board"
+    try:
+        async with SerialLink(str(path)) as link:
+            await collect(link, lambda xs: len(frames_in(xs)) >= 20)
+            for seconds in (1.0, 2.5):
+                back: list[int] = []
+
+                def watch(seconds: float = seconds, back: list[int] = back) -> None:
+                    deadline = time.monotonic() + seconds + 5.0
+                    while not path.exists() and time.monotonic() < deadline:
+                        time.sleep(0.001)
+                    back.append(time.time_ns())
+
+                srv.unplug(seconds)
+                await asyncio.sleep(0.2)  # gone by now
+                watcher = threading.Thread(target=watch, daemon=True)
+                watcher.start()
+                items = await collect(
+                    link, lambda xs: any(isinstance(x, LinkEvent) and x.kind == "connected" for x in xs)
+                )
+                watcher.join(timeout=10)
+                connected = next(x for x in items if isinstance(x, LinkEvent) and x.kind == "connected")
+                assert back, "the device never came back"
+                recovery_s = (connected.t_rx_ns - back[0]) / 1e9
+                assert recovery_s < 0.5, (seconds, recovery_s)
+    finally:
+        srv.stop()

@@ -32,6 +32,9 @@ log = logging.getLogger("tombo.link")
 #: URL schemes pyserial's serial_for_url knows; a bare path has none.
 SCHEMES = frozenset({"socket", "loop", "rfc2217", "spy", "alt", "hwgrep", "cp2110"})
 DEFAULT_BAUD = 921600
+#: How often a gone device path is looked for [s]: a replugged board is read again within about this
+#: long of its device node coming back (an exponential back-off left the detector blind up to 0.7 s)
+DEVICE_POLL_S = 0.02
 
 
 def check_url(url: str) -> str:
@@ -236,6 +239,19 @@ class SerialLink:
             return False
         return True
 
+    async def _wait_to_retry(self, backoff_s: float) -> bool:
+        """Before the next open: a device path that is gone (a board unplugged) is watched every
+        ``DEVICE_POLL_S`` and retried the moment it is back, however long it was away; anything else
+        (a path that is there but would not open, a socket://) waits out the back-off. True if the link
+        was closed meanwhile."""
+        path = self.url if "://" not in self.url else None
+        if path is None or os.path.exists(path):
+            return await self._sleep_unless_closed(backoff_s)
+        while not os.path.exists(path):
+            if await self._sleep_unless_closed(DEVICE_POLL_S):
+                return True
+        return False
+
     async def _supervise(self, first: serial.SerialBase | None) -> None:
         backoff = self.backoff_min_s
         port = first
@@ -250,7 +266,7 @@ class SerialLink:
                     if self.stats.open_failures == 1 or self.stats.open_failures % 20 == 0:
                         log.warning("%s (retrying every %.2f s at most)", exc, self.backoff_max_s)
                     self._queue.put_nowait(LinkEvent("open_failed", str(exc), time.time_ns()))
-                    if await self._sleep_unless_closed(backoff):
+                    if await self._wait_to_retry(backoff):
                         return
                     backoff = min(backoff * 2.0, self.backoff_max_s)
                     continue
