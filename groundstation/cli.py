@@ -261,7 +261,11 @@ def _api_call(api: str, method: str, path: str, token: str = "", body: dict[str,
             detail = exc.reason
         if isinstance(detail, list):
             detail = "; ".join(f"{'.'.join(map(str, d.get('loc', [])))}: {d.get('msg')}" for d in detail)
-        fix = " — pass --token or set TOMBO_GS_TOKEN (the service prints it at start)" if exc.code == 401 else ""
+        fix = (
+            " — pass --token or set TOMBO_GS_TOKEN (the service names its token file at start)"
+            if exc.code == 401
+            else ""
+        )
         raise ConfigError(f"{method} {path}: HTTP {exc.code}: {detail}{fix}") from None
     except (urllib.error.URLError, OSError) as exc:
         reason = getattr(exc, "reason", exc)
@@ -271,6 +275,11 @@ def _api_call(api: str, method: str, path: str, token: str = "", body: dict[str,
 def cmd_command(args: argparse.Namespace) -> int:
     cfg = _build_config(args)
     token = args.token or cfg.token
+    if not token:  # a service started without one wrote its token here (mode 600)
+        from groundstation.flight import token_file
+
+        path = token_file(cfg)
+        token = path.read_text().strip() if path.exists() else ""
     body: dict[str, object] = {}
     if args.altitude_m is not None:
         body["altitude_m"] = args.altitude_m
@@ -836,7 +845,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.add_argument("name", choices=list(API_COMMANDS), help="the command")
     p.add_argument("--api", default="http://127.0.0.1:8000", help="the service's REST API (default localhost:8000)")
-    p.add_argument("--token", help="bearer token (default: TOMBO_GS_TOKEN / the config's token)")
+    p.add_argument("--token", help="bearer token (default: TOMBO_GS_TOKEN, the config's, or runs/<vehicle>/api-token)")
     p.add_argument("--altitude-m", type=float, help="takeoff: altitude in metres (default 1.0)")
     p.add_argument("--position", metavar="X,Y,Z", help="goto: the target in metres")
     p.add_argument("--frame", choices=["enu", "ned"], default="enu", help="goto: frame of --position (default enu)")

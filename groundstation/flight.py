@@ -668,6 +668,11 @@ def embedded_server(config):  # type: ignore[no-untyped-def]
     return _embedded_server_class()(config)
 
 
+def token_file(cfg: Config) -> Path:
+    """Where a service without a configured token keeps the one it made (per vehicle)."""
+    return Path(cfg.data_dir) / cfg.vehicle_id / "api-token"
+
+
 async def serve_api(hil: HILService, geofence=None) -> tuple[object, asyncio.Task[None]] | None:  # type: ignore[no-untyped-def]
     """Start the REST API on cfg.api_host:api_port inside this loop; None (logged) if the port is taken."""
     import socket
@@ -679,14 +684,24 @@ async def serve_api(hil: HILService, geofence=None) -> tuple[object, asyncio.Tas
     cfg = hil.cfg
     token = cfg.token or make_token()
     if not cfg.token:
-        log.warning("no TOMBO_GS_TOKEN set: REST token for this run is %s", token)
+        # never in the log: in a file only this user can read, where `tombo-gs command` looks for it
+        path = token_file(cfg)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.unlink(missing_ok=True)
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(token + "\n")
+        log.warning("no TOMBO_GS_TOKEN set: this run's REST token is in %s (mode 600)", path)
+    protect_reads = cfg.api_host not in ("127.0.0.1", "localhost", "::1")
+    if protect_reads:
+        log.warning("REST API bound to %s: reads need the token too", cfg.api_host)
     try:
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
             probe.bind((cfg.api_host, cfg.api_port))
     except OSError as exc:
         log.error("REST API not started: %s:%d is taken (%s) — pass --api-port", cfg.api_host, cfg.api_port, exc)
         return None
-    app = create_app(ServiceAdapter(hil), token, geofence or hil.planner.geofence)
+    app = create_app(ServiceAdapter(hil), token, geofence or hil.planner.geofence, protect_reads)
     server = embedded_server(uvicorn.Config(app, host=cfg.api_host, port=cfg.api_port, log_level="warning"))
     task = asyncio.get_running_loop().create_task(server.serve())
     log.info("REST API on http://%s:%d (docs at /docs)", cfg.api_host, cfg.api_port)

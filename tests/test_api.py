@@ -367,3 +367,52 @@ async def test_operator_commands_take_off_to_an_altitude_go_to_return_and_kill(a
     assert await wait_for(lambda: not emu.core.armed, 5)
     kinds = [(i["link"], i["kind"]) for i in hil.store.link_incidents(hil.flight)]
     assert ("operator", "kill") in kinds
+
+
+async def test_the_front_door_refuses_before_parsing_and_never_answers_bad_input_with_a_5xx(api) -> None:  # type: ignore[no-untyped-def]
+    """Fuzz findings of the live API: without the token every mutating call is a 401 whatever its body
+    (malformed, deep, huge); with it, deep nesting is a 400, a huge body a 413, non-finite numbers and
+    integers past 64 bits a 422 in FastAPI's own shape; the OpenAPI document carries the bearer scheme."""
+    client, _hil, _emu, _board = api
+    json_ct = {"content-type": "application/json"}
+    deep = b"[" * 20000 + b"]" * 20000
+    for body in (b"{bad", deep, b"x" * 200_000, b'{"waypoints": [[NaN, 0, 1]]}'):
+        r = await client.post("/mission", content=body, headers=json_ct)
+        assert r.status_code == 401, (body[:20], r.status_code, r.text[:200])
+    auth = {**AUTH, **json_ct}
+    assert (await client.post("/mission", content=deep, headers=auth)).status_code == 400
+    assert (await client.post("/mission", content=b"x" * 200_000, headers=auth)).status_code == 413
+    for body in (
+        b'{"waypoints": [[NaN, 0, 1]]}',
+        b'{"waypoints": [[Infinity, 0, 1]]}',
+        b'{"waypoints": [[1e999, 0, 1]]}',
+        b'{"waypoints": [[1' + b"0" * 40 + b", 0, 1]]}",
+    ):
+        r = await client.post("/mission", content=body, headers=auth)
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"][:2] == ["body", "waypoints"], r.text[:300]
+    r = await client.post("/commands/takeoff", content=b'{"altitude_m": -Infinity}', headers=auth)
+    assert r.status_code == 422 and r.json()["detail"][0]["input"] == "-inf"
+    for query in ("since=" + "9" * 30, "since=-1", "limit=0", "limit=" + "9" * 25):
+        r = await client.get(f"/events?{query}")
+        assert r.status_code == 422, (query, r.status_code)
+    spec = (await client.get("/openapi.json")).json()
+    scheme = spec["components"]["securitySchemes"]["HTTPBearer"]
+    assert (scheme["type"], scheme["scheme"]) == ("http", "bearer")
+    assert spec["paths"]["/mission"]["post"]["security"] == [{"HTTPBearer": []}]
+
+
+async def test_reads_need_the_token_when_the_service_is_bound_beyond_localhost() -> None:
+    from groundstation.io.api import create_app
+
+    class Quiet:
+        def status(self) -> dict:  # type: ignore[type-arg]
+            return {"ok": 1}
+
+        def health(self) -> dict:  # type: ignore[type-arg]
+            return {"ok": True}
+
+    app = create_app(Quiet(), TOKEN, protect_reads=True)  # type: ignore[arg-type]
+    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://gs") as client:
+        assert (await client.get("/status")).status_code == 401
+        assert (await client.get("/status", headers=AUTH)).status_code == 200
+        assert (await client.get("/health")).status_code == 200  # liveness stays open

@@ -82,6 +82,11 @@ def test_run_refuses_to_fly_a_mission_when_preflight_fails(tombo_gs: list[str], 
     errors = [line for line in out.stderr.splitlines() if line.startswith("tombo-gs run: error:")]
     assert len(errors) == 1 and "preflight failed (1 check" in errors[0] and "--fix" in errors[0], errors
     assert "COM_OF_LOSS_T is 60 s" in out.stderr
+    # no token configured: the one the service made is in a file of mode 600, never in the log
+    line = next(x for x in out.stderr.splitlines() if "REST token is in" in x)
+    token_path = Path(line.split("REST token is in ", 1)[1].split(" (mode 600)")[0])
+    token = token_path.read_text().strip()
+    assert len(token) >= 24 and token not in out.stderr and (token_path.stat().st_mode & 0o777) == 0o600
     con = sqlite3.connect(store)
     kinds = [r[0] for r in con.execute("SELECT link, kind FROM link_incidents ORDER BY id")]
     assert ("preflight", "failed") in [tuple(r) for r in con.execute("SELECT link, kind FROM link_incidents")], kinds

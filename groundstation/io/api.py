@@ -13,12 +13,17 @@ import asyncio
 import hmac
 import json
 import logging
+import math
+import re
 import secrets
-from typing import Any, Literal, Protocol
+from typing import Annotated, Any, Literal, Protocol
 
 import numpy as np
-from fastapi import Depends, FastAPI, HTTPException, Request
+from fastapi import Depends, FastAPI, HTTPException, Query, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, StreamingResponse
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from groundstation.core.frames import ned_to_enu
@@ -89,19 +94,126 @@ def make_token() -> str:
     return secrets.token_urlsafe(24)
 
 
-def create_app(service: Controlled, token: str, geofence: Geofence | None = None) -> FastAPI:
+#: The scheme in the OpenAPI document (module level: FastAPI resolves the annotations from here)
+BEARER = HTTPBearer(auto_error=False, description="TOMBO_GS_TOKEN, or the token file the service names")
+#: Largest request body [bytes]: a 500-waypoint mission is ~20 KiB
+MAX_BODY_BYTES = 64 * 1024
+#: Deepest JSON nesting a body may have (ours need 3): deeper input is refused before any parser sees it
+MAX_JSON_DEPTH = 32
+MUTATING_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+#: Reads that stay open when ``protect_reads`` (a service bound beyond localhost): liveness and the docs
+OPEN_PATHS = frozenset({"/health", "/docs", "/openapi.json", "/docs/oauth2-redirect"})
+_STRINGS = re.compile(rb'"(?:\\.|[^"\\])*"')
+
+
+def json_depth(body: bytes) -> int:
+    """How deep the brackets of a JSON text nest (strings skipped), without parsing it."""
+    a = np.frombuffer(_STRINGS.sub(b'""', body), dtype=np.uint8)
+    if a.size == 0:
+        return 0
+    step = np.isin(a, (0x5B, 0x7B)).astype(np.int32) - np.isin(a, (0x5D, 0x7D)).astype(np.int32)
+    return int(np.cumsum(step).max(initial=0))
+
+
+def authorized(headers: dict[bytes, bytes] | Any, token: str) -> bool:
+    scheme, _, given = headers.get(b"authorization", b"").decode("latin-1").partition(" ")
+    return scheme.lower() == "bearer" and hmac.compare_digest(given.encode(), token.encode())
+
+
+class Guard:
+    """The API's front door, before FastAPI reads a byte of the body: the bearer token on every
+    mutating call (and on reads when ``protect_reads``), then a size limit and a nesting limit. So a
+    request without the token gets 401 whatever it carries, and no parser sees a megabyte or a
+    ten-thousand-deep array (which made json.loads raise RecursionError: a 500)."""
+
+    def __init__(self, app: Any, token: str, protect_reads: bool = False) -> None:
+        self.app = app
+        self.token = token
+        self.protect_reads = protect_reads
+
+    async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        method, path = scope["method"], scope["path"]
+        headers = dict(scope.get("headers") or [])
+        needs_token = method in MUTATING_METHODS or (self.protect_reads and path not in OPEN_PATHS)
+        if needs_token and not authorized(headers, self.token):
+            await _reply(send, 401, "missing or wrong bearer token", {"www-authenticate": "Bearer"})
+            return
+        if method not in MUTATING_METHODS:
+            await self.app(scope, receive, send)
+            return
+        declared = headers.get(b"content-length", b"0")
+        if declared.isdigit() and int(declared) > MAX_BODY_BYTES:
+            await _reply(send, 413, f"body larger than {MAX_BODY_BYTES} bytes")
+            return
+        body = b""
+        while True:
+            msg = await receive()
+            if msg["type"] == "http.disconnect":
+                return
+            body += msg.get("body", b"")
+            if len(body) > MAX_BODY_BYTES:
+                await _reply(send, 413, f"body larger than {MAX_BODY_BYTES} bytes")
+                return
+            if not msg.get("more_body", False):
+                break
+        if json_depth(body) > MAX_JSON_DEPTH:
+            await _reply(send, 400, f"JSON nested deeper than {MAX_JSON_DEPTH} levels")
+            return
+        sent = False
+
+        async def replay() -> dict[str, Any]:
+            nonlocal sent
+            if not sent:
+                sent = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
+
+        await self.app(scope, replay, send)
+
+
+async def _reply(send: Any, status: int, detail: str, extra: dict[str, str] | None = None) -> None:
+    payload = json.dumps({"detail": detail}).encode()
+    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(payload)).encode())]
+    headers += [(k.encode(), v.encode()) for k, v in (extra or {}).items()]
+    await send({"type": "http.response.start", "status": status, "headers": headers})
+    await send({"type": "http.response.body", "body": payload})
+
+
+def _finite(value: Any) -> Any:
+    """A validation error's echo of the input, JSON-safe: NaN and infinities as their names (JSON has
+    no such numbers, and failing to write them turned a 422 into a 500)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, dict):
+        return {str(k): _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def create_app(service: Controlled, token: str, geofence: Geofence | None = None, protect_reads: bool = False) -> Any:
+    """The REST app behind its ``Guard`` (token, size and nesting limits); ``protect_reads`` asks for
+    the token on reads too, for a service bound beyond localhost."""
     fence = geofence or Geofence()
     app = FastAPI(title="tombo-gs", version="0.1.0", description="Tombo ground station REST control")
 
-    async def require_token(request: Request) -> None:
-        header = request.headers.get("authorization", "")
-        scheme, _, given = header.partition(" ")
-        if scheme.lower() != "bearer" or not hmac.compare_digest(given.encode(), token.encode()):
+    async def require_token(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]) -> None:
+        # The Guard has checked it already; this dependency puts the scheme into the OpenAPI document.
+        given = "" if credentials is None else credentials.credentials
+        if not hmac.compare_digest(given.encode(), token.encode()):
             raise HTTPException(
                 status_code=401, detail="missing or wrong bearer token", headers={"WWW-Authenticate": "Bearer"}
             )
 
     auth = [Depends(require_token)]
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
+        """FastAPI's own 422 shape, with the echoed input made JSON-safe."""
+        return JSONResponse(status_code=422, content={"detail": _finite(jsonable_encoder(exc.errors()))})
 
     @app.get("/health")
     async def health() -> JSONResponse:
@@ -115,11 +227,9 @@ def create_app(service: Controlled, token: str, geofence: Geofence | None = None
         return service.status()
 
     @app.get("/events")
-    async def events(since: int = 0, limit: int = 100) -> dict[str, Any]:
-        if since < 0 or not 1 <= limit <= 1000:
-            raise HTTPException(
-                status_code=422, detail=[{"loc": ["query", "limit"], "msg": "since >= 0, 1 <= limit <= 1000"}]
-            )
+    async def events(
+        since: Annotated[int, Query(ge=0, le=2**63 - 1)] = 0, limit: Annotated[int, Query(ge=1, le=1000)] = 100
+    ) -> dict[str, Any]:
         items = service.events(since, limit)
         return {"events": items, "next": items[-1]["id"] if items else since}
 
@@ -232,4 +342,4 @@ def create_app(service: Controlled, token: str, geofence: Geofence | None = None
         log.exception("unexpected error on %s", request.url.path)
         return JSONResponse(status_code=500, content={"detail": f"internal error: {type(exc).__name__}"})
 
-    return app
+    return Guard(app, token, protect_reads)
