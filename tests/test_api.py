@@ -416,3 +416,43 @@ async def test_reads_need_the_token_when_the_service_is_bound_beyond_localhost()
         assert (await client.get("/status")).status_code == 401
         assert (await client.get("/status", headers=AUTH)).status_code == 200
         assert (await client.get("/health")).status_code == 200  # liveness stays open
+
+
+async def test_a_reconnecting_dashboard_gets_every_collision_it_missed_and_streams_are_capped(api) -> None:  # type: ignore[no-untyped-def]
+    """Every SSE id is the last collision id sent; reconnecting with Last-Event-ID replays what came
+    after it (a new client gets only news). Four streams at once; a fifth is a 503 until one ends."""
+    from groundstation.core.detector import CollisionEvent
+    from groundstation.io.api import MAX_STREAM_CLIENTS
+
+    client, hil, _, _board = api
+
+    async def read(headers: dict[str, str], max_s: float) -> list[tuple[str, str]]:
+        got: list[tuple[str, str]] = []
+        kind = ""
+        async with client.stream("GET", "/stream", params={"rate_hz": 20, "max_s": max_s}, headers=headers) as resp:
+            assert resp.status_code == 200
+            async for line in resp.aiter_lines():
+                if line.startswith("event: "):
+                    kind = line[7:]
+                elif line.startswith("id: "):
+                    got.append((kind, line[4:]))
+        return got
+
+    def strike(k: int) -> int:
+        return hil.store.add_event(
+            hil.flight, CollisionEvent(t_s=float(k), propeller=1 + k % 4, ratio=0.8, rpm=(1.0, 1.0, 1.0, 1.0))
+        )
+
+    first = strike(1)
+    seen = await read({}, 0.3)
+    assert all(kind == "state" and ident == f"c{first}" for kind, ident in seen)  # old news is not sent
+    missed = [strike(k) for k in (2, 3, 4)]  # stored while the dashboard was away
+    again = await read({"Last-Event-ID": seen[-1][1]}, 0.3)
+    assert [ident for kind, ident in again if kind == "collision"] == [f"c{i}" for i in missed]
+    assert again[-1] == ("state", f"c{missed[-1]}")
+
+    held = [asyncio.create_task(read({}, 1.5)) for _ in range(MAX_STREAM_CLIENTS)]
+    await asyncio.sleep(0.4)
+    assert (await client.get("/stream", params={"max_s": 0.2})).status_code == 503
+    await asyncio.gather(*held)
+    assert len(await read({}, 0.2)) >= 1  # a place is free again

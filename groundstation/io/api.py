@@ -96,6 +96,9 @@ def make_token() -> str:
 
 #: The scheme in the OpenAPI document (module level: FastAPI resolves the annotations from here)
 BEARER = HTTPBearer(auto_error=False, description="TOMBO_GS_TOKEN, or the token file the service names")
+#: /stream: clients at once, and the fastest state rate one may ask for [Hz]
+MAX_STREAM_CLIENTS = 4
+MAX_STREAM_HZ = 50.0
 #: Largest request body [bytes]: a 500-waypoint mission is ~20 KiB
 MAX_BODY_BYTES = 64 * 1024
 #: Deepest JSON nesting a body may have (ours need 3): deeper input is refused before any parser sees it
@@ -233,33 +236,44 @@ def create_app(service: Controlled, token: str, geofence: Geofence | None = None
         items = service.events(since, limit)
         return {"events": items, "next": items[-1]["id"] if items else since}
 
+    streams = [0]  # open /stream clients: each builds the status on the loop that carries the reactions
+
     @app.get("/stream")
     async def stream(request: Request, rate_hz: float = 20.0, max_s: float | None = None) -> StreamingResponse:
         """Server-sent events for dashboards: ``state`` (the status) at ``rate_hz`` and a ``collision``
-        event for each new detection, as they are stored. ``max_s`` ends the stream (scripts, tests)."""
-        if not 0.1 <= rate_hz <= 100.0 or (max_s is not None and max_s <= 0):
+        event for each new detection, as they are stored. ``max_s`` ends the stream (scripts, tests).
+        Every event's id is ``c<the last collision id sent>``, so a client that reconnects with
+        ``Last-Event-ID`` gets every collision it missed; a new client gets only what is new."""
+        if not 0.1 <= rate_hz <= MAX_STREAM_HZ or (max_s is not None and max_s <= 0):
             raise HTTPException(
-                status_code=422, detail=[{"loc": ["query", "rate_hz"], "msg": "0.1 <= rate_hz <= 100, max_s > 0"}]
+                status_code=422,
+                detail=[{"loc": ["query", "rate_hz"], "msg": f"0.1 <= rate_hz <= {MAX_STREAM_HZ:g}, max_s > 0"}],
             )
-        since = 0  # the newest stored event: only what comes after it is news
-        while page := service.events(since, 1000):
-            since = page[-1]["id"]
+        if streams[0] >= MAX_STREAM_CLIENTS:
+            raise HTTPException(status_code=503, detail=f"{MAX_STREAM_CLIENTS} /stream clients already: try later")
+        resume = re.fullmatch(r"c(\d{1,18})", request.headers.get("last-event-id", "").strip())
+        since = int(resume.group(1)) if resume else 0
+        if not resume:  # the newest stored event: only what comes after it is news
+            while page := service.events(since, 1000):
+                since = page[-1]["id"]
+        streams[0] += 1
 
         async def frames():  # type: ignore[no-untyped-def]
             nonlocal since
             loop = asyncio.get_running_loop()
             start = next_tick = loop.time()
-            seq = 0
-            while max_s is None or loop.time() - start < max_s:
-                if await request.is_disconnected():
-                    return
-                for ev in service.events(since, 100):
-                    since = ev["id"]
-                    yield f"event: collision\nid: c{ev['id']}\ndata: {json.dumps(ev, default=float)}\n\n"
-                seq += 1
-                yield f"event: state\nid: s{seq}\ndata: {json.dumps(service.status(), default=float)}\n\n"
-                next_tick += 1.0 / rate_hz
-                await asyncio.sleep(max(0.0, next_tick - loop.time()))
+            try:
+                while max_s is None or loop.time() - start < max_s:
+                    if await request.is_disconnected():
+                        return
+                    for ev in service.events(since, 100):
+                        since = ev["id"]
+                        yield f"event: collision\nid: c{ev['id']}\ndata: {json.dumps(ev, default=float)}\n\n"
+                    yield f"event: state\nid: c{since}\ndata: {json.dumps(service.status(), default=float)}\n\n"
+                    next_tick += 1.0 / rate_hz
+                    await asyncio.sleep(max(0.0, next_tick - loop.time()))
+            finally:
+                streams[0] -= 1
 
         return StreamingResponse(frames(), media_type="text/event-stream", headers={"Cache-Control": "no-cache"})
 
