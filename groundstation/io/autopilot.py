@@ -82,6 +82,10 @@ class AutopilotBridge:
         #: setpoint sends that failed (the keep-alive stream retries within one period)
         self.setpoint_errors = 0
         self.last_setpoint_error: str | None = None
+        #: the latest of MAVSDK's health, battery and RC status (None until the autopilot sent one)
+        self.health: object | None = None
+        self.battery: object | None = None
+        self.rc: object | None = None
 
     async def connect(self, timeout_s: float = 20.0, require_healthy: bool = True) -> None:
         """Connect and wait for the autopilot (and, with ``require_healthy``, for its health checks);
@@ -125,6 +129,9 @@ class AutopilotBridge:
             asyncio.create_task(self._watch_armed()),
             asyncio.create_task(self._watch_mode()),
             asyncio.create_task(self._watch_landed()),
+            asyncio.create_task(self._watch_health()),
+            asyncio.create_task(self._watch_battery()),
+            asyncio.create_task(self._watch_rc()),
         ]
         if not require_healthy:
             return
@@ -212,26 +219,27 @@ class AutopilotBridge:
         setter = plugin.set_param_int(name, int(value)) if is_int else plugin.set_param_float(name, float(value))
         await self._call(f"set {name} {fmt_value(name, value)}", setter, timeout_s)
 
-    async def _first(self, stream, timeout_s: float):  # type: ignore[no-untyped-def]
-        async def first():  # type: ignore[no-untyped-def]
-            async for item in stream:
-                return item
-            return None
+    async def _watch_health(self) -> None:
+        async for health in self.tel.subscribe_health():
+            self.health = health
 
-        try:
-            return await asyncio.wait_for(first(), timeout_s)
-        except Exception:  # not streamed on this link: the preflight reports it as not reported
-            return None
+    async def _watch_battery(self) -> None:
+        async for battery in self.tel.subscribe_battery():
+            self.battery = battery
 
-    async def preflight_facts(self, timeout_s: float = 2.0) -> VehicleFacts:
-        """Parameters and state for ``core.preflight.judge``, read through MAVSDK's param and telemetry
-        plugins."""
+    async def _watch_rc(self) -> None:
+        async for rc in self.tel.subscribe_rc_status():
+            self.rc = rc
+
+    async def preflight_facts(self, wait_s: float = 1.5) -> VehicleFacts:
+        """Parameters and state for ``core.preflight.judge``: parameters through MAVSDK's param plugin,
+        health, battery and RC from the watchers that run since connect (subscribing anew per check and
+        dropping the stream after a timeout stalled MAVSDK's callback thread: a 2.6 s telemetry gap)."""
         params = {name: await self.read_param(name) for name in PREFLIGHT_PARAMS}
-        health, battery, rc = await asyncio.gather(
-            self._first(self.tel.subscribe_health(), timeout_s),
-            self._first(self.tel.subscribe_battery(), timeout_s),
-            self._first(self.tel.subscribe_rc_status(), timeout_s),
-        )
+        deadline = time.monotonic() + wait_s
+        while (self.health is None or self.battery is None) and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        health, battery, rc = self.health, self.battery, self.rc
         remaining = getattr(battery, "remaining_percent", None)
         if remaining is not None and not math.isfinite(remaining):
             remaining = None
