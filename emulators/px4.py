@@ -33,6 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from emulators.physics.flight import Flight, Setpoint
 from emulators.physics.params import VehicleConfig
 from groundstation.core.frames import euler_from_rot, expm_so3, quat_from_rot, rot_from_quat
+from groundstation.core.preflight import PARAMS as PREFLIGHT_PARAMS
 from groundstation.core.preflight import offboard_loss_action
 
 log = logging.getLogger("tombo.emulator.px4")
@@ -95,24 +96,19 @@ class Param:
 
 
 #: PX4's own defaults (v1.14+ parameter reference: commander, navigator/RTL, multicopter position
-#: control) for every parameter the emulation serves: what a freshly flashed Pixhawk answers.
+#: control) for every parameter the emulation serves: what a freshly flashed Pixhawk answers. Those the
+#: station's preflight judges come from its table (``core.preflight.PARAMS``), one place for the fact.
 PX4_DEFAULTS: dict[str, tuple[float, bool]] = {  # name: (value, is INT32)
+    **{name: (default, is_int) for name, (is_int, default) in PREFLIGHT_PARAMS.items()},
     "COM_DISARM_LAND": (2.0, False),
     "COM_DISARM_PRFLT": (10.0, False),
     "COM_DL_LOSS_T": (10, True),
-    "COM_OBL_RC_ACT": (0, True),  # 0 = Position mode; without RC PX4 falls to NAV_RCL_ACT
-    "COM_OF_LOSS_T": (1.0, False),
-    "COM_RC_IN_MODE": (3, True),  # RC or MAVLink joystick, the first seen
     "MAV_SYS_ID": (1, True),
     "MIS_TAKEOFF_ALT": (2.5, False),
     "MPC_LAND_SPEED": (0.7, False),
-    "MPC_XY_VEL_MAX": (12.0, False),
     "MPC_Z_VEL_MAX_DN": (1.5, False),
     "MPC_Z_VEL_MAX_UP": (3.0, False),
     "NAV_ACC_RAD": (10.0, False),
-    "NAV_DLL_ACT": (0, True),  # no action on ground-station link loss
-    "NAV_RCL_ACT": (2, True),  # Return on manual-control loss
-    "RTL_RETURN_ALT": (30.0, False),
     "SYS_AUTOSTART": (4001, True),
     "TOMBO_L1_EN": (1, True),  # ours: the chapter-3 L1 augmentation on/off
 }

@@ -276,9 +276,7 @@ def cmd_command(args: argparse.Namespace) -> int:
     cfg = _build_config(args)
     token = args.token or cfg.token
     if not token:  # a service started without one wrote its token here (mode 600)
-        from groundstation.flight import token_file
-
-        path = token_file(cfg)
+        path = cfg.token_file()
         token = path.read_text().strip() if path.exists() else ""
     body: dict[str, object] = {}
     if args.altitude_m is not None:

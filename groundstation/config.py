@@ -94,6 +94,11 @@ class Config:
             geofence=self.geofence(),
         )
 
+    def token_file(self) -> Path:
+        """Where a service without a configured token keeps the one it made (per vehicle, mode 600),
+        and where ``tombo-gs command`` looks for it."""
+        return Path(self.data_dir) / self.vehicle_id / "api-token"
+
     def replace(self, **changes: Any) -> Config:
         return dataclasses.replace(self, **changes)
 

@@ -668,11 +668,6 @@ def embedded_server(config):  # type: ignore[no-untyped-def]
     return _embedded_server_class()(config)
 
 
-def token_file(cfg: Config) -> Path:
-    """Where a service without a configured token keeps the one it made (per vehicle)."""
-    return Path(cfg.data_dir) / cfg.vehicle_id / "api-token"
-
-
 async def serve_api(hil: HILService, geofence=None) -> tuple[object, asyncio.Task[None]] | None:  # type: ignore[no-untyped-def]
     """Start the REST API on cfg.api_host:api_port inside this loop; None (logged) if the port is taken."""
     import socket
@@ -685,7 +680,7 @@ async def serve_api(hil: HILService, geofence=None) -> tuple[object, asyncio.Tas
     token = cfg.token or make_token()
     if not cfg.token:
         # never in the log: in a file only this user can read, where `tombo-gs command` looks for it
-        path = token_file(cfg)
+        path = cfg.token_file()
         path.parent.mkdir(parents=True, exist_ok=True)
         path.unlink(missing_ok=True)
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)

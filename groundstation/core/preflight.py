@@ -96,8 +96,14 @@ def _value(params: Mapping[str, float | None], name: str) -> float:
     return PARAMS[name][1] if v is None else float(v)
 
 
-def _fmt(name: str, v: float) -> str:
-    return str(int(v)) if PARAMS.get(name, (False, 0))[0] else f"{v:g}"
+def fmt_value(name: str, value: float) -> str:
+    """A parameter's value as PX4 shows it (integers without a decimal point)."""
+    return str(int(value)) if is_int_param(name) else f"{value:g}"
+
+
+def is_int_param(name: str) -> bool:
+    """INT32 on the wire (the param plugin has a getter and setter per type); REAL32 otherwise."""
+    return PARAMS.get(name, (False, 0))[0]
 
 
 def judge(facts: VehicleFacts, limits: Limits) -> list[Finding]:
@@ -260,8 +266,3 @@ def judge(facts: VehicleFacts, limits: Limits) -> list[Finding]:
             )
         )
     return out
-
-
-def fmt_value(name: str, value: float) -> str:
-    """A parameter's value as PX4 shows it (integers without a decimal point)."""
-    return _fmt(name, value)

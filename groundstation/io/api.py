@@ -118,9 +118,14 @@ def json_depth(body: bytes) -> int:
     return int(np.cumsum(step).max(initial=0))
 
 
+def token_matches(given: str, token: str) -> bool:
+    """The one comparison of a presented token with ours, in constant time."""
+    return hmac.compare_digest(given.encode(), token.encode())
+
+
 def authorized(headers: dict[bytes, bytes] | Any, token: str) -> bool:
     scheme, _, given = headers.get(b"authorization", b"").decode("latin-1").partition(" ")
-    return scheme.lower() == "bearer" and hmac.compare_digest(given.encode(), token.encode())
+    return scheme.lower() == "bearer" and token_matches(given, token)
 
 
 class Guard:
@@ -185,6 +190,11 @@ async def _reply(send: Any, status: int, detail: str, extra: dict[str, str] | No
     await send({"type": "http.response.body", "body": payload})
 
 
+def invalid(*loc: str | int, msg: str) -> HTTPException:
+    """A 422 naming the field that is wrong, in FastAPI's shape (``loc`` then ``msg``)."""
+    return HTTPException(status_code=422, detail=[{"loc": list(loc), "msg": msg}])
+
+
 def _finite(value: Any) -> Any:
     """A validation error's echo of the input, JSON-safe: NaN and infinities as their names (JSON has
     no such numbers, and failing to write them turned a 422 into a 500)."""
@@ -206,12 +216,16 @@ def create_app(service: Controlled, token: str, geofence: Geofence | None = None
     async def require_token(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]) -> None:
         # The Guard has checked it already; this dependency puts the scheme into the OpenAPI document.
         given = "" if credentials is None else credentials.credentials
-        if not hmac.compare_digest(given.encode(), token.encode()):
+        if not token_matches(given, token):
             raise HTTPException(
                 status_code=401, detail="missing or wrong bearer token", headers={"WWW-Authenticate": "Bearer"}
             )
 
     auth = [Depends(require_token)]
+
+    def admitted(p: list[float]) -> bool:
+        """Inside the geofence and above its minimum altitude: what every waypoint sent here must be."""
+        return fence.contains(p) and p[2] >= fence.min_altitude_m
 
     @app.exception_handler(RequestValidationError)
     async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -245,10 +259,7 @@ def create_app(service: Controlled, token: str, geofence: Geofence | None = None
         Every event's id is ``c<the last collision id sent>``, so a client that reconnects with
         ``Last-Event-ID`` gets every collision it missed; a new client gets only what is new."""
         if not 0.1 <= rate_hz <= MAX_STREAM_HZ or (max_s is not None and max_s <= 0):
-            raise HTTPException(
-                status_code=422,
-                detail=[{"loc": ["query", "rate_hz"], "msg": f"0.1 <= rate_hz <= {MAX_STREAM_HZ:g}, max_s > 0"}],
-            )
+            raise invalid("query", "rate_hz", msg=f"0.1 <= rate_hz <= {MAX_STREAM_HZ:g}, max_s > 0")
         if streams[0] >= MAX_STREAM_CLIENTS:
             raise HTTPException(status_code=503, detail=f"{MAX_STREAM_CLIENTS} /stream clients already: try later")
         resume = re.fullmatch(r"c(\d{1,18})", request.headers.get("last-event-id", "").strip())
@@ -290,39 +301,31 @@ def create_app(service: Controlled, token: str, geofence: Geofence | None = None
         try:
             body = await request.json()
         except ValueError:
-            raise HTTPException(status_code=422, detail=[{"loc": ["body"], "msg": "body must be JSON"}]) from None
+            raise invalid("body", msg="body must be JSON") from None
         if not isinstance(body, dict) or not body:
-            raise HTTPException(status_code=422, detail=[{"loc": ["body"], "msg": "expected an object of parameters"}])
+            raise invalid("body", msg="expected an object of parameters")
         values = {k: v for k, v in body.items() if k != "detector"}
         for k, v in values.items():
             if isinstance(v, bool) or not isinstance(v, int | float):
-                raise HTTPException(status_code=422, detail=[{"loc": ["body", k], "msg": "must be a number"}])
+                raise invalid("body", k, msg="must be a number")
         try:
             return service.set_detector_config({k: float(v) for k, v in values.items()})
         except ValueError as exc:
             field = next((k for k in values if k in str(exc)), "body")
-            raise HTTPException(status_code=422, detail=[{"loc": ["body", field], "msg": str(exc)}]) from None
+            raise invalid("body", field, msg=str(exc)) from None
 
     @app.post("/mission", dependencies=auth)
     async def mission(body: MissionBody) -> dict[str, Any]:
         wps = [list(map(float, ned_to_enu(w))) if body.frame == "ned" else w for w in body.waypoints]
         for i, w in enumerate(wps):
-            if not fence.contains(w) or w[2] < fence.min_altitude_m:
-                raise HTTPException(
-                    status_code=422,
-                    detail=[
-                        {"loc": ["body", "waypoints", i], "msg": f"outside the geofence {fence.lower}..{fence.upper}"}
-                    ],
-                )
+            if not admitted(w):
+                raise invalid("body", "waypoints", i, msg=f"outside the geofence {fence.lower}..{fence.upper}")
         service.set_mission(wps)
         return {"accepted": len(wps), "frame": "enu", "waypoints": wps}
 
     @app.get("/mission")
     async def mission_progress() -> dict[str, Any]:
         return service.mission_progress()
-
-    def invalid(field: str, msg: str) -> HTTPException:
-        return HTTPException(status_code=422, detail=[{"loc": ["body", field], "msg": msg}])
 
     @app.post("/commands/{name}", dependencies=auth)
     async def command(name: str, body: CommandBody | None = None) -> dict[str, Any]:
@@ -331,19 +334,23 @@ def create_app(service: Controlled, token: str, geofence: Geofence | None = None
         body = body or CommandBody()
         args: dict[str, Any] = {}
         if name == "kill" and body.confirm != "kill":
-            raise invalid("confirm", 'kill stops the motors in the air: send {"confirm": "kill"} to mean it')
+            raise invalid(
+                "body", "confirm", msg='kill stops the motors in the air: send {"confirm": "kill"} to mean it'
+            )
         if name == "takeoff" and body.altitude_m is not None:
             if not fence.min_altitude_m <= body.altitude_m <= fence.upper[2]:
                 raise invalid(
-                    "altitude_m", f"takeoff altitude must be within {fence.min_altitude_m}..{fence.upper[2]} m"
+                    "body",
+                    "altitude_m",
+                    msg=f"takeoff altitude must be within {fence.min_altitude_m}..{fence.upper[2]} m",
                 )
             args["altitude_m"] = body.altitude_m
         if name == "goto":
             if body.position is None:
-                raise invalid("position", "goto needs a position [x, y, z] in metres")
+                raise invalid("body", "position", msg="goto needs a position [x, y, z] in metres")
             p = list(map(float, ned_to_enu(body.position))) if body.frame == "ned" else body.position
-            if not fence.contains(p) or p[2] < fence.min_altitude_m:
-                raise invalid("position", f"outside the geofence {fence.lower}..{fence.upper}")
+            if not admitted(p):
+                raise invalid("body", "position", msg=f"outside the geofence {fence.lower}..{fence.upper}")
             args["position_enu"] = p
         try:
             await service.command(name, args)

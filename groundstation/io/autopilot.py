@@ -20,7 +20,7 @@ from groundstation.core.errors import LinkTimeoutError, UnavailableError
 from groundstation.core.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
 from groundstation.core.mission import Setpoint
 from groundstation.core.preflight import PARAMS as PREFLIGHT_PARAMS
-from groundstation.core.preflight import VehicleFacts, fmt_value
+from groundstation.core.preflight import VehicleFacts, fmt_value, is_int_param
 
 log = logging.getLogger("tombo.autopilot")
 
@@ -204,19 +204,20 @@ class AutopilotBridge:
 
     async def read_param(self, name: str, timeout_s: float = 3.0) -> float | None:
         """One PX4 parameter (None when the autopilot does not answer or has no such parameter)."""
-        is_int = PREFLIGHT_PARAMS[name][0] if name in PREFLIGHT_PARAMS else False
         plugin = self._params_plugin()
         try:
-            get = plugin.get_param_int(name) if is_int else plugin.get_param_float(name)
+            get = plugin.get_param_int(name) if is_int_param(name) else plugin.get_param_float(name)
             return float(await asyncio.wait_for(get, timeout_s))
         except Exception as exc:  # ParamError (no such parameter, wrong type) or a timeout: reported as unread
             log.info("parameter %s not read: %s", name, getattr(exc, "_result", exc) or type(exc).__name__)
             return None
 
     async def set_param(self, name: str, value: float, timeout_s: float = 3.0) -> None:
-        is_int = PREFLIGHT_PARAMS[name][0] if name in PREFLIGHT_PARAMS else False
         plugin = self._params_plugin()
-        setter = plugin.set_param_int(name, int(value)) if is_int else plugin.set_param_float(name, float(value))
+        if is_int_param(name):
+            setter = plugin.set_param_int(name, int(value))
+        else:
+            setter = plugin.set_param_float(name, float(value))
         await self._call(f"set {name} {fmt_value(name, value)}", setter, timeout_s)
 
     async def _watch_health(self) -> None:
