@@ -213,6 +213,9 @@ class PX4Core:
     #: fault injection: MAV_CMD id -> how many more of them to deny (-1: all), as PX4 denies an arm whose
     #: preflight checks fail or a mode switch it cannot make
     deny_commands: dict[int, int] = field(default_factory=dict)
+    #: when a list: (flight time received, the sender's time_boot_ms) of every position setpoint, so a
+    #: test can check that none was lost or reordered when the emulator was starved
+    setpoint_trace: list[tuple[float, int]] | None = None
     _takeoff_alt: float = 0.0
     _heartbeat_now: bool = False
 
@@ -631,6 +634,8 @@ class PX4Core:
         t.yaw = None if mask & 1024 else float(msg.yaw)
         t.attitude = None
         t.t_s = self.t_s
+        if self.setpoint_trace is not None:
+            self.setpoint_trace.append((self.t_s, int(msg.time_boot_ms)))
         if self.mode == "OFFBOARD":
             self._apply_offboard()
 
@@ -705,7 +710,9 @@ class PX4Core:
 
 
 class PX4Emulator:
-    """The UDP endpoint: real-time (times ``speed``) pacing of a ``PX4Core`` in a thread."""
+    """The UDP endpoint and the simulation clock of a ``PX4Core``: real time (times ``speed``), slowing
+    down uniformly when the host cannot keep up. ``run`` in a process of its own (``tombo-gs emulate``,
+    ``tombo-gs sim``), or ``start`` it in a thread beside a test."""
 
     def __init__(
         self,
@@ -732,6 +739,8 @@ class PX4Emulator:
         self.packets_tx = 0
         self.hooks: list[Any] = []  # callables run after every physics step (encoder board, world)
         self._muted_until = 0.0
+        self.clock = ClockStats()
+        self.clock_listeners: list[Any] = []  # called with (flight t_s, real-time factor) once a window
 
     @property
     def port(self) -> int:
@@ -741,6 +750,10 @@ class PX4Emulator:
         self._thread = threading.Thread(target=self.run, name="px4-emulator", daemon=True)
         self._thread.start()
         return self
+
+    def stop_soon(self) -> None:
+        """Ask ``run`` to return after the step it is in (safe from a signal handler or another thread)."""
+        self._stop.set()
 
     def stop(self) -> None:
         self._stop.set()
@@ -789,25 +802,79 @@ class PX4Emulator:
                 self._send(replies)
 
     def run(self, duration_s: float | None = None) -> None:
+        """Step the physics on one simulation clock, in fixed steps paced by the wall clock.
+
+        Before every step the socket is drained, so a setpoint that arrived before the step's wall time
+        is applied before it, in arrival order. When the host falls behind by more than ``MAX_LAG_S``
+        the schedule moves instead of being caught up: the simulation slows down (the real-time factor
+        in ``clock`` says by how much) and never runs a burst of steps that no setpoint could reach. Every
+        time inside the vehicle (MAVLink time_boot_ms, offboard loss, the board's t_us) is flight time.
+        """
         core = self.core
-        ts = core.flight.ts
-        t0 = time.monotonic()
+        period_s = core.flight.ts / self.speed
         sim0 = core.t_s
+        next_wall = time.monotonic()
+        window = (next_wall, core.t_s)
         while not self._stop.is_set():
-            wall = time.monotonic() - t0
-            if duration_s is not None and wall * self.speed >= duration_s:
-                return
-            target = sim0 + wall * self.speed
-            steps = 0
-            while core.t_s < target and steps < 400:
-                with self.lock:
-                    core.step()
-                    for hook in self.hooks:
-                        hook(core)
-                    out = core.due()
-                self._send(out)
-                steps += 1
-            if steps >= 400:
-                t0 += (target - core.t_s) / self.speed  # far behind: slow down instead of bursting
+            if duration_s is not None and core.t_s - sim0 >= duration_s - 1e-9:
+                break
             self._receive()
-            time.sleep(max(0.0, ts / self.speed - 0.0002))
+            with self.lock:
+                core.step()
+                for hook in self.hooks:
+                    hook(core)
+                out = core.due()
+            self._send(out)
+            next_wall += period_s
+            now = time.monotonic()
+            if now - next_wall > MAX_LAG_S:
+                self.clock.slowdowns += 1
+                next_wall = now
+            elif next_wall > now:
+                time.sleep(next_wall - now)
+                now = time.monotonic()
+            if now - window[0] >= CLOCK_REPORT_S:
+                rtf = self.clock.add(now - window[0], core.t_s - window[1])
+                for listener in self.clock_listeners:
+                    listener(core.t_s, rtf)
+                window = (now, core.t_s)
+        now = time.monotonic()
+        if now - window[0] > 0.2 * CLOCK_REPORT_S:
+            self.clock.add(now - window[0], core.t_s - window[1])
+
+
+#: How far the physics may fall behind its wall-clock schedule and still step back to back to catch up
+#: (10 steps at 400 Hz, each after a receive); beyond it the schedule moves and the simulation slows down.
+MAX_LAG_S = 0.025
+#: The real-time factor is measured over windows of this many wall seconds.
+CLOCK_REPORT_S = 1.0
+
+
+@dataclass
+class ClockStats:
+    """The simulation clock's pace: flight seconds per wall second, per window and overall."""
+
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+    rtf_min: float = math.inf
+    slowdowns: int = 0
+
+    def add(self, wall_s: float, sim_s: float) -> float:
+        rtf = sim_s / wall_s if wall_s > 0 else 1.0
+        self.wall_s += wall_s
+        self.sim_s += sim_s
+        self.rtf_min = min(self.rtf_min, rtf)
+        return rtf
+
+    @property
+    def rtf_mean(self) -> float:
+        return self.sim_s / self.wall_s if self.wall_s > 0 else 1.0
+
+    def as_dict(self) -> dict[str, float]:
+        return {
+            "rtf_min": round(self.rtf_min if self.wall_s > 0 else 1.0, 3),
+            "rtf_mean": round(self.rtf_mean, 3),
+            "wall_s": round(self.wall_s, 3),
+            "sim_s": round(self.sim_s, 3),
+            "slowdowns": self.slowdowns,
+        }

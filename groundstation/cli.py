@@ -7,6 +7,7 @@ import asyncio
 import json
 import logging
 import os
+import signal
 import sys
 import tempfile
 from collections.abc import Sequence
@@ -503,18 +504,25 @@ def cmd_emulate_drone(args: argparse.Namespace) -> int:
     emu.core.load_params(params)
     if args.deny_arm:
         emu.core.deny_commands[400] = -1  # MAV_CMD_COMPONENT_ARM_DISARM
+    if args.setpoint_trace:
+        emu.core.setpoint_trace = []
     print(
         json.dumps(
             {"px4_emulator": f"udp://127.0.0.1:{emu.port}", "sends_to": args.udp, "props": args.props, "l1": args.l1}
         )
     )
     sys.stdout.flush()
+    signal.signal(signal.SIGTERM, lambda *_: emu.stop_soon())
     try:
         emu.run(duration_s=args.duration)
     except KeyboardInterrupt:
         pass
     finally:
         emu.stop()
+        print(json.dumps({"clock": emu.clock.as_dict(), "events": emu.core.events}))
+        if args.setpoint_trace:
+            trace = {"setpoints": emu.core.setpoint_trace, "events": emu.core.events}
+            Path(args.setpoint_trace).write_text(json.dumps(trace))
     return 0
 
 
@@ -990,6 +998,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     e.add_argument(
         "--px4-param", action="append", metavar="NAME=VALUE", help="set a PX4 parameter at start, e.g. COM_OF_LOSS_T=60"
+    )
+    e.add_argument(
+        "--setpoint-trace",
+        metavar="FILE",
+        help="at exit, write every position setpoint received (flight time, sender's time_boot_ms) as JSON",
     )
     e.set_defaults(func=cmd_emulate_drone)
 

@@ -204,6 +204,10 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
         listener.send_signal(signal.SIGTERM)
         seen = json.loads(listener.communicate(timeout=20)[0].strip().splitlines()[-1])
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    # The emulated vehicle flew in its own process, on its own clock, and said how fast that ran.
+    rtf_min, rtf_mean = map(float, re.search(r"real-time factor: ([\d.]+) min, ([\d.]+) mean", out.stdout).groups())
+    assert 0.0 < rtf_min <= rtf_mean <= 1.1
+    assert len(seen["rtf"]) >= 10 and min(seen["rtf"]) >= rtf_min - 0.01  # the summary prints 2 digits
     assert "hover reaction to propeller 3" in out.stdout  # the swinging bar, detected on the right rotor
     # ... answered by flying to x_r (reached = within the 0.1 m acceptance radius, through MAVLink) ...
     assert "reached hover waypoint" in out.stdout
@@ -220,6 +224,7 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
     detections = int(out.stdout.split("detections: ")[1].split()[0])
     assert reactions >= 1
     flight = next(tmp_path.glob("runs/tombo1/*/groundstation.sqlite")).parent
+    assert f"emulated vehicle's log: runs/tombo1/{flight.name}/emulator.log" in out.stdout
     con = sqlite3.connect(flight / "groundstation.sqlite")
     assert con.execute("SELECT COUNT(*) FROM events").fetchone()[0] == detections
     assert con.execute("SELECT COUNT(*) FROM reactions").fetchone()[0] == reactions
@@ -480,3 +485,76 @@ def test_view_connect_streams_the_bus_to_a_rerun_viewer_elsewhere(tombo_gs: list
         viewer.wait(15)
     entities = rrd_entities(rrd)
     assert {"/rpm/tombo1/p1", "/ratio/tombo1/p1", "/ratio/tombo1/threshold"} <= entities, sorted(entities)
+
+
+def _sim_until_offboard(tombo_gs: list[str], tmp_path: Path) -> tuple[subprocess.Popen[str], int, list[str]]:
+    """A default HIL sim in its own process group, read until the vehicle flies offboard; returns the
+    sim, the emulated vehicle's pid (from the sim's log) and the log lines read so far."""
+    proc = subprocess.Popen(
+        [*tombo_gs, "sim", "--quiet", "--no-bus", "--api-port", "0"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path, start_new_session=True,
+    )  # fmt: skip
+    assert proc.stderr is not None
+    lines: list[str] = []
+    pid = 0
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        lines.append(line)
+        if m := re.search(r"emulated vehicle pid (\d+)", line):
+            pid = int(m.group(1))
+        if "start offboard" in line:
+            time.sleep(1.5)  # the mode switch acknowledged, flying the hover
+            return proc, pid, lines
+    proc.kill()
+    raise AssertionError("".join(lines[-30:]))
+
+
+def _gone(pid: int, timeout_s: float = 10.0) -> bool:
+    import os
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def test_ctrl_c_of_a_sim_holds_the_vehicle_then_stops_every_process(tombo_gs: list[str], tmp_path: Path) -> None:
+    """Ctrl-C reaches the whole process group: the emulated vehicle ignores it so that the service can
+    command Hold before it stops; then the vehicle's process is stopped too and the summary comes."""
+    import os
+    import signal
+
+    proc, pid, _ = _sim_until_offboard(tombo_gs, tmp_path)
+    assert pid
+    os.killpg(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=40)
+    assert "commanding hold (on_shutdown)" in err and "could not command" not in err, err[-3000:]
+    assert "tombo-gs sim summary" in out and "real-time factor:" in out
+    assert _gone(pid), "the emulated vehicle outlived the sim"
+    log_text = next(tmp_path.glob("runs/tombo1/*/emulator.log")).read_text()
+    assert "OFFBOARD -> HOLD" in log_text
+
+
+def test_a_sim_whose_vehicle_dies_says_so_and_keeps_what_it_recorded(tombo_gs: list[str], tmp_path: Path) -> None:
+    import os
+    import signal
+    import sqlite3
+
+    proc, pid, _ = _sim_until_offboard(tombo_gs, tmp_path)
+    os.kill(pid, signal.SIGKILL)
+    _, err = proc.communicate(timeout=40)
+    assert proc.returncode != 0
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("tombo-gs sim: error: the emulated vehicle exited mid-flight (code -9)"), err[-3000:]
+    assert "emulator.log" in last
+    store = next(tmp_path.glob("runs/tombo1/*/groundstation.sqlite"))
+    with sqlite3.connect(store) as con:
+        assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        assert con.execute("SELECT COUNT(*) FROM events").fetchone()[0] >= 0

@@ -268,3 +268,75 @@ async def test_asyncio_loop_is_not_needed_by_the_emulator() -> None:
     finally:
         emu.stop()
         client.close()
+
+
+def test_a_starved_emulator_resumes_on_its_clock_without_a_burst_or_an_offboard_loss(
+    tombo_gs: list[str], tmp_path: Path
+) -> None:
+    """SIGSTOP the emulated drone's process for 0.5 s in offboard flight while the setpoints keep coming:
+    flight time must not jump when it resumes (no catch-up burst that no setpoint can reach), every
+    setpoint must arrive in order, and no offboard loss may fire because of the pause."""
+    import os
+    import signal
+
+    port = free_udp_port()
+    client = MavClient(port)
+    trace = tmp_path / "setpoints.json"
+    emu = subprocess.Popen(
+        [*tombo_gs, "emulate", "drone", "--udp", str(port), "--setpoint-trace", str(trace)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    sent = 0
+
+    def setpoints(seconds: float) -> None:
+        nonlocal sent
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            sent += 1
+            mask = 0b0000_1111_1111_1000  # position only
+            client.send(client.mav.set_position_target_local_ned_encode(
+                sent, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, 0.0, 0.0, -1.0, 0, 0, 0, 0, 0, 0, 0, 0))  # fmt: skip
+            client.recv(0.0)
+            time.sleep(0.02)
+
+    try:
+        client.wait("HEARTBEAT", 15.0)
+        assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+        setpoints(0.5)
+        custom = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+        assert client.command(mavlink.MAV_CMD_DO_SET_MODE, custom, 6.0) == mavlink.MAV_RESULT_ACCEPTED  # OFFBOARD
+        setpoints(2.0)
+        assert client.mode()[0] == 6, "not in offboard before the pause"
+        before = sent
+        os.kill(emu.pid, signal.SIGSTOP)
+        try:
+            setpoints(0.5)
+        finally:
+            os.kill(emu.pid, signal.SIGCONT)
+        after = sent
+        setpoints(1.5)
+        main, _, armed = client.mode()
+        assert main == 6 and armed, "the pause made the vehicle leave offboard"
+    finally:
+        emu.send_signal(signal.SIGTERM)
+        out, err = emu.communicate(timeout=15)
+        client.close()
+    assert emu.returncode == 0, err
+    record = json.loads(trace.read_text())
+    assert "offboard lost" not in record["events"]
+    times = [t for t, _ in record["setpoints"]]
+    senders = [k for _, k in record["setpoints"]]
+    first = senders[0]
+    assert senders == list(range(first, first + len(senders))), "a setpoint was lost or reordered"
+    assert senders[-1] >= sent - 3
+    assert times == sorted(times)
+    by_sender = dict(zip(senders, times, strict=True))
+    # the flight time that passed between the last setpoint before the pause and the first one sent in it
+    jump_s = by_sender[before + 1] - by_sender[before]
+    assert jump_s <= 0.05, f"flight time jumped {jump_s:.3f} s across the pause: a catch-up burst"
+    # and the ones sent during the pause were applied together, right after the resume
+    assert by_sender[after] - by_sender[before + 1] <= 0.05
+    clock = json.loads(out.strip().splitlines()[-1])["clock"]
+    assert clock["slowdowns"] >= 1 and clock["rtf_min"] < 0.9

@@ -18,7 +18,7 @@ conf.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
 conf.insert_json5("scouting/multicast/enabled", "false")
 session = zenoh.open(conf)
 seen: dict = {
-    "encoders": [], "by_vehicle": {}, "events": [], "state": [], "state_rx": [], "reactions": 0, "bad": 0,
+    "encoders": [], "by_vehicle": {}, "events": [], "state": [], "state_rx": [], "reactions": 0, "bad": 0, "rtf": [],
     "vehicles": set(),
 }  # fmt: skip
 
@@ -38,6 +38,8 @@ def on(sample) -> None:  # type: ignore[no-untyped-def]
     elif topic == "state":
         seen["state"].append(body.get("t_s"))
         seen["state_rx"].append(time.monotonic())
+    elif topic == "sim/clock":
+        seen["rtf"].append(body["rtf"])
     elif topic == "reaction/setpoint":
         seen["reactions"] += 1
 

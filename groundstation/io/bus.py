@@ -28,6 +28,8 @@ SCHEMAS: dict[str, tuple[str, ...]] = {
     "state": ("position", "velocity", "attitude", "armed", "mode"),
     "link/stats": ("url", "connected", "bytes_rx"),
     "health": ("ok",),
+    # an emulated session's simulation clock: flight time and flight seconds per wall second
+    "sim/clock": ("t_s", "rtf"),
     "status": (),
 }
 

@@ -1,15 +1,18 @@
-"""``tombo-gs sim``: an emulated hardware-in-the-loop session in one process tree.
+"""``tombo-gs sim``: emulated sessions; with the autopilot, the service and the emulated vehicle as two processes.
 
-The emulated encoder board on a real pty (opened through the same
-serial code as ``/dev/ttyUSB0``) streaming a profile with scripted impacts
-into the service, which prints live rotor speeds and detections, writes the
-raw frame log, and ends with a summary that matches detections to impacts.
+Encoder-only sessions (``--profile``, ``--no-autopilot``) stream an emulated board on a real pty (opened
+through the same serial code as ``/dev/ttyUSB0``) into the service, which prints live rotor speeds and
+detections, writes the raw frame log, and ends with a summary that matches detections to impacts. The
+full HIL session runs the emulated vehicle (PX4 on UDP, the board on a pty, one physics and one clock)
+in a process of its own, so the service is measured against it as against hardware.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
+import json
 import logging
 import tempfile
 import time
@@ -23,7 +26,7 @@ import numpy as np
 from emulators.encoder_board import BoardSim, EncoderBoardServer, FaultPlan, ProfileAngles, PtyPort, make_profile
 from groundstation.config import Config
 from groundstation.core.detector import CollisionEvent
-from groundstation.core.errors import ConfigError
+from groundstation.core.errors import ConfigError, StartupError
 from groundstation.io.sinks import ConsoleSink
 from groundstation.lab.scoring import MATCH_WINDOW_S, match_detections, repeat_contacts  # noqa: F401
 from groundstation.service import EncoderService, install_signal_handlers
@@ -284,6 +287,10 @@ class HILSummary:
     recording: str | None = None
     #: contact episodes with an obstacle after a detected collision with that same obstacle
     repeat_contacts: list[tuple[float, int]] = field(default_factory=list)
+    #: the emulated vehicle's clock: flight seconds per wall second, worst window and overall
+    rtf_min: float = 1.0
+    rtf_mean: float = 1.0
+    emulator_log: str = ""
 
     @property
     def target_reached(self) -> bool:
@@ -300,6 +307,8 @@ class HILSummary:
             "",
             f"=== tombo-gs sim summary: {self.scenario} ({self.wall_s:.1f} s) ===",
             f"encoder frames: sent {self.frames_sent}, received {self.frames_received}, lost {self.frames_lost}",
+            f"real-time factor: {self.rtf_min:.2f} min, {self.rtf_mean:.2f} mean"
+            + ("" if self.rtf_min >= 0.95 else "  (the host could not keep up: the emulated flight slowed down)"),
             f"collisions: {len(self.collisions)}",
         ]
         for t, prop, lat in self.matched:
@@ -321,61 +330,125 @@ class HILSummary:
         if self.crashed:
             lines.append("vehicle: CRASHED")
         lines.append(f"store: {self.store}   raw frame log: {self.raw_log}")
+        if self.emulator_log:
+            lines.append(f"emulated vehicle's log: {self.emulator_log}")
         if self.recording:
             lines.append(f"Rerun recording: {self.recording}   (view it: rerun {self.recording})")
         lines.append(f"result: {'ok' if self.ok else 'MISMATCH'}")
         return "\n".join(lines)
 
 
+class VehicleProcess:
+    """The emulated vehicle (``python -m emulators.hil``) as a child process: started, read, stopped.
+
+    Its JSON lines arrive on stdout (``vehicle`` when ready, ``clock`` once a second, ``truth`` at the
+    end); its log goes to a file kept with the flight. ``exited`` is set when it ends, asked or not.
+    """
+
+    def __init__(self, scenario_path: str | Path | None, mav_port: int, link: Path, log_path: Path) -> None:
+        self.args = ["--udp", str(mav_port), "--link", str(link)]
+        if scenario_path is not None:
+            self.args += ["--scenario", str(scenario_path)]
+        self.log_path = log_path
+        self.ready: dict[str, Any] = {}
+        self.truth: dict[str, Any] = {}
+        self.clock: list[tuple[float, float]] = []  # (flight t_s, rtf) per wall second
+        self.on_clock: list[Any] = []
+        self.exited = asyncio.Event()
+        self.stopping = False
+        self.proc: asyncio.subprocess.Process | None = None
+        self._reader: asyncio.Task[None] | None = None
+
+    async def start(self, timeout_s: float = 30.0) -> None:
+        import sys
+
+        with self.log_path.open("ab") as log_file:
+            self.proc = await asyncio.create_subprocess_exec(
+                sys.executable, "-m", "emulators.hil", *self.args,
+                stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE, stderr=log_file, limit=1 << 24,
+            )  # fmt: skip
+        ready = asyncio.get_running_loop().create_future()
+        self._reader = asyncio.create_task(self._read(ready))
+        try:
+            self.ready = await asyncio.wait_for(ready, timeout_s)
+        except (TimeoutError, asyncio.CancelledError, RuntimeError):
+            await self.stop()
+            raise StartupError(
+                f"the emulated vehicle did not start within {timeout_s:.0f} s; its log: {self.log_path}"
+            ) from None
+        log.info("emulated vehicle pid %s: MAVLink %s, board %s", self.ready.get("pid"), self.ready.get("mavlink"),
+                 self.ready.get("encoder_board"))  # fmt: skip
+
+    async def _read(self, ready: asyncio.Future[dict[str, Any]]) -> None:
+        assert self.proc is not None and self.proc.stdout is not None
+        try:
+            async for raw in self.proc.stdout:
+                try:
+                    ((kind, body),) = json.loads(raw).items()
+                except (ValueError, AttributeError):
+                    log.warning("emulated vehicle said something that is not a JSON line: %r", raw[:200])
+                    continue
+                if kind == "vehicle" and not ready.done():
+                    ready.set_result(body)
+                elif kind == "clock":
+                    self.clock.append((float(body["t_s"]), float(body["rtf"])))
+                    for listener in self.on_clock:
+                        listener(body)
+                elif kind == "truth":
+                    self.truth = body
+        finally:
+            await self.proc.wait()
+            if not ready.done():
+                ready.set_exception(RuntimeError("exited"))
+            if not self.stopping:
+                log.error(
+                    "the emulated vehicle exited by itself (code %s); its log: %s", self.proc.returncode, self.log_path
+                )
+            self.exited.set()
+
+    async def stop(self, timeout_s: float = 10.0) -> None:
+        """SIGTERM, wait for its last line (the truth), SIGKILL if it does not go."""
+        self.stopping = True
+        if self.proc is None:
+            return
+        if self.proc.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.terminate()
+        try:
+            await asyncio.wait_for(self.exited.wait(), timeout_s)
+        except TimeoutError:
+            log.error("the emulated vehicle did not stop within %.0f s: killed", timeout_s)
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.kill()
+            await self.proc.wait()
+
+
 async def run_hil_sim(
     cfg: Config, scenario_path: str | Path | None, *, quiet: bool = False, keep_running: bool = False
 ) -> HILSummary:
-    """Emulated PX4 (UDP, MAVSDK) + emulated encoder board (pty) + the full service, one process tree."""
+    """The full service against the emulated vehicle in its own process (PX4 on UDP for MAVSDK, the
+    encoder board on a pty): the service sees exactly what it would see beside hardware."""
     import socket
 
-    from emulators.encoder_board import PhysicsClockedBoard
-    from emulators.px4 import PX4Emulator
-    from emulators.scenario import collisions, load, release_bars
+    from emulators.scenario import load
     from groundstation.app import SessionPlan, fly_session
-    from groundstation.core.frames import ned_to_enu
 
-    sc = load(scenario_path, hil=True)
-    flight = sc.make_flight()
+    sc = load(scenario_path, hil=True)  # the mission and the duration; the vehicle process loads it too
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         mav_port = s.getsockname()[1]
-    emu = PX4Emulator(flight=flight, target_port=mav_port)
     flight_dir = _flight_dir(cfg)
     raw_log = flight_dir / "frames.tomboraw"
     store_path = flight_dir / "groundstation.sqlite"
     rrd_path = flight_dir / "flight.rrd"
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="tombo-sim-") as tmp:
-        board = PhysicsClockedBoard(flight, PtyPort(Path(tmp) / "encoder-board"), rate_hz=sc.rate_hz, ppr=sc.ppr)
-        board.start()
-
-        strikes_seen = [0, 0, 0, 0]
-        obstacle_strikes: list[tuple[float, int]] = []  # (flight time, index of the bar struck)
-        bars = [spec.bar for spec in sc.bars]
-
-        def world_events(core) -> None:  # type: ignore[no-untyped-def]
-            release_bars(sc.bars, core.t_s, flight.state.p, flight.state.v)
-            for i, prop in enumerate(flight.vehicle.props):
-                if len(prop.impact_times) > strikes_seen[i]:
-                    strikes_seen[i] = len(prop.impact_times)
-                    hit = flight.vehicle.disc_hits[i]
-                    if hit is not None and any(hit.source is b for b in bars):
-                        obstacle_strikes.append(
-                            (prop.impact_times[-1], next(k for k, b in enumerate(bars) if b is hit.source))
-                        )
-            board.on_physics_step(core.t_s)
-
-        emu.hooks.append(world_events)
-        emu.start()
+        vehicle = VehicleProcess(scenario_path, mav_port, Path(tmp) / "encoder-board", flight_dir / "emulator.log")
+        await vehicle.start()
         if keep_running:
             log.info("--keep-running: the service, REST API and bus stay up after the mission; Ctrl-C stops")
         plan = SessionPlan(
-            cfg.replace(serial=board.path, raw_log=str(raw_log)),
+            cfg.replace(serial=vehicle.ready["encoder_board"], raw_log=str(raw_log)),
             f"udpin://0.0.0.0:{mav_port}",
             store_path,
             sc.mission,
@@ -385,16 +458,36 @@ async def run_hil_sim(
             duration_s=None if keep_running else sc.duration_s + 30.0,  # a hard limit in wall time
             exit_after_mission=not keep_running,
         )
+
+        def publish_clock(service: Any) -> None:
+            vehicle.on_clock.append(lambda body: service.bus.publish("sim/clock", body))
+
+        session = asyncio.create_task(fly_session(plan, on_service=publish_clock))
+        died = asyncio.create_task(vehicle.exited.wait())
         try:
-            hil = await fly_session(plan)
+            await asyncio.wait({session, died}, return_when=asyncio.FIRST_COMPLETED)
+            if not session.done():
+                session.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await session
+                raise StartupError(
+                    f"the emulated vehicle exited mid-flight (code {vehicle.proc.returncode if vehicle.proc else '?'})"
+                    f"; its log: {vehicle.log_path}"
+                )
+            hil = session.result()
         finally:
-            emu.stop()
-            board.stop()
+            died.cancel()
+            if not session.done():
+                session.cancel()
+            await vehicle.stop()
     wall = time.monotonic() - t0
-    truth = collisions(flight)
-    boot = board.sim.boot_t_us / 1e6
-    impacts = [(t + boot, p) for t, p in truth]
+    truth = vehicle.truth
+    if not truth:
+        raise StartupError(f"the emulated vehicle ended without its record of the flight; its log: {vehicle.log_path}")
+    boot = vehicle.ready["boot_t_us"] / 1e6
+    impacts = [(t + boot, int(p)) for t, p in truth["collisions"]]
     matched, missed, _ = match_detections(impacts, hil.encoder.stats.events)
+    obstacle_strikes = [(float(t), int(k)) for t, k in truth["obstacle_strikes"]]
     repeats = repeat_contacts(obstacle_strikes, [t - boot for t, _, _ in matched])
     goal = next((step["position"] for step in reversed(sc.mission) if step["do"] == "goto"), None)
     reactions = [
@@ -407,23 +500,27 @@ async def run_hil_sim(
         for r in hil.reactions
     ]
     dec = hil.encoder.pipeline.decoder.stats
+    clock = truth["clock"]
     return HILSummary(
         scenario=sc.name,
         collisions=impacts,
         detections=hil.encoder.stats.events,
         reactions=reactions,
         reached=hil.sequencer.reached,
-        final_position=[float(v) for v in ned_to_enu(flight.state.p)],
+        final_position=[float(v) for v in truth["final_position_enu"]],
         target=[float(v) for v in goal] if goal is not None else None,
-        frames_sent=board.stats.frames_written,
+        frames_sent=int(truth["frames_written"]),
         frames_received=dec.frames,
         frames_lost=dec.frames_lost,
         store=str(store_path),
         raw_log=str(raw_log),
         wall_s=wall,
         recording=str(rrd_path) if cfg.viewer == "rrd" and rrd_path.exists() else None,
-        crashed=bool(any(getattr(p, "broken", False) for p in flight.vehicle.props)),
+        crashed=bool(truth["crashed"]),
         matched=matched,
         missed=missed,
         repeat_contacts=repeats,
+        rtf_min=float(clock["rtf_min"]),
+        rtf_mean=float(clock["rtf_mean"]),
+        emulator_log=str(vehicle.log_path),
     )
