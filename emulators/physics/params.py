@@ -7,6 +7,7 @@ encoders (section 4.2.1), whose arm length l_a is what the reactions of 4.3 use.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -78,6 +79,13 @@ class Airframe:
     battery_capacity_ah: float = 1.5  # section 3.1.1
     motor_tau_s: float = 0.03  # first-order motor time constant (2216 1120 KV, 9-inch prop: estimate)
     drag_coeff: float = 0.08  # N/(m/s)^2, body drag (estimate), optional in the model
+    #: ESC current limit drawn from the pack, A (inf: none). The seed's ESCs are rated 30 A (section
+    #: 3.1.1) and 20 A (Swift 20A, section 4.2.2): ratings, not limits; BLHeli-class ESCs like these do
+    #: not limit current (BLHeli_32 can, off by default), so a braked rotor takes what its 0.18 ohm winding
+    #: and the pack give it. Chosen: none. Measured with the limit at the rating (bench reaction --flights
+    #: pass, 20 trials): 20 A crashes 17 of 20 struck S5 flights, 30 A 12, 45 A 1, none 0 -- the emulated
+    #: Tombo rotor hovers on 17-19 A of winding current, so the rating leaves it no room to fight a bar.
+    esc_current_limit_a: float = math.inf
 
     @property
     def arm_m(self) -> float:
@@ -273,8 +281,9 @@ BENCH_ENCODER_WINDOW_S = 0.004
 MOTOR = MotorParams()
 TOMBO_LINKS = TomboLinks()
 CONTACT = ContactParams()
-#: A rigid APC 9x3.8 blade breaks above this contact force (an estimate between two seed facts: it broke
-#: outright on a bare obstacle in flight, section 4.3.2.2, where our rod strike peaks at 550 N; and it
-#: survived the foam-wrapped carbon bar of section 3.4.3 in every trial, where ours peak at 205-310 N; at
-#: 250 N one carbon trial in six broke a blade).
-RIGID_BREAK_FORCE_N = 400.0
+#: A rigid APC 9x3.8 blade breaks above this contact force. Chosen between two seed facts, midway: it broke
+#: outright on a bare obstacle in flight (section 4.3.2.2), where our rod strike (tests/test_world.py) peaks
+#: at 379 N; and it survived the foam-wrapped carbon bar of section 3.4.3 in every trial, where ours peak at
+#: 208-304 N (16 chapter-3 rigid trials). Re-chosen when the airframe's yaw reaction became the motors'
+#: torque (the rod strike had peaked at 550 N, and the choice was 400 N).
+RIGID_BREAK_FORCE_N = 340.0

@@ -126,6 +126,10 @@ class TomboPropeller:
         self.contacts = [ContactState(), ContactState()]
         self.rigid = True
         self.peak_force_n = 0.0
+        #: the ESC's current limit (the airframe sets it), drawn from the pack: it lowers the motor voltage,
+        #: which is what bounds the torque of a braked or stalled rotor
+        self.current_limit_a = math.inf
+        self.supply_v = 16.8  # the pack's voltage at the ESC, kept current by the vehicle
         self.impacts = 0
         self.impact_times: list[float] = []
         self.log: PropellerLog | None = None
@@ -148,6 +152,23 @@ class TomboPropeller:
     def voltage_for_speed(self, w: float) -> float:
         m = self.motor
         return m.k_b * w + m.r_eff * (m.b_m * w + self.drag_torque_rigid(w)) / m.k_t
+
+    def esc_voltage(self, voltage: float, w: float) -> float:
+        """The voltage the ESC applies for a demanded one at rotor speed w: the demand, unless the current
+        it draws from the battery would pass the limit. That current is the winding's times the duty
+        cycle, i V / V_batt (an ESC rated 20 A carries 20 A from the pack; BLHeli_32's current limit
+        measures it there), so a slow, braked rotor may take more winding current than the rating, and
+        a stalled one on full throttle no longer takes V_batt / R (93 A here)."""
+        m = self.motor
+        emf = m.k_b * w
+        budget = self.current_limit_a * self.supply_v * m.r_eff
+        if (voltage - emf) * voltage <= budget:
+            return voltage
+        return 0.5 * (emf + math.sqrt(emf * emf + 4.0 * budget))
+
+    def motor_torque(self) -> float:
+        """Torque the motor puts on the rotor, and so, reversed, on the airframe: K_t i - b_m w."""
+        return self.motor.k_t * self.i - self.motor.b_m * self.w1
 
     def spin_up(self, voltage: float) -> None:
         """Start in the free-running steady state at ``voltage``."""
@@ -228,13 +249,13 @@ class TomboPropeller:
         acc1 = (q1 - (b * q2 + c * q3) / d) / (a - (b * b + c * c) / d)
         acc2 = (q2 - b * acc1) / d
         acc3 = (q3 - c * acc1) / d
-        di = (voltage - m.k_b * w1 - m.r_eff * i) / m.l_a
+        di = (self.esc_voltage(voltage, w1) - m.k_b * w1 - m.r_eff * i) / m.l_a
         return [di, w1, acc1, w2, acc2, w3, acc3]
 
     def _deriv_rigid(self, i: float, w1: float, voltage: float) -> tuple[float, float]:
         m = self.motor
         torque = m.k_t * i - m.b_m * w1 - self.drag_torque_rigid(w1)
-        return (voltage - m.k_b * w1 - m.r_eff * i) / m.l_a, torque / self.rigid_inertia
+        return (self.esc_voltage(voltage, w1) - m.k_b * w1 - m.r_eff * i) / m.l_a, torque / self.rigid_inertia
 
     def _start_contacts(self, obs: PlanarObstacle | None) -> None:
         """A wing that sweeps forward across the obstacle's angle while it is in the disc is struck."""
@@ -351,6 +372,7 @@ class TomboPropeller:
         m = self.motor
         j = self.rigid_inertia
         w = self.w1
+        voltage = self.esc_voltage(voltage, w)
         # Linearise drag about w: torque(w') ~ drag(w) + 2 c |w| (w' - w); solve for w' implicitly.
         c = 2.0 * self.links.kappa * (self.links.l1 + self.links.l_d) ** 3
         k_lin = m.b_m + m.k_t * m.k_b / m.r_eff + 2.0 * c * abs(w)
@@ -431,7 +453,7 @@ class RigidPropeller(TomboPropeller):
     def step(self, dt: float, voltage: float, obstacle: PlanarObstacle | None = None) -> None:
         if self.broken_t is not None and self.t < self.broken_t + self.jam_s:
             self.w1 = self.w1 * math.exp(-dt / 0.006)  # jammed against the obstacle
-            self.i = (voltage - self.motor.k_b * self.w1) / self.motor.r_eff
+            self.i = (self.esc_voltage(voltage, self.w1) - self.motor.k_b * self.w1) / self.motor.r_eff
             self.angle_total += self.w1 * dt
             self.t += dt
             return

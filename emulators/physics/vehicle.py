@@ -107,6 +107,8 @@ class Vehicle:
         if self.config.rotor_model == "bldc":
             cls = RigidPropeller if self.config.propeller == "rigid" else TomboPropeller
             self.props = [cls() for _ in range(4)]
+            for prop_model in self.props:
+                prop_model.current_limit_a = self.config.airframe.esc_current_limit_a
         self.disc_hits: list[DiscHit | None] = [None] * 4
         self.contact_impulses: list[tuple[DiscHit, np.ndarray]] = []  # (hit, impulse on the obstacle, NED)
         self._bias_fixed = tuple(float(b) for b in self.k_f_bias)
@@ -156,6 +158,7 @@ class Vehicle:
         thrust = [0.0, 0.0, 0.0, 0.0]
         contact_force = [0.0, 0.0, 0.0]
         contact_torque = [0.0, 0.0, 0.0]
+        yaw_reaction = [0.0]  # chapter-4.1 rotors: the motors' reaction about z, from their torque
         self.contact_impulses = []
         for i in range(4 if not self.props else 0):  # four scalars: cheaper than any array call
             x = throttle[i]
@@ -173,7 +176,7 @@ class Vehicle:
             k = kfn * (1.0 + bias[i] + slope[i] * (w / w_hover - 1.0))
             thrust[i] = k * w * w
         if self.props:
-            self._step_bldc(dt, throttle, sag, w_new, ang_new, thrust, contact_force, contact_torque)
+            self._step_bldc(dt, throttle, sag, w_new, ang_new, thrust, contact_force, contact_torque, yaw_reaction)
         s.rotor_w = np.array(w_new)
         s.rotor_angle = np.array(ang_new)
         self.last_thrust = np.array(thrust)
@@ -187,7 +190,8 @@ class Vehicle:
         ext_t = (self.external_torque_frd + self.hull_torque_frd).tolist()
         m_x = -(y0 * t0 + y1 * t1 + y2 * t2 + y3 * t3) + ext_t[0] + contact_torque[0]
         m_y = x0 * t0 + x1 * t1 + x2 * t2 + x3 * t3 + ext_t[1] + contact_torque[1]
-        m_z = self.c_mf * (t0 + t1 - t2 - t3) + ext_t[2] + contact_torque[2]
+        motors_z = yaw_reaction[0] if self.props else self.c_mf * (t0 + t1 - t2 - t3)
+        m_z = motors_z + ext_t[2] + contact_torque[2]
 
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = s.r.tolist()
         vx, vy, vz = s.v.tolist()
@@ -258,13 +262,21 @@ class Vehicle:
         thrust: list[float],
         force: list[float],
         torque: list[float],
+        yaw_reaction: list[float],
     ) -> None:
         """Chapter-4.1 rotors: the ESC sets the voltage that gives the commanded speed at V_nom, scaled by
-        the battery; a rotor whose disc an obstacle crosses runs the full model and may be struck."""
+        the battery and held within its current limit; a rotor whose disc an obstacle crosses runs the
+        full model and may be struck.
+
+        The airframe's yaw reaction is each motor's torque, reversed: Table 3.3's c_mf T (the steady
+        reaction the seed measured) plus the motor torque beyond the free-air drag at that speed, which
+        is what spins the rotor up or down and what fights an obstacle braking it. A braked rotor's
+        thrust falls but its reaction rises (to the current limit), where c_mf T alone would fall."""
         curve = self.thrust_curve
         (lo_a, lo_b), (hi_a, hi_b) = curve.low, curve.high
         v_batt = self.state.voltage
         for i, prop in enumerate(self.props):
+            prop.supply_v = v_batt
             x = min(100.0, max(0.0, float(throttle[i])))
             t_nom = (lo_a * x + lo_b) * x if x < curve.split_pct else (hi_a * x + hi_b) * x
             w_target = math.sqrt(t_nom / self.k_f_nominal)
@@ -282,6 +294,8 @@ class Vehicle:
             scale = getattr(prop, "thrust_scale", 1.0) * max(0.0, fold)
             k = self.k_f_nominal * (1.0 + self._bias[i] + self._slope[i] * (w / self.w_hover - 1.0))
             thrust[i] = k * w * w * scale
+            beyond_drag = prop.motor_torque() - prop.drag_torque_rigid(w)
+            yaw_reaction[0] += SPIN_F[i] * (self.c_mf * thrust[i] + beyond_drag)
             if hit is None:
                 continue
             for j, c in enumerate(prop.contacts):

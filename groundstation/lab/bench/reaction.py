@@ -34,7 +34,7 @@ from emulators.physics.world import Bar, World
 from emulators.scenario import MissionRunner, collisions
 from groundstation.config import Config
 from groundstation.core.detector import DETECTORS, CollisionEvent, make_detector
-from groundstation.core.frames import enu_to_ned, euler_from_rot, ned_to_enu, yaw_ned_to_enu
+from groundstation.core.frames import enu_to_ned, euler_from_rot, ned_to_enu, wrap_pi, yaw_ned_to_enu
 from groundstation.core.mission import Goto, Hover
 from groundstation.core.pipeline import EncoderPipeline
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner
@@ -52,6 +52,11 @@ CRASH_TILT_RAD = math.radians(70.0)
 #: setpoint handed to the transport p99 1.1 ms and impact -> setpoint on the UDP socket p99 3.8 ms
 #: (which includes the detector's own frames, simulated here); 4 ms covers the hop with margin.
 LINK_DELAY_S = 0.004
+#: The struck vehicle's attitude and height are followed for this long after its first strike [s].
+AFTER_STRIKE_S = 2.0
+#: Section 4.3.2.2, the Tombo drone struck in flight: it turned at most 5 deg in yaw, tilted 22 deg and
+#: lost 0.11 m of height (the figures printed beside ours).
+SEED_STRIKE = {"yaw_deg": 5.0, "tilt_deg": 22.0, "height_loss_m": 0.11}
 
 
 class _LiveRotors:
@@ -78,6 +83,22 @@ class _Rig:
         self.f = Flight(vehicle(), world=world)
         self.seed, self.rate_hz = seed, rate_hz
         self.detector = detector
+        self.strike: tuple[float, float, float] | None = None  # (flight time, yaw, height) at the first strike
+        self.yaw_dev_rad = self.height_loss_m = self.tilt_rad = 0.0
+
+    def _follow_strike(self) -> None:
+        f = self.f
+        roll, pitch, yaw = euler_from_rot(f.state.r)
+        if self.strike is None:
+            if not any(p.impact_times for p in f.vehicle.props):
+                return
+            self.strike = (f.t_s, yaw, -f.state.p[2])
+        t0, yaw0, z0 = self.strike
+        if f.t_s - t0 > AFTER_STRIKE_S:
+            return
+        self.yaw_dev_rad = max(self.yaw_dev_rad, abs(wrap_pi(yaw - yaw0)))
+        self.height_loss_m = max(self.height_loss_m, z0 + f.state.p[2])
+        self.tilt_rad = max(self.tilt_rad, abs(roll), abs(pitch))
 
     def start_encoders(self) -> None:
         f = self.f
@@ -91,6 +112,7 @@ class _Rig:
         """One physics step; the detections of the frames the board sent during it."""
         f = self.f
         f.step()
+        self._follow_strike()
         self.live.add(f.t_s, f.state.rotor_angle)
         events = []
         while self.next_sample <= f.t_s:
@@ -133,6 +155,9 @@ class _Rig:
             time_to_reach_s=None if reached_at is None or impact_s is None else round(reached_at - impact_s, 3),
             repeat_contacts=repeats,
             crashed=crashed,
+            yaw_dev_deg=None if self.strike is None else round(math.degrees(self.yaw_dev_rad), 2),
+            height_loss_m=None if self.strike is None else round(self.height_loss_m, 3),
+            tilt_deg=None if self.strike is None else round(math.degrees(self.tilt_rad), 2),
         )
 
 
@@ -151,6 +176,10 @@ class ReactionResult:
     time_to_reach_s: float | None  # from the impact
     repeat_contacts: int  # hover: strikes after the reaction; pass: contact episodes after a detected one
     crashed: bool
+    #: within AFTER_STRIKE_S of the first strike: largest yaw change, height lost, largest roll or pitch
+    yaw_dev_deg: float | None = None
+    height_loss_m: float | None = None
+    tilt_deg: float | None = None
 
 
 def run_reaction_trial(
@@ -294,6 +323,26 @@ def table(results: list[ReactionResult], wall_s: float | None = None) -> str:
                 f"{kind:<6} {det:<9} {n:6d} {sum(r.detected for r in mine):5d}/{n:<3d} {p50:>12} "
                 f"{sum(r.reached for r in mine):4d}/{n:<3d} {txs:>25} "
                 f"{sum(r.repeat_contacts > 0 for r in mine):11d}/{n:<3d} {sum(r.crashed for r in mine):8d}"
+            )
+    lines.append(
+        f"After the first strike ({AFTER_STRIKE_S:.0f} s): p50 / p90 / max   [section 4.3.2.2, Tombo struck in flight: "
+        f"yaw {SEED_STRIKE['yaw_deg']:.0f} deg, tilt {SEED_STRIKE['tilt_deg']:.0f} deg, "
+        f"height lost {SEED_STRIKE['height_loss_m']} m]"
+    )
+    lines.append(f"{'flight':<6} {'detector':<9} {'yaw [deg]':>20} {'tilt [deg]':>20} {'height lost [m]':>22}")
+    for kind in dict.fromkeys(r.kind for r in results):
+        for det in dict.fromkeys(r.detector for r in results):
+            mine = [r for r in results if r.kind == kind and r.detector == det and r.yaw_dev_deg is not None]
+            if not mine:
+                continue
+
+            def spread(values: list[float], fmt: str) -> str:
+                return " / ".join(format(float(v), fmt) for v in np.percentile(values, [50, 90, 100]))
+
+            lines.append(
+                f"{kind:<6} {det:<9} {spread([r.yaw_dev_deg for r in mine], '.1f'):>20} "  # type: ignore[misc]
+                f"{spread([r.tilt_deg for r in mine], '.1f'):>20} "  # type: ignore[misc]
+                f"{spread([r.height_loss_m for r in mine], '.3f'):>22}"  # type: ignore[misc]
             )
     lines.append(
         f"reached: hover, the reaction's x_r within {ACCEPT_RADIUS_M} m (sent only after a detection); pass, "
