@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 HOST := firmware_esp32/host
 
-.PHONY: docs-latency docs-reaction sim test venv firmware firmware-main firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
+.PHONY: docs-latency docs-reaction docs-sim sim test venv firmware firmware-main firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
 
 # The emulated HIL session end to end: PX4 emulator on UDP (MAVSDK), encoder board on a pty clocked by
 # the same physics, obstacles striking the rotors, the service detecting, reacting through offboard,
@@ -71,7 +71,7 @@ docs-screenshot: $(STAMP)
 	$(PY) -m groundstation.lab.bench.viewer_screenshot $$(ls /tmp/tombo-docs-sim/runs/*/*/flight.rrd | tail -1) docs/rerun_view.png
 
 # docs/latency: `tombo-gs bench latency` at 1 kHz (ours, plain and loaded, 4 vehicles) and at 50 Hz (seed),
-# each output with its command line, then the README block regenerated from them.
+# each output with its command line, then the docs/benchmarks.md block regenerated from them.
 LATENCY_RUNS := ours_1000hz:--rate-hz=1000=--detector=ours ours_1000hz_load:--rate-hz=1000=--detector=ours=--load \
 	seed_50hz:--rate-hz=50=--detector=seed ours_1000hz_4vehicles:--rate-hz=1000=--detector=ours=--vehicles=4
 docs-latency: $(STAMP)
@@ -81,12 +81,20 @@ docs-latency: $(STAMP)
 	  echo "$$ tombo-gs bench latency $$args --impacts 50" > docs/latency/$$name.txt; \
 	  $(VENV)/bin/tombo-gs bench latency $$args --impacts 50 --png docs/latency/$$name.png | grep -v '^histogram:' >> docs/latency/$$name.txt; \
 	done
-	$(PY) -m groundstation.lab.bench.readme_block latency docs/latency/ours_1000hz.txt docs/latency/ours_1000hz_load.txt \
+	$(PY) -m groundstation.lab.bench.readme_block --doc docs/benchmarks.md latency docs/latency/ours_1000hz.txt docs/latency/ours_1000hz_load.txt \
 	  docs/latency/seed_50hz.txt docs/latency/ours_1000hz_4vehicles.txt
 
-# docs/reaction: the reaction outcome, 30 trials per flight and detector, and the README block from it.
+# docs/sim: the sample output of the README, a default `tombo-gs sim` flight on today's code.
+docs-sim: $(STAMP)
+	mkdir -p docs/sim
+	rm -rf /tmp/tombo-docs-sim && mkdir -p /tmp/tombo-docs-sim
+	echo '$$ make sim' > docs/sim/summary.txt
+	cd /tmp/tombo-docs-sim && $(CURDIR)/$(VENV)/bin/tombo-gs sim --quiet --api-port 0 --no-bus | sed '/^$$/d' >> $(CURDIR)/docs/sim/summary.txt
+	$(PY) -m groundstation.lab.bench.readme_block sim docs/sim/summary.txt
+
+# docs/reaction: the reaction outcome, 30 trials per flight and detector, and the docs/benchmarks.md block from it.
 docs-reaction: $(STAMP)
 	mkdir -p docs/reaction
 	echo '$$ tombo-gs bench reaction --trials 30 --csv docs/reaction/trials.csv' > docs/reaction/summary.txt
 	$(VENV)/bin/tombo-gs bench reaction --trials 30 --csv docs/reaction/trials.csv >> docs/reaction/summary.txt
-	$(PY) -m groundstation.lab.bench.readme_block reaction docs/reaction/summary.txt
+	$(PY) -m groundstation.lab.bench.readme_block --doc docs/benchmarks.md reaction docs/reaction/summary.txt

@@ -739,6 +739,7 @@ class PX4Emulator:
         self.packets_tx = 0
         self.hooks: list[Any] = []  # callables run after every physics step (encoder board, world)
         self._muted_until = 0.0
+        self._uplink_open = False
         self.clock = ClockStats()
         self.clock_listeners: list[Any] = []  # called with (flight t_s, real-time factor) once a window
 
@@ -761,9 +762,11 @@ class PX4Emulator:
             self._thread.join(3.0)
         self.sock.close()
 
-    def mute(self, seconds: float) -> None:
-        """Fault injection: the link goes silent both ways (a radio drop) for ``seconds`` of wall time."""
+    def mute(self, seconds: float, downlink_only: bool = False) -> None:
+        """Fault injection: the link goes silent for ``seconds`` of wall time: both ways (a radio drop), or
+        only from the vehicle (a telemetry radio whose uplink still works)."""
         self._muted_until = time.monotonic() + seconds
+        self._uplink_open = downlink_only
 
     def _send(self, msgs: list[Any]) -> None:
         if time.monotonic() < self._muted_until:
@@ -785,7 +788,7 @@ class PX4Emulator:
                 return
             except OSError:
                 return  # e.g. ICMP port unreachable surfaced as ECONNREFUSED
-            if time.monotonic() < self._muted_until:
+            if time.monotonic() < self._muted_until and not self._uplink_open:
                 continue  # the radio is down: what was sent is lost
             self.peers.add(addr)
             try:

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from groundstation import logs
 from groundstation.config import Config
 from groundstation.core.mission import Step
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner
@@ -40,6 +41,8 @@ class SessionPlan:
     connect_timeout_s: float = 20.0
     #: stop after this many wall seconds (None: at Ctrl-C, or when the mission ends with exit_after_mission)
     duration_s: float | None = None
+    #: the flight's id in the store and the logs (a store's unfinished flight is resumed instead)
+    flight_id: str | None = None
     exit_after_mission: bool = True
     acceptance_m: float = WAYPOINT_ACCEPTANCE_M
 
@@ -75,12 +78,18 @@ async def fly_session(plan: SessionPlan, on_service: Callable[[HILService], None
     hil: HILService | None = None
     try:
         store = Store(plan.store_path)
+        unfinished = store.unfinished_flight(cfg.vehicle_id)
+        flight_id = unfinished[1] if unfinished else plan.flight_id or logs.get("flight_id")
+        if flight_id:
+            logs.set_context(flight_id=flight_id)
         bridge = AutopilotBridge(plan.mavlink_url, forward=cfg.forward)
         await bridge.connect(timeout_s=plan.connect_timeout_s)
         # Opening Zenoh and Rerun takes seconds: not on the loop, where it starved the MAVLink telemetry
         # (a 2.3 s block read as "MAVLink silent" at every start).
         bus = await asyncio.to_thread(open_bus_with_view, cfg, plan.rrd_path)
-        hil = HILService(cfg, bridge, plan.planner, store, plan.mission, list(plan.sinks), plan.acceptance_m, bus)
+        hil = HILService(
+            cfg, bridge, plan.planner, store, plan.mission, list(plan.sinks), plan.acceptance_m, bus, flight_id
+        )
         if on_service is not None:
             on_service(hil)
         api = await serve_api(hil)

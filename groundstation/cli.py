@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import logging
 import os
@@ -177,7 +178,11 @@ async def _run_with_autopilot(cfg: config.Config, args: argparse.Namespace, flig
     from groundstation.io.sinks import ConsoleSink
 
     mission = config.load_mission_file(args.mission) if args.mission else []
-    store_path = Path(args.store or Path(cfg.data_dir) / cfg.vehicle_id / flight_id / "groundstation.sqlite")
+    store_path = Path(args.store) if args.store else _recent_unfinished_store(cfg)
+    if store_path is None:
+        store_path = Path(cfg.data_dir) / cfg.vehicle_id / flight_id / "groundstation.sqlite"
+    if not cfg.raw_log:  # beside a real drone every byte from the board is kept with the flight
+        cfg = cfg.replace(raw_log=str(store_path.parent / "frames.tomboraw"))
     plan = SessionPlan(
         cfg,
         cfg.mavlink,
@@ -785,6 +790,38 @@ def cmd_bench_step(args: argparse.Namespace) -> int:
     print(step_responses(args.png))
     print(f"plot: {args.png}")
     return 0
+
+
+#: A flight whose service died (kill -9, a crash, power) is resumed by a `run` started within this long
+#: of its store's last write; later, a new flight starts.
+RESUME_WITHIN_S = 600.0
+
+
+def _recent_unfinished_store(cfg: config.Config) -> Path | None:
+    """The vehicle's newest flight store under data_dir, if its flight was never closed and it was
+    written to in the last RESUME_WITHIN_S: the service before this one died mid-flight."""
+    import sqlite3
+    import time
+
+    stores = sorted(Path(cfg.data_dir, cfg.vehicle_id).glob("*/groundstation.sqlite"), key=lambda p: p.stat().st_mtime)
+    if not stores:
+        return None
+    newest = stores[-1]
+    wal = newest.with_name(newest.name + "-wal")
+    last_write = max(newest.stat().st_mtime, wal.stat().st_mtime if wal.exists() else 0.0)
+    if time.time() - last_write > RESUME_WITHIN_S:
+        return None
+    try:
+        with contextlib.closing(sqlite3.connect(f"file:{newest}?mode=ro", uri=True)) as db:
+            row = db.execute(
+                "SELECT flight_id FROM flights WHERE vehicle_id = ? AND ended_s IS NULL", (cfg.vehicle_id,)
+            ).fetchone()
+    except sqlite3.Error:
+        return None
+    if row is None:
+        return None
+    log.warning("flight %s in %s was never closed: resuming it (its service was killed or crashed)", row[0], newest)
+    return newest
 
 
 def _flight_id() -> str:

@@ -56,6 +56,11 @@ class Config:
     forward: str = ""
     #: what the vehicle is told when the service is stopped (SIGINT/SIGTERM) while flying: hold, land, none
     on_shutdown: str = "hold"
+    #: MAVLink silence [s]: telemetry older than this is recorded as a link incident; a silence longer than
+    #: PX4's COM_OF_LOSS_T (1 s: PX4 has left offboard) is answered with Hold when the link returns, and
+    #: one that lasts mavlink_land_after_s with Land (sent blind, retried, in case only the downlink died)
+    mavlink_silence_s: float = 0.5
+    mavlink_land_after_s: float = 10.0
     #: Section 4.3 reaction distances: d for hover (4.3.1.1) and trajectory (4.3.2.1) reactions, and l_a,
     #: the arm length used to estimate the obstacle position (0.233 m, section 4.2.1)
     d_hover_m: float = 0.5

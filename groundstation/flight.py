@@ -58,8 +58,10 @@ TICK_S = 0.05
 #: Hold / Land: tries before the failure is raised as an incident, and the pause between them.
 SAFETY_TRIES = 3
 SAFETY_RETRY_S = 0.3
-#: /health calls the MAVLink link degraded when telemetry is older than this [s] (the watchdog's 1.5 s).
+#: /health calls the MAVLink link degraded when telemetry is older than this [s].
 MAVLINK_STALE_S = 1.5
+#: PX4's COM_OF_LOSS_T default [s]: after a silence this long the vehicle has left offboard.
+OFFBOARD_LOSS_S = 1.0
 #: Detection -> setpoint-handed latencies kept for the histogram on the bus and in /status.
 LATENCY_WINDOW = 1000
 
@@ -141,6 +143,7 @@ class HILService:
         sinks: list[Sink] | None = None,
         acceptance_m: float = WAYPOINT_ACCEPTANCE_M,
         bus: Bus | NullBus | RecordingBus | None = None,
+        flight_id: str | None = None,
     ) -> None:
         self.cfg = cfg
         self.bridge = bridge
@@ -161,7 +164,17 @@ class HILService:
         self.latencies_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         #: 20 ms window speeds [t_s, rpm x4] of the last second, for the stored window around a detection
         self.recent_speeds: deque[tuple[float, ...]] = deque(maxlen=50)
-        self.flight = store.start_flight(cfg.vehicle_id + "-" + str(id(self)), cfg.vehicle_id, cfg.raw_log)
+        self.flight, self.flight_id, resumed = store.open_flight(
+            flight_id or time.strftime("%Y%m%d-%H%M%S"), cfg.vehicle_id, cfg.raw_log
+        )
+        if resumed:
+            log.warning(
+                "flight %s was never closed (the service before this one was killed or crashed): recording goes on "
+                "in it",
+                self.flight_id,
+            )
+            store.add_link_incident(self.flight, "service", "restarted", "the previous service stopped without "
+                                    "closing the flight")  # fmt: skip
         self._pending: dict[int, tuple[list[float], Output, StageStamps]] = {}  # id(event) -> hot-path result
         self._tasks: set[asyncio.Task[Any]] = set()
         self._mission_task: asyncio.Task[None] | None = None
@@ -402,29 +415,39 @@ class HILService:
 
     # --- watchdogs --------------------------------------------------------------------------
 
-    async def _watch_autopilot_link(self, stop: asyncio.Event, stall_s: float = 1.5) -> None:
-        """Failsafe: MAVLink silence (telemetry stops) is recorded; when the link returns, command Hold,
-        since whatever the vehicle did meanwhile (PX4 leaves offboard after COM_OF_LOSS_T) is unknown."""
+    async def _watch_autopilot_link(self, stop: asyncio.Event) -> None:
+        """Failsafe: MAVLink silence (telemetry stops) is recorded after ``mavlink_silence_s``; when the link
+        returns after more than PX4's offboard-loss time, command Hold, since whatever the vehicle did
+        meanwhile (PX4 left offboard) is unknown; a silence of ``mavlink_land_after_s`` commands Land."""
+        silence_s, land_after_s = self.cfg.mavlink_silence_s, self.cfg.mavlink_land_after_s
         lost_at: float | None = None
+        landing = False
         loop = asyncio.get_running_loop()
         while not stop.is_set():
             age = self.bridge.telemetry_age_s()
-            if lost_at is None and math.isfinite(age) and age > stall_s:
-                lost_at = loop.time()
-                log.warning("MAVLink silent for %.1f s: recording, will command Hold when it returns", age)
-                self.store.add_link_incident(self.flight, "mavlink", "silence", f"no telemetry for {age:.1f} s")
+            if lost_at is None and math.isfinite(age) and age > silence_s:
+                lost_at = loop.time() - age
+                landing = False
+                log.warning("MAVLink silent for %.2f s: recording, will command Hold when it returns", age)
+                self.store.add_link_incident(self.flight, "mavlink", "silence", f"no telemetry for {age:.2f} s")
                 self.bus.publish("health", {"ok": False, "link": "mavlink silent"})
-            elif lost_at is not None and age < 0.5:
+            elif lost_at is not None and not landing and loop.time() - lost_at >= land_after_s:
+                landing = True
+                log.error("MAVLink silent for %.0f s: commanding Land (mavlink_land_after_s)", land_after_s)
+                self.incident("failsafe", "land", f"MAVLink silent for {land_after_s:.0f} s")
+                self.sequencer.abort("MAVLink silent")
+                self._own(self._land_blind())
+            elif lost_at is not None and age < silence_s / 2:
                 down = loop.time() - lost_at
                 self.link_recoveries += 1
                 lost_at = None
-                if not self.bridge.offboard_active:
-                    # PX4 was flying its own mode (takeoff, land, hold): our setpoints were not in play, and
-                    # a Hold now would cut a takeoff short on the ground.
-                    mode = self.bridge.telemetry.flight_mode
-                    log.warning("MAVLink back after %.1f s; vehicle in %s, not offboard: no action", down, mode)
+                if landing or down < OFFBOARD_LOSS_S or not self.bridge.offboard_active:
+                    # A short gap (PX4 still flew our setpoints), a landing under way, or PX4 in a mode of its
+                    # own (takeoff, land, hold): a Hold now would cut a takeoff or a landing short.
+                    why = "landing" if landing else ("short" if down < OFFBOARD_LOSS_S else "not offboard")
+                    log.warning("MAVLink back after %.2f s (%s): no action", down, why)
                     self.store.add_link_incident(
-                        self.flight, "mavlink", "restored", f"back after {down:.1f} s; in {mode}, no action"
+                        self.flight, "mavlink", "restored", f"back after {down:.2f} s; {why}, no action"
                     )
                     continue
                 log.warning("MAVLink back after %.1f s: commanding Hold", down)
@@ -434,7 +457,11 @@ class HILService:
                 # watchdog goes on watching the link.
                 with contextlib.suppress(AutopilotCommandError):
                     await self.commander.run(Command("hold"))
-            await asyncio.sleep(0.1)
+            await asyncio.sleep(0.05)
+
+    async def _land_blind(self) -> None:
+        with contextlib.suppress(AutopilotCommandError):
+            await self.commander.run(Command("land"))
 
     async def _publish_state(self, stop: asyncio.Event, rate_hz: float = 60.0) -> None:
         """State at ``rate_hz`` on a fixed schedule (sleeping to the next tick, not for a period, so the

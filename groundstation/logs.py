@@ -18,6 +18,11 @@ _context: contextvars.ContextVar[dict[str, str] | None] = contextvars.ContextVar
 _STANDARD = set(logging.LogRecord("", 0, "", 0, "", None, None).__dict__) | {"message", "asctime"}
 
 
+def get(key: str) -> str | None:
+    """One id of the current log context (e.g. flight_id), None when unset."""
+    return (_context.get() or {}).get(key)
+
+
 def set_context(**ids: str) -> None:
     """Set ids (vehicle_id, flight_id, ...) that every later log line of this task carries."""
     _context.set({**(_context.get() or {}), **{k: str(v) for k, v in ids.items()}})

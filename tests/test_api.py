@@ -216,20 +216,32 @@ async def test_arm_takeoff_land_through_rest_move_the_emulated_drone(api) -> Non
     assert (await client.post("/commands/fly-to-mars", headers=AUTH)).status_code == 404
 
 
+async def silence_then_recovery(hil, emu, seconds: float, downlink_only: bool = False) -> list[dict]:  # type: ignore[no-untyped-def,type-arg]
+    """Mute the emulated link for ``seconds`` (wall time) with the service's MAVLink watchdog running,
+    until the watchdog has seen the link come back; the link incidents it stored."""
+    stop = asyncio.Event()
+    watchdog = asyncio.create_task(hil._watch_autopilot_link(stop))
+    await asyncio.sleep(0.5)
+    emu.mute(seconds, downlink_only=downlink_only)
+    deadline = time.monotonic() + seconds + 10
+    while time.monotonic() < deadline and hil.link_recoveries == 0:
+        await asyncio.sleep(0.05)
+    stop.set()
+    await watchdog
+    return list(hil.store.link_incidents(hil.flight))
+
+
 async def test_mavlink_silence_is_recorded_and_the_vehicle_is_told_to_hold_when_it_returns(api) -> None:  # type: ignore[no-untyped-def]
     client, hil, emu, _board = api
     await take_off_into_offboard(client, hil, emu)
-    stop = asyncio.Event()
-    watchdog = asyncio.create_task(hil._watch_autopilot_link(stop))
-    emu.mute(3.0)  # the radio drops for 3 s
-    unmuted_at = time.monotonic() + 3.0
-    deadline = time.monotonic() + 15
-    while time.monotonic() < deadline and hil.link_recoveries == 0:
-        await asyncio.sleep(0.1)
-    stop.set()
-    await watchdog
-    kinds = [i["kind"] for i in hil.store.link_incidents(hil.flight)]
+    unmuted_at = time.monotonic() + 3.5
+    incidents = await silence_then_recovery(hil, emu, 3.0)  # the radio drops for 3 s
+    kinds = [i["kind"] for i in incidents]
     assert kinds[:2] == ["silence", "restored"]
+    # noticed within mavlink_silence_s (0.5 s) of the last telemetry, give or take the 50 ms poll and a
+    # loaded host; the detail says how old the telemetry was when it was noticed
+    assert 0.5 <= float(incidents[0]["detail"].split()[-2]) < 1.0, incidents[0]
+    assert incidents[1]["detail"].endswith("Hold")
     deadline = time.monotonic() + 5
     while time.monotonic() < deadline and emu.core.mode != "HOLD":
         await asyncio.sleep(0.1)
@@ -238,6 +250,38 @@ async def test_mavlink_silence_is_recorded_and_the_vehicle_is_told_to_hold_when_
     # DO_SET_MODE with PX4's AUTO (4) / LOITER (3) after the radio came back.
     holds = [c for c in emu.core.commands_rx if c[0] >= unmuted_at and c[1] == 176 and c[2:] == (4.0, 3.0)]
     assert holds
+
+
+async def test_a_short_mavlink_gap_is_recorded_but_answered_with_nothing(api) -> None:  # type: ignore[no-untyped-def]
+    """0.7 s of silence: longer than mavlink_silence_s, shorter than PX4's COM_OF_LOSS_T, so PX4 flew our
+    setpoints all along: recorded, and no Hold that would stop the mission."""
+    client, hil, emu, _board = api
+    await take_off_into_offboard(client, hil, emu)
+    incidents = await silence_then_recovery(hil, emu, 0.7, downlink_only=True)  # the bridge measures wall time
+    assert [i["kind"] for i in incidents[:2]] == ["silence", "restored"], incidents
+    assert "no action" in incidents[1]["detail"], incidents
+    assert emu.core.mode == "OFFBOARD"
+
+
+async def test_a_long_mavlink_silence_lands_the_vehicle_blind(api) -> None:  # type: ignore[no-untyped-def]
+    """Telemetry stops for good (the downlink died, the uplink works): after mavlink_land_after_s the
+    service commands Land without waiting to hear back, and the vehicle lands."""
+    client, hil, emu, _board = api
+    await take_off_into_offboard(client, hil, emu)
+    hil.cfg = hil.cfg.replace(mavlink_land_after_s=1.5)
+    stop = asyncio.Event()
+    watchdog = asyncio.create_task(hil._watch_autopilot_link(stop))
+    emu.mute(4.0, downlink_only=True)
+    deadline = time.monotonic() + 4.0
+    while time.monotonic() < deadline and emu.core.mode != "LAND":
+        await asyncio.sleep(0.05)
+    assert emu.core.mode == "LAND"
+    while time.monotonic() < deadline + 6 and hil.link_recoveries == 0:
+        await asyncio.sleep(0.1)
+    stop.set()
+    await watchdog
+    kinds = [(i["link"], i["kind"]) for i in hil.store.link_incidents(hil.flight)]
+    assert ("mavlink", "silence") in kinds and ("failsafe", "land") in kinds and ("mavlink", "restored") in kinds
 
 
 async def test_state_stream_sends_server_sent_events_with_state_and_new_collisions(api) -> None:  # type: ignore[no-untyped-def]

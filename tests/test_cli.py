@@ -167,8 +167,12 @@ def test_sim_flies_the_default_scenario_and_detects_the_physical_collisions(
         cwd=tmp_path,
     )
     assert out.returncode == 0, out.stdout + out.stderr
-    assert "collisions: 3" in out.stdout
-    assert out.stdout.count("detected on propeller 3") == 3
+    # Every collision of the flight (the swinging bar on propeller 3 first; how many more, and on which
+    # rotors, is the physics' outcome) detected on the propeller that was struck, no frame lost.
+    collisions = int(out.stdout.split("collisions: ")[1].split()[0])
+    struck = re.findall(r"on propeller (\d): detected on propeller (\d)", out.stdout)
+    assert collisions >= 2 and len(struck) == collisions and all(a == b for a, b in struck), out.stdout
+    assert struck[0][0] == "3"
     assert "lost 0" in out.stdout
 
 

@@ -5,7 +5,7 @@ CORE := ../core
 BUILD := build
 VECTORS := $(CORE)/vectors/frames.txt
 
-.PHONY: all test clean cross-rv32 main
+.PHONY: all test clean cross-rv32 main fuzz fuzz-long
 
 all: $(BUILD)/test_core $(BUILD)/tombo_sil
 
@@ -18,8 +18,20 @@ $(BUILD)/test_core: test_core.c $(CORE)/tombo_proto.c $(CORE)/tombo_proto.h | $(
 $(BUILD)/tombo_sil: sil.c $(CORE)/tombo_proto.c $(CORE)/tombo_proto.h | $(BUILD)
 	$(CC) $(CFLAGS) -I$(CORE) sil.c $(CORE)/tombo_proto.c -o $@
 
-test: $(BUILD)/test_core main
+test: $(BUILD)/test_core main fuzz
 	./$(BUILD)/test_core $(VECTORS)
+
+# The core under AddressSanitizer and UBSan, fed every kind of bad input (fuzz_proto.c). `make test` runs a
+# short pass; `make fuzz-long FUZZ_BYTES=100000000 FUZZ_SEED=7` a long one (any failure aborts with the reason).
+SAN_FLAGS := -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer
+FUZZ_BYTES ?= 1000000
+FUZZ_SEED ?= 1
+$(BUILD)/fuzz_proto: fuzz_proto.c $(CORE)/tombo_proto.c $(CORE)/tombo_proto.h | $(BUILD)
+	$(CC) $(CFLAGS) $(SAN_FLAGS) -I$(CORE) fuzz_proto.c $(CORE)/tombo_proto.c -o $@
+fuzz: $(BUILD)/fuzz_proto
+	ASAN_OPTIONS=detect_leaks=1 UBSAN_OPTIONS=print_stacktrace=1 ./$(BUILD)/fuzz_proto $(FUZZ_BYTES) $(FUZZ_SEED)
+fuzz-long: FUZZ_BYTES = 100000000
+fuzz-long: fuzz
 
 # main/ (the ESP-IDF glue) compiled against idf_shim/, the ESP-IDF v5 declarations it uses: checks our
 # code against that API (types, arguments, warnings); the real build is `idf.py build` (see README).

@@ -73,6 +73,10 @@ class Detector(Protocol):
 
     def reset(self) -> None: ...
 
+    def forget_samples(self) -> None:
+        """Drop the speeds seen so far (the stream had a gap) but keep the hold-off of a detection."""
+        ...
+
 
 SEED_PARAMS: dict[str, Param] = {
     "n_min_rpm": Param(3800.0, "rpm", 0.0, 20000.0, "mean speed that must be exceeded (eq. 4.40; 0.8 of the weight)"),
@@ -116,6 +120,9 @@ class SeedDetector(_Configurable):
     def reset(self) -> None:
         self._previous: tuple[float, ...] | None = None
         self._last_detection_t: float | None = None
+
+    def forget_samples(self) -> None:
+        self._previous = None
 
     def update(self, t_s: float, rpm: Sequence[float]) -> CollisionEvent | None:
         current = tuple(float(v) for v in rpm)
@@ -189,7 +196,7 @@ class RotorResidualDetector(_Configurable):
     detection the rotors the controller rebalances with need three times the drop, the diagonal (which
     it slows most, section 4.2.5.3) five times. Confidence grows with how far the estimate passes the
     threshold. Thresholds were chosen on emulated flights (``tombo-gs bench detector``, seeds 0-9) and
-    checked on others (seeds 100-119); see the README.
+    checked on others (seeds 100-119); see docs/benchmarks.md.
     """
 
     PARAMS = OURS_PARAMS
@@ -230,6 +237,9 @@ class RotorResidualDetector(_Configurable):
     def reset(self) -> None:
         self._history: deque[tuple[float, tuple[float, ...]]] = deque()
         self._last_fire: list[float] = [-math.inf] * 4
+
+    def forget_samples(self) -> None:
+        self._history.clear()
 
     def _reference(self, t_s: float) -> tuple[float, ...] | None:
         # Newest sample at least horizon_s old; older ones are no longer needed.

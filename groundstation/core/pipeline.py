@@ -52,6 +52,11 @@ class EncoderPipeline:
         body = frame.body
         if isinstance(body, Counts):
             update = self.speed.update(frame.t_us, body.counts)
+            if update.restarted:
+                # Nothing before a gap is compared with what comes after it.
+                self.detector.forget_samples()
+                if self.fast_speed is not None:
+                    self.fast_speed.reset()
             if self.uses_block_speeds:
                 rpm, t_s = update.block_rpm, update.block_t_s
             elif self.fast_speed is not None:

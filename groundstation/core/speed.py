@@ -20,6 +20,12 @@ from groundstation.core.protocol import DEFAULT_PPR, counts_per_rev
 
 U32 = 1 << 32
 NUM_ROTORS = 4
+#: Faster than any rotor here turns (the AMT10 is specified to 15 000 rpm, the seed's rotors reach ~8000):
+#: a count step implying more is a corrupt frame, not a speed.
+MAX_PLAUSIBLE_RPM = 30000.0
+#: Board time may advance by at most this many speed windows between two frames; after a longer silence
+#: (a stall, an unplug, a corrupt timestamp) the estimator starts afresh rather than average across it.
+MAX_GAP_WINDOWS = 2.0
 _HALF = 1 << 31
 _MASK = U32 - 1
 
@@ -39,6 +45,8 @@ class SpeedUpdate:
     rpm: tuple[float, ...] | None
     block_rpm: tuple[float, ...] | None
     block_t_s: float | None = None
+    #: the estimator started afresh at this frame (the first, or after a gap, a reversal, a corrupt step)
+    restarted: bool = False
 
 
 class SpeedEstimator:
@@ -57,6 +65,11 @@ class SpeedEstimator:
         self._counts: tuple[int, ...] = ()
         self._raw_counts: tuple[int, ...] = ()
         self._block_start: tuple[int, tuple[int, ...]] | None = None
+        #: restarts: board time gaps longer than MAX_GAP_WINDOWS windows, time going backwards, and count
+        #: steps faster than MAX_PLAUSIBLE_RPM; no speed is computed across any of them
+        self.gaps = 0
+        self.time_reversals = 0
+        self.implausible = 0
 
     @property
     def window_s(self) -> float:
@@ -84,6 +97,15 @@ class SpeedEstimator:
         dt = wrap_delta(t_us, self._raw_t)
         if dt <= 0:
             # Board time went backwards or stood still: the board rebooted or a frame repeated.
+            self.time_reversals += 1
+            return self._start(t_us, counts)
+        if dt > MAX_GAP_WINDOWS * self.window_us:
+            self.gaps += 1
+            return self._start(t_us, counts)
+        prev = self._raw_counts
+        limit = MAX_PLAUSIBLE_RPM * self.counts_per_revolution * dt / 60e6
+        if any(abs(((c - p + _HALF) & _MASK) - _HALF) > limit for c, p in zip(counts, prev, strict=True)):
+            self.implausible += 1
             return self._start(t_us, counts)
         self._t_us += dt
         self._raw_t = t_us
@@ -118,6 +140,7 @@ class SpeedEstimator:
         return SpeedUpdate(t_s=self._t_us / 1e6, rpm=rpm, block_rpm=block_rpm, block_t_s=block_t)
 
     def _start(self, t_us: int, counts: Sequence[int]) -> SpeedUpdate:
+        """(Re)start from this sample: no speed until the next one (``SpeedUpdate.restarted``)."""
         self._history.clear()
         self._t_us = t_us
         self._raw_t = t_us
@@ -125,7 +148,7 @@ class SpeedEstimator:
         self._raw_counts = tuple(counts)
         self._history.append((t_us, self._counts))
         self._block_start = (t_us, self._counts)
-        return SpeedUpdate(t_s=t_us / 1e6, rpm=None, block_rpm=None)
+        return SpeedUpdate(t_s=t_us / 1e6, rpm=None, block_rpm=None, restarted=True)
 
     def _rpm(self, old: tuple[int, tuple[int, ...]], new: tuple[int, tuple[int, ...]]) -> tuple[float, ...]:
         dt_us = new[0] - old[0]

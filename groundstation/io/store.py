@@ -104,6 +104,25 @@ class Store:
         )
         return int(cur.lastrowid)  # type: ignore[arg-type]
 
+    def unfinished_flight(self, vehicle_id: str) -> tuple[int, str] | None:
+        """The vehicle's newest flight that was never ended: its service stopped without closing it
+        (kill -9, a crash, power lost)."""
+        row = self.db.execute(
+            "SELECT id, flight_id FROM flights WHERE vehicle_id = ? AND ended_s IS NULL ORDER BY id DESC LIMIT 1",
+            (vehicle_id,),
+        ).fetchone()
+        return None if row is None else (int(row[0]), str(row[1]))
+
+    def open_flight(
+        self, flight_id: str, vehicle_id: str, raw_log: str | None = None, config: Any = None
+    ) -> tuple[int, str, bool]:
+        """(row, flight id, resumed): the vehicle's unfinished flight in this store if there is one, so a
+        service restarted after a crash goes on recording the same flight; else a new one."""
+        unfinished = self.unfinished_flight(vehicle_id)
+        if unfinished is not None:
+            return unfinished[0], unfinished[1], True
+        return self.start_flight(flight_id, vehicle_id, raw_log, config), flight_id, False
+
     def end_flight(self, flight: int) -> None:
         self.db.execute("UPDATE flights SET ended_s = ? WHERE id = ?", (time.time(), flight))
 
