@@ -21,6 +21,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from typing import Any
 
 from emulators.encoder_board import PhysicsClockedBoard, PtyPort
@@ -48,15 +49,47 @@ def _stop_when_stdin_closes(emu: PX4Emulator) -> None:
     threading.Thread(target=watch, name="stdin-watch", daemon=True).start()
 
 
-def serve(scenario: str | None, udp_port: int, link: str, px4_param: list[str] | None = None) -> int:
+class Replugs:
+    """Fault injection: the board's USB cable pulled every ``every_s`` of flight time for ``down_s`` (the
+    pty closed and its path gone), then plugged back (a new pty at the same path), as a loose connector
+    does in flight. Each change is told to the parent with the wall time, to score the station's recovery."""
+
+    def __init__(self, port: PtyPort, every_s: float, down_s: float, after_s: float) -> None:
+        self.port, self.every_s, self.down_s = port, every_s, down_s
+        self.next_s = after_s
+        self.up_at_s: float | None = None
+
+    def __call__(self, t_s: float) -> None:
+        if self.every_s <= 0.0:
+            return
+        if self.up_at_s is None and t_s >= self.next_s:
+            self.port.unplug()
+            self.up_at_s = t_s + self.down_s
+            _emit("replug", {"phase": "down", "t_s": round(t_s, 4), "wall": time.time()})
+        elif self.up_at_s is not None and t_s >= self.up_at_s:
+            self.port.open()
+            self.up_at_s = None
+            self.next_s = t_s + self.every_s
+            _emit("replug", {"phase": "up", "t_s": round(t_s, 4), "wall": time.time()})
+
+
+def serve(
+    scenario: str | None,
+    udp_port: int,
+    link: str,
+    px4_param: list[str] | None = None,
+    replug: tuple[float, float, float] = (0.0, 0.3, 3.0),
+) -> int:
     sc = load(scenario, hil=True)
     flight = sc.make_flight()
     emu = PX4Emulator(flight=flight, target_port=udp_port)
     params = px4_params()
     set_params(params, px4_param or [])
     emu.core.load_params(params)
-    board = PhysicsClockedBoard(flight, PtyPort(link), rate_hz=sc.rate_hz, ppr=sc.ppr)
+    port = PtyPort(link)
+    board = PhysicsClockedBoard(flight, port, rate_hz=sc.rate_hz, ppr=sc.ppr)
     board.start()
+    replugs = Replugs(port, *replug)
     bars = [spec.bar for spec in sc.bars]
     strikes_seen = [0] * len(flight.vehicle.props)
     obstacle_strikes: list[tuple[float, int]] = []  # (flight time, index of the bar struck)
@@ -71,6 +104,7 @@ def serve(scenario: str | None, udp_port: int, link: str, px4_param: list[str] |
                     obstacle_strikes.append(
                         (prop.impact_times[-1], next(k for k, b in enumerate(bars) if b is hit.source))
                     )
+        replugs(core.t_s)
         board.on_physics_step(core.t_s)
 
     emu.hooks.append(world_events)
@@ -116,10 +150,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--udp", type=int, required=True, help="send MAVLink to 127.0.0.1:PORT")
     parser.add_argument("--link", required=True, help="path of the board's pty symlink")
     parser.add_argument("--px4-param", action="append", metavar="NAME=VALUE")
+    parser.add_argument("--replug-every", type=float, default=0.0, metavar="S", help="unplug the board every S s")
+    parser.add_argument("--replug-down", type=float, default=0.3, metavar="S", help="for S s (default 0.3)")
+    parser.add_argument("--replug-after", type=float, default=3.0, metavar="S", help="the first at S s (default 3)")
     parser.add_argument("--log-level", default="INFO")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    return serve(args.scenario, args.udp, args.link, args.px4_param)
+    return serve(
+        args.scenario, args.udp, args.link, args.px4_param, (args.replug_every, args.replug_down, args.replug_after)
+    )
 
 
 if __name__ == "__main__":

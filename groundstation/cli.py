@@ -550,7 +550,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     no_link = [
         flag
         for flag, given in (("--forward", args.forward), ("--no-preflight", args.no_preflight),
-                            ("--keep-running", args.keep_running))
+                            ("--keep-running", args.keep_running), ("--replug-every", args.replug_every))
         if given
     ]  # fmt: skip
     if (encoder_only or args.no_autopilot) and no_link:
@@ -585,7 +585,16 @@ def cmd_sim(args: argparse.Namespace) -> int:
     else:
         from groundstation.lab.sim import run_hil_sim
 
-        summary = asyncio.run(run_hil_sim(cfg, args.scenario, quiet=args.quiet, keep_running=args.keep_running))
+        summary = asyncio.run(
+            run_hil_sim(
+                cfg,
+                args.scenario,
+                quiet=args.quiet,
+                keep_running=args.keep_running,
+                replug_every_s=args.replug_every,
+                replug_down_s=args.replug_down,
+            )
+        )
     print(summary.render())
     return 1 if args.check and not summary.ok else 0
 
@@ -959,6 +968,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--keep-running", action="store_true", help="stay up after the mission (REST, bus, view) until Ctrl-C"
+    )
+    p.add_argument(
+        "--replug-every",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="fault injection: unplug the emulated encoder board every S s of flight (pty and path gone)",
+    )
+    p.add_argument(
+        "--replug-down", type=float, default=0.3, metavar="S", help="how long each unplug lasts (default 0.3 s)"
     )
     p.add_argument(
         "--print-scenario",

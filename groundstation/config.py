@@ -40,6 +40,11 @@ class Config:
     zenoh_listen: str = "tcp/127.0.0.1:7447"
     zenoh_connect: str = ""  # routers or peers to connect to (a fleet: every process points at the routers)
     bus: bool = True  # publish on Zenoh at all
+    #: Zenoh access control on the station's session: no other session may publish on tombo/<vehicle>/**
+    zenoh_protect: bool = True
+    #: a Zenoh JSON5 file the station's session starts from: TLS between hosts, user/password auth, an
+    #: ACL of its own (docs/live.md, "Securing the bus")
+    zenoh_config: str = ""
     viewer: str = "none"  # Rerun view: none | rrd | native | web (sim defaults to rrd)
     #: what the vehicle does when the encoder link drops in flight: continue (fly the plan, detection off,
     #: warn), hold (PX4 Hold), land

@@ -746,7 +746,12 @@ def open_bus(cfg: Config) -> Bus | NullBus:
 
     if not cfg.bus:
         return NullBus(cfg.vehicle_id)
-    bc = BusConfig(listen=Config.endpoints(cfg.zenoh_listen), connect=Config.endpoints(cfg.zenoh_connect))
+    bc = BusConfig(
+        listen=Config.endpoints(cfg.zenoh_listen),
+        connect=Config.endpoints(cfg.zenoh_connect),
+        protect_vehicle=cfg.vehicle_id if cfg.zenoh_protect else "",
+        base_file=cfg.zenoh_config,
+    )
     try:
         bus = Bus(cfg.vehicle_id, bc)
     except UnavailableError as exc:

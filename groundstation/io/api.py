@@ -20,6 +20,7 @@ from typing import Annotated, Any, Literal, Protocol
 
 import numpy as np
 from fastapi import Depends, FastAPI, HTTPException, Query, Request
+from fastapi import Path as PathParam
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, StreamingResponse
@@ -328,7 +329,10 @@ def create_app(service: Controlled, token: str, geofence: Geofence | None = None
         return service.mission_progress()
 
     @app.post("/commands/{name}", dependencies=auth)
-    async def command(name: str, body: CommandBody | None = None) -> dict[str, Any]:
+    async def command(
+        name: Annotated[str, PathParam(description="an operator command", json_schema_extra={"enum": list(COMMANDS)})],
+        body: CommandBody | None = None,
+    ) -> dict[str, Any]:
         if name not in COMMANDS:
             raise HTTPException(status_code=404, detail=f"unknown command {name!r}; known: {list(COMMANDS)}")
         body = body or CommandBody()

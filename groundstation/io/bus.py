@@ -67,23 +67,61 @@ def decode(key_expr: str, payload: bytes) -> tuple[str, str, dict[str, Any]]:
     return vehicle, topic, body
 
 
+def protect_keys_acl(vehicle_id: str) -> dict[str, Any]:
+    """Zenoh access control for a station's own session: no other session may put or delete on
+    ``tombo/<vehicle_id>/**`` through it (a stranger cannot fake a detection or a state), while reads and
+    other vehicles' keys (a fleet on one bus) stay open. A subject with no attributes matches every
+    remote session; the station's own puts are local and not filtered."""
+    return {
+        "enabled": True,
+        "default_permission": "allow",
+        "rules": [
+            {
+                "id": "station-keys",
+                "permission": "deny",
+                "flows": ["ingress"],
+                "messages": ["put", "delete"],
+                "key_exprs": [f"tombo/{vehicle_id}/**"],
+            }
+        ],
+        "subjects": [{"id": "any-remote"}],
+        "policies": [{"rules": ["station-keys"], "subjects": ["any-remote"]}],
+    }
+
+
 @dataclass
 class BusConfig:
     mode: str = "peer"
     listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
     connect: list[str] = field(default_factory=list)
     multicast: bool = False
+    #: the vehicle whose keys only this session may publish (Zenoh ACL), or "" for no access control
+    protect_vehicle: str = ""
+    #: a Zenoh JSON5 configuration file to start from (TLS certificates, user/password auth, an ACL of
+    #: its own): the settings above are put on top of it, and ``protect_vehicle`` only when the file has
+    #: no ``access_control`` section
+    base_file: str = ""
 
     def zenoh_config(self):  # type: ignore[no-untyped-def]
         import zenoh
 
-        conf = zenoh.Config()
+        if self.base_file:
+            try:
+                conf = zenoh.Config.from_file(self.base_file)
+            except Exception as exc:  # zenoh's own error type: a missing file or bad JSON5
+                from groundstation.core.errors import ConfigError
+
+                raise ConfigError(f"zenoh_config {self.base_file}: {exc}") from None
+        else:
+            conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
         if self.listen:
             conf.insert_json5("listen/endpoints", json.dumps(self.listen))
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(self.connect))
         conf.insert_json5("scouting/multicast/enabled", "true" if self.multicast else "false")
+        if self.protect_vehicle and not json.loads(conf.get_json("access_control")).get("enabled"):
+            conf.insert_json5("access_control", json.dumps(protect_keys_acl(self.protect_vehicle)))
         return conf
 
 
@@ -95,8 +133,9 @@ class Bus:
 
         self.vehicle_id = vehicle_id
         self.config = config or BusConfig()
+        conf = self.config.zenoh_config()  # a bad zenoh_config file is a ConfigError, not a busy port
         try:
-            self.session = zenoh.open(self.config.zenoh_config())
+            self.session = zenoh.open(conf)
         except Exception as exc:  # zenoh raises its own error type on a busy port
             from groundstation.core.errors import UnavailableError
 

@@ -43,6 +43,39 @@ def arena_planner(cfg: Config):  # type: ignore[no-untyped-def]
 
 log = logging.getLogger("tombo.sim")
 
+#: A replugged board must be read again within this long of its device reappearing [s] (#15).
+REPLUG_RECOVERY_S = 0.5
+
+
+class _LinkTimes:
+    """A sink that keeps the wall time of every encoder-link (re)connection."""
+
+    def __init__(self) -> None:
+        self.connected: list[float] = []
+
+    def on_frame(self, result: Any) -> None:
+        pass
+
+    def on_event(self, event: Any) -> None:
+        pass
+
+    def on_link(self, event: Any) -> None:
+        if event.kind == "connected":
+            self.connected.append(event.t_rx_ns / 1e9)
+
+
+def replug_recoveries(replugged_at: list[float], connected: list[float], ended_at: float) -> list[float | None]:
+    """For each time a device came back while the service read it (after its first connection, before it
+    stopped at ``ended_at``): how long until the link connected after it (None: it did not)."""
+    out: list[float | None] = []
+    first = min(connected, default=ended_at)
+    for up in replugged_at:
+        if not first < up < ended_at - REPLUG_RECOVERY_S:
+            continue
+        after = [c - up for c in connected if c >= up - 0.001]
+        out.append(max(0.0, min(after)) if after else None)
+    return out
+
 
 @dataclass
 class SimOptions:
@@ -291,6 +324,8 @@ class HILSummary:
     rtf_min: float = 1.0
     rtf_mean: float = 1.0
     emulator_log: str = ""
+    #: per unplug of the board: seconds from the device coming back to the link reconnected (None: never)
+    replug_recoveries: list[float | None] = field(default_factory=list)
 
     @property
     def target_reached(self) -> bool:
@@ -300,7 +335,13 @@ class HILSummary:
 
     @property
     def ok(self) -> bool:
-        return not self.missed and self.target_reached and not self.crashed and not self.repeat_contacts
+        return (
+            not self.missed
+            and self.target_reached
+            and not self.crashed
+            and not self.repeat_contacts
+            and all(r is not None and r <= REPLUG_RECOVERY_S for r in self.replug_recoveries)
+        )
 
     def render(self) -> str:
         lines = [
@@ -316,6 +357,12 @@ class HILSummary:
         for t, prop in self.missed:
             lines.append(f"  t={t:7.3f} s propeller {prop}: MISSED")
         lines.append(f"detections: {len(self.detections)}")
+        if self.replug_recoveries:
+            done = [r for r in self.replug_recoveries if r is not None]
+            lines.append(
+                f"encoder board unplugged {len(self.replug_recoveries)} times: reconnected {len(done)}, "
+                + (f"worst {max(done) * 1e3:.0f} ms after the device came back" if done else "never")
+            )
         lines.append(f"reactions sent: {len(self.reactions)}")
         lines += [f"  {r}" for r in self.reactions]
         lines.append(f"repeat contacts with a known obstacle: {len(self.repeat_contacts)}")
@@ -345,8 +392,20 @@ class VehicleProcess:
     end); its log goes to a file kept with the flight. ``exited`` is set when it ends, asked or not.
     """
 
-    def __init__(self, scenario_path: str | Path | None, mav_port: int, link: Path, log_path: Path) -> None:
+    def __init__(
+        self,
+        scenario_path: str | Path | None,
+        mav_port: int,
+        link: Path,
+        log_path: Path,
+        replug_every_s: float = 0.0,
+        replug_down_s: float = 0.3,
+    ) -> None:
         self.args = ["--udp", str(mav_port), "--link", str(link)]
+        if replug_every_s > 0.0:
+            self.args += ["--replug-every", str(replug_every_s), "--replug-down", str(replug_down_s)]
+        #: wall times (time.time) the board's device came back after each unplug
+        self.replugged_at: list[float] = []
         if scenario_path is not None:
             self.args += ["--scenario", str(scenario_path)]
         self.log_path = log_path
@@ -396,6 +455,8 @@ class VehicleProcess:
                         listener(body)
                 elif kind == "truth":
                     self.truth = body
+                elif kind == "replug" and body.get("phase") == "up":
+                    self.replugged_at.append(float(body["wall"]))
         finally:
             await self.proc.wait()
             if not ready.done():
@@ -424,7 +485,13 @@ class VehicleProcess:
 
 
 async def run_hil_sim(
-    cfg: Config, scenario_path: str | Path | None, *, quiet: bool = False, keep_running: bool = False
+    cfg: Config,
+    scenario_path: str | Path | None,
+    *,
+    quiet: bool = False,
+    keep_running: bool = False,
+    replug_every_s: float = 0.0,
+    replug_down_s: float = 0.3,
 ) -> HILSummary:
     """The full service against the emulated vehicle in its own process (PX4 on UDP for MAVSDK, the
     encoder board on a pty): the service sees exactly what it would see beside hardware."""
@@ -443,7 +510,15 @@ async def run_hil_sim(
     rrd_path = flight_dir / "flight.rrd"
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="tombo-sim-") as tmp:
-        vehicle = VehicleProcess(scenario_path, mav_port, Path(tmp) / "encoder-board", flight_dir / "emulator.log")
+        vehicle = VehicleProcess(
+            scenario_path,
+            mav_port,
+            Path(tmp) / "encoder-board",
+            flight_dir / "emulator.log",
+            replug_every_s,
+            replug_down_s,
+        )
+        link_times = _LinkTimes()
         await vehicle.start()
         if keep_running:
             log.info("--keep-running: the service, REST API and bus stay up after the mission; Ctrl-C stops")
@@ -454,7 +529,7 @@ async def run_hil_sim(
             sc.mission,
             arena_planner(cfg),
             rrd_path=rrd_path,
-            sinks=[] if quiet else [ConsoleSink()],
+            sinks=[link_times] if quiet else [link_times, ConsoleSink()],
             duration_s=None if keep_running else sc.duration_s + 30.0,  # a hard limit in wall time
             exit_after_mission=not keep_running,
         )
@@ -475,6 +550,7 @@ async def run_hil_sim(
                     f"; its log: {vehicle.log_path}"
                 )
             hil = session.result()
+            ended_at = time.time()
         finally:
             died.cancel()
             if not session.done():
@@ -523,4 +599,5 @@ async def run_hil_sim(
         rtf_min=float(clock["rtf_min"]),
         rtf_mean=float(clock["rtf_mean"]),
         emulator_log=str(vehicle.log_path),
+        replug_recoveries=replug_recoveries(vehicle.replugged_at, link_times.connected, ended_at),
     )

@@ -1,0 +1,32 @@
+"""The encoder board unplugged and plugged back again and again during an emulated flight.
+
+Each unplug closes the board's pty and removes its path, as pulling a USB cable does; the board comes
+back at the same path. The service must be reading it again within 0.5 s of the device reappearing
+(it watches the path), detection must resume, and the flight must go on. `tombo-gs bench soak` runs 100.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+from pathlib import Path
+
+
+def test_a_flight_with_the_board_replugged_every_second_reconnects_each_time_within_half_a_second(
+    tombo_gs: list[str], tmp_path: Path
+) -> None:
+    out = subprocess.run(
+        [*tombo_gs, "sim", "--quiet", "--no-bus", "--api-port", "0", "--viewer", "none",
+         "--replug-every", "0.7", "--replug-down", "0.2"],
+        capture_output=True, text=True, timeout=180, cwd=tmp_path,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    m = re.search(r"unplugged (\d+) times: reconnected (\d+), worst (\d+) ms", out.stdout)
+    assert m, out.stdout
+    unplugs, reconnected, worst_ms = map(int, m.groups())
+    assert unplugs >= 15 and reconnected == unplugs and worst_ms <= 500, out.stdout
+    # Detection resumed between the unplugs: strikes were detected on the rotor that was struck (one that
+    # fell inside an unplug is MISSED, and the summary says so: that is the fault injected, not a bug).
+    struck = re.findall(r"propeller (\d): detected on propeller (\d)", out.stdout)
+    assert struck and all(a == b for a, b in struck), out.stdout
+    assert "vehicle: CRASHED" not in out.stdout
