@@ -17,9 +17,9 @@ from typing import Any
 
 from groundstation import logs
 from groundstation.config import Config
-from groundstation.core.mission import Step
+from groundstation.core.mission import Step, as_steps
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner
-from groundstation.flight import HILService, open_bus_with_view, serve_api, stop_api
+from groundstation.flight import HILService, check_mission_fence, open_bus_with_view, serve_api, stop_api
 from groundstation.io.autopilot import AutopilotBridge
 from groundstation.io.store import Store
 from groundstation.service import Sink, install_signal_handlers
@@ -69,6 +69,7 @@ async def fly_session(plan: SessionPlan, on_service: Callable[[HILService], None
     """Open everything, fly, close everything. Returns the flight service (for the sim's summary); an
     error (no autopilot, a refused arm) propagates after the shutdown action and the closes ran."""
     cfg = plan.cfg
+    check_mission_fence(as_steps(plan.mission), plan.planner)
     stop = asyncio.Event()
     install_signal_handlers(stop)
     store: Store | None = None

@@ -36,6 +36,9 @@ class Config:
     api_host: str = "127.0.0.1"
     api_port: int = 8000
     token: str = ""  # bearer token for mutating REST calls (TOMBO_GS_TOKEN); generated when empty
+    #: web origins a browser dashboard may call the REST API from, comma-separated, e.g.
+    #: "http://localhost:3000" (empty: none, and no CORS header is sent)
+    api_cors_origins: str = ""
     #: Zenoh endpoints, comma-separated: the peer listens here so any client on the machine can connect
     zenoh_listen: str = "tcp/127.0.0.1:7447"
     zenoh_connect: str = ""  # routers or peers to connect to (a fleet: every process points at the routers)

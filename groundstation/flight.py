@@ -28,7 +28,7 @@ import numpy as np
 
 from groundstation.config import Config
 from groundstation.core.detector import CollisionEvent
-from groundstation.core.errors import GroundStationError
+from groundstation.core.errors import ConfigError, GroundStationError
 from groundstation.core.mission import (
     Command,
     Goto,
@@ -36,7 +36,8 @@ from groundstation.core.mission import (
     Output,
     Step,
     VehicleView,
-    parse_mission,
+    as_steps,
+    fence_violations,
     step_table,
 )
 from groundstation.core.pipeline import FrameResult
@@ -132,6 +133,15 @@ class Commander:
             raise AutopilotCommandError(cmd.name, "unknown command")
 
 
+def check_mission_fence(steps: Sequence[Step], planner: ReactionPlanner) -> None:
+    """Refuse a mission (before anything is armed) whose steps leave the planner's geofence."""
+    if violations := fence_violations(steps, planner.geofence):
+        raise ConfigError(
+            "the mission leaves the geofence: " + "; ".join(violations) + " (fix the mission, or set "
+            "geofence_lower / geofence_upper / min_altitude_m to the arena)"
+        )
+
+
 class HILService:
     def __init__(
         self,
@@ -149,9 +159,9 @@ class HILService:
         self.bridge = bridge
         self.planner = planner
         self.store = store
-        raw = list(mission)
-        steps = raw if all(not isinstance(s, dict) for s in raw) else parse_mission(raw)
-        self.sequencer = MissionSequencer(steps, planner, acceptance_m)  # type: ignore[arg-type]
+        steps = as_steps(mission)
+        check_mission_fence(steps, planner)
+        self.sequencer = MissionSequencer(steps, planner, acceptance_m)
         self.bus = bus or NullBus()
         # The tap (store + bus of detections) comes first among the sinks: an event is in SQLite before
         # anyone hears of it. The reaction itself does not wait for any sink (``_on_detection``).
@@ -723,7 +733,8 @@ async def serve_api(hil: HILService, geofence=None) -> tuple[object, asyncio.Tas
     except OSError as exc:
         log.error("REST API not started: %s:%d is taken (%s) — pass --api-port", cfg.api_host, cfg.api_port, exc)
         return None
-    app = create_app(ServiceAdapter(hil), token, geofence or hil.planner.geofence, protect_reads)
+    fence = geofence or hil.planner.geofence
+    app = create_app(ServiceAdapter(hil), token, fence, protect_reads, Config.endpoints(cfg.api_cors_origins))
     server = embedded_server(uvicorn.Config(app, host=cfg.api_host, port=cfg.api_port, log_level="warning"))
     task = asyncio.get_running_loop().create_task(server.serve())
     log.info("REST API on http://%s:%d (docs at /docs)", cfg.api_host, cfg.api_port)

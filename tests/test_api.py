@@ -32,7 +32,7 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
 
 
 @contextlib.asynccontextmanager
-async def served(tmp_path: Path, mission: list, speed: float, run_service: bool):  # type: ignore[no-untyped-def,type-arg]
+async def served(tmp_path: Path, mission: list, speed: float, run_service: bool, cors: tuple[str, ...] = ()):  # type: ignore[no-untyped-def,type-arg]
     """The PX4 emulator (UDP), an encoder board (pty), the flight service and its REST API through
     uvicorn. ``run_service``: the whole service (``HILService.run``, flying ``mission``) instead of its
     encoder path alone."""
@@ -48,7 +48,7 @@ async def served(tmp_path: Path, mission: list, speed: float, run_service: bool)
     fence = Geofence(lower=(-3, -3, 0), upper=(3, 3, 2.5))
     port = free_port()
     server = uvicorn.Server(
-        uvicorn.Config(create_app(ServiceAdapter(hil), TOKEN, fence), port=port, log_level="warning")
+        uvicorn.Config(create_app(ServiceAdapter(hil), TOKEN, fence, cors_origins=cors), port=port, log_level="warning")
     )
     serve = asyncio.create_task(server.serve())
     while not server.started:
@@ -500,3 +500,21 @@ async def test_a_reconnecting_dashboard_gets_every_collision_it_missed_and_strea
     assert (await client.get("/stream", params={"max_s": 0.2})).status_code == 503
     await asyncio.gather(*held)
     assert len(await read({}, 0.2)) >= 1  # a place is free again
+
+
+async def test_cors_headers_only_for_the_configured_origin(tmp_path: Path) -> None:
+    """A browser dashboard on an allowed origin may call the API (preflight answered without a token, the
+    Guard's 401 readable); any other origin gets no CORS header; with none configured, nobody does."""
+    allowed, other = "http://localhost:3000", "http://evil.example"
+    preflight = {"Access-Control-Request-Method": "POST", "Access-Control-Request-Headers": "authorization"}
+    async with served(tmp_path, [], speed=2.0, run_service=False, cors=(allowed,)) as (client, *_):
+        ok = await client.options("/commands/hold", headers={"Origin": allowed, **preflight})
+        assert ok.status_code == 200 and ok.headers["access-control-allow-origin"] == allowed
+        assert "authorization" in ok.headers["access-control-allow-headers"].lower()
+        refused = await client.post("/commands/hold", headers={"Origin": allowed})  # no token
+        assert refused.status_code == 401 and refused.headers["access-control-allow-origin"] == allowed
+        stranger = await client.options("/commands/hold", headers={"Origin": other, **preflight})
+        assert "access-control-allow-origin" not in stranger.headers
+    async with served(tmp_path / "plain", [], speed=2.0, run_service=False) as (client, *_):
+        r = await client.get("/health", headers={"Origin": allowed})
+        assert "access-control-allow-origin" not in r.headers

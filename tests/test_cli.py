@@ -562,3 +562,19 @@ def test_a_sim_whose_vehicle_dies_says_so_and_keeps_what_it_recorded(tombo_gs: l
     with sqlite3.connect(store) as con:
         assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
         assert con.execute("SELECT COUNT(*) FROM events").fetchone()[0] >= 0
+
+
+def test_run_refuses_a_mission_that_leaves_the_geofence_before_it_connects(tombo_gs: list[str], tmp_path: Path) -> None:
+    mission = tmp_path / "far.toml"
+    mission.write_text(
+        '[[mission]]\ndo = "takeoff"\naltitude_m = 1.0\n[[mission]]\ndo = "goto"\nposition = [9.0, 0.0, 1.0]\n'
+    )
+    out = subprocess.run(
+        [*tombo_gs, "run", "--serial", "loop://", "--mavlink", "udpin://0.0.0.0:14999", "--mission", str(mission),
+         "--store", str(tmp_path / "gs.sqlite"), "--connect-timeout", "3"],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    assert out.returncode != 0
+    last = out.stderr.strip().splitlines()[-1]
+    assert "the mission leaves the geofence: step 2: goto [9.0, 0.0, 1.0] is outside the geofence" in last, out.stderr
+    assert "geofence_upper" in last

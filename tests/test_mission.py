@@ -176,3 +176,23 @@ def test_a_circle_streams_setpoints_with_velocity_feed_forward_and_ends_after_it
             assert np.linalg.norm(out.setpoint.velocity_enu) == pytest.approx(1.0)
     assert np.allclose([np.linalg.norm(p[:2]) for p in positions], 1.0)
     assert t - 2.0 == pytest.approx(2 * math.pi, abs=0.1)
+
+
+def test_a_mission_file_is_held_to_the_same_geofence_as_rest_and_the_planner() -> None:
+    from groundstation.core.mission import fence_violations, parse_mission
+    from groundstation.core.reactions import Geofence
+
+    fence = Geofence()  # the seed's arena: 5.7 x 4.0 x 2.2 m, 0.3 m minimum altitude
+    good = parse_mission([{"do": "takeoff", "altitude_m": 1.0}, {"do": "goto", "position": [1, 1, 1]}])
+    assert fence_violations(good, fence) == []
+    bad = parse_mission(
+        [
+            {"do": "takeoff", "altitude_m": 5.0},
+            {"do": "goto", "position": [9, 0, 1]},
+            {"do": "goto", "position": [0, 0, 0.1]},
+            {"do": "circle", "center": [2.5, 0, 1], "radius_m": 1.0},
+        ]
+    )
+    lines = fence_violations(bad, fence)
+    assert [line.split(":")[0] for line in lines] == ["step 1", "step 2", "step 3", "step 4"]
+    assert "minimum altitude" in lines[2] and "outside the geofence" in lines[1]

@@ -18,7 +18,7 @@ import numpy as np
 
 from groundstation.core.errors import ConfigError
 from groundstation.core.frames import ned_to_enu
-from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, Plan, ReactionPlanner, plan_reaction
+from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, Geofence, Plan, ReactionPlanner, plan_reaction
 
 # --- steps -------------------------------------------------------------------------------------
 
@@ -56,6 +56,37 @@ class Land:
 
 
 Step = Takeoff | Hover | Goto | Circle | Land
+
+
+def as_steps(mission: Sequence[Step] | Sequence[Mapping[str, Any]]) -> list[Step]:
+    """A mission as typed steps, whether it came typed or as tables (a file, REST, a scenario)."""
+    raw = list(mission)
+    return raw if all(not isinstance(s, Mapping) for s in raw) else parse_mission(raw)  # type: ignore[return-value,arg-type]
+
+
+def fence_violations(steps: Sequence[Step], fence: Geofence) -> list[str]:
+    """Every step of a mission that would take the vehicle out of the geofence or below its minimum
+    altitude, one line each: a mission file is held to the same fence as REST and the planner."""
+    out: list[str] = []
+    for n, step in enumerate(steps, start=1):
+        if isinstance(step, Takeoff) and not fence.min_altitude_m <= step.altitude_m <= fence.upper[2]:
+            out.append(
+                f"step {n}: takeoff to {step.altitude_m} m is outside {fence.min_altitude_m}..{fence.upper[2]} m"
+            )
+        elif isinstance(step, Goto) and not fence.admits(step.position_enu):
+            where = list(step.position_enu)
+            out.append(
+                f"step {n}: goto {where} is outside the geofence {fence.lower}..{fence.upper}"
+                if not fence.contains(where)
+                else f"step {n}: goto {where} is below the {fence.min_altitude_m} m minimum altitude"
+            )
+        elif isinstance(step, Circle):
+            cx, cy, cz = step.center_enu
+            r = step.radius_m
+            if not all(fence.admits((cx + dx, cy + dy, cz)) for dx, dy in ((r, 0), (-r, 0), (0, r), (0, -r))):
+                out.append(f"step {n}: circle of {r} m around {list(step.center_enu)} leaves the geofence")
+    return out
+
 
 _KEYS: dict[str, tuple[type, dict[str, str]]] = {
     "takeoff": (Takeoff, {"altitude_m": "altitude_m"}),

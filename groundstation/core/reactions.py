@@ -181,6 +181,10 @@ class Geofence:
         x = np.asarray(p, dtype=float)
         return bool(np.all(x >= np.asarray(self.lower)) and np.all(x <= np.asarray(self.upper)))
 
+    def admits(self, p: Sequence[float] | np.ndarray) -> bool:
+        """Inside the box and above the minimum altitude: what every waypoint, from anyone, must be."""
+        return self.contains(p) and float(p[2]) >= self.min_altitude_m
+
     def clamp(self, p: Sequence[float] | np.ndarray) -> np.ndarray:
         m = self.margin_m
         lo = [self.lower[0] + m, self.lower[1] + m, max(self.lower[2] + m, self.min_altitude_m)]

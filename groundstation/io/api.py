@@ -16,6 +16,7 @@ import logging
 import math
 import re
 import secrets
+from collections.abc import Sequence
 from typing import Annotated, Any, Literal, Protocol
 
 import numpy as np
@@ -208,9 +209,16 @@ def _finite(value: Any) -> Any:
     return value
 
 
-def create_app(service: Controlled, token: str, geofence: Geofence | None = None, protect_reads: bool = False) -> Any:
+def create_app(
+    service: Controlled,
+    token: str,
+    geofence: Geofence | None = None,
+    protect_reads: bool = False,
+    cors_origins: Sequence[str] = (),
+) -> Any:
     """The REST app behind its ``Guard`` (token, size and nesting limits); ``protect_reads`` asks for
-    the token on reads too, for a service bound beyond localhost."""
+    the token on reads too, for a service bound beyond localhost. ``cors_origins``: the web origins a
+    browser dashboard may call it from (none by default: no CORS header is ever sent)."""
     fence = geofence or Geofence()
     app = FastAPI(title="tombo-gs", version="0.1.0", description="Tombo ground station REST control")
 
@@ -224,9 +232,7 @@ def create_app(service: Controlled, token: str, geofence: Geofence | None = None
 
     auth = [Depends(require_token)]
 
-    def admitted(p: list[float]) -> bool:
-        """Inside the geofence and above its minimum altitude: what every waypoint sent here must be."""
-        return fence.contains(p) and p[2] >= fence.min_altitude_m
+    admitted = fence.admits
 
     @app.exception_handler(RequestValidationError)
     async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -367,4 +373,17 @@ def create_app(service: Controlled, token: str, geofence: Geofence | None = None
         log.exception("unexpected error on %s", request.url.path)
         return JSONResponse(status_code=500, content={"detail": f"internal error: {type(exc).__name__}"})
 
-    return Guard(app, token, protect_reads)
+    guarded = Guard(app, token, protect_reads)
+    if not cors_origins:
+        return guarded
+    from starlette.middleware.cors import CORSMiddleware
+
+    # Outside the Guard: a browser's preflight (OPTIONS, no token) is answered here; the Guard's own
+    # replies (401, 413) go back through it and carry the CORS headers a dashboard needs to read them.
+    return CORSMiddleware(
+        guarded,
+        allow_origins=list(cors_origins),
+        allow_methods=["GET", "POST", "PUT"],
+        allow_headers=["Authorization", "Content-Type", "Last-Event-ID"],
+        max_age=600,
+    )
