@@ -791,6 +791,13 @@ def cmd_bench_latency(args: argparse.Namespace) -> int:
     return 0 if result.setpoints_matched else 1
 
 
+def cmd_bench_soak(args: argparse.Namespace) -> int:
+    from groundstation.lab.bench.soak import main
+
+    _build_config(args)
+    return main(args.minutes, args.serial_bytes, args.kills)
+
+
 def cmd_bench_step(args: argparse.Namespace) -> int:
     from groundstation.lab.bench.drone import step_responses
 
@@ -1133,6 +1140,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--load", action="store_true", help="with the Zenoh bus, the Rerun view and a REST client at 50 Hz")
     b.add_argument("--png", default=None, help="save the latency histograms here")
     b.set_defaults(func=cmd_bench_latency)
+    b = bsub.add_parser("soak", help="reliability at full counts: bad bytes, replugs, kill -9, REST fuzz, strangers")
+    _add_common(b)
+    b.add_argument("--minutes", type=float, default=10.0, help="rounds until this many minutes (default 10)")
+    b.add_argument("--serial-bytes", type=int, default=10_000_000, help="damaged bytes per round (default 1e7)")
+    b.add_argument("--kills", type=int, default=20, help="kill -9 of the service per round (default 20)")
+    b.set_defaults(func=cmd_bench_soak)
+
     b = bsub.add_parser("step", help="step responses of the emulated drone, plotted")
     _add_common(b)
     b.add_argument("--png", default="docs/step_response.png", help="where to save the plot")

@@ -23,9 +23,11 @@ NUM_ROTORS = 4
 #: Faster than any rotor here turns (the AMT10 is specified to 15 000 rpm, the seed's rotors reach ~8000):
 #: a count step implying more is a corrupt frame, not a speed.
 MAX_PLAUSIBLE_RPM = 30000.0
-#: Board time may advance by at most this many speed windows between two frames; after a longer silence
-#: (a stall, an unplug, a corrupt timestamp) the estimator starts afresh rather than average across it.
+#: Board time may advance by at most this many speed windows, or MAX_GAP_S if longer, between two frames
+#: (a short window at a slow frame rate spans less than one frame period); after a longer silence (a
+#: stall, an unplug, a corrupt timestamp) the estimator starts afresh rather than average across it.
 MAX_GAP_WINDOWS = 2.0
+MAX_GAP_S = 0.1
 _HALF = 1 << 31
 _MASK = U32 - 1
 
@@ -59,6 +61,7 @@ class SpeedEstimator:
             raise ValueError(f"window_s={window_s} outside 0.5 ms .. 2 s")
         self.counts_per_revolution = counts_per_revolution
         self.window_us = round(window_s * 1e6)
+        self._max_gap_us = max(MAX_GAP_WINDOWS * self.window_us, MAX_GAP_S * 1e6)
         self._history: deque[tuple[int, tuple[int, ...]]] = deque()
         self._t_us: int | None = None  # unwrapped board time of the last sample
         self._raw_t: int = 0
@@ -99,7 +102,7 @@ class SpeedEstimator:
             # Board time went backwards or stood still: the board rebooted or a frame repeated.
             self.time_reversals += 1
             return self._start(t_us, counts)
-        if dt > MAX_GAP_WINDOWS * self.window_us:
+        if dt > self._max_gap_us:
             self.gaps += 1
             return self._start(t_us, counts)
         prev = self._raw_counts

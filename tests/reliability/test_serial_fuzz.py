@@ -11,79 +11,15 @@ computed across a gap, a reversal or an absurd step may reach a detector (none f
 from __future__ import annotations
 
 import random
-import struct
 
 import pytest
 
 from groundstation.core.detector import RotorResidualDetector, SeedDetector
 from groundstation.core.pipeline import EncoderPipeline
-from groundstation.core.protocol import Counts, Frame, cobs_encode, crc16, encode_frame, encode_payload
+from groundstation.lab.bench.soak import damaged_stream
 
 #: ``tombo-gs bench soak`` runs more; this keeps the test at a few seconds.
 FUZZ_BYTES = 1_000_000
-RATE_HZ = 1000
-COUNTS_PER_REV = 8192
-
-
-def _reframe(payload: bytes) -> bytes:
-    """A payload with its CRC recomputed: only its fields are wrong."""
-    body = payload[:-2]
-    return cobs_encode(body + struct.pack("<H", crc16(body))) + b"\x00"
-
-
-def damaged_stream(seed: int, n_bytes: int) -> tuple[bytes, list[Frame], dict[str, int]]:
-    rng = random.Random(seed)
-    t_us = (1 << 32) - 2_000_000  # board time wraps 2 s in
-    counts = [rng.randrange(-(2**31), 2**31) for _ in range(4)]
-    speed = [4000.0 + rng.uniform(-30, 30) for _ in range(4)]  # rpm, steady
-    seq = 0
-    out = bytearray()
-    intact: list[Frame] = []
-    faults = {"garbage": 0, "cut": 0, "flip": 0, "fields": 0, "absurd": 0}
-    while len(out) < n_bytes:
-        t_us = (t_us + 1_000_000 // RATE_HZ) & 0xFFFF_FFFF
-        for i in range(4):
-            counts[i] = ((counts[i] + round(speed[i] / 60.0 * COUNTS_PER_REV / RATE_HZ) + 2**31) % 2**32) - 2**31
-        frame = Frame(seq & 0xFFFF, t_us, Counts((counts[0], counts[1], counts[2], counts[3])))
-        seq += 1
-        out += encode_frame(frame)
-        intact.append(frame)
-        if rng.random() > 0.3:
-            continue
-        kind = rng.choice(list(faults))
-        faults[kind] += 1
-        wire = encode_frame(Frame(seq & 0xFFFF, t_us, Counts((counts[0], counts[1], counts[2], counts[3]))))
-        if kind == "garbage":
-            junk = bytes(rng.randrange(1, 256) for _ in range(rng.randrange(1, 120)))
-            out += junk + b"\x00"
-        elif kind == "cut":
-            out += wire[: rng.randrange(1, len(wire) - 1)] + b"\x00"
-        elif kind == "flip":
-            bad = bytearray(wire[:-1])
-            k = rng.randrange(len(bad))
-            bad[k] ^= 1 << rng.randrange(8)
-            out += bytes(bad).replace(b"\x00", b"\x01") + b"\x00"  # a flip to zero would only split the frame
-        elif kind == "fields":
-            payload = bytearray(encode_payload(Frame(seq & 0xFFFF, t_us, Counts((0, 0, 0, 0)))))
-            which = rng.randrange(3)
-            if which == 0:
-                payload[0] = rng.choice([0, 2, 7, 255])  # version
-            elif which == 1:
-                payload[1] = rng.choice([0, 9, 0x20, 255])  # type
-            else:
-                payload = payload[: rng.randrange(4, len(payload) - 3)] + payload[-2:]  # length
-            out += _reframe(bytes(payload))
-        else:  # absurd: a CRC-valid counts frame from a corrupted board, then the real stream goes on
-            jump_t = rng.choice([10_000_000, -5_000_000, 1 << 31])
-            jump_c = rng.choice([0, 1 << 30, -(1 << 29)])
-            bogus = Frame(
-                seq & 0xFFFF,
-                (t_us + (jump_t if jump_c == 0 else 500)) & 0xFFFF_FFFF,
-                Counts(tuple((((c + jump_c) + 2**31) % 2**32) - 2**31 for c in counts)),  # type: ignore[arg-type]
-            )
-            out += encode_frame(bogus)
-            seq += 1
-    return bytes(out), intact, faults
 
 
 @pytest.mark.parametrize("detector", ["seed", "ours"])
