@@ -239,7 +239,9 @@ def create_app(
         """FastAPI's own 422 shape, with the echoed input made JSON-safe."""
         return JSONResponse(status_code=422, content={"detail": _finite(jsonable_encoder(exc.errors()))})
 
-    @app.get("/health")
+    @app.get(
+        "/health", responses={503: {"description": "a part the flight depends on is degraded (the body says which)"}}
+    )
     async def health() -> JSONResponse:
         """Each part the flight depends on, and 503 when any is degraded (for a load balancer, a
         dashboard or a script that must not start a mission on a half-working station)."""

@@ -48,13 +48,14 @@ REPLUG_RECOVERY_S = 0.5
 
 
 class _LinkTimes:
-    """A sink that keeps the wall time of every encoder-link (re)connection."""
+    """A sink that keeps the wall time of every encoder-link (re)connection, and of the last frame."""
 
     def __init__(self) -> None:
         self.connected: list[float] = []
+        self.last_frame = 0.0
 
     def on_frame(self, result: Any) -> None:
-        pass
+        self.last_frame = time.time()
 
     def on_event(self, event: Any) -> None:
         pass
@@ -599,5 +600,8 @@ async def run_hil_sim(
         rtf_min=float(clock["rtf_min"]),
         rtf_mean=float(clock["rtf_mean"]),
         emulator_log=str(vehicle.log_path),
-        replug_recoveries=replug_recoveries(vehicle.replugged_at, link_times.connected, ended_at),
+        # the service stops reading before the session has closed everything (the shutdown's Hold)
+        replug_recoveries=replug_recoveries(
+            vehicle.replugged_at, link_times.connected, min(ended_at, link_times.last_frame + REPLUG_RECOVERY_S)
+        ),
     )

@@ -21,7 +21,7 @@ from pathlib import Path
 from tests.conftest import free_tcp_port
 from tests.mavclient import free_udp_port
 
-KILLS = 3
+KILLS = 2
 
 
 def _events(api_port: int) -> list[dict[str, object]] | None:

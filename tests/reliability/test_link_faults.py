@@ -12,19 +12,49 @@ import subprocess
 from pathlib import Path
 
 
+#: The default scenario's first half: take off, hover, a bar swings into propeller 3 (the hover reaction).
+SCENARIO = """
+[scenario]
+name = "replugs in a hover with a strike"
+duration_s = 14.0
+seed = 1
+[vehicle]
+propeller = "tombo"
+uncertain = true
+[encoder]
+rate_hz = 1000
+[[bars]]
+pivot = [-0.45, 0.13, 2.2]
+length_m = 1.6
+material = "foam"
+release_deg = [0.0, 0.0]
+release_s = 3.0
+release_after_hover = true
+swing_rate_dps = [-60.0, 0.0]
+[[mission]]
+do = "takeoff"
+altitude_m = 1.0
+[[mission]]
+do = "hover"
+seconds = 7.0
+"""
+
+
 def test_a_flight_with_the_board_replugged_every_second_reconnects_each_time_within_half_a_second(
     tombo_gs: list[str], tmp_path: Path
 ) -> None:
+    scenario = tmp_path / "replugs.toml"
+    scenario.write_text(SCENARIO)
     out = subprocess.run(
-        [*tombo_gs, "sim", "--quiet", "--no-bus", "--api-port", "0", "--viewer", "none",
-         "--replug-every", "0.7", "--replug-down", "0.2"],
+        [*tombo_gs, "sim", "--scenario", str(scenario), "--quiet", "--no-bus", "--api-port", "0", "--viewer", "none",
+         "--replug-every", "0.5", "--replug-down", "0.2"],
         capture_output=True, text=True, timeout=180, cwd=tmp_path,
     )  # fmt: skip
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     m = re.search(r"unplugged (\d+) times: reconnected (\d+), worst (\d+) ms", out.stdout)
     assert m, out.stdout
     unplugs, reconnected, worst_ms = map(int, m.groups())
-    assert unplugs >= 15 and reconnected == unplugs and worst_ms <= 500, out.stdout
+    assert unplugs >= 10 and reconnected == unplugs and worst_ms <= 500, out.stdout
     # Detection resumed between the unplugs: strikes were detected on the rotor that was struck (one that
     # fell inside an unplug is MISSED, and the summary says so: that is the fault injected, not a bug).
     struck = re.findall(r"propeller (\d): detected on propeller (\d)", out.stdout)

@@ -168,12 +168,16 @@ def soak_flight(totals: SoakTotals, workdir: Path) -> None:
             time.sleep(0.3)
     stranger = zenoh.open(conf)
     seen: list[str] = []
+    # A dashboard as the docs tell a lab to attach one: a Zenoh client of the station, so that what it
+    # hears passes the station's access control (peers also meet one another directly).
+    conf.insert_json5("mode", '"client"')
     watcher = zenoh.open(conf)
     sub = watcher.declare_subscriber("tombo/tombo1/detector/event", lambda s: seen.append(s.payload.to_string()))
     fuzz = subprocess.run(
         [str(Path(sys.executable).parent / "schemathesis"), "run", f"http://127.0.0.1:{api_port}/openapi.json",
          "--checks", "not_a_server_error", "--max-examples", "30", "--exclude-path", "/stream",
-         "--request-timeout", "10"],
+         # /health answers 503 by design while the board is unplugged (a load balancer's "not ready")
+         "--exclude-path", "/health", "--request-timeout", "10"],
         capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     for _ in range(50):
