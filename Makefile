@@ -39,7 +39,7 @@ firmware-cross:
 	$(MAKE) -C $(HOST) cross-rv32
 
 pytest: $(STAMP) firmware
-	RERUN_ANALYTICS=0 $(PY) -m pytest -q
+	RERUN_ANALYTICS=0 $(PY) -m pytest -q -n 2
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check groundstation emulators tests

@@ -594,7 +594,8 @@ class ServiceAdapter:
             "step": h.step,
             "waypoints": [[float(v) for v in w] for w in h.sequencer.waypoints],
             "vehicle": h.bridge.telemetry.as_dict(),
-            "telemetry_age_s": h.bridge.telemetry_age_s(),
+            # JSON has no infinity: before the first telemetry the age is null
+            "telemetry_age_s": age if math.isfinite(age := h.bridge.telemetry_age_s()) else None,
             "encoder_link": h.encoder.link.stats.as_dict(),
             "decoder": h.encoder.pipeline.decoder.stats.as_dict(),
             "detector": h.encoder.pipeline.detector.name,

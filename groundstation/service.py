@@ -96,6 +96,10 @@ class ServiceStats:
     started_wall_s: float = field(default_factory=time.time)
 
 
+#: Damaged input from the board is logged at most this often [s], with counts by kind.
+BAD_INPUT_LOG_S = 5.0
+
+
 class EncoderService:
     """Link + pipeline + sinks for one vehicle's encoder board."""
 
@@ -123,6 +127,7 @@ class EncoderService:
         self._board_asked = False  # a SET_RATE/SET_PPR went out on this connection
         #: results waiting for the sinks; drained by ``drain`` after the hot path of their chunk
         self._for_sinks: deque[FrameResult] = deque()
+        self._bad_reported = (0.0, 0, 0)  # (monotonic time, decoder errors, speed restarts) last logged
         self._drain_scheduled = False
 
     def send(self, body: HelloRequest | SetRate | SetPpr) -> bool:
@@ -153,9 +158,35 @@ class EncoderService:
             except RuntimeError:  # no loop (a replay feeding chunks by hand): feed the sinks now
                 self.drain()
 
+    def _report_bad_input(self) -> None:
+        """Damaged frames and speed restarts, logged at most once per BAD_INPUT_LOG_S with what kind: a
+        noisy line must be visible without a log line per corrupt byte."""
+        now = time.monotonic()
+        at, errors_before, restarts_before = self._bad_reported
+        if now - at < BAD_INPUT_LOG_S:
+            return
+        dec, speed = self.pipeline.decoder.stats, self.pipeline.speed
+        restarts = speed.gaps + speed.time_reversals + speed.implausible
+        if dec.errors == errors_before and restarts == restarts_before:
+            return
+        self._bad_reported = (now, dec.errors, restarts)
+        kinds = {k: v for k, v in dec.as_dict().items() if k.endswith(("_errors", "overlong")) and v}
+        log.warning(
+            "bad input from the board: %d damaged frames and %d speed restarts since the last report (totals %s; "
+            "gaps %d, time reversals %d, implausible steps %d) — check the cable and the baud rate",
+            dec.errors - errors_before,
+            restarts - restarts_before,
+            kinds,
+            speed.gaps,
+            speed.time_reversals,
+            speed.implausible,
+            extra={"url": self.link.url},
+        )
+
     def drain(self) -> None:
         """Feed the sinks every result the hot path has finished with, in order."""
         self._drain_scheduled = False
+        self._report_bad_input()
         while self._for_sinks:
             result = self._for_sinks.popleft()
             if self.first_seq is None:

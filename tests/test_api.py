@@ -450,7 +450,8 @@ async def test_reads_need_the_token_when_the_service_is_bound_beyond_localhost()
 
     class Quiet:
         def status(self) -> dict:  # type: ignore[type-arg]
-            return {"ok": 1}
+            return {"vehicle_id": "tombo1", "flight": 1, "detections": 0, "waypoints": [], "vehicle": {},
+                    "telemetry_age_s": None}  # fmt: skip
 
         def health(self) -> dict:  # type: ignore[type-arg]
             return {"ok": True}

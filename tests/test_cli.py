@@ -141,7 +141,7 @@ def test_replay_of_a_missing_log_is_a_clear_error(tombo_gs: list[str], tmp_path:
 
 def test_sim_with_an_rpm_profile_runs_the_encoder_session(tombo_gs: list[str], tmp_path: Path) -> None:
     out = subprocess.run(
-        [*tombo_gs, "sim", "--profile", "collision", "--duration", "7", "--quiet", "--check"],
+        [*tombo_gs, "sim", "--profile", "collision", "--duration", "7", "--quiet", "--check", "--no-bus"],
         capture_output=True,
         text=True,
         timeout=60,
@@ -160,7 +160,7 @@ def test_sim_flies_the_default_scenario_and_detects_the_physical_collisions(
 ) -> None:
     """The default scenario: the emulated drone's own rotors, struck by bars, drive the encoder board on a pty."""
     out = subprocess.run(
-        [*tombo_gs, "sim", "--no-autopilot", "--quiet", "--check"],
+        [*tombo_gs, "sim", "--no-autopilot", "--quiet", "--check", "--no-bus"],
         capture_output=True,
         text=True,
         timeout=90,

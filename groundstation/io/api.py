@@ -16,7 +16,7 @@ import logging
 import math
 import re
 import secrets
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Annotated, Any, Literal, Protocol
 
 import numpy as np
@@ -197,16 +197,84 @@ def invalid(*loc: str | int, msg: str) -> HTTPException:
     return HTTPException(status_code=422, detail=[{"loc": list(loc), "msg": msg}])
 
 
-def _finite(value: Any) -> Any:
-    """A validation error's echo of the input, JSON-safe: NaN and infinities as their names (JSON has
-    no such numbers, and failing to write them turned a 422 into a 500)."""
+def _json_safe(value: Any, non_finite: Callable[[float], Any]) -> Any:
+    """``value`` with every NaN and infinity replaced by ``non_finite(x)``: JSON has no such numbers."""
     if isinstance(value, float) and not math.isfinite(value):
-        return str(value)
+        return non_finite(value)
     if isinstance(value, dict):
-        return {str(k): _finite(v) for k, v in value.items()}
+        return {str(k): _json_safe(v, non_finite) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
+        return [_json_safe(v, non_finite) for v in value]
     return value
+
+
+def _finite(value: Any) -> Any:
+    """A validation error's echo of the input: NaN and infinities as their names (failing to write them
+    turned a 422 into a 500)."""
+    return _json_safe(value, str)
+
+
+def _nulls(value: Any) -> Any:
+    """A response: NaN and infinities (a telemetry value not known yet) as null."""
+    return _json_safe(value, lambda _: None)
+
+
+# --- response models: what each route answers (the OpenAPI document and its clients rely on them) ---
+
+
+class _Open(BaseModel):
+    """A response whose named fields are guaranteed; the service may add more (it grows, clients ignore)."""
+
+    model_config = ConfigDict(extra="allow")
+
+
+class Check(BaseModel):
+    ok: bool
+    detail: str
+
+
+class HealthReport(BaseModel):
+    ok: bool
+    checks: dict[str, Check]
+
+
+class StatusReport(_Open):
+    vehicle_id: str
+    flight: int
+    detections: int
+    waypoints: list[list[float]]
+    vehicle: dict[str, Any]
+    #: seconds since the last telemetry from the autopilot; null before the first
+    telemetry_age_s: float | None
+
+
+class EventsPage(BaseModel):
+    events: list[dict[str, Any]]
+    #: the id to pass as ``since`` for the next page
+    next: int
+
+
+class CollisionMap(BaseModel):
+    obstacles: list[dict[str, Any]]
+
+
+class DetectorConfig(_Open):
+    detector: str
+
+
+class MissionAccepted(BaseModel):
+    accepted: int
+    frame: Literal["enu"]
+    waypoints: list[list[float]]
+
+
+class MissionProgress(_Open):
+    steps: list[dict[str, Any]]
+
+
+class CommandResult(_Open):
+    ok: bool
+    command: str
 
 
 def create_app(
@@ -240,7 +308,9 @@ def create_app(
         return JSONResponse(status_code=422, content={"detail": _finite(jsonable_encoder(exc.errors()))})
 
     @app.get(
-        "/health", responses={503: {"description": "a part the flight depends on is degraded (the body says which)"}}
+        "/health",
+        response_model=HealthReport,
+        responses={503: {"model": HealthReport, "description": "a part the flight depends on is degraded"}},
     )
     async def health() -> JSONResponse:
         """Each part the flight depends on, and 503 when any is degraded (for a load balancer, a
@@ -248,11 +318,11 @@ def create_app(
         body = service.health()
         return JSONResponse(status_code=200 if body["ok"] else 503, content=body)
 
-    @app.get("/status")
+    @app.get("/status", response_model=StatusReport)
     async def status() -> dict[str, Any]:
-        return service.status()
+        return _nulls(service.status())
 
-    @app.get("/events")
+    @app.get("/events", response_model=EventsPage)
     async def events(
         since: Annotated[int, Query(ge=0, le=2**63 - 1)] = 0, limit: Annotated[int, Query(ge=1, le=1000)] = 100
     ) -> dict[str, Any]:
@@ -289,7 +359,7 @@ def create_app(
                     for ev in service.events(since, 100):
                         since = ev["id"]
                         yield f"event: collision\nid: c{ev['id']}\ndata: {json.dumps(ev, default=float)}\n\n"
-                    yield f"event: state\nid: c{since}\ndata: {json.dumps(service.status(), default=float)}\n\n"
+                    yield f"event: state\nid: c{since}\ndata: {json.dumps(_nulls(service.status()), default=float)}\n\n"
                     next_tick += 1.0 / rate_hz
                     await asyncio.sleep(max(0.0, next_tick - loop.time()))
             finally:
@@ -297,15 +367,15 @@ def create_app(
 
         return StreamingResponse(frames(), media_type="text/event-stream", headers={"Cache-Control": "no-cache"})
 
-    @app.get("/collision-map")
+    @app.get("/collision-map", response_model=CollisionMap)
     async def collision_map() -> dict[str, Any]:
         return {"obstacles": service.collision_map()}
 
-    @app.get("/detector/config")
+    @app.get("/detector/config", response_model=DetectorConfig)
     async def get_detector_config() -> dict[str, Any]:
         return service.detector_config()
 
-    @app.put("/detector/config", dependencies=auth)
+    @app.put("/detector/config", dependencies=auth, response_model=DetectorConfig)
     async def put_detector_config(request: Request) -> dict[str, Any]:
         try:
             body = await request.json()
@@ -323,7 +393,7 @@ def create_app(
             field = next((k for k in values if k in str(exc)), "body")
             raise invalid("body", field, msg=str(exc)) from None
 
-    @app.post("/mission", dependencies=auth)
+    @app.post("/mission", dependencies=auth, response_model=MissionAccepted)
     async def mission(body: MissionBody) -> dict[str, Any]:
         wps = [list(map(float, ned_to_enu(w))) if body.frame == "ned" else w for w in body.waypoints]
         for i, w in enumerate(wps):
@@ -332,11 +402,11 @@ def create_app(
         service.set_mission(wps)
         return {"accepted": len(wps), "frame": "enu", "waypoints": wps}
 
-    @app.get("/mission")
+    @app.get("/mission", response_model=MissionProgress)
     async def mission_progress() -> dict[str, Any]:
         return service.mission_progress()
 
-    @app.post("/commands/{name}", dependencies=auth)
+    @app.post("/commands/{name}", dependencies=auth, response_model=CommandResult)
     async def command(
         name: Annotated[str, PathParam(description="an operator command", json_schema_extra={"enum": list(COMMANDS)})],
         body: CommandBody | None = None,

@@ -11,7 +11,6 @@ import re
 import subprocess
 from pathlib import Path
 
-
 #: The default scenario's first half: take off, hover, a bar swings into propeller 3 (the hover reaction).
 SCENARIO = """
 [scenario]
@@ -60,3 +59,65 @@ def test_a_flight_with_the_board_replugged_every_second_reconnects_each_time_wit
     struck = re.findall(r"propeller (\d): detected on propeller (\d)", out.stdout)
     assert struck and all(a == b for a, b in struck), out.stdout
     assert "vehicle: CRASHED" not in out.stdout
+
+
+def test_the_service_survives_the_autopilot_restarting_mid_flight(tombo_gs: list[str], tmp_path: Path) -> None:
+    """The emulated PX4 dies in flight (kill -9) and a new one comes up on the same link, as a flight
+    controller that reboots: the service records the silence and the return, keeps reading the board and
+    detecting, and stops cleanly afterwards."""
+    import json
+    import os
+    import signal
+    import sqlite3
+    import time
+
+    from tests.mavclient import free_udp_port
+
+    port = free_udp_port()
+
+    def drone() -> subprocess.Popen[bytes]:
+        return subprocess.Popen([*tombo_gs, "emulate", "drone", "--udp", str(port), "--log-level", "WARNING"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+
+    first = drone()
+    board = subprocess.Popen(
+        [*tombo_gs, "emulate", "encoder", "--profile", "collision", "--rate", "200", "--duration", "120"],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    assert board.stdout is not None
+    pty = json.loads(board.stdout.readline())["encoder_board"]
+    store = tmp_path / "gs.sqlite"
+    root = Path(__file__).resolve().parents[2]
+    run = subprocess.Popen(
+        [*tombo_gs, "run", "--serial", pty, "--mavlink", f"udpin://0.0.0.0:{port}", "--store", str(store),
+         "--mission", str(root / "scenarios" / "hover_mission.toml"), "--no-bus", "--api-port", "0",
+         "--no-preflight"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    second = None
+    try:
+        assert run.stderr is not None
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and "start offboard" not in run.stderr.readline():
+            pass
+        time.sleep(2.0)
+        os.kill(first.pid, signal.SIGKILL)
+        first.wait(10)
+        time.sleep(2.0)
+        second = drone()
+        time.sleep(8.0)
+        assert run.poll() is None, "the service died with the autopilot"
+        run.send_signal(signal.SIGINT)
+        _, err = run.communicate(timeout=40)
+    finally:
+        for proc in (p for p in (first, second, board, run) if p is not None):
+            if proc.poll() is None:
+                proc.terminate()
+                proc.wait(10)
+        board.stdout.close()
+    assert run.returncode == 0, err[-3000:]
+    with sqlite3.connect(store) as db:
+        kinds = [k for (k,) in db.execute("SELECT kind FROM link_incidents WHERE link = 'mavlink' ORDER BY id")]
+        events = db.execute("SELECT COUNT(*) FROM events").fetchone()[0]
+    assert kinds[:2] == ["silence", "restored"], kinds
+    assert events >= 3  # the board was read and strikes detected before, during and after

@@ -46,3 +46,45 @@ def test_a_million_damaged_bytes_lose_no_intact_frame_and_feed_no_detector_a_fal
     speeds = [rpm for r in results if r.speed is not None and r.speed.rpm is not None for rpm in r.speed.rpm]
     assert speeds and min(speeds) > 3900.0 and max(speeds) < 4100.0
     assert not [r.event for r in results if r.event is not None], "a detector fired on a steady rotor"
+
+
+async def test_the_service_on_a_real_pty_reads_through_the_damage_and_logs_it_rate_limited(
+    tmp_path, caplog: pytest.LogCaptureFixture
+) -> None:  # type: ignore[no-untyped-def]
+    """The same damage through a real pty into the running service: every intact frame decoded, and the
+    bad input reported in a few log lines with counts by kind, not a line per corrupt byte."""
+    import asyncio
+    import logging
+    import os
+
+    from emulators.encoder_board import PtyPort
+    from groundstation.config import Config
+    from groundstation.service import EncoderService
+
+    data, intact, _ = damaged_stream(seed=5, n_bytes=300_000)
+    port = PtyPort(tmp_path / "board")
+    port.open()
+    service = EncoderService(Config(serial=str(tmp_path / "board")))
+    stop = asyncio.Event()
+
+    async def write_then_stop() -> None:
+        await asyncio.sleep(1.0)  # the service has opened the pty
+        assert port.master is not None
+        os.set_blocking(port.master, True)
+        for k in range(0, len(data), 4096):
+            await asyncio.to_thread(os.write, port.master, data[k : k + 4096])
+        await asyncio.sleep(1.0)
+        stop.set()
+
+    caplog.set_level(logging.WARNING, logger="tombo.service")
+    writer = asyncio.create_task(write_then_stop())
+    try:
+        await service.run(stop)
+        await writer
+    finally:
+        port.close()
+    assert service.pipeline.decoder.stats.frames >= len(intact)
+    assert not service.stats.events
+    reports = [r for r in caplog.records if r.getMessage().startswith("bad input from the board")]
+    assert 1 <= len(reports) <= 3, [r.getMessage() for r in reports]
+    assert "crc_errors" in reports[0].getMessage() and "check the cable" in reports[0].getMessage()
