@@ -18,7 +18,7 @@ import time
 import urllib.request
 from pathlib import Path
 
-from tests.conftest import free_tcp_port
+from tests.conftest import emulated_drone_and_board, free_tcp_port
 from tests.mavclient import free_udp_port
 
 KILLS = 2
@@ -47,16 +47,7 @@ def test_kill_9_mid_flight_loses_nothing_and_the_restart_goes_on_with_the_same_f
 ) -> None:
     rng = random.Random(5)
     mav_port = free_udp_port()
-    drone = subprocess.Popen(
-        [*tombo_gs, "emulate", "drone", "--udp", str(mav_port), "--log-level", "WARNING"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
-    board = subprocess.Popen(
-        [*tombo_gs, "emulate", "encoder", "--profile", "collision", "--rate", "200", "--duration", "300"],
-        stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    assert board.stdout is not None
-    pty = json.loads(board.stdout.readline())["encoder_board"]
+    drone, board, pty = emulated_drone_and_board(tombo_gs, mav_port, 300)
     store = tmp_path / "gs.sqlite"
     reported: dict[int, tuple[float, int]] = {}  # event id -> (t_s, propeller), as the API said
     try:

@@ -65,12 +65,12 @@ def test_the_service_survives_the_autopilot_restarting_mid_flight(tombo_gs: list
     """The emulated PX4 dies in flight (kill -9) and a new one comes up on the same link, as a flight
     controller that reboots: the service records the silence and the return, keeps reading the board and
     detecting, and stops cleanly afterwards."""
-    import json
     import os
     import signal
     import sqlite3
     import time
 
+    from tests.conftest import emulated_drone_and_board
     from tests.mavclient import free_udp_port
 
     port = free_udp_port()
@@ -79,13 +79,7 @@ def test_the_service_survives_the_autopilot_restarting_mid_flight(tombo_gs: list
         return subprocess.Popen([*tombo_gs, "emulate", "drone", "--udp", str(port), "--log-level", "WARNING"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
 
-    first = drone()
-    board = subprocess.Popen(
-        [*tombo_gs, "emulate", "encoder", "--profile", "collision", "--rate", "200", "--duration", "120"],
-        stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    assert board.stdout is not None
-    pty = json.loads(board.stdout.readline())["encoder_board"]
+    first, board, pty = emulated_drone_and_board(tombo_gs, port, 120)
     store = tmp_path / "gs.sqlite"
     root = Path(__file__).resolve().parents[2]
     run = subprocess.Popen(
