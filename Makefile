@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 HOST := firmware_esp32/host
 
-.PHONY: docs-latency docs-reaction docs-sim sim test venv firmware firmware-main firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
+.PHONY: docs docs-check docs-campaign docs-step docs-latency docs-reaction docs-sim sim test venv firmware firmware-main firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
 
 # The emulated HIL session end to end: PX4 emulator on UDP (MAVSDK), encoder board on a pty clocked by
 # the same physics, obstacles striking the rotors, the service detecting, reacting through offboard,
@@ -83,6 +83,7 @@ docs-latency: $(STAMP)
 	done
 	$(PY) -m groundstation.lab.bench.readme_block --doc docs/benchmarks.md latency docs/latency/ours_1000hz.txt docs/latency/ours_1000hz_load.txt \
 	  docs/latency/seed_50hz.txt docs/latency/ours_1000hz_4vehicles.txt
+	$(PY) -m groundstation.lab.docs stamp docs-latency
 
 # docs/sim: the sample output of the README, a default `tombo-gs sim` flight on today's code.
 docs-sim: $(STAMP)
@@ -91,6 +92,7 @@ docs-sim: $(STAMP)
 	echo '$$ make sim' > docs/sim/summary.txt
 	cd /tmp/tombo-docs-sim && $(CURDIR)/$(VENV)/bin/tombo-gs sim --quiet --api-port 0 --no-bus | sed '/^$$/d' >> $(CURDIR)/docs/sim/summary.txt
 	$(PY) -m groundstation.lab.bench.readme_block sim docs/sim/summary.txt
+	$(PY) -m groundstation.lab.docs stamp docs-sim
 
 # docs/reaction: the reaction outcome, 30 trials per flight and detector, and the docs/benchmarks.md block from it.
 docs-reaction: $(STAMP)
@@ -98,3 +100,22 @@ docs-reaction: $(STAMP)
 	echo '$$ tombo-gs bench reaction --trials 30 --csv docs/reaction/trials.csv' > docs/reaction/summary.txt
 	$(VENV)/bin/tombo-gs bench reaction --trials 30 --csv docs/reaction/trials.csv >> docs/reaction/summary.txt
 	$(PY) -m groundstation.lab.bench.readme_block --doc docs/benchmarks.md reaction docs/reaction/summary.txt
+	$(PY) -m groundstation.lab.docs stamp docs-reaction
+
+# docs/campaign: the chapter-5 campaign (report, summary, trials, box plots).
+docs-campaign: $(STAMP)
+	$(VENV)/bin/tombo-gs bench collision --trials 30 --out docs/campaign
+	$(PY) -m groundstation.lab.docs stamp docs-campaign
+
+# docs/step_response.png: step responses of the emulated drone.
+docs-step: $(STAMP)
+	$(VENV)/bin/tombo-gs bench step --png docs/step_response.png
+	$(PY) -m groundstation.lab.docs stamp docs-step
+
+# Every generated file in docs/ (tens of minutes: the benches run), then the check that they match the code.
+docs: docs-sim docs-reaction docs-latency docs-campaign docs-step docs-check
+
+# Fast, no bench runs (part of make test): fails and names the file when a generated file is older than
+# the code it depends on (groundstation/lab/docs.py lists what depends on what).
+docs-check: $(STAMP)
+	$(PY) -m groundstation.lab.docs check

@@ -22,6 +22,7 @@ import signal
 import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 from emulators.encoder_board import PhysicsClockedBoard, PtyPort
@@ -79,6 +80,7 @@ def serve(
     link: str,
     px4_param: list[str] | None = None,
     replug: tuple[float, float, float] = (0.0, 0.3, 3.0),
+    truth_file: str | None = None,
 ) -> int:
     sc = load(scenario, hil=True)
     flight = sc.make_flight()
@@ -129,18 +131,21 @@ def serve(
     finally:
         board.stop()
         emu.sock.close()
-        _emit(
-            "truth",
-            {
-                "collisions": [[t, p] for t, p in collisions(flight)],
-                "obstacle_strikes": [[t, k] for t, k in obstacle_strikes],
-                "final_position_enu": [float(v) for v in ned_to_enu(flight.state.p)],
-                "crashed": bool(any(getattr(p, "broken", False) for p in flight.vehicle.props)),
-                "frames_written": board.stats.frames_written,
-                "t_s": flight.t_s,
-                "clock": emu.clock.as_dict(),
-            },
-        )
+        truth = {
+            "collisions": [[t, p] for t, p in collisions(flight)],
+            "obstacle_strikes": [[t, k] for t, k in obstacle_strikes],
+            "final_position_enu": [float(v) for v in ned_to_enu(flight.state.p)],
+            "crashed": bool(any(getattr(p, "broken", False) for p in flight.vehicle.props)),
+            "frames_written": board.stats.frames_written,
+            "t_s": flight.t_s,
+            "clock": emu.clock.as_dict(),
+        }
+        if truth_file:  # kept with the flight, and read by the parent if the pipe lost the line
+            tmp = Path(truth_file).with_suffix(".tmp")
+            tmp.write_text(json.dumps(truth))
+            tmp.replace(truth_file)
+        log.info("stopped at flight time %.2f s; %d collisions", flight.t_s, len(truth["collisions"]))
+        _emit("truth", truth)
     return 0
 
 
@@ -153,11 +158,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--replug-every", type=float, default=0.0, metavar="S", help="unplug the board every S s")
     parser.add_argument("--replug-down", type=float, default=0.3, metavar="S", help="for S s (default 0.3)")
     parser.add_argument("--replug-after", type=float, default=3.0, metavar="S", help="the first at S s (default 3)")
+    parser.add_argument("--truth", metavar="FILE", help="also write the record of the flight here at the end")
     parser.add_argument("--log-level", default="INFO")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     return serve(
-        args.scenario, args.udp, args.link, args.px4_param, (args.replug_every, args.replug_down, args.replug_after)
+        args.scenario,
+        args.udp,
+        args.link,
+        args.px4_param,
+        (args.replug_every, args.replug_down, args.replug_after),
+        args.truth,
     )
 
 

@@ -78,11 +78,13 @@ def start_board(tombo_gs: list[str], *args: str) -> tuple[subprocess.Popen[str],
 def test_monitor_json_prints_frames_and_the_seeds_detections_then_replay_agrees(
     tombo_gs: list[str], tmp_path: Path
 ) -> None:
-    board, path = start_board(tombo_gs, "--profile", "seed-hover", "--rate", "50", "--speed", "3")
+    # The profile is 9 s (strikes at 3, 5 and 7 s) at twice real time; the monitor outlasts it, so however
+    # late it starts on a loaded machine (up to ~1.4 s) it sees the first two strikes.
+    board, path = start_board(tombo_gs, "--profile", "seed-hover", "--rate", "50", "--speed", "2")
     raw = tmp_path / "frames.tomboraw"
     try:
         mon = subprocess.run(
-            [*tombo_gs, "monitor", path, "--json", "--duration", "3.3", "--raw-log", str(raw)],
+            [*tombo_gs, "monitor", path, "--json", "--duration", "5.0", "--raw-log", str(raw)],
             capture_output=True,
             text=True,
             timeout=30,
@@ -94,7 +96,7 @@ def test_monitor_json_prints_frames_and_the_seeds_detections_then_replay_agrees(
     lines = [json.loads(line) for line in mon.stdout.splitlines()]
     frames = [x for x in lines if "seq" in x]
     events = [x for x in lines if x.get("event") == "collision"]
-    assert len(frames) > 300
+    assert len(frames) > 250  # 100 frames a second for 4.5 s, less what came before the port opened
     assert all(len(f["rpm"]) == 4 and isinstance(f["t_us"], int) for f in frames)
     assert any(f["rpm"] == pytest.approx([4600.0] * 4, abs=1.0) for f in frames)
     seqs = [f["seq"] for f in frames]

@@ -146,8 +146,11 @@ class Bus:
         self._publishers: dict[str, Any] = {}
         self._queryables: list[Any] = []
         self.sent = 0
+        self.closed = False
 
     def publish(self, topic: str, body: dict[str, Any]) -> None:
+        if self.closed:  # a late publisher at shutdown (a clock line, a last state): nothing to send it on
+            return
         pub = self._publishers.get(topic)
         if pub is None:
             pub = self._publishers[topic] = self.session.declare_publisher(key(self.vehicle_id, topic))
@@ -161,6 +164,9 @@ class Bus:
         self._queryables.append(self.session.declare_queryable(key(self.vehicle_id, "status"), answer))
 
     def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
         for p in self._publishers.values():
             p.undeclare()
         for q in self._queryables:

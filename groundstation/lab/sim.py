@@ -402,7 +402,8 @@ class VehicleProcess:
         replug_every_s: float = 0.0,
         replug_down_s: float = 0.3,
     ) -> None:
-        self.args = ["--udp", str(mav_port), "--link", str(link)]
+        self.truth_path = log_path.with_name("truth.json")
+        self.args = ["--udp", str(mav_port), "--link", str(link), "--truth", str(self.truth_path)]
         if replug_every_s > 0.0:
             self.args += ["--replug-every", str(replug_every_s), "--replug-down", str(replug_down_s)]
         #: wall times (time.time) the board's device came back after each unplug
@@ -442,24 +443,13 @@ class VehicleProcess:
     async def _read(self, ready: asyncio.Future[dict[str, Any]]) -> None:
         assert self.proc is not None and self.proc.stdout is not None
         try:
-            async for raw in self.proc.stdout:
-                try:
-                    ((kind, body),) = json.loads(raw).items()
-                except (ValueError, AttributeError):
-                    log.warning("emulated vehicle said something that is not a JSON line: %r", raw[:200])
-                    continue
-                if kind == "vehicle" and not ready.done():
-                    ready.set_result(body)
-                elif kind == "clock":
-                    self.clock.append((float(body["t_s"]), float(body["rtf"])))
-                    for listener in self.on_clock:
-                        listener(body)
-                elif kind == "truth":
-                    self.truth = body
-                elif kind == "replug" and body.get("phase") == "up":
-                    self.replugged_at.append(float(body["wall"]))
+            await self._read_lines(ready)
+        except Exception as exc:  # a reader that fails must still let the sim end, and say why
+            log.error("reading the emulated vehicle's output failed (%s: %s)", type(exc).__name__, exc)
         finally:
             await self.proc.wait()
+            if not self.truth and self.truth_path.exists():
+                self.truth = json.loads(self.truth_path.read_text())
             if not ready.done():
                 ready.set_exception(RuntimeError("exited"))
             if not self.stopping:
@@ -467,6 +457,30 @@ class VehicleProcess:
                     "the emulated vehicle exited by itself (code %s); its log: %s", self.proc.returncode, self.log_path
                 )
             self.exited.set()
+
+    async def _read_lines(self, ready: asyncio.Future[dict[str, Any]]) -> None:
+        assert self.proc is not None and self.proc.stdout is not None
+        async for raw in self.proc.stdout:
+            try:
+                ((kind, body),) = json.loads(raw).items()
+            except (ValueError, AttributeError):
+                log.warning("emulated vehicle said something that is not a JSON line: %r", raw[:200])
+                continue
+            if kind == "vehicle" and not ready.done():
+                ready.set_result(body)
+            elif kind == "clock":
+                self.clock.append((float(body["t_s"]), float(body["rtf"])))
+                for listener in self.on_clock:
+                    # A clock line may come after the bus closed (the session's end): a listener's failure
+                    # must not stop the reading, or the truth that follows is lost.
+                    try:
+                        listener(body)
+                    except Exception as exc:
+                        log.debug("a clock listener failed: %s", exc)
+            elif kind == "truth":
+                self.truth = body
+            elif kind == "replug" and body.get("phase") == "up":
+                self.replugged_at.append(float(body["wall"]))
 
     async def stop(self, timeout_s: float = 10.0) -> None:
         """SIGTERM, wait for its last line (the truth), SIGKILL if it does not go."""

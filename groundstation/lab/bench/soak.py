@@ -1,11 +1,12 @@
 """``tombo-gs bench soak``: the reliability suite at full counts, in rounds until the time is up.
 
 Each round: damaged serial bytes through the decoder and pipeline; an emulated HIL flight whose encoder
-board is unplugged every half second while the REST API is fuzzed (schemathesis, no token: reads and the
-Guard) and a stranger's Zenoh session tries to publish fake detections on the station's keys; and a
-`tombo-gs run` killed with SIGKILL at random moments beside the emulated drone and board, restarted each
-time. The table: bytes fuzzed, frames recovered, replugs survived and the worst recovery, kills
-survived, events lost (must be 0), server errors (must be 0), strangers' publications refused.
+board is unplugged for 0.1 s every 0.25 s (about 100 times a flight) while the REST API is fuzzed
+(schemathesis, no token: reads and the Guard) and a stranger's Zenoh session tries to publish fake
+detections on the station's keys; and a `tombo-gs run` killed with SIGKILL at random moments beside the
+emulated drone and board, restarted each time. The table: bytes fuzzed, frames recovered, replugs
+survived and the worst recovery, kills survived, events lost (must be 0), server errors (must be 0),
+strangers' publications refused.
 """
 
 from __future__ import annotations
@@ -152,7 +153,7 @@ def soak_flight(totals: SoakTotals, workdir: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{zport}"
     sim = subprocess.Popen(
         [*CLI, "sim", "--quiet", "--api-port", str(api_port), "--zenoh-listen", endpoint, "--viewer", "none",
-         "--replug-every", "0.5", "--replug-down", "0.2"],
+         "--replug-every", "0.25", "--replug-down", "0.1"],
         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=workdir,
     )  # fmt: skip
     conf = zenoh.Config()
