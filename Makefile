@@ -13,7 +13,7 @@ HOST := firmware_esp32/host
 sim: $(STAMP)
 	$(VENV)/bin/tombo-gs sim
 
-test: $(STAMP) firmware-test lint pytest
+test: $(STAMP) firmware-test lint docs-check pytest
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)

@@ -32,11 +32,16 @@ def _events(api_port: int) -> list[dict[str, object]] | None:
         return None
 
 
+MISSION = Path(__file__).resolve().parents[2] / "scenarios" / "hover_mission.toml"
+
+
 def _start_run(tombo_gs: list[str], board: str, mav_port: int, api_port: int, store: Path) -> subprocess.Popen[str]:
+    """`run` flying the hover mission (take off, hover 20 s, land): killed, the vehicle holds where it is
+    (PX4's offboard loss), and the next `run` flies the mission again from where the vehicle is."""
     return subprocess.Popen(
         [
             *tombo_gs, "run", "--serial", board, "--mavlink", f"udpin://0.0.0.0:{mav_port}", "--store", str(store),
-            "--api-port", str(api_port), "--no-bus", "--viewer", "none", "--no-preflight",
+            "--api-port", str(api_port), "--no-bus", "--viewer", "none", "--no-preflight", "--mission", str(MISSION),
         ],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip

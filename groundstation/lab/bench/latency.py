@@ -392,14 +392,19 @@ def _match(impacts_ns: list[int], setpoints: list[tuple[int, float, float, float
     return out
 
 
-def _wait_hovering(api_port: int, procs: list[subprocess.Popen[bytes]], timeout_s: float = 60.0) -> None:
+def _wait_hovering(
+    api_port: int, procs: list[subprocess.Popen[bytes]], timeout_s: float = 60.0, log: Path | None = None
+) -> None:
     import httpx
 
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         for p in procs:
             if p.poll() is not None:
-                raise RuntimeError(f"a bench process ended early (exit {p.returncode}): {p.args}")
+                tail = log.read_text(errors="replace").strip().splitlines()[-5:] if log and log.exists() else []
+                raise RuntimeError(
+                    f"a bench process ended early (exit {p.returncode}): {p.args}" + "".join(f"\n  {t}" for t in tail)
+                )
         try:
             if httpx.get(f"http://127.0.0.1:{api_port}/status", timeout=1.0).json().get("step") == "hover":
                 return
@@ -527,7 +532,7 @@ def run(
             cmd, stdout=subprocess.DEVNULL, stderr=files.enter_context((tmp / "service.log").open("wb")), env=env
         )
         procs.append(service)
-        _wait_hovering(api_port, procs)
+        _wait_hovering(api_port, procs, log=tmp / "service.log")
         poll_stop = ctx.Event()
         poller = None
         if load and "rest" in load_parts:
