@@ -196,3 +196,17 @@ def test_a_mission_file_is_held_to_the_same_geofence_as_rest_and_the_planner() -
     lines = fence_violations(bad, fence)
     assert [line.split(":")[0] for line in lines] == ["step 1", "step 2", "step 3", "step 4"]
     assert "minimum altitude" in lines[2] and "outside the geofence" in lines[1]
+
+
+def test_a_service_restarted_in_flight_skips_the_takeoff_and_goes_on_from_where_the_vehicle_is() -> None:
+    """After a crash or kill -9 the next service finds the vehicle hovering (PX4 held it): arming again
+    would be refused, so the takeoff step is skipped and the mission goes on in offboard from there."""
+    seq = MissionSequencer([Takeoff(1.0), Hover(5.0), Land()], ReactionPlanner())
+    out = seq.start(view(0.0, x=0.2, z=0.98, mode="HOLD"))
+    assert "arm" not in [c.name for c in out.commands] and "takeoff" not in [c.name for c in out.commands]
+    assert out.notices[0] == "already airborne at 0.98 m: takeoff step 1 skipped"
+    assert seq.state == "hover" and out.setpoint is not None
+    assert out.setpoint.position_enu.tolist() == [0.2, 0.0, 0.98]  # holds where it is
+    # On the ground the takeoff is flown as ever.
+    fresh = MissionSequencer([Takeoff(1.0), Hover(5.0)], ReactionPlanner())
+    assert [c.name for c in fresh.start(view(0.0, mode="HOLD", ground=True)).commands] == ["arm", "takeoff"]

@@ -175,6 +175,9 @@ class Setpoint:
 
 
 #: What an operator may ask of a running service (REST ``POST /commands/{name}``, ``tombo-gs command``)
+#: A takeoff step counts as done when the vehicle is already airborne within this of its altitude [m].
+TAKEOFF_ALREADY_M = 0.3
+
 OPERATOR_COMMANDS = ("arm", "disarm", "takeoff", "land", "hold", "rtl", "kill", "goto", "start", "abort")
 
 
@@ -377,6 +380,13 @@ class MissionSequencer:
             self.state = "done"
             return Output(notices=[f"mission done ({len(self.steps)} steps)"])
         self.state = step.do
+        if isinstance(step, Takeoff) and not v.on_ground and v.position_enu[2] >= step.altitude_m - TAKEOFF_ALREADY_M:
+            # A service restarted in flight (after a crash or kill -9) finds the vehicle in the air: taking
+            # off again would be refused (PX4 will not arm an armed vehicle); the mission goes on from here.
+            n = self.index + 1
+            out = self._advance(v)
+            out.notices.insert(0, f"already airborne at {v.position_enu[2]:.2f} m: takeoff step {n} skipped")
+            return out
         if isinstance(step, Takeoff):
             self._tries = 1
             self.offboard = False
