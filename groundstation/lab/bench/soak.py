@@ -1,7 +1,7 @@
 """``tombo-gs bench soak``: the reliability suite at full counts, in rounds until the time is up.
 
 Each round: damaged serial bytes through the decoder and pipeline; an emulated HIL flight whose encoder
-board is unplugged for 0.1 s every 0.25 s (about 100 times a flight) while the REST API is fuzzed
+board is unplugged for 0.1 s after every 0.15 s plugged (about 100 times a flight) while the REST API is fuzzed
 (schemathesis, no token: reads and the Guard) and a stranger's Zenoh session tries to publish fake
 detections on the station's keys; and a `tombo-gs run` killed with SIGKILL at random moments beside the
 emulated drone and board, restarted each time. The table: bytes fuzzed, frames recovered, replugs
@@ -153,7 +153,7 @@ def soak_flight(totals: SoakTotals, workdir: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{zport}"
     sim = subprocess.Popen(
         [*CLI, "sim", "--quiet", "--api-port", str(api_port), "--zenoh-listen", endpoint, "--viewer", "none",
-         "--replug-every", "0.25", "--replug-down", "0.1"],
+         "--replug-every", "0.15", "--replug-down", "0.1"],
         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=workdir,
     )  # fmt: skip
     conf = zenoh.Config()
