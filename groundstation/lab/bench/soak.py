@@ -33,6 +33,8 @@ from groundstation.core.protocol import Counts, Frame, cobs_encode, crc16, encod
 RATE_HZ = 1000
 COUNTS_PER_REV = 8192
 CLI = [sys.executable, "-m", "groundstation.cli"]
+#: take off, hover 20 s, land: each killed `run` was flying it, and the next one goes on from the air
+HOVER_MISSION = Path(__file__).resolve().parents[3] / "scenarios" / "hover_mission.toml"
 
 
 # --- damaged serial bytes --------------------------------------------------------------------
@@ -237,7 +239,8 @@ def soak_kills(totals: SoakTotals, workdir: Path, kills: int, seed: int) -> None
             api_port = _free_tcp_port()
             run = subprocess.Popen(
                 [*CLI, "run", "--serial", pty, "--mavlink", f"udpin://0.0.0.0:{mav_port}", "--store", str(store),
-                 "--api-port", str(api_port), "--no-bus", "--viewer", "none", "--no-preflight"],
+                 "--api-port", str(api_port), "--no-bus", "--viewer", "none", "--no-preflight", "--mission",
+                 str(HOVER_MISSION)],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
             )  # fmt: skip
             before = len(reported)
