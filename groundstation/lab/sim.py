@@ -476,7 +476,7 @@ class VehicleProcess:
                     try:
                         listener(body)
                     except Exception as exc:
-                        log.debug("a clock listener failed: %s", exc)
+                        log.warning("a clock listener failed: %s: %s", type(exc).__name__, exc)
             elif kind == "truth":
                 self.truth = body
             elif kind == "replug" and body.get("phase") == "up":
@@ -558,8 +558,12 @@ async def run_hil_sim(
             await asyncio.wait({session, died}, return_when=asyncio.FIRST_COMPLETED)
             if not session.done():
                 session.cancel()
-                with contextlib.suppress(asyncio.CancelledError, Exception):
+                try:
                     await session
+                except asyncio.CancelledError:
+                    pass
+                except Exception as exc:  # the vehicle's death is the error reported; this one is logged
+                    log.error("the session failed while it was stopped: %s: %s", type(exc).__name__, exc)
                 raise StartupError(
                     f"the emulated vehicle exited mid-flight (code {vehicle.proc.returncode if vehicle.proc else '?'})"
                     f"; its log: {vehicle.log_path}"

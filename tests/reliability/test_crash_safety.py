@@ -15,21 +15,13 @@ import signal
 import sqlite3
 import subprocess
 import time
-import urllib.request
 from pathlib import Path
 
+from groundstation.lab.bench.soak import reported_events
 from tests.conftest import emulated_drone_and_board, free_tcp_port
 from tests.mavclient import free_udp_port
 
 KILLS = 2
-
-
-def _events(api_port: int) -> list[dict[str, object]] | None:
-    try:
-        with urllib.request.urlopen(f"http://127.0.0.1:{api_port}/events?limit=1000", timeout=1.0) as r:
-            return list(json.loads(r.read())["events"])
-    except OSError:
-        return None
 
 
 MISSION = Path(__file__).resolve().parents[2] / "scenarios" / "hover_mission.toml"
@@ -62,7 +54,7 @@ def test_kill_9_mid_flight_loses_nothing_and_the_restart_goes_on_with_the_same_f
             seen_before = len(reported)
             deadline = time.monotonic() + 40.0
             while time.monotonic() < deadline:
-                events = _events(api_port)
+                events = reported_events(api_port)
                 if events is not None:
                     for e in events:
                         reported[int(e["id"])] = (float(e["t_s"]), int(e["propeller"]))  # type: ignore[arg-type]

@@ -213,7 +213,8 @@ def soak_flight(totals: SoakTotals, workdir: Path) -> None:
 # --- kill -9 of the service ----------------------------------------------------------------------
 
 
-def _events(api_port: int) -> list[dict[str, object]] | None:
+def reported_events(api_port: int) -> list[dict[str, object]] | None:
+    """The events a running service's REST API reports (None while it is not answering)."""
     try:
         with urllib.request.urlopen(f"http://127.0.0.1:{api_port}/events?limit=1000", timeout=1.0) as r:
             return list(json.loads(r.read())["events"])
@@ -246,7 +247,7 @@ def soak_kills(totals: SoakTotals, workdir: Path, kills: int, seed: int) -> None
             before = len(reported)
             deadline = time.monotonic() + 40
             while time.monotonic() < deadline and len(reported) == before:
-                for e in _events(api_port) or []:
+                for e in reported_events(api_port) or []:
                     reported[int(e["id"])] = (float(e["t_s"]), int(e["propeller"]))  # type: ignore[arg-type]
                 time.sleep(0.1)
             time.sleep(rng.uniform(0.0, 2.0))
