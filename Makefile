@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 HOST := firmware_esp32/host
 
-.PHONY: docs docs-check docs-campaign docs-step docs-latency docs-reaction docs-sim sim test venv firmware firmware-main firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
+.PHONY: docs docs-check docs-campaign docs-detector docs-fidelity docs-step docs-latency docs-reaction docs-sim sim test venv firmware firmware-main firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
 
 # The emulated HIL session end to end: PX4 emulator on UDP (MAVSDK), encoder board on a pty clocked by
 # the same physics, obstacles striking the rotors, the service detecting, reacting through offboard,
@@ -107,13 +107,42 @@ docs-campaign: $(STAMP)
 	$(VENV)/bin/tombo-gs bench collision --trials 30 --out docs/campaign
 	$(PY) -m groundstation.lab.docs stamp docs-campaign
 
-# docs/step_response.png: step responses of the emulated drone.
+# docs/detector: the detector evaluation on unseen flights, on the tuning flights, and in the arena's air.
+DETECTOR_RUNS := unseen:--flights=20=--first-seed=100 tuning:--flights=10 unseen_air:--flights=20=--first-seed=100=--arena-air
+docs-detector: $(STAMP)
+	mkdir -p docs/detector
+	for run in $(DETECTOR_RUNS); do \
+	  name=$${run%%:*}; args=$$(echo $${run#*:} | tr '=' ' '); \
+	  echo "$$ tombo-gs bench detector $$args" > docs/detector/$$name.txt; \
+	  $(VENV)/bin/tombo-gs bench detector $$args >> docs/detector/$$name.txt; \
+	done
+	$(PY) -m groundstation.lab.bench.readme_block --doc docs/benchmarks.md detector docs/detector/unseen.txt docs/detector/tuning.txt
+	$(PY) -m groundstation.lab.bench.readme_block --doc docs/benchmarks.md detector-air docs/detector/unseen_air.txt
+	$(PY) -m groundstation.lab.docs stamp docs-detector
+
+# docs/fidelity.md: the seed's figures, fitted on a calibration split and predicted on the rest (the
+# summary lines also go into docs/benchmarks.md).
+docs-fidelity: $(STAMP)
+	echo '$$ tombo-gs bench fidelity' > docs/fidelity_summary.txt
+	$(VENV)/bin/tombo-gs bench fidelity --out docs/fidelity.md | grep -v '^report:' >> docs/fidelity_summary.txt
+	$(PY) -m groundstation.lab.bench.readme_block --doc docs/benchmarks.md fidelity docs/fidelity_summary.txt
+	$(PY) -m groundstation.lab.docs stamp docs-fidelity
+
+# docs/step_response.png and docs/drone: the emulated drone's speed and step responses (docs/emulator.md's block).
 docs-step: $(STAMP)
-	$(VENV)/bin/tombo-gs bench step --png docs/step_response.png
+	mkdir -p docs/drone
+	echo '$$ tombo-gs bench drone' > docs/drone/speed.txt
+	$(VENV)/bin/tombo-gs bench drone >> docs/drone/speed.txt
+	echo '$$ tombo-gs bench drone --collisions' > docs/drone/speed_collisions.txt
+	$(VENV)/bin/tombo-gs bench drone --collisions >> docs/drone/speed_collisions.txt
+	echo '$$ tombo-gs bench step --png docs/step_response.png' > docs/drone/step.txt
+	$(VENV)/bin/tombo-gs bench step --png docs/step_response.png | grep -v '^plot:' >> docs/drone/step.txt
+	$(PY) -m groundstation.lab.bench.readme_block --doc docs/emulator.md drone docs/drone/speed.txt \
+	  docs/drone/speed_collisions.txt docs/drone/step.txt
 	$(PY) -m groundstation.lab.docs stamp docs-step
 
 # Every generated file in docs/ (tens of minutes: the benches run), then the check that they match the code.
-docs: docs-sim docs-reaction docs-latency docs-campaign docs-step docs-check
+docs: docs-sim docs-reaction docs-latency docs-campaign docs-detector docs-fidelity docs-step docs-check
 
 # Fast, no bench runs (part of make test): fails and names the file when a generated file is older than
 # the code it depends on (groundstation/lab/docs.py lists what depends on what).

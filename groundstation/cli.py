@@ -798,6 +798,13 @@ def cmd_bench_soak(args: argparse.Namespace) -> int:
     return main(args.minutes, args.serial_bytes, args.kills)
 
 
+def cmd_bench_fidelity(args: argparse.Namespace) -> int:
+    from groundstation.lab.bench.fidelity import main
+
+    _build_config(args)
+    return main(args.out, args.quick, args.trials, args.workers)
+
+
 def cmd_bench_step(args: argparse.Namespace) -> int:
     from groundstation.lab.bench.drone import step_responses
 
@@ -1146,6 +1153,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--serial-bytes", type=int, default=10_000_000, help="damaged bytes per round (default 1e7)")
     b.add_argument("--kills", type=int, default=20, help="kill -9 of the service per round (default 20)")
     b.set_defaults(func=cmd_bench_soak)
+
+    b = bsub.add_parser("fidelity", help="the seed's figures predicted, not fitted: writes docs/fidelity.md")
+    _add_common(b)
+    b.add_argument("--quick", action="store_true", help="reduced run (make test): no chapter-3 fit, orderings only")
+    b.add_argument("--out", default="docs/fidelity.md", help="the report (default docs/fidelity.md)")
+    b.add_argument("--trials", type=int, default=None, help="chapter-3 trials per configuration (30; quick 4)")
+    b.add_argument("--workers", type=int, default=None, help="worker processes (all cores; quick 1)")
+    b.set_defaults(func=cmd_bench_fidelity)
 
     b = bsub.add_parser("step", help="step responses of the emulated drone, plotted")
     _add_common(b)

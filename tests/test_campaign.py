@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from groundstation.lab.bench.campaign import DaskExecutor, LocalExecutor, grid, read_trials, run_campaign
+from groundstation.lab.bench.chapter3 import CENSOR_AT_S
 from groundstation.lab.bench.report import Summary, summarize, write_report
 
 
@@ -93,6 +94,24 @@ def test_summarize_marks_an_ordering_that_differs_from_the_seed() -> None:
     ]  # fmt: skip
     assert summarize(rows)["foam"]["order"]["recovery_s"]["same"]
     rows[0]["recovery_s"] = rows[1]["recovery_s"] = rows[2]["recovery_s"] = 9.0
+    assert not summarize(rows)["foam"]["order"]["recovery_s"]["same"]
+
+
+def test_trials_that_never_recovered_are_censored_not_dropped() -> None:
+    """tombo-on recovers fastest of those that recover, but two of its three trials never do: dropped, they
+    would leave it first; censored at the record, it is last, and the report says the seed's order fails."""
+    rows = [
+        {"material": "foam", "config": c, "seed": k, "onset_s": 1.0, "imu_onset_s": 1.0, "recovery_s": rec + 0.01 * k,
+         "max_deviation_m": dev, "crashed": False, "wall_s": 0.1}
+        for c, rec, dev in SEED_ORDER
+        for k in range(3)
+    ]  # fmt: skip
+    rows[1]["recovery_s"] = rows[2]["recovery_s"] = None
+    c = summarize(rows)["foam"]["configs"]["tombo-on"]
+    assert c["not_recovered"] == 2 and c["recovery_s"]["mean"] == pytest.approx(1.0)
+    k = c["recovery_censored"]
+    assert k["censored"] == 2 and k["restricted_mean"] == pytest.approx((1.0 + 2 * CENSOR_AT_S) / 3)
+    assert k["median"] is None  # two of three still out when the records end
     assert not summarize(rows)["foam"]["order"]["recovery_s"]["same"]
 
 

@@ -197,13 +197,17 @@ TOMBO_K_F_WANDER = 0.05
 TOMBO_K_F_WANDER_TAU_S = 2.0
 
 
-def arena_noise(propeller: str, seed: int) -> dict[str, float | int]:
+def arena_noise(
+    propeller: str, seed: int, air_force_n: float = ARENA_AIR_FORCE_N, k_f_wander: float = TOMBO_K_F_WANDER
+) -> dict[str, float | int]:
     """The VehicleConfig fields that put a vehicle in the chapter-3 arena's air, with the Tombo set's
-    thrust wander when it flies Tombo propellers (rigid blades are uniform)."""
+    thrust wander when it flies Tombo propellers (rigid blades are uniform: section 3.3.3 puts the
+    variable coefficient on the hand-made Tombo set only). The levels can be overridden for the
+    calibration fit of ``tombo-gs bench fidelity``."""
     return {
-        "air_force_n": ARENA_AIR_FORCE_N,
+        "air_force_n": air_force_n,
         "air_tau_s": ARENA_AIR_TAU_S,
-        "k_f_wander": TOMBO_K_F_WANDER if propeller == "tombo" else 0.0,
+        "k_f_wander": k_f_wander if propeller == "tombo" else 0.0,
         "k_f_wander_tau_s": TOMBO_K_F_WANDER_TAU_S,
         "noise_seed": seed,
     }
@@ -268,8 +272,10 @@ class ContactParams:
     """Maxwell contact (section 4.1.1.4): spring k_c in series with dashpot b_c, at l_c on the wing."""
 
     b_c: float = 200.0  # N s / m (seed)
-    #: The seed's 18 000 N/m gives peak forces 1.5-1.8x Table 4.3's; 6 500 N/m matches them.
-    k_c: float = 6500.0  # N / m
+    #: Fitted, not the seed's 18 000 N/m (which gives peak forces 1.5-1.8x Table 4.3's): the value whose
+    #: peak forces, read through the bench's 2 kHz gauge, best match Table 4.3's cases 1-3; cases 4-5 are
+    #: predicted with it. ``tombo-gs bench fidelity`` does the fit and says if this is no longer its result.
+    k_c: float = 8000.0  # N / m
     l_c: float = 0.071  # m from the wing joint (seed)
 
 

@@ -22,7 +22,9 @@ ROOT = Path(__file__).resolve().parents[2]
 STAMPS = ROOT / "docs" / "generated.json"
 
 #: What every emulated flight runs: the physics, the scenarios, the pure core.
-PHYSICS = ("emulators/physics/*.py", "emulators/scenario.py", "emulators/scenarios/*.toml")
+PHYSICS = (
+    "emulators/physics/*.py", "emulators/scenario.py", "emulators/scenarios/*.toml", "emulators/encoder_board/*.py",
+)  # fmt: skip
 CORE = ("groundstation/core/*.py",)
 #: The service between the board and the autopilot, and the emulated hardware it talks to.
 SERVICE = (
@@ -82,11 +84,39 @@ GENERATED: dict[str, Generated] = {
                 "groundstation/lab/bench/campaign.py",
                 "groundstation/lab/bench/chapter3.py",
                 "groundstation/lab/bench/report.py",
+                "groundstation/lab/survival.py",
+            ),
+        ),
+        Generated(
+            "docs-detector",
+            ("docs/detector/unseen.txt", "docs/detector/tuning.txt", "docs/detector/unseen_air.txt"),
+            (*PHYSICS, *CORE, "groundstation/lab/bench/detection.py", "groundstation/lab/scoring.py"),
+        ),
+        Generated(
+            "docs-fidelity",
+            ("docs/fidelity.md", "docs/fidelity_recovery.png", "docs/fidelity_summary.txt"),
+            (
+                *PHYSICS,
+                *CORE,
+                "groundstation/lab/bench/fidelity.py",
+                "groundstation/lab/bench/chapter3.py",
+                "groundstation/lab/bench/drone.py",
+                "groundstation/lab/bench/reaction.py",
+                "groundstation/lab/bench/detection.py",
+                "groundstation/lab/bench/validate_collision.py",
+                "groundstation/lab/survival.py",
+                "groundstation/lab/scoring.py",
+                "groundstation/lab/sim.py",
             ),
         ),
         Generated(
             "docs-step",
-            ("docs/step_response.png",),
+            (
+                "docs/step_response.png",
+                "docs/drone/speed.txt",
+                "docs/drone/speed_collisions.txt",
+                "docs/drone/step.txt",
+            ),
             (*PHYSICS, "groundstation/lab/bench/drone.py"),
         ),
     )

@@ -40,14 +40,21 @@ CARBON_BAR_MASS_KG = 0.05
 CONFIGS = ("tombo-off", "rigid-off", "rigid-on", "tombo-on")
 
 
-def vehicle_for(config: str, seed: int = 0) -> VehicleConfig:
+def vehicle_for(config: str, seed: int = 0, noise: dict[str, float] | None = None) -> VehicleConfig:
     """The chapter-3 vehicle in the flight arena: its slow air disturbances for every configuration, and
-    for Tombo propellers the hand-made set's uncertainties including their slow thrust wander."""
+    for Tombo propellers the hand-made set's uncertainties including their slow thrust wander.
+    ``noise`` overrides the arena's levels (``air_force_n``, ``k_f_wander``) for a calibration fit."""
     prop, l1 = config.split("-")
     on = l1 == "on"
     base = uncertain_tombo(on) if prop == "tombo" else VehicleConfig(l1=on)
     return VehicleConfig(
-        **{**base.__dict__, "propeller": prop, "rotor_model": "bldc", "airframe": AIRFRAME, **arena_noise(prop, seed)}
+        **{
+            **base.__dict__,
+            "propeller": prop,
+            "rotor_model": "bldc",
+            "airframe": AIRFRAME,
+            **arena_noise(prop, seed, **(noise or {})),
+        }
     )
 
 
@@ -69,7 +76,12 @@ class TrialResult:
 
 
 def run_trial(
-    config: str, material: str, seed: int = 0, lap_s: float | None = None, detect: bool = False
+    config: str,
+    material: str,
+    seed: int = 0,
+    lap_s: float | None = None,
+    detect: bool = False,
+    noise: dict[str, float] | None = None,
 ) -> TrialResult:
     rng = np.random.default_rng(seed)
     radius, speed, alt = 1.0, 1.0, 1.0
@@ -86,7 +98,7 @@ def run_trial(
         material=material,
     )
     world = World()
-    f = Flight(vehicle_for(config, seed), world=world)
+    f = Flight(vehicle_for(config, seed, noise), world=world)
     f.arm()
     start = circle_reference(0.0, radius, speed, alt)
     f.setpoint = Setpoint(p=start.p)
@@ -127,7 +139,9 @@ def run_trial(
         acc.append(float(np.linalg.norm(f.state.accel_body)))
         if onset is None and any(p.impacts for p in f.vehicle.props):
             onset = t
-    crashed = bool(f.state.in_contact or any(getattr(p, "broken", False) for p in f.vehicle.props))
+        if _lost(f):
+            break
+    crashed = bool(_lost(f) or f.state.in_contact)
     if onset is None:
         return TrialResult(config, material, None, None, None, 0.0, crashed)
     detections = _detect(f, rec_t, rec_a, seed) if detect else {}
@@ -145,12 +159,25 @@ def run_trial(
     return TrialResult(config, material, onset, imu_onset, rec, max_dev, crashed, **detections)
 
 
+#: Past this tilt the vehicle is out of control (as the reaction bench's crash rule).
+LOST_TILT_RAD = math.radians(70.0)
+
+
+def _lost(f: Flight) -> bool:
+    """A broken blade or a tilt past LOST_TILT_RAD ends the trial as a crash: what follows is a tumble (and,
+    flown on, an explicit integrator spun up to hundreds of rad/s, which is not a result)."""
+    return any(getattr(p, "broken", False) for p in f.vehicle.props) or f.state.r[2, 2] < math.cos(LOST_TILT_RAD)
+
+
 #: How long the trial records after the first impact [s], and when the bar is taken away [s].
 AFTER_ONSET_S = 12.0
 BAR_REMOVED_AFTER_S = 1.5
 #: How long the z error must stay inside the band for the vehicle to count as recovered: longer than
 #: half a period of the L1-off altitude ringing (~0.9 s), so a zero crossing is not taken for recovery.
 RECOVERY_DWELL_S = 1.0
+#: A trial still out of the band when its record ends is known not to have recovered up to the record's
+#: end less the dwell it would have needed: its recovery time is censored there, not dropped.
+CENSOR_AT_S = AFTER_ONSET_S - RECOVERY_DWELL_S
 
 
 def recovery_time(
@@ -215,7 +242,7 @@ def table(trials: int = 30, workers: int | None = None) -> str:
     for material in ("foam", "carbon"):
         m = summary[material]
         for cfg, c in m["configs"].items():
-            rec, dev = c["recovery_s"]["mean"], c["max_deviation_m"]["mean"]
+            rec, dev = c["recovery_censored"]["restricted_mean"], c["max_deviation_m"]["mean"]
             s_rec, s_dev = SEED[material][cfg]
             lines.append(
                 f"{material:<7} {cfg:<10} {s_rec:13.2f} {rec:6.2f} {100 * (rec / s_rec - 1):+5.0f}% "
@@ -226,7 +253,7 @@ def table(trials: int = 30, workers: int | None = None) -> str:
             verdict = "same as the seed" if o["same"] else f"NOT the seed's ({' < '.join(o['seed'])})"
             lines.append(f"  {material} {name} ordering: {' < '.join(o['ours'])}: {verdict}")
     lines.append(
-        f"not rec.: struck and flying but not back in the band {AFTER_ONSET_S:.0f} s after the impact "
-        "(left out of the mean, which is then a lower bound)"
+        f"ours: the restricted mean recovery (Kaplan-Meier, up to {CENSOR_AT_S:.0f} s); not rec.: struck and "
+        f"flying but not back in the band {AFTER_ONSET_S:.0f} s after the impact, censored there, not dropped"
     )
     return "\n".join(lines)

@@ -15,7 +15,7 @@ import numpy as np
 
 from emulators.physics.control import Reference
 from emulators.physics.flight import Flight, Setpoint, circle_reference, lemniscate_reference
-from emulators.physics.params import VehicleConfig, uncertain_tombo
+from emulators.physics.params import VehicleConfig, arena_noise, uncertain_tombo
 
 #: Table 3.5: tracking RMSE [m] of the Tombo quadrotor, L1 off / on, collision-free.
 SEED_TABLE_3_5: dict[str, dict[str, tuple[float, float]]] = {
@@ -50,14 +50,21 @@ def tracking_rmse(config: VehicleConfig, trajectory: Callable[[float], Reference
     return np.sqrt(np.mean(np.array(err) ** 2, axis=0))
 
 
+def table_3_5_vehicle(l1: bool, seed: int = 0) -> VehicleConfig:
+    """Table 3.5's vehicle: Tombo propellers with the chapter-3 uncertainties, in the chapter-3 arena's air
+    (the seed flew Table 3.5 and the bar experiments in the same room)."""
+    return VehicleConfig(**{**uncertain_tombo(l1).__dict__, **arena_noise("tombo", seed)})
+
+
 def l1_table() -> str:
     lines = [
-        "Tracking RMSE [m], Tombo propellers under the chapter-3 uncertainties (uncertain_tombo), L1 off / on",
+        "Tracking RMSE [m], Tombo propellers under the chapter-3 uncertainties (uncertain_tombo) in the arena's "
+        "air, L1 off / on",
         f"{'trajectory':<20} {'axis':<5} {'seed off':>9} {'seed on':>8} {'ours off':>9} {'ours on':>8} {'z ratio':>8}",
     ]
     for name, traj in TRAJECTORIES.items():
-        off = tracking_rmse(uncertain_tombo(l1=False), traj)
-        on = tracking_rmse(uncertain_tombo(l1=True), traj)
+        off = tracking_rmse(table_3_5_vehicle(False), traj)
+        on = tracking_rmse(table_3_5_vehicle(True), traj)
         for i, axis in enumerate("xyz"):
             s_off, s_on = SEED_TABLE_3_5[name][axis]
             ratio = f"{off[2] / on[2]:8.1f}" if axis == "z" else ""

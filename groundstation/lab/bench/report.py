@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from groundstation.core.detector import DETECTORS
-from groundstation.lab.bench.chapter3 import AFTER_ONSET_S, CONFIGS, SEED
+from groundstation.lab.bench.chapter3 import AFTER_ONSET_S, CENSOR_AT_S, CONFIGS, SEED
+from groundstation.lab.survival import kaplan_meier
 
 
 @dataclass
@@ -91,6 +92,7 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
                 # is longer than the record, and the mean of the others is a lower bound
                 "not_recovered": len(ok) - len(rec),
                 "recovery_s": Summary.of(rec).as_dict(),
+                "recovery_censored": _censored(ok),
                 "max_deviation_m": Summary.of(dev).as_dict(),
                 "seed": {"recovery_s": seed_rec, "max_deviation_m": seed_dev},
             }
@@ -105,12 +107,37 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
                         tests.append({"a": a, "b": b, "metric": metric, "p": p})
         order = {}
         for metric in ("recovery_s", "max_deviation_m"):
-            means = {c: per[c][metric]["mean"] for c in names if not math.isnan(per[c][metric]["mean"])}
+            # recovery by the censored (restricted) mean: a configuration that often never recovers must not
+            # look fast because its slow trials were dropped
+            means = {
+                c: per[c]["recovery_censored"]["restricted_mean"] if metric == "recovery_s" else per[c][metric]["mean"]
+                for c in names
+            }
+            means = {c: v for c, v in means.items() if not math.isnan(v)}
             ours = sorted(means, key=means.__getitem__)
             seed = sorted(means, key=lambda c, m=metric: SEED[material][c][0 if m == "recovery_s" else 1])
             order[metric] = {"ours": ours, "seed": seed, "same": ours == seed}
         out[material] = {"configs": per, "tests": tests, "order": order}
     return out
+
+
+def _censored(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Recovery with the trials that never recovered censored at the record (``groundstation.lab.survival``)."""
+    if not rows:
+        return {"n": 0, "censored": 0, "restricted_mean": float("nan"), "median": None, "ci95": [None, None]}
+    s = kaplan_meier([r["recovery_s"] for r in rows], CENSOR_AT_S)
+    return {
+        "n": s.n,
+        "censored": s.censored,
+        "horizon_s": CENSOR_AT_S,
+        "restricted_mean": s.restricted_mean_s(),
+        "median": s.median_s(),
+        "ci95": list(s.median_ci95()),
+    }
+
+
+def _s(x: float | None, missing: str = "–") -> str:
+    return missing if x is None else f"{x:.2f}"
 
 
 def _struck_and_flying(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -164,17 +191,19 @@ def markdown(summary: dict[str, Any], wall_s: float | None = None, command: str 
         lines += [
             f"## {material} bar",
             "",
-            "| configuration | trials | missed the bar | crashed | not recovered | recovery seed [s] | "
-            "recovery ours mean ± std (95 % CI) | median [IQR] | max dev seed [m] | max dev ours mean ± std | "
-            "detected at 50 Hz: Alg. 4.1 / ours |",
-            "|---|---|---|---|---|---|---|---|---|---|---|",
+            "| configuration | trials | missed the bar | crashed | not recovered | recovery seed mean [s] | "
+            "ours restricted mean | KM median [95 % CI] | recovered only: mean ± std, median [IQR] | "
+            "max dev seed [m] | max dev ours mean ± std | detected at 50 Hz: Alg. 4.1 / ours |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for cfg, c in m["configs"].items():
-            r, d = c["recovery_s"], c["max_deviation_m"]
+            r, d, k = c["recovery_s"], c["max_deviation_m"], c["recovery_censored"]
+            lo, hi = k["ci95"]
             lines.append(
                 f"| {cfg} | {c['trials']} | {c.get('no_contact', 0)} | {c['crashed']} | {c.get('not_recovered', 0)} | "
-                f"{c['seed']['recovery_s']:.2f} | "
-                f"{r['mean']:.2f} ± {r['std']:.2f} ({r['ci95'][0]:.2f}–{r['ci95'][1]:.2f}) | "
+                f"{c['seed']['recovery_s']:.2f} | {k['restricted_mean']:.2f} | {_s(k['median'])} "
+                f"[{_s(lo)}–{_s(hi, f'> {CENSOR_AT_S:.0f}')}] | "
+                f"{r['mean']:.2f} ± {r['std']:.2f}, "
                 f"{r['median']:.2f} [{r['iqr'][0]:.2f}–{r['iqr'][1]:.2f}] | {c['seed']['max_deviation_m']:.3f} | "
                 f"{d['mean']:.3f} ± {d['std']:.3f} | {_det(c, 'seed')} / {_det(c, 'ours')} |"
             )
@@ -187,8 +216,9 @@ def markdown(summary: dict[str, Any], wall_s: float | None = None, command: str 
             )
         lines.append(
             "- not recovered: struck, still flying, and not back within the band when the record ended "
-            f"({AFTER_ONSET_S:.0f} s after the impact); left out of the recovery statistics, which are then a "
-            "lower bound"
+            f"({AFTER_ONSET_S:.0f} s after the impact): censored at {CENSOR_AT_S:.0f} s (the record less the "
+            "dwell), not dropped. The restricted mean (the area under the Kaplan-Meier curve up to then) is "
+            "what is compared with the seed's mean and ordered; it is a lower bound when trials are censored"
         )
         sig = [t for t in m["tests"] if t["p"] < 0.05]
         lines.append(f"- Mann-Whitney U, p < 0.05 in {len(sig)} of {len(m['tests'])} configuration pairs x metrics")

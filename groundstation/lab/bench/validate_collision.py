@@ -65,17 +65,32 @@ def main() -> None:
             f"{t_min_ms:8.0f} |{e.t_min_s * 1e3:6.1f} {r.min_w:8.1f}"
         )
     print(f"  worst error {worst:.1f} % (target 15 %)")
+    shallower = [(r.encoder_min.mean_rad_s / r.min_w - 1.0) * 100.0 for r in results]
+    hub_err = [(r.min_w / row[6] - 1.0) * 100.0 for row, r in zip(TABLE_4_3, results, strict=True)]
+    worst_hub = max(range(len(results)), key=lambda i: abs(hub_err[i]))
+    t_first_min = [r.t_min_s * 1e3 for r in results if r.impacts == 1]
+    t_second_min = [r.t_min_s * 1e3 for r in results if r.impacts > 1]
+    gaps = [(r.impact_times_s[1] - r.impact_times_s[0]) * 1e3 for r in results if len(r.impact_times_s) > 1]
+    seed_gaps = [row[3] for row, r in zip(TABLE_4_3, results, strict=True) if len(r.impact_times_s) > 1]
+    fewer = [str(i + 1) for i, (row, r) in enumerate(zip(TABLE_4_3, results, strict=True)) if r.impacts < row[1]]
+
+    def span(v: list[float], digits: int = 1) -> str:
+        return f"{min(v):.{digits}f}-{max(v):.{digits}f}" if v else "-"
+
     print(
         "\n  Why the encoder's reading: the seed's Table 4.3 comes from the bench, whose encoder ran at 250 Hz\n"
         "  (section 4.1.2.3); its times to the minimum are all whole 4 ms windows. A dip shorter than a window\n"
-        "  reads shallower, by 3-10 % here ('hub min' is the model's instantaneous minimum: case 5 is 21 % low).\n"
-        "  Where it misses: the model's hub slows within ~3 ms of an impact (the force pulse of eq. 4.8 lasts\n"
-        "  ~2 ms and couples straight to the hub through the mass matrix), where the bench shows the minimum\n"
-        "  12-20 ms after it. So between the two impacts of cases 4-5 our hub has already slowed and the\n"
-        "  opposite wing arrives 18-23 ms later instead of 11-13 ms, and case 3 sees only one impact; the\n"
-        "  minimum comes after the second impact (25-30 ms) in cases 4-5, and case 5's comes out furthest low.\n"
-        "  Peak forces rise with speed as in the table but by less (eq. 4.8's amplitude grows linearly with v0;\n"
-        "  the bench's 87 N at 209 rad/s is above that line)."
+        f"  reads shallower, by {span(shallower, 0)} % here ('hub min' is the model's instantaneous minimum: case\n"
+        f"  {worst_hub + 1} is {hub_err[worst_hub]:+.0f} % off the seed's).\n"
+        f"  Where it misses: with one impact the model's hub reaches its minimum {span(t_first_min)} ms after it\n"
+        "  (the force pulse of eq. 4.8 couples straight to the hub through the mass matrix), where the bench\n"
+        f"  shows it 12-20 ms after. With two impacts the opposite wing arrives {span(gaps)} ms after the first\n"
+        f"  instead of the seed's {span(seed_gaps)} ms, and the minimum comes {span(t_second_min)} ms after the first"
+        + (
+            f";\n  fewer impacts than the seed's in case{'s' if len(fewer) > 1 else ''} {', '.join(fewer)}."
+            if fewer
+            else "."
+        )
     )
 
 

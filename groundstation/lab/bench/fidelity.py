@@ -1,0 +1,620 @@
+"""The fidelity report (``tombo-gs bench fidelity``): what the emulator predicts of the seed's
+measurements, kept apart from what was fitted to them.
+
+Every parameter is classified (``emulators.physics.provenance``). Where a parameter is fitted, this
+command does the fit itself on a calibration split and predicts the rest: the bench contact stiffness
+k_c on Table 4.3's cases 1-3 (cases 4-5 predicted); the arena's air and the Tombo set's thrust wander
+on one chapter-3 bar (the other bar predicted), in both directions. Agreement on a fitted row is no
+evidence; agreement on a predicted row is.
+
+Sensors as the seed's: speeds through the bench's 250 Hz encoder and peak forces through its 2 kHz force
+gauge (section 4.1.2.3), each averaged over the sampling phase it happened to have. Recovery times are
+censored, not dropped: a trial still out of the band when its record ends counts as recovering later
+than the record (Kaplan-Meier median with a 95 % interval; the restricted mean is what is compared with
+the seed's mean, and is a lower bound when trials are censored).
+
+``--quick`` (a reduced run for ``make test``) does the Table 4.3 fit, flies Table 3.5 and the held-out
+carbon bar with the parameters as they are in the code, and checks the orderings only.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from emulators.physics import params, provenance
+from emulators.physics.params import BENCH_ENCODER_WINDOW_S, ContactParams
+from emulators.physics.propeller import TomboPropeller, impact_experiment, window_speeds
+from groundstation.lab.bench.chapter3 import AFTER_ONSET_S, CENSOR_AT_S, CONFIGS, RECOVERY_DWELL_S, SEED, run_trial
+from groundstation.lab.bench.validate_collision import SEQUENCES, TABLE_4_3
+from groundstation.lab.survival import Survival, kaplan_meier
+
+log = logging.getLogger("tombo.bench.fidelity")
+
+#: The force gauge of section 4.1.2.3 (ZTS-500N): 2000 samples per second.
+GAUGE_RATE_HZ = 2000.0
+#: The candidates of each fit (the seed's own value among them where it has one).
+K_C_GRID_N_PER_M = (3000.0, 4000.0, 5000.0, 6000.0, 6500.0, 7000.0, 8000.0, 10000.0, 12000.0, 15000.0, 18000.0)
+AIR_GRID_N = (0.05, 0.10, 0.15, 0.20, 0.25)
+WANDER_GRID = (0.0, 0.025, 0.05, 0.075, 0.10)
+#: Table 4.3's calibration split (row indices) and the rows it predicts.
+CALIBRATION_CASES = (0, 1, 2)
+#: Seeds of the fit's trials and of the evaluation's: disjoint, so the calibration bar's own rows are
+#: not scored on the trials that were fitted.
+FIT_SEEDS = range(1000, 1020)
+#: Section 4.3.2.2's drone struck in flight.
+SEED_STRIKE = {"yaw_deg": 5.0, "tilt_deg": 22.0, "height_loss_m": 0.11}
+
+
+@dataclass
+class Section:
+    title: str
+    summary: str  # one line, printed
+    body: list[str] = field(default_factory=list)  # Markdown
+    orderings: list[tuple[str, bool]] = field(default_factory=list)  # (what the seed shows, holds here)
+
+
+def _err(ours: float, seed: float) -> str:
+    return f"{100.0 * (ours / seed - 1.0):+.0f} %" if seed else "-"
+
+
+def _pool_map(fn: Callable[[Any], Any], jobs: list[Any], workers: int, what: str) -> list[Any]:
+    """Jobs on worker processes in order, with a progress line every ~10 %."""
+    t0 = time.perf_counter()
+    out: list[Any] = []
+    step = max(1, len(jobs) // 10)
+    if workers <= 1:
+        it: Iterable[Any] = map(fn, jobs)
+        pool = None
+    else:
+        pool = ProcessPoolExecutor(workers)
+        it = pool.map(fn, jobs, chunksize=1)
+    try:
+        for k, r in enumerate(it, 1):
+            out.append(r)
+            if k % step == 0 or k == len(jobs):
+                log.info("%s: %d/%d (%.0f s)", what, k, len(jobs), time.perf_counter() - t0)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    return out
+
+
+# --- Table 4.3 and section 4.2.3: the propeller on the bench -------------------------------------------
+
+
+def gauge_peak_n(t_s: list[float], force_n: list[float], rate_hz: float = GAUGE_RATE_HZ, phases: int = 20) -> float:
+    """The largest force a gauge sampling at ``rate_hz`` records, averaged over its sampling phase: a pulse
+    of ~2 ms is sampled four times, and its crest is seldom one of the samples."""
+    t, f = np.asarray(t_s), np.asarray(force_n)
+    hit = np.flatnonzero(f > 0.0)
+    if not hit.size:
+        return 0.0
+    lo, hi = t[hit[0]] - 1.0 / rate_hz, t[hit[-1]] + 1.0 / rate_hz
+    peaks = []
+    for p in range(phases):
+        samples = np.arange(lo + p / (phases * rate_hz), hi, 1.0 / rate_hz)
+        peaks.append(float(np.interp(samples, t, f).max()))
+    return float(np.mean(peaks))
+
+
+@dataclass(frozen=True)
+class BenchCase:
+    w0: float
+    impacts: int
+    gauge_peak_n: float
+    instant_peak_n: float
+    encoder_min_rad_s: float
+    encoder_low_rad_s: float
+    encoder_high_rad_s: float
+    hub_min_rad_s: float
+    t_min_ms: float
+    between_ms: float | None
+    shape_recovery_ms: float
+
+
+def bench_case(w0: float, k_c: float) -> BenchCase:
+    c = params.CONTACT
+    prop = TomboPropeller(contact=ContactParams(b_c=c.b_c, k_c=k_c, l_c=c.l_c))
+    r = impact_experiment(w0, propeller=prop)
+    lg = prop.log
+    assert lg is not None
+    e = r.encoder_min
+    times = r.impact_times_s
+    return BenchCase(
+        w0=w0,
+        impacts=r.impacts,
+        gauge_peak_n=gauge_peak_n(lg.t, lg.force),
+        instant_peak_n=r.peak_force_n,
+        encoder_min_rad_s=e.mean_rad_s,
+        encoder_low_rad_s=e.low_rad_s,
+        encoder_high_rad_s=e.high_rad_s,
+        hub_min_rad_s=r.min_w,
+        t_min_ms=e.t_min_s * 1e3,
+        between_ms=(times[1] - times[0]) * 1e3 if len(times) > 1 else None,
+        shape_recovery_ms=r.shape_recovery_s * 1e3,
+    )
+
+
+def _force_loss(cases: list[BenchCase]) -> float:
+    """Mean squared log error of the gauge's peak against Table 4.3's largest force, calibration cases."""
+    errs = [math.log(cases[i].gauge_peak_n / max(TABLE_4_3[i][2])) for i in CALIBRATION_CASES]
+    return float(np.mean(np.square(errs)))
+
+
+def table_4_3() -> tuple[Section, Section]:
+    grid = {k: [bench_case(float(row[0]), k) for row in TABLE_4_3] for k in K_C_GRID_N_PER_M}
+    losses = {k: _force_loss(cases) for k, cases in grid.items()}
+    k_fit = min(losses, key=losses.__getitem__)
+    cases = grid[k_fit]
+    in_code = params.CONTACT.k_c
+    s = Section("Table 4.3: the propeller struck on the bench", "")
+    s.body += [
+        f"The bench target's contact stiffness k_c is fitted to the peak forces of cases "
+        f"{', '.join(str(i + 1) for i in CALIBRATION_CASES)} as the 2 kHz gauge reads them (the least mean "
+        "squared log error over the candidates below); cases 4-5 and every other column are predicted.",
+        "",
+        "| k_c [N/m] | " + " | ".join(f"{k:.0f}" for k in K_C_GRID_N_PER_M) + " |",
+        "|---|" + "---|" * len(K_C_GRID_N_PER_M),
+        "| loss | " + " | ".join(f"{losses[k]:.3f}" for k in K_C_GRID_N_PER_M) + " |",
+        "",
+        f"Fitted: **k_c = {k_fit:.0f} N/m** (the seed's section 4.1.1.4 value is 18000; the code's "
+        f"`CONTACT.k_c` is {in_code:.0f}{'' if k_fit == in_code else ': NOT the fit, update params.py'}).",
+        "",
+        "| case | w0 [rad/s] | split | peak force seed [N] | ours, 2 kHz gauge | error | instantaneous | "
+        "min speed seed [rad/s] | ours, 250 Hz encoder (phase range) | error | impacts seed / ours | "
+        "time to min seed / ours [ms] | between impacts seed / ours [ms] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    worst_pred_force = worst_speed = 0.0
+    for i, ((w0, n, forces, between, _shape, t_min, w_min), c) in enumerate(zip(TABLE_4_3, cases, strict=True)):
+        split = "fitted (force)" if i in CALIBRATION_CASES else "predicted"
+        f_seed = max(forces)
+        if i not in CALIBRATION_CASES:
+            worst_pred_force = max(worst_pred_force, abs(c.gauge_peak_n / f_seed - 1.0))
+        worst_speed = max(worst_speed, abs(c.encoder_min_rad_s / w_min - 1.0))
+        s.body.append(
+            f"| {i + 1} | {w0} | {split} | {f_seed:.1f} | {c.gauge_peak_n:.1f} | {_err(c.gauge_peak_n, f_seed)} | "
+            f"{c.instant_peak_n:.1f} | {w_min} | {c.encoder_min_rad_s:.1f} ({c.encoder_low_rad_s:.0f}-"
+            f"{c.encoder_high_rad_s:.0f}) | {_err(c.encoder_min_rad_s, w_min)} | {n} / {c.impacts} | "
+            f"{t_min} / {c.t_min_ms:.1f} | {between or '-'} / {f'{c.between_ms:.1f}' if c.between_ms else '-'} |"
+        )
+    gauge_drop = np.mean([1.0 - c.gauge_peak_n / c.instant_peak_n for c in cases]) * 100.0
+    t_mins = [c.t_min_ms for c in cases]
+    miss_count = [i + 1 for i, (row, c) in enumerate(zip(TABLE_4_3, cases, strict=True)) if row[1] != c.impacts]
+    s.body += [
+        "",
+        f"- The gauge reads the crest {gauge_drop:.0f} % low on average (a pulse of a few ms sampled every "
+        f"{1e3 / GAUGE_RATE_HZ:.1f} ms); the minimum speed is the 250 Hz encoder's "
+        f"({BENCH_ENCODER_WINDOW_S * 1e3:.0f} ms windows), averaged over the window's phase to the impact, "
+        "the statistic the seed's bench produces at a random phase. (It was chosen after the hub's "
+        "instantaneous minimum had missed; both are shown.)",
+        f"- Misses: the time to the minimum is {min(t_mins):.1f}-{max(t_mins):.1f} ms here against the seed's "
+        f"12-20 ms (the model's hub slows within a few ms of the force pulse); the number of impacts differs in "
+        f"case{'s' if len(miss_count) != 1 else ''} {', '.join(map(str, miss_count)) or 'none'}.",
+    ]
+    forces = [c.gauge_peak_n for c in cases]
+    s.orderings.append(
+        ("peak force rises with speed over cases 1-4", all(a < b for a, b in itertools.pairwise(forces[:4])))
+    )
+    s.orderings.append(
+        ("the predicted cases 4-5 strike harder than every calibration case", min(forces[3:]) > max(forces[:3]))
+    )
+    s.summary = (
+        f"table 4.3: k_c fitted on cases 1-3 = {k_fit:.0f} N/m; predicted peak force (cases 4-5) worst error "
+        f"{100 * worst_pred_force:.0f} %; min speed worst error {100 * worst_speed:.0f} % (predicted)"
+    )
+
+    seq = Section("Section 4.2.3: encoder speeds around an impact at 4500 rpm", "")
+    seq.body += [
+        "Nothing was fitted to these sequences (20 ms windows; the impact covers a fraction of its window).",
+        "",
+        "| impact covers | seed [rpm] | ours [rpm] | errors |",
+        "|---|---|---|---|",
+    ]
+    w0 = 4500.0 * 2.0 * math.pi / 60.0
+    worst = 0.0
+    in_window = {}
+    for frac, seed_seq in SEQUENCES.items():
+        ours = window_speeds(w0, frac, windows_after=len(seed_seq) - 1)
+        errs = [(o - x) / x * 100.0 for o, x in zip(ours[1:], seed_seq[1:], strict=True)]
+        worst = max(worst, *(abs(e) for e in errs))
+        in_window[frac] = ours[1]
+        seq.body.append(
+            f"| {frac * 100:.0f} % | {' → '.join(f'{x:.0f}' for x in seed_seq)} | "
+            f"{' → '.join(f'{x:.0f}' for x in ours)} | {', '.join(f'{e:+.1f} %' for e in errs)} |"
+        )
+    seq.orderings.append(
+        (
+            "the impact's window reads slower the more of it the impact covers",
+            in_window[1.0] < in_window[0.5] < in_window[0.1],
+        )
+    )
+    seq.summary = f"section 4.2.3: worst window error {worst:.1f} % (predicted; target 5 %)"
+    return s, seq
+
+
+# --- Table 3.5: tracking without collisions --------------------------------------------------------------
+
+
+def _tracking(job: tuple[str, bool, int]) -> tuple[str, bool, list[float]]:
+    from groundstation.lab.bench.drone import TRAJECTORIES, table_3_5_vehicle, tracking_rmse
+
+    name, l1, seed = job
+    return name, l1, [float(x) for x in tracking_rmse(table_3_5_vehicle(l1, seed), TRAJECTORIES[name])]
+
+
+def table_3_5(workers: int) -> Section:
+    from groundstation.lab.bench.drone import SEED_TABLE_3_5, TRAJECTORIES
+
+    jobs = [(name, l1, 0) for name in TRAJECTORIES for l1 in (False, True)]
+    res = {(n, l1): r for n, l1, r in _pool_map(_tracking, jobs, workers, "table 3.5")}
+    s = Section("Table 3.5: tracking RMSE without collisions, Tombo propellers", "")
+    s.body += [
+        "Flown in the chapter-3 arena (its air and the Tombo set's wander, both fitted on chapter 3's "
+        "recovery, not on this table) with the chosen Tombo-set uncertainties: every row is predicted.",
+        "",
+        "| trajectory | axis | seed off | seed on | ours off | ours on |",
+        "|---|---|---|---|---|---|",
+    ]
+    z_better = largest_on_z = 0
+    ratios = []
+    for name in TRAJECTORIES:
+        off, on = res[(name, False)], res[(name, True)]
+        for i, axis in enumerate("xyz"):
+            so, sn = SEED_TABLE_3_5[name][axis]
+            s.body.append(f"| {name} | {axis} | {so:.2f} | {sn:.2f} | {off[i]:.3f} | {on[i]:.3f} |")
+        z_better += on[2] < off[2]
+        drops = [off[i] - on[i] for i in range(3)]
+        largest_on_z += drops[2] == max(drops)
+        ratios.append(off[2] / on[2])
+    n = len(TRAJECTORIES)
+    seed_ratios = [v["z"][0] / v["z"][1] for v in SEED_TABLE_3_5.values()]
+    s.orderings.append((f"L1 lowers the z RMSE on every trajectory ({z_better}/{n})", z_better == n))
+    s.orderings.append((f"the largest reduction is on z ({largest_on_z}/{n})", largest_on_z == n))
+    s.summary = (
+        f"table 3.5: L1 lowers z RMSE on {z_better}/{n} trajectories (seed {n}/{n}); z off/on ratio ours "
+        f"{min(ratios):.1f}-{max(ratios):.1f}, seed {min(seed_ratios):.0f}-{max(seed_ratios):.0f} (predicted)"
+    )
+    return s
+
+
+# --- chapter 3: the bars -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Ch3Job:
+    config: str
+    material: str
+    seed: int
+    air_n: float
+    wander: float
+
+
+def _ch3(job: Ch3Job) -> tuple[Ch3Job, dict[str, Any]]:
+    try:
+        r = run_trial(job.config, job.material, job.seed, noise={"air_force_n": job.air_n, "k_f_wander": job.wander})
+    except (ValueError, FloatingPointError, OverflowError) as e:
+        # The physics diverged: reported as such (and counted as a crash), never silently dropped.
+        log.error("chapter-3 trial diverged: %s: %s", job, e)
+        return job, {"onset_s": 0.0, "recovery_s": None, "max_deviation_m": math.nan, "crashed": True, "diverged": True}
+    return job, {
+        "onset_s": r.onset_s,
+        "recovery_s": r.recovery_s,
+        "max_deviation_m": r.max_deviation_m,
+        "crashed": r.crashed,
+    }
+
+
+class Ch3Runs:
+    """Every chapter-3 trial this report flies, run once each (the two fit directions share trials)."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+        self.done: dict[Ch3Job, dict[str, Any]] = {}
+
+    def run(self, jobs: list[Ch3Job], what: str) -> None:
+        todo = [j for j in dict.fromkeys(jobs) if j not in self.done]
+        if todo:
+            self.done.update(_pool_map(_ch3, todo, self.workers, what))
+
+    def survival(self, jobs: Iterable[Ch3Job]) -> tuple[Survival, list[dict[str, Any]]]:
+        rows = [self.done[j] for j in jobs]
+        flying = [r for r in rows if r["onset_s"] is not None and not r["crashed"]]
+        return kaplan_meier([r["recovery_s"] for r in flying], CENSOR_AT_S), rows
+
+
+def _jobs(config: str, material: str, seeds: Iterable[int], air: float, wander: float) -> list[Ch3Job]:
+    return [Ch3Job(config, material, s, air, wander) for s in seeds]
+
+
+def _fit_1d(
+    runs: Ch3Runs, config: str, material: str, grid: tuple[float, ...], make: Callable[[float], tuple[float, float]]
+) -> tuple[float, dict[float, float]]:
+    """The grid value whose restricted mean recovery is closest (in log) to the seed's mean."""
+    jobs = {v: _jobs(config, material, FIT_SEEDS, *make(v)) for v in grid}
+    runs.run([j for js in jobs.values() for j in js], f"fit {material} {config}")
+    target = SEED[material][config][0]
+    rmst = {v: runs.survival(js)[0].restricted_mean_s() for v, js in jobs.items()}
+    best = min(grid, key=lambda v: abs(math.log(rmst[v] / target)))
+    return best, rmst
+
+
+def _ch3_table(
+    runs: Ch3Runs, material: str, seeds: range, air: float, wander: float, split: str
+) -> tuple[list[str], dict[str, float], float]:
+    lines = [
+        "| bar | configuration | split | struck / flying / crashed | recovered | recovery seed mean [s] | "
+        "ours restricted mean | error | KM median [95 % CI] | max dev seed [m] | ours mean | error |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    rmst: dict[str, float] = {}
+    worst = 0.0
+    for cfg in CONFIGS:
+        surv, rows = runs.survival(_jobs(cfg, material, seeds, air, wander))
+        struck = [r for r in rows if r["onset_s"] is not None]
+        flying = [r for r in struck if not r["crashed"]]
+        s_rec, s_dev = SEED[material][cfg]
+        m = surv.restricted_mean_s()
+        rmst[cfg] = m
+        worst = max(worst, abs(m / s_rec - 1.0))
+        med = surv.median_s()
+        lo, hi = surv.median_ci95()
+        ci = f"{_t(med)} [{_t(lo)}–{_t(hi, f'> {CENSOR_AT_S:.0f}')}]"
+        dev = float(np.mean([r["max_deviation_m"] for r in flying])) if flying else float("nan")
+        lines.append(
+            f"| {material} | {cfg} | {split} | {len(struck)} / {len(flying)} / {len(struck) - len(flying)}"
+            f"{f' ({diverged} diverged)' if (diverged := sum(bool(r.get('diverged')) for r in rows)) else ''} | "
+            f"{surv.events}/{surv.n} | {s_rec:.2f} | {m:.2f} | {_err(m, s_rec)} | {ci} | {s_dev:.3f} | {dev:.3f} | "
+            f"{_err(dev, s_dev)} |"
+        )
+    return lines, rmst, worst
+
+
+def _t(x: float | None, missing: str = "-") -> str:
+    return missing if x is None else f"{x:.2f}"
+
+
+def _order(values: dict[str, float]) -> list[str]:
+    return sorted(values, key=values.__getitem__)
+
+
+def chapter_3(workers: int, trials: int, quick: bool) -> tuple[list[Section], dict[str, Any]]:
+    runs = Ch3Runs(workers)
+    seeds = range(trials)
+    directions = [("foam", "carbon")] if quick else [("foam", "carbon"), ("carbon", "foam")]
+    sections, curves = [], {}
+    for calib, held in directions:
+        s = Section(f"Chapter 3: calibrated on the {calib} bar, predicting the {held} bar", "")
+        if quick:
+            air, wander = params.ARENA_AIR_FORCE_N, params.TOMBO_K_F_WANDER
+            s.body += [f"Quick run: no fit; the code's air {air} N and wander {wander} (fitted by the full run)."]
+            fit_text = f"air {air} N, wander {wander} (the code's)"
+        else:
+            air, air_rmst = _fit_1d(runs, "rigid-off", calib, AIR_GRID_N, lambda v: (v, 0.0))
+            wander, w_rmst = _fit_1d(runs, "tombo-off", calib, WANDER_GRID, lambda v, a=air: (a, v))
+            s.body += [
+                f"Fit on the {calib} bar, {len(FIT_SEEDS)} trials per candidate (seeds {FIT_SEEDS.start}-"
+                f"{FIT_SEEDS.stop - 1}, disjoint from the evaluation's): the arena air on rigid L1-off (the only "
+                "configuration it alone disturbs), then the Tombo wander on Tombo L1-off with that air. "
+                "Restricted mean recovery per candidate, seed's mean "
+                f"{SEED[calib]['rigid-off'][0]:.2f} and {SEED[calib]['tombo-off'][0]:.2f} s:",
+                "",
+                "| air [N] | " + " | ".join(f"{v}" for v in AIR_GRID_N) + " |",
+                "|---|" + "---|" * len(AIR_GRID_N),
+                "| rigid-off [s] | " + " | ".join(f"{air_rmst[v]:.2f}" for v in AIR_GRID_N) + " |",
+                "",
+                "| wander | " + " | ".join(f"{v}" for v in WANDER_GRID) + " |",
+                "|---|" + "---|" * len(WANDER_GRID),
+                "| tombo-off [s] | " + " | ".join(f"{w_rmst[v]:.2f}" for v in WANDER_GRID) + " |",
+                "",
+                f"Fitted: **air {air} N, wander {wander}** (the code has {params.ARENA_AIR_FORCE_N} N and "
+                f"{params.TOMBO_K_F_WANDER}).",
+            ]
+            fit_text = f"fitted air {air} N, wander {wander}"
+            log.info("chapter 3 fit on the %s bar: air %s N, wander %s", calib, air, wander)
+        materials = (held,) if quick else (calib, held)
+        runs.run(
+            [j for m in materials for c in CONFIGS for j in _jobs(c, m, seeds, air, wander)],
+            f"chapter 3 {calib}->{held}",
+        )
+        s.body += ["", f"{trials} trials per configuration (seeds 0-{trials - 1}):", ""]
+        worst_pred = 0.0
+        for m in materials:
+            split = "predicted" if m == held else "calibration"
+            lines, rmst, worst = _ch3_table(runs, m, seeds, air, wander, split)
+            s.body += lines[2 if m != materials[0] else 0 :]
+            if m == held:
+                worst_pred = worst
+                ours, seed_order = _order(rmst), _order({c: SEED[m][c][0] for c in CONFIGS})
+                s.orderings.append(
+                    (f"{held} recovery ordering {' < '.join(seed_order)} (ours {' < '.join(ours)})", ours == seed_order)
+                )
+                for prop in ("tombo", "rigid"):
+                    s.orderings.append(
+                        (
+                            f"{held}: L1 on recovers faster than off with {prop} propellers",
+                            rmst[f"{prop}-on"] < rmst[f"{prop}-off"],
+                        )
+                    )
+                held_rmst = rmst
+            curves[(m, air, wander)] = {c: runs.survival(_jobs(c, m, seeds, air, wander))[0] for c in CONFIGS}
+        s.body += [
+            "",
+            f"- Restricted mean: the area under the Kaplan-Meier curve up to {CENSOR_AT_S:.0f} s (the record, "
+            f"{AFTER_ONSET_S:.0f} s after the impact, less the {RECOVERY_DWELL_S:.0f} s the band must hold); "
+            "crashed trials and trials that missed the bar are left out, as in the seed.",
+            f"- On the held-out {held} bar the worst predicted mean is off by {100 * worst_pred:.0f} %"
+            + ("" if worst_pred <= 0.3 else " (more than 30 %)")
+            + "; per configuration above.",
+        ]
+        held_order = " < ".join(_order(held_rmst))
+        same = "the seed's" if s.orderings[0][1] else "NOT the seed's"
+        s.summary = (
+            f"chapter 3 {calib}->{held}: {fit_text}; {held} predicted recovery worst error {100 * worst_pred:.0f} %, "
+            f"ordering {held_order} ({same})"
+        )
+        sections.append(s)
+    return sections, curves
+
+
+def recovery_png(curves: dict[Any, dict[str, Survival]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = list(curves)
+    fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 4), squeeze=False)
+    for ax, key in zip(axes[0], keys, strict=True):
+        material, air, wander = key
+        for cfg, surv in curves[key].items():
+            t = [0.0, *surv.times_s, surv.horizon_s]
+            s = [1.0, *surv.surviving, surv.surviving[-1] if surv.surviving else 1.0]
+            ax.step(t, s, where="post", label=f"{cfg} (seed mean {SEED[material][cfg][0]:.2f} s)")
+        ax.axhline(0.5, color="grey", lw=0.5)
+        ax.set_title(f"{material} bar, air {air} N, wander {wander}")
+        ax.set_xlabel("time after the impact [s]")
+        ax.set_ylabel("not yet recovered (Kaplan-Meier)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+# --- 4.3.2.2: struck in flight -----------------------------------------------------------------------------
+
+
+def _strike(seed: int) -> Any:
+    from groundstation.lab.bench.reaction import run_pass_trial
+
+    return run_pass_trial(seed, "ours", 1000)
+
+
+def strike_in_flight(workers: int, trials: int) -> Section:
+    rows = _pool_map(_strike, list(range(trials)), workers, "4.3.2.2 strikes")
+    struck = [r for r in rows if r.yaw_dev_deg is not None]
+    s = Section("Section 4.3.2.2: the Tombo drone struck in flight", "")
+    s.body += [
+        f"{trials} pass flights of `tombo-gs bench reaction` (S5 drone, foam-padded heavy bar, our detector at "
+        "1 kHz), the first strike followed for 2 s. Tilt and height lost are not predictions: the airframe "
+        "hull's stiffness was chosen by hand against them (and the S5 attitude gains with a strike in view); "
+        "the yaw is predicted.",
+        "",
+        "| quantity | seed | ours p50 | p90 | max | split |",
+        "|---|---|---|---|---|---|",
+    ]
+    summary = []
+    for key, name, split in (
+        ("yaw_deg", "yaw [deg]", "predicted"),
+        ("tilt_deg", "tilt [deg]", "fitted (by hand)"),
+        ("height_loss_m", "height lost [m]", "fitted (by hand)"),
+    ):
+        v = [getattr(r, "yaw_dev_deg" if key == "yaw_deg" else key) for r in struck]
+        p50, p90, mx = (float(x) for x in np.percentile(v, [50, 90, 100])) if v else (math.nan,) * 3
+        s.body.append(f"| {name} | {SEED_STRIKE[key]} | {p50:.2f} | {p90:.2f} | {mx:.2f} | {split} |")
+        summary.append(f"{name.split(' [')[0]} {p50:.2f} (seed {SEED_STRIKE[key]})")
+    crashed = sum(r.crashed for r in rows)
+    s.body += ["", f"Struck {len(struck)} of {trials}; crashed {crashed}."]
+    s.summary = f"4.3.2.2: p50 {', '.join(summary)}; crashed {crashed}/{trials}"
+    return s
+
+
+# --- the report ------------------------------------------------------------------------------------------
+
+
+def parameters_section() -> Section:
+    s = Section("Parameters: taken from the seed, fitted, or chosen", "")
+    n = provenance.counts()
+    s.body += [
+        "| parameter | value | origin | source, fit or reason |",
+        "|---|---|---|---|",
+        *(f"| {p.name} | {p.value} | {p.origin} | {p.source} |" for p in provenance.parameters()),
+        "",
+        "Definitions chosen for the comparison (not in the seed's text): the recovery must hold the band for "
+        f"{RECOVERY_DWELL_S:.0f} s (longer than half a period of the L1-off altitude ringing, so a zero crossing "
+        f"is not taken for recovery); trials record {AFTER_ONSET_S:.0f} s after the first impact.",
+        "",
+        "Disturbances not in the seed: the arena's air acts on every configuration alike; the thrust wander only "
+        "on Tombo propellers, because section 3.3.3 attributes a variable, speed-dependent thrust coefficient "
+        "Δk_F,i to the hand-made Tombo set (eqs. 3.19-3.21), which rigid propellers do not have.",
+    ]
+    s.summary = f"parameters: {n['seed']} from the seed, {n['fitted']} fitted, {n['chosen']} chosen"
+    return s
+
+
+def run(
+    out: Path, quick: bool = False, trials: int | None = None, workers: int | None = None, png: bool | None = None
+) -> list[Section]:
+    t0 = time.perf_counter()
+    workers = workers or (1 if quick else os.cpu_count() or 1)
+    trials = trials or (4 if quick else 30)
+    sections = [parameters_section()]
+    bench, seq = table_4_3()
+    sections += [table_3_5(workers), seq, bench]
+    ch3, curves = chapter_3(workers, trials, quick)
+    sections += ch3
+    sections.append(strike_in_flight(workers, 2 if quick else 20))
+    wall = time.perf_counter() - t0
+    if png if png is not None else not quick:
+        recovery_png(curves, out.with_name(out.stem + "_recovery.png"))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(markdown(sections, quick, wall, trials, out))
+    return sections
+
+
+def orderings(sections: list[Section]) -> list[tuple[str, bool]]:
+    return [o for s in sections for o in s.orderings]
+
+
+def markdown(sections: list[Section], quick: bool, wall_s: float, trials: int, out: Path) -> str:
+    cmd = "tombo-gs bench fidelity" + (" --quick" if quick else "")
+    png = out.stem + "_recovery.png"
+    lines = [
+        "# Fidelity: what the emulator predicts of the seed's measurements",
+        "",
+        f'Generated by `{cmd}` in {wall_s:.0f} s (regenerate: `make docs-fidelity`). "The seed" is the '
+        "dissertation this product implements: the Tombo deformable propeller, L1 adaptive control and "
+        "encoder-based collision detection.",
+        "",
+        "How to read it: every comparison row says whether a parameter was **fitted** to it (agreement "
+        "there is no evidence of fidelity), whether it belongs to the **calibration** split (fitted on "
+        "neighbouring figures), or whether it is **predicted** (nothing was tuned to it). Speeds are read "
+        "through the seed's 250 Hz bench encoder and forces through its 2 kHz gauge; recovery times are "
+        "censored, not dropped.",
+        "",
+        "## Summary",
+        "",
+        *(f"- {s.summary}" for s in sections),
+        "",
+        "Orderings the seed reports, checked on the predicted rows:",
+        "",
+        *(f"- {'holds' if ok else 'FAILS'}: {what}" for what, ok in orderings(sections)),
+        "",
+    ]
+    last_ch3 = [s for s in sections if s.title.startswith("Chapter 3")][-1]
+    for s in sections:
+        lines += [f"## {s.title}", "", *s.body, ""]
+        if s is last_ch3 and not quick:
+            lines += [f"![Kaplan-Meier recovery curves]({png})", ""]
+    return "\n".join(lines)
+
+
+def main(out: str, quick: bool, trials: int | None, workers: int | None) -> int:
+    sections = run(Path(out), quick=quick, trials=trials, workers=workers)
+    for s in sections:
+        print(s.summary)
+    for what, ok in orderings(sections):
+        print(f"ordering {'holds' if ok else 'FAILS'}: {what}")
+    print(f"report: {out}")
+    return 0
