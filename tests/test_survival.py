@@ -25,7 +25,7 @@ def test_a_hand_worked_example_with_two_censored_trials() -> None:
 def test_a_median_never_reached_inside_the_records_is_none() -> None:
     s = kaplan_meier([1.0, None, None], horizon_s=11.0)
     assert s.median_s() is None
-    lo, hi = s.median_ci95()
+    _, hi = s.median_ci95()
     assert hi is None  # the interval's upper end lies beyond the records
 
 

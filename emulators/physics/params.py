@@ -182,18 +182,19 @@ class VehicleConfig:
 
 
 #: The flight arena's air (chapter 3's Vicon room): the vehicle's own wash recirculating off floor,
-#: walls and safety net pushes it around slowly. Not measured in the seed; sigma per NED axis and
-#: correlation time are calibrated (with TOMBO_K_F_WANDER) so that the chapter-3 recovery times without
-#: L1 come out as the seed's: a PD position loop leaves a force F as an error F / K_p (16 N/m on z), so
-#: 0.15 N of slow push is ~1 cm of altitude wander, half of section 3.4.2's 0.02 m recovery band.
-#: L1 removes it (it is a matched uncertainty inside its 30 rad/s bandwidth). See ``bench chapter3``.
-ARENA_AIR_FORCE_N = 0.15
+#: walls and safety net pushes it around slowly, every configuration alike. Not measured in the seed: the
+#: force sigma per NED axis is fitted by ``tombo-gs bench fidelity`` to the foam bar's rigid L1-off mean
+#: recovery (section 3.4.2; 30 trials per candidate, interpolated), and the carbon bar is predicted with it
+#: (docs/fidelity.md). A PD position loop leaves a force F as an error F / K_p (16 N/m on z), so a slow
+#: push of this size is ~1 cm of altitude wander, half of section 3.4.2's 0.02 m recovery band. L1 removes
+#: it (a matched uncertainty inside its 30 rad/s bandwidth). The correlation time is chosen.
+ARENA_AIR_FORCE_N = 0.168
 ARENA_AIR_TAU_S = 1.0
 #: Section 3.3.3, eqs. 3.19-3.21: each hand-made Tombo propeller's thrust coefficient has a variable part
-#: Delta k_F,i that the seed treats as an unknown mapping. Here it is a slow random wander, relative sigma
-#: and correlation time calibrated as ARENA_AIR's: it is why Tombo without L1 tracks worst (Table 3.5's
-#: 0.14 m z RMSE off vs 0.01 m on) and recovers slowest (section 3.4.2), and L1 on is best.
-TOMBO_K_F_WANDER = 0.05
+#: Delta k_F,i that the seed treats as an unknown mapping; rigid propellers have none. Here it is a slow
+#: random wander: relative sigma fitted as ARENA_AIR's, to the foam bar's Tombo L1-off mean recovery with
+#: that air; correlation time chosen.
+TOMBO_K_F_WANDER = 0.039
 TOMBO_K_F_WANDER_TAU_S = 2.0
 
 

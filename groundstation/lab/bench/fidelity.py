@@ -51,7 +51,7 @@ WANDER_GRID = (0.0, 0.025, 0.05, 0.075, 0.10)
 CALIBRATION_CASES = (0, 1, 2)
 #: Seeds of the fit's trials and of the evaluation's: disjoint, so the calibration bar's own rows are
 #: not scored on the trials that were fitted.
-FIT_SEEDS = range(1000, 1020)
+FIT_SEEDS = range(1000, 1030)
 #: Section 4.3.2.2's drone struck in flight.
 SEED_STRIKE = {"yaw_deg": 5.0, "tilt_deg": 22.0, "height_loss_m": 0.11}
 
@@ -341,13 +341,17 @@ def _jobs(config: str, material: str, seeds: Iterable[int], air: float, wander: 
 def _fit_1d(
     runs: Ch3Runs, config: str, material: str, grid: tuple[float, ...], make: Callable[[float], tuple[float, float]]
 ) -> tuple[float, dict[float, float]]:
-    """The grid value whose restricted mean recovery is closest (in log) to the seed's mean."""
+    """Where the restricted mean recovery over the candidates crosses the seed's mean: interpolated in log
+    between the first two candidates that bracket it, else the candidate nearest to it."""
     jobs = {v: _jobs(config, material, FIT_SEEDS, *make(v)) for v in grid}
     runs.run([j for js in jobs.values() for j in js], f"fit {material} {config}")
-    target = SEED[material][config][0]
+    target = math.log(SEED[material][config][0])
     rmst = {v: runs.survival(js)[0].restricted_mean_s() for v, js in jobs.items()}
-    best = min(grid, key=lambda v: abs(math.log(rmst[v] / target)))
-    return best, rmst
+    for x0, x1 in itertools.pairwise(grid):
+        y0, y1 = math.log(rmst[x0]), math.log(rmst[x1])
+        if (y0 - target) * (y1 - target) <= 0.0 and y0 != y1:
+            return round(x0 + (target - y0) * (x1 - x0) / (y1 - y0), 3), rmst
+    return min(grid, key=lambda v: abs(math.log(rmst[v]) - target)), rmst
 
 
 def _ch3_table(
@@ -430,10 +434,14 @@ def chapter_3(workers: int, trials: int, quick: bool) -> tuple[list[Section], di
         )
         s.body += ["", f"{trials} trials per configuration (seeds 0-{trials - 1}):", ""]
         worst_pred = 0.0
+        calib_rmst: dict[str, float] = {}
+        held_rmst: dict[str, float] = {}
         for m in materials:
             split = "predicted" if m == held else "calibration"
             lines, rmst, worst = _ch3_table(runs, m, seeds, air, wander, split)
             s.body += lines[2 if m != materials[0] else 0 :]
+            if m == calib:
+                calib_rmst = rmst
             if m == held:
                 worst_pred = worst
                 ours, seed_order = _order(rmst), _order({c: SEED[m][c][0] for c in CONFIGS})
@@ -449,6 +457,25 @@ def chapter_3(workers: int, trials: int, quick: bool) -> tuple[list[Section], di
                     )
                 held_rmst = rmst
             curves[(m, air, wander)] = {c: runs.survival(_jobs(c, m, seeds, air, wander))[0] for c in CONFIGS}
+        if not quick:
+            s.body += [
+                "",
+                f"Where the prediction misses: from the {calib} bar to the {held} bar the seed's means change by",
+                "",
+                "| configuration | seed " + f"{calib} → {held}" + " | ours (restricted means) |",
+                "|---|---|---|",
+            ]
+            for cfg in CONFIGS:
+                sa, sb = SEED[calib][cfg][0], SEED[held][cfg][0]
+                oa, ob = calib_rmst[cfg], held_rmst[cfg]
+                s.body.append(
+                    f"| {cfg} | {sa:.2f} → {sb:.2f} s ({_err(sb, sa)}) | {oa:.2f} → {ob:.2f} s ({_err(ob, oa)}) |"
+                )
+            s.body += [
+                "",
+                "With one air level and one wander level for both bars, a configuration is predicted well only "
+                "where our bar-to-bar change matches the seed's; the rows where they differ most are the misses.",
+            ]
         s.body += [
             "",
             f"- Restricted mean: the area under the Kaplan-Meier curve up to {CENSOR_AT_S:.0f} s (the record, "
@@ -525,7 +552,12 @@ def strike_in_flight(workers: int, trials: int) -> Section:
         s.body.append(f"| {name} | {SEED_STRIKE[key]} | {p50:.2f} | {p90:.2f} | {mx:.2f} | {split} |")
         summary.append(f"{name.split(' [')[0]} {p50:.2f} (seed {SEED_STRIKE[key]})")
     crashed = sum(r.crashed for r in rows)
-    s.body += ["", f"Struck {len(struck)} of {trials}; crashed {crashed}."]
+    s.body += [
+        "",
+        f"Struck {len(struck)} of {trials}; crashed {crashed}. Where the yaw misses: the emulated vehicle meets "
+        "the bar with several strikes in a row, each pushing the airframe at the rotor's hub, against a yaw "
+        "loop of a few rad/s (the attitude gains are chosen, not the seed's); the seed's drone turned little.",
+    ]
     s.summary = f"4.3.2.2: p50 {', '.join(summary)}; crashed {crashed}/{trials}"
     return s
 
