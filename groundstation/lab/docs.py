@@ -1,7 +1,9 @@
 """Generated documentation: what writes each figure, what code it depends on, and whether it is stale.
 
 Every generated file in ``docs/`` is listed in ``GENERATED`` with the make target that writes it and the
-sources whose code it ran. ``stamp`` (called by each target after it wrote its files) records the commit
+modules it runs; the sources whose code it ran are those modules and every project module they import,
+found by reading their imports (so a new module that nothing imports does not make a figure stale, and
+an edit to any module it ran does). ``stamp`` (called by each target after it wrote its files) records the commit
 and a hash of those sources in ``docs/generated.json``; ``check`` (``make docs-check``, part of
 ``make test``) recomputes the hashes and names every file whose sources changed since, with the command
 that regenerates it. It reads files only: no bench runs.
@@ -11,8 +13,10 @@ usage: python -m groundstation.lab.docs stamp TARGET | check
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import json
+import re
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -21,44 +25,31 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 STAMPS = ROOT / "docs" / "generated.json"
 
-#: What every emulated flight runs: the physics, the scenarios, the pure core.
-PHYSICS = (
-    "emulators/physics/*.py", "emulators/scenario.py", "emulators/scenarios/*.toml", "emulators/encoder_board/*.py",
-)  # fmt: skip
-CORE = ("groundstation/core/*.py",)
-#: The service between the board and the autopilot, and the emulated hardware it talks to.
-SERVICE = (
-    "groundstation/service.py", "groundstation/flight.py", "groundstation/app.py", "groundstation/io/*.py",
-    "emulators/px4.py", "emulators/hil.py", "emulators/encoder_board/*.py",
-)  # fmt: skip
+#: The scenarios every emulated flight may read (data, not imports).
+SCENARIOS = ("emulators/scenarios/*.toml", "scenarios/*.toml")
+#: The packages whose modules a generated figure can depend on.
+PACKAGES = ("groundstation", "emulators")
+_MODULE_NAME = re.compile(r"^(?:groundstation|emulators)(?:\.[A-Za-z_][A-Za-z0-9_]*)*$")
 
 
 @dataclass(frozen=True)
 class Generated:
     target: str  # the make target that writes the files
     files: tuple[str, ...]
+    #: the modules the target runs (its entry points) and data files, as globs: a ``.py`` source brings
+    #: every project module it imports, directly or not (also inside functions, and modules it starts
+    #: with ``python -m NAME``), so a figure goes stale exactly when code it ran changed
     sources: tuple[str, ...]
 
 
 GENERATED: dict[str, Generated] = {
     g.target: g
     for g in (
-        Generated(
-            "docs-sim",
-            ("docs/sim/summary.txt",),
-            (*PHYSICS, *CORE, *SERVICE, "groundstation/lab/sim.py"),
-        ),
+        Generated("docs-sim", ("docs/sim/summary.txt",), ("groundstation/lab/sim.py", *SCENARIOS)),
         Generated(
             "docs-reaction",
             ("docs/reaction/summary.txt", "docs/reaction/trials.csv"),
-            (
-                *PHYSICS,
-                *CORE,
-                "groundstation/lab/bench/reaction.py",
-                "groundstation/lab/bench/detection.py",
-                "groundstation/lab/scoring.py",
-                "groundstation/lab/sim.py",
-            ),
+            ("groundstation/lab/bench/reaction.py", *SCENARIOS),
         ),
         Generated(
             "docs-latency",
@@ -67,7 +58,7 @@ GENERATED: dict[str, Generated] = {
                 for n in ("ours_1000hz", "ours_1000hz_load", "seed_50hz", "ours_1000hz_4vehicles")
                 for ext in ("txt", "png")
             ),
-            (*PHYSICS, *CORE, *SERVICE, "groundstation/lab/bench/latency.py"),
+            ("groundstation/lab/bench/latency.py", *SCENARIOS),
         ),
         Generated(
             "docs-campaign",
@@ -78,36 +69,17 @@ GENERATED: dict[str, Generated] = {
                 "docs/campaign/boxplot_foam.png",
                 "docs/campaign/boxplot_carbon.png",
             ),
-            (
-                *PHYSICS,
-                *CORE,
-                "groundstation/lab/bench/campaign.py",
-                "groundstation/lab/bench/chapter3.py",
-                "groundstation/lab/bench/report.py",
-                "groundstation/lab/survival.py",
-            ),
+            ("groundstation/lab/bench/campaign.py", "groundstation/lab/bench/report.py"),
         ),
         Generated(
             "docs-detector",
             ("docs/detector/unseen.txt", "docs/detector/tuning.txt", "docs/detector/unseen_air.txt"),
-            (*PHYSICS, *CORE, "groundstation/lab/bench/detection.py", "groundstation/lab/scoring.py"),
+            ("groundstation/lab/bench/detection.py",),
         ),
         Generated(
             "docs-fidelity",
             ("docs/fidelity.md", "docs/fidelity_recovery.png", "docs/fidelity_summary.txt"),
-            (
-                *PHYSICS,
-                *CORE,
-                "groundstation/lab/bench/fidelity.py",
-                "groundstation/lab/bench/chapter3.py",
-                "groundstation/lab/bench/drone.py",
-                "groundstation/lab/bench/reaction.py",
-                "groundstation/lab/bench/detection.py",
-                "groundstation/lab/bench/validate_collision.py",
-                "groundstation/lab/survival.py",
-                "groundstation/lab/scoring.py",
-                "groundstation/lab/sim.py",
-            ),
+            ("groundstation/lab/bench/fidelity.py",),
         ),
         Generated(
             "docs-step",
@@ -117,14 +89,65 @@ GENERATED: dict[str, Generated] = {
                 "docs/drone/speed_collisions.txt",
                 "docs/drone/step.txt",
             ),
-            (*PHYSICS, "groundstation/lab/bench/drone.py"),
+            ("groundstation/lab/bench/drone.py",),
         ),
     )
 }
 
 
+def _module_file(root: Path, name: str) -> Path | None:
+    base = root.joinpath(*name.split("."))
+    for path in (base.with_suffix(".py"), base / "__init__.py"):
+        if path.is_file():
+            return path
+    return None
+
+
+def _package_of(root: Path, path: Path) -> str:
+    return ".".join(path.relative_to(root).parts[:-1])  # a/b/c.py and a/b/__init__.py are both in a.b
+
+
+def _imported(root: Path, path: Path) -> set[str]:
+    """The project modules ``path`` names: its imports anywhere in the file (relative ones resolved), and
+    string constants that are module names (``[sys.executable, "-m", "emulators.hil"]``)."""
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            module = node.module or ""
+            if node.level:
+                pkg = _package_of(root, path).split(".")
+                pkg = pkg[: len(pkg) - (node.level - 1)] if node.level > 1 else pkg
+                module = ".".join([*pkg, module] if module else pkg)
+            names.add(module)
+            names.update(f"{module}.{a.name}" for a in node.names)  # `from pkg import submodule`
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and _MODULE_NAME.match(node.value):
+            names.add(node.value)
+    return {n for n in names if n.split(".")[0] in PACKAGES}
+
+
+def _closure(root: Path, entries: list[Path]) -> set[Path]:
+    seen: set[Path] = set()
+    todo = list(entries)
+    while todo:
+        path = todo.pop()
+        if path in seen:
+            continue
+        seen.add(path)
+        for name in _imported(root, path):
+            parts = name.split(".")
+            for k in range(1, len(parts) + 1):  # the module and the packages it sits in
+                found = _module_file(root, ".".join(parts[:k]))
+                if found is not None and found not in seen:
+                    todo.append(found)
+    return seen
+
+
 def _sources(root: Path, patterns: tuple[str, ...]) -> list[Path]:
-    return sorted({p for pattern in patterns for p in root.glob(pattern) if p.is_file()})
+    files = {p for pattern in patterns for p in root.glob(pattern) if p.is_file()}
+    code = [p for p in files if p.suffix == ".py"]
+    return sorted(files | _closure(root, code))
 
 
 def source_hash(g: Generated, root: Path = ROOT) -> str:
