@@ -11,6 +11,7 @@ import os
 import signal
 import sys
 import tempfile
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -805,6 +806,19 @@ def cmd_bench_fidelity(args: argparse.Namespace) -> int:
     return main(args.out, args.quick, args.trials, args.workers)
 
 
+def cmd_bench_bearing(args: argparse.Namespace) -> int:
+    from groundstation.lab.bench.bearing import RATES_HZ, run, table
+
+    _build_config(args)
+    rates = (args.rate_hz,) if args.rate_hz else RATES_HZ
+    t0 = time.perf_counter()
+    results = run(args.impacts, rates, workers=args.workers)
+    print(f"Obstacle bearing from the blade angle: {args.impacts} emulated impacts per rate, "
+          f"{time.perf_counter() - t0:.0f} s")  # fmt: skip
+    print(table(results))
+    return 0
+
+
 def cmd_bench_step(args: argparse.Namespace) -> int:
     from groundstation.lab.bench.drone import step_responses
 
@@ -1161,6 +1175,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--trials", type=int, default=None, help="chapter-3 trials per configuration (30; quick 4)")
     b.add_argument("--workers", type=int, default=None, help="worker processes (all cores; quick 1)")
     b.set_defaults(func=cmd_bench_fidelity)
+
+    b = bsub.add_parser("bearing", help="obstacle bearing from the blade angle at impact, per frame rate")
+    _add_common(b)
+    b.add_argument("--impacts", type=int, default=300, help="emulated impacts per frame rate (default 300)")
+    b.add_argument("--rate-hz", type=int, default=None, help="one frame rate (default: 50, 250 and 1000)")
+    b.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    b.set_defaults(func=cmd_bench_bearing)
 
     b = bsub.add_parser("step", help="step responses of the emulated drone, plotted")
     _add_common(b)
