@@ -8,13 +8,15 @@ candidates 180 degrees apart; which half-disc an obstacle outside the airframe c
 vehicle is going, tell them apart.
 
 The onset is found between frames: before it the counts follow the pre-impact speed; after it they fall
-behind by a deficit D(t) that grows as the hub slows. Two frames after the onset fix when D began: with
-frames shorter than the impact's force pulse the hub is still decelerating (D grows quadratically), with
-longer frames it has already slowed (D grows about linearly).
+behind by a deficit D(t) that grows as the hub slows. The frames around the onset are fitted with the
+deficit a half-sine force pulse leaves (eq. 4.8's Maxwell contact is about one): it starts as a cube of
+the time since the contact, while the pulse acts, and grows linearly once the hub has slowed; its start
+is the onset, at any frame rate, though frames longer than the pulse see only its linear part.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -22,9 +24,6 @@ from dataclasses import dataclass
 TWO_PI = 2.0 * math.pi
 #: The rate must fall this far below the pre-impact rate for a frame interval to hold the onset.
 ONSET_DROP = 0.02
-#: Frame intervals at most this long see the hub still decelerating after the onset (the Tombo wing's
-#: force pulse lasts a few ms, section 4.1.1.4's Maxwell contact): the deficit is taken as quadratic.
-QUADRATIC_BELOW_S = 0.002
 #: A deficit smaller than this many counts is count noise, not the impact.
 MIN_DEFICIT_COUNTS = 6.0
 #: The baseline intervals' rates must agree within this fraction (a rotor turning steadily).
@@ -68,7 +67,7 @@ def find_onset(samples: Sequence[CountSample]) -> Onset | None:
     (at least ``BASELINE_INTERVALS`` intervals of steady rotation) and run past it."""
     if len(samples) < BASELINE_INTERVALS + 5:
         return None
-    rates = [(b.count - a.count) / (b.t_s - a.t_s) for a, b in zip(samples, samples[1:], strict=False) if b.t_s > a.t_s]
+    rates = [(b.count - a.count) / (b.t_s - a.t_s) for a, b in itertools.pairwise(samples) if b.t_s > a.t_s]
     if len(rates) != len(samples) - 1:
         return None  # time did not advance: not a stream to read
     base = sorted(rates[:BASELINE_INTERVALS])[BASELINE_INTERVALS // 2]
@@ -167,7 +166,7 @@ def estimate_bearing(
     margin = abs(scores[0] - scores[1]) / max(1, len(prior_rad))
     # Timing of the onset: at the pre-impact speed, an error of a fraction of the frame interval. The
     # interval before the onset bounds it; the fit usually lands within a tenth of it.
-    interval = next((b.t_s - a.t_s for a, b in zip(before[-2:], before[-1:], strict=False)), 0.0)
+    interval = before[-1].t_s - before[-2].t_s if len(before) >= 2 else 0.0
     sigma = min(math.pi / 2.0, 0.1 * onset.rate_cps * interval * TWO_PI / counts_per_rev + math.radians(5.0))
     return BearingEstimate(
         bearing_rad=candidates[wing],
