@@ -102,8 +102,9 @@ docs-reaction: $(STAMP)
 	$(PY) -m groundstation.lab.bench.readme_block --doc docs/benchmarks.md reaction docs/reaction/summary.txt
 	$(PY) -m groundstation.lab.docs stamp docs-reaction
 
-# docs/campaign: the chapter-5 campaign (report, summary, trials, box plots).
+# docs/campaign: the chapter-5 campaign (report, summary, trials, box plots), from scratch.
 docs-campaign: $(STAMP)
+	rm -f docs/campaign/trials.csv  # a fresh campaign on today's code, not a resumed one
 	$(VENV)/bin/tombo-gs bench collision --trials 30 --out docs/campaign
 	$(PY) -m groundstation.lab.docs stamp docs-campaign
 
