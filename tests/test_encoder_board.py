@@ -149,3 +149,35 @@ def test_physics_clocked_board_counts_evenly_between_physics_steps() -> None:
     per_ms = np.abs(deltas)
     assert np.all(np.sign(deltas) == np.sign(deltas[0]))  # never backwards
     assert per_ms.max(axis=0).max() - per_ms.min(axis=0).min() < 0.1 * per_ms.mean() + 3  # quantisation only
+
+
+def test_the_board_sends_index_frames_only_once_asked_and_latches_each_revolution() -> None:
+    """The AMT10's index channel (one pulse a revolution, wing 0 at the rotor's angle 0): the latch is the
+    counts frame's counter at the last multiple of a revolution passed, for rotors turning either way."""
+    from emulators.encoder_board import BoardSim
+    from groundstation.core.protocol import HELLO_FLAG_INDEX, Index, IndexEnable, StatusCode
+
+    class Turning:
+        def angles_at(self, t_s: float) -> np.ndarray:
+            w = 4500.0 * 2.0 * np.pi / 60.0
+            return np.array([w, -w, w, -w]) * t_s + 0.3
+
+    sim = BoardSim(Turning(), rate_hz=1000)
+    assert sim.hello().body.flags & HELLO_FLAG_INDEX
+    sim.sample(0.0)
+    assert sim.index_frame() is None  # not asked for: an old station never sees the new type
+    ack = sim.handle(Frame(0, 0, IndexEnable(1)))
+    assert ack is not None and ack.body.code == StatusCode.ACK
+    cpr = 8192
+    for k in range(1, 60):
+        counts = sim.sample(k / 1000.0).body.counts
+        index = sim.index_frame()
+        assert index is not None and isinstance(index.body, Index)
+        for i in range(4):
+            if index.body.valid >> i & 1:
+                since = (counts[i] - index.body.latched[i]) * (1 if i % 2 == 0 else -1)
+                assert 0 <= since < cpr  # less than a revolution since the latch, in the direction of turning
+    assert index.body.valid == 0x0F
+    old = BoardSim(Turning(), index_wired=False)
+    nack = old.handle(Frame(0, 0, IndexEnable(1)))
+    assert nack is not None and nack.body.code == StatusCode.NACK and old.index_frame() is None

@@ -18,6 +18,8 @@ from groundstation.core.protocol import (
     FrameType,
     Hello,
     HelloRequest,
+    Index,
+    IndexEnable,
     Ping,
     SetPpr,
     SetRate,
@@ -61,6 +63,8 @@ def frame_from_fields(fields: list[int]) -> Frame:
         FrameType.SET_PPR: lambda r: SetPpr(r[0]),
         FrameType.PING: lambda r: Ping(r[0]),
         FrameType.HELLO_REQUEST: lambda r: HelloRequest(),
+        FrameType.INDEX: lambda r: Index((r[0], r[1], r[2], r[3]), r[4]),
+        FrameType.INDEX_ENABLE: lambda r: IndexEnable(r[0]),
     }[FrameType(ftype)](rest)
     return Frame(seq, t_us, body)
 
@@ -122,6 +126,13 @@ any_frames = st.one_of(
     ),
     st.builds(Frame, st.integers(0, 0xFFFF), st.just(0), st.builds(SetRate, st.integers(0, 0xFFFF))),
     st.builds(Frame, st.integers(0, 0xFFFF), st.just(0), st.builds(Ping, st.integers(0, 0xFFFFFFFF))),
+    st.builds(
+        Frame,
+        st.integers(0, 0xFFFF),
+        st.integers(0, 0xFFFFFFFF),
+        st.builds(Index, st.tuples(i32, i32, i32, i32), st.integers(0, 0x0F)),
+    ),
+    st.builds(Frame, st.integers(0, 0xFFFF), st.just(0), st.builds(IndexEnable, st.integers(0, 1))),
 )
 
 

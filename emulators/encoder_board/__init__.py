@@ -37,6 +37,8 @@ from groundstation.core.frames import SPIN
 from groundstation.core.protocol import (
     AMT10E3_PPR,
     NUM_ROTORS,
+    HELLO_FLAG_INDEX,
+    HELLO_FLAG_X4,
     RATE_MAX_HZ,
     RATE_MIN_HZ,
     Counts,
@@ -45,6 +47,8 @@ from groundstation.core.protocol import (
     FrameDecoder,
     Hello,
     HelloRequest,
+    Index,
+    IndexEnable,
     Ping,
     SetPpr,
     SetRate,
@@ -285,6 +289,7 @@ class BoardSim:
         boot_t_us: int = 350_000,
         jitter_us: float = 0.0,
         seed: int = 0,
+        index_wired: bool = True,
     ) -> None:
         if ppr not in AMT10E3_PPR:
             raise ValueError(f"ppr={ppr} is not an AMT10E3 DIP setting; choose one of {AMT10E3_PPR}")
@@ -300,6 +305,13 @@ class BoardSim:
         self.t_s = 0.0  # simulated time since boot of the emulation
         self.config_changed = False
         self._offset: np.ndarray | None = None
+        #: The AMT10's index channel: one pulse a revolution, when wing 0 passes the rotor's angle 0 (the
+        #: board latches the count then; see firmware core tombo_index_take). Frames only once asked for.
+        self.index_wired = index_wired
+        self.index_enabled = False
+        self._prev_angles: np.ndarray | None = None
+        self._latched_raw = np.zeros(4, dtype=np.int64)
+        self._index_valid = 0
 
     @property
     def period_s(self) -> float:
@@ -315,12 +327,38 @@ class BoardSim:
         return int(self.boot_t_us + t_s * 1e6 + jitter) & 0xFFFF_FFFF
 
     def hello(self) -> Frame:
-        return Frame(self._next_seq(), self.board_time_us(self.t_s), Hello(ppr=self.ppr, rate_hz=self.rate_hz))
+        flags = HELLO_FLAG_X4 | (HELLO_FLAG_INDEX if self.index_wired else 0)
+        return Frame(
+            self._next_seq(), self.board_time_us(self.t_s), Hello(ppr=self.ppr, rate_hz=self.rate_hz, flags=flags)
+        )
+
+    def _latch_index(self, angles: np.ndarray) -> None:
+        """The index pulses passed since the previous sample, in either direction of turning."""
+        prev = self._prev_angles
+        self._prev_angles = angles.copy()
+        if prev is None or not self.index_wired:
+            return
+        n_prev, n_now = np.floor(prev / TWO_PI), np.floor(angles / TWO_PI)
+        for i in range(4):
+            if n_now[i] != n_prev[i]:
+                crossing = max(n_now[i], n_prev[i]) * TWO_PI  # the last multiple passed, going up or down
+                self._latched_raw[i] = math.floor(crossing / TWO_PI * counts_per_rev(self.ppr))
+                self._index_valid |= 1 << i
+
+    def index_frame(self) -> Frame | None:
+        """The INDEX frame that follows the latest counts frame, once the station asked for them."""
+        if not self.index_enabled:
+            return None
+        offset = self._offset if self._offset is not None else np.zeros(4, dtype=np.int64)
+        latched = _wrap_i32(np.where([(self._index_valid >> i) & 1 for i in range(4)], self._latched_raw - offset, 0))
+        return Frame(self._next_seq(), self.board_time_us(self.t_s), Index(latched, self._index_valid))
 
     def sample(self, t_s: float) -> Frame:
         """A counts frame for the rotor angles at simulated time t_s."""
         self.t_s = t_s
-        raw = quantise(self.source.angles_at(t_s), self.ppr)
+        angles = self.source.angles_at(t_s)
+        self._latch_index(angles)
+        raw = quantise(angles, self.ppr)
         if self._offset is None:
             self._offset = raw.copy()  # counters start at zero at boot
         flags = 0
@@ -342,7 +380,8 @@ class BoardSim:
             self._offset = raw[0].copy()
         wrapped = ((raw - self._offset + (1 << 31)) % (1 << 32)) - (1 << 31)
         frames = []
-        for t_s, counts in zip(np.asarray(times_s, dtype=float), wrapped.tolist(), strict=True):
+        for t_s, counts, a in zip(np.asarray(times_s, dtype=float), wrapped.tolist(), angles, strict=True):
+            self._latch_index(np.asarray(a))
             flags = 0
             if self.config_changed:
                 flags |= Flag.CONFIG_CHANGED
@@ -380,6 +419,13 @@ class BoardSim:
                 return Frame(self._next_seq(), t_us, Status(StatusCode.PONG, 0x12, tok))
             case HelloRequest():
                 return self.hello()
+            case IndexEnable(on=on):
+                if on > 1:
+                    return Frame(self._next_seq(), t_us, Status(StatusCode.NACK, 0x14, 6))
+                if on and not self.index_wired:
+                    return Frame(self._next_seq(), t_us, Status(StatusCode.NACK, 0x14, 5))
+                self.index_enabled = bool(on)
+                return Frame(self._next_seq(), t_us, Status(StatusCode.ACK, 0x14, 0))
         return Frame(self._next_seq(), t_us, Status(StatusCode.NACK, int(frame.type), 5))
 
 
@@ -695,6 +741,9 @@ class EncoderBoardServer:
                 self.stats.frames_dropped_fault += 1
                 continue
             self._send(frame)
+            index = self.sim.index_frame()
+            if index is not None:
+                self._send(index)
             self._poll_commands()
 
 
@@ -744,6 +793,9 @@ class PhysicsClockedBoard:
             self._next_t = t_s
         while self._next_t <= t_s:
             self._send(self.sim.sample(self._next_t))
+            index = self.sim.index_frame()
+            if index is not None:
+                self._send(index)
             self.stats.frames_generated += 1
             self._next_t += self.sim.period_s
         data = self.port.read()

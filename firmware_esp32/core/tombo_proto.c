@@ -105,6 +105,10 @@ int tombo_body_len(uint8_t type)
         return 4;
     case TOMBO_CMD_HELLO:
         return 0;
+    case TOMBO_TYPE_INDEX:
+        return 4 * (int)TOMBO_NUM_ROTORS + 1;
+    case TOMBO_CMD_INDEX_ENABLE:
+        return 1;
     default:
         return -1;
     }
@@ -192,6 +196,16 @@ static size_t pack_payload(const struct tombo_frame *f, uint8_t *p)
         n += 4u;
         break;
     case TOMBO_CMD_HELLO:
+        break;
+    case TOMBO_TYPE_INDEX:
+        for (unsigned i = 0; i < TOMBO_NUM_ROTORS; ++i) {
+            put_u32(p + n, i32_to_u32(f->body.index.latched[i]));
+            n += 4u;
+        }
+        p[n++] = f->body.index.valid;
+        break;
+    case TOMBO_CMD_INDEX_ENABLE:
+        p[n++] = f->body.index_on;
         break;
     default:
         return 0;
@@ -288,6 +302,15 @@ int tombo_decode_frame(const uint8_t *wire, size_t len, struct tombo_frame *fram
     case TOMBO_CMD_PING:
         f.body.token = get_u32(b);
         break;
+    case TOMBO_TYPE_INDEX:
+        for (unsigned i = 0; i < TOMBO_NUM_ROTORS; ++i) {
+            f.body.index.latched[i] = u32_to_i32(get_u32(b + 4u * i));
+        }
+        f.body.index.valid = b[4u * TOMBO_NUM_ROTORS];
+        break;
+    case TOMBO_CMD_INDEX_ENABLE:
+        f.body.index_on = b[0];
+        break;
     default: /* TOMBO_CMD_HELLO has no body */
         break;
     }
@@ -363,6 +386,22 @@ int32_t tombo_counter_read(struct tombo_counter *c, int32_t raw, int32_t resets_
     return u32_to_i32(c->total);
 }
 
+int32_t tombo_counter_peek(const struct tombo_counter *c, int32_t raw, int32_t resets_total)
+{
+    struct tombo_counter copy = *c;
+    return tombo_counter_read(&copy, raw, resets_total);
+}
+
+void tombo_index_take(struct tombo_index *index, unsigned rotor, const struct tombo_counter *c,
+                      const struct tombo_latch *latch)
+{
+    if (rotor >= TOMBO_NUM_ROTORS || !latch->pending) {
+        return;
+    }
+    index->latched[rotor] = tombo_counter_peek(c, latch->raw, latch->resets_total);
+    index->valid = (uint8_t)(index->valid | (1u << rotor));
+}
+
 uint16_t tombo_reads_per_frame(uint16_t rate_hz)
 {
     if (rate_hz == 0u || rate_hz >= TOMBO_MIN_READ_HZ) {
@@ -398,6 +437,8 @@ void tombo_board_init(struct tombo_board *board)
     board->tx_seq = 0u;
     board->config_changed = false;
     board->hello_requested = true; /* a hello goes out at boot */
+    board->index_wired = false;
+    board->index_enabled = false;
 }
 
 static void board_header(struct tombo_board *board, uint8_t type, uint32_t t_us, struct tombo_frame *out)
@@ -466,6 +507,20 @@ int tombo_board_handle_command(struct tombo_board *board, const uint8_t *wire, s
         tombo_board_hello_frame(board, now_us, reply);
         *has_reply = true;
         return TOMBO_OK;
+    case TOMBO_CMD_INDEX_ENABLE:
+        if (cmd.body.index_on > 1u) {
+            status_reply(board, now_us, TOMBO_STATUS_NACK, cmd.type, TOMBO_ERR_RANGE, reply);
+            *has_reply = true;
+            return TOMBO_ERR_RANGE;
+        }
+        if (cmd.body.index_on && !board->index_wired) {
+            /* No index channels on this board: the station keeps to the counts (the hub rule). */
+            status_reply(board, now_us, TOMBO_STATUS_NACK, cmd.type, TOMBO_ERR_TYPE, reply);
+            *has_reply = true;
+            return TOMBO_ERR_TYPE;
+        }
+        board->index_enabled = cmd.body.index_on != 0u;
+        break;
     default:
         /* A board frame sent to the board: decodable but not a command. */
         status_reply(board, now_us, TOMBO_STATUS_NACK, cmd.type, TOMBO_ERR_TYPE, reply);
@@ -500,6 +555,13 @@ void tombo_board_hello_frame(struct tombo_board *board, uint32_t t_us, struct to
     out->body.hello.ppr = board->ppr;
     out->body.hello.rate_hz = board->rate_hz;
     out->body.hello.n_rotors = TOMBO_NUM_ROTORS;
-    out->body.hello.flags = 0x01u; /* bit 0: x4 quadrature decoding */
+    out->body.hello.flags = (uint8_t)(TOMBO_HELLO_X4 | (board->index_wired ? TOMBO_HELLO_INDEX : 0u));
     board->hello_requested = false;
+}
+
+void tombo_board_index_frame(struct tombo_board *board, uint32_t t_us, const struct tombo_index *index,
+                             struct tombo_frame *out)
+{
+    board_header(board, TOMBO_TYPE_INDEX, t_us, out);
+    out->body.index = *index;
 }

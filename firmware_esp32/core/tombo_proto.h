@@ -30,11 +30,17 @@ enum tombo_frame_type {
     TOMBO_TYPE_COUNTS = 1,
     TOMBO_TYPE_HELLO = 2,
     TOMBO_TYPE_STATUS = 3,
+    TOMBO_TYPE_INDEX = 4, /* extension of v1: counts latched at the index pulses, only once asked for */
     TOMBO_CMD_SET_RATE = 0x10,
     TOMBO_CMD_SET_PPR = 0x11,
     TOMBO_CMD_PING = 0x12,
-    TOMBO_CMD_HELLO = 0x13
+    TOMBO_CMD_HELLO = 0x13,
+    TOMBO_CMD_INDEX_ENABLE = 0x14
 };
+
+/* Hello flags. */
+#define TOMBO_HELLO_X4 ((uint8_t)0x01u)    /* x4 quadrature decoding */
+#define TOMBO_HELLO_INDEX ((uint8_t)0x02u) /* the encoders' index channels are wired: INDEX can be asked for */
 
 /* Per-rotor error bits 0..3, then frame-wide bits (counts.flags). */
 #define TOMBO_FLAG_ROTOR_ERROR(i) ((uint8_t)(1u << (i)))
@@ -81,6 +87,13 @@ struct tombo_counts {
     uint8_t flags;
 };
 
+/* Per rotor, the cumulative count (the counts frame's counter) at its encoder's last index pulse;
+ * valid bit i once rotor i's index has been seen. */
+struct tombo_index {
+    int32_t latched[TOMBO_NUM_ROTORS];
+    uint8_t valid;
+};
+
 struct tombo_hello {
     uint8_t fw_major;
     uint8_t fw_minor;
@@ -108,6 +121,8 @@ struct tombo_frame {
         uint16_t rate_hz; /* TOMBO_CMD_SET_RATE */
         uint16_t ppr;     /* TOMBO_CMD_SET_PPR */
         uint32_t token;   /* TOMBO_CMD_PING */
+        struct tombo_index index;
+        uint8_t index_on; /* TOMBO_CMD_INDEX_ENABLE: 1 on, 0 off */
     } body;
 };
 
@@ -172,6 +187,25 @@ struct tombo_counter {
 
 void tombo_counter_init(struct tombo_counter *c, int32_t limit, int32_t raw, int32_t resets_total);
 int32_t tombo_counter_read(struct tombo_counter *c, int32_t raw, int32_t resets_total);
+/* The cumulative count a reading taken since the last tombo_counter_read stands for, without counting it:
+ * for a reading latched by another interrupt (the index pulse) between two reads. */
+int32_t tombo_counter_peek(const struct tombo_counter *c, int32_t raw, int32_t resets_total);
+
+/*
+ * The index pulse's latch. The index GPIO interrupt (the same priority as the PCNT overflow interrupt, so
+ * neither runs inside the other) stores the hardware counter and the resets it has seen and sets pending;
+ * the sampler, inside the critical section where it reads the counter, copies the latch and clears
+ * pending, then converts it with tombo_index_take *before* tombo_counter_read of the same sample, so the
+ * latch always lies between the counter's previous read and this one.
+ */
+struct tombo_latch {
+    int32_t raw;
+    int32_t resets_total;
+    bool pending;
+};
+
+void tombo_index_take(struct tombo_index *index, unsigned rotor, const struct tombo_counter *c,
+                      const struct tombo_latch *latch);
 
 /*
  * The counters are read at least TOMBO_MIN_READ_HZ whatever the frame rate, so
@@ -203,6 +237,8 @@ struct tombo_board {
     uint16_t max_rate_hz; /* from the UART baud rate: SET_RATE above it is refused (TOMBO_ERR_BAUD) */
     bool config_changed;
     bool hello_requested;
+    bool index_wired;   /* the encoders' index channels are connected (board_config.h) */
+    bool index_enabled; /* the station asked for INDEX frames */
 };
 
 void tombo_board_init(struct tombo_board *board);
@@ -221,6 +257,9 @@ void tombo_board_counts_frame(struct tombo_board *board, uint32_t t_us,
                               const int32_t counts[TOMBO_NUM_ROTORS], uint8_t flags,
                               struct tombo_frame *out);
 void tombo_board_hello_frame(struct tombo_board *board, uint32_t t_us, struct tombo_frame *out);
+/* An index frame (sent after the counts frame of the same sample, while index_enabled). */
+void tombo_board_index_frame(struct tombo_board *board, uint32_t t_us, const struct tombo_index *index,
+                             struct tombo_frame *out);
 /* A status frame (e.g. TOMBO_STATUS_TX_OVERRUN with the number of frames dropped). */
 void tombo_board_status_frame(struct tombo_board *board, uint32_t t_us, uint8_t code, uint8_t arg, uint32_t value,
                               struct tombo_frame *out);

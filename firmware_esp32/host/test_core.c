@@ -133,6 +133,17 @@ static void fill_fields(struct tombo_frame *f, const long long *v, int nv)
     case TOMBO_CMD_PING:
         f->body.token = (uint32_t)v[0];
         break;
+    case TOMBO_TYPE_INDEX:
+        CHECK(nv == 5);
+        for (int i = 0; i < 4; ++i) {
+            f->body.index.latched[i] = (int32_t)v[i];
+        }
+        f->body.index.valid = (uint8_t)v[4];
+        break;
+    case TOMBO_CMD_INDEX_ENABLE:
+        CHECK(nv == 1);
+        f->body.index_on = (uint8_t)v[0];
+        break;
     default:
         CHECK(nv == 0);
         break;
@@ -261,6 +272,8 @@ static size_t make_cmd(uint8_t type, uint32_t value, uint8_t *wire)
         f.body.rate_hz = (uint16_t)value;
     } else if (type == TOMBO_CMD_SET_PPR) {
         f.body.ppr = (uint16_t)value;
+    } else if (type == TOMBO_CMD_INDEX_ENABLE) {
+        f.body.index_on = (uint8_t)value;
     } else {
         f.body.token = value;
     }
@@ -440,6 +453,71 @@ static void test_random_round_trip_and_garbage(void)
     ++passed;
 }
 
+/*
+ * The index latch: taken by the index interrupt between two counter reads, converted before the second
+ * one, it is the cumulative count at the pulse -- also when the PCNT unit reset at its limit between the
+ * latch and the read, and when it reset before the latch with its overflow interrupt still pending.
+ */
+static void test_index_latch_between_reads(void)
+{
+    struct tombo_counter c;
+    struct tombo_index index = {{0, 0, 0, 0}, 0u};
+    /* Steps of less than half the limit between reads, as the sampler guarantees (TOMBO_MIN_READ_HZ). */
+    tombo_counter_init(&c, 15000, 5000, 0);
+    CHECK(tombo_counter_read(&c, 10000, 0) == 5000);
+    /* Latched at raw 14990; the unit then reaches +limit, resets to 0 (resets_total 1), read at 2000. */
+    struct tombo_latch late = {14990, 0, true};
+    tombo_index_take(&index, 2u, &c, &late);
+    CHECK(index.latched[2] == 9990 && index.valid == 0x04u);
+    CHECK(tombo_counter_read(&c, 2000, 1) == 12000);
+    CHECK(tombo_counter_read(&c, 9000, 1) == 19000);
+    CHECK(tombo_counter_read(&c, 12000, 1) == 22000);
+    /* Latched at raw 100 after a reset whose interrupt has not run (resets_total still 1). */
+    struct tombo_latch early = {100, 1, true};
+    tombo_index_take(&index, 0u, &c, &early);
+    CHECK(tombo_counter_read(&c, 400, 2) == 25400);
+    CHECK(index.latched[0] == 25100 && index.valid == 0x05u);
+    /* Not pending: nothing changes. */
+    struct tombo_latch none = {7, 2, false};
+    tombo_index_take(&index, 1u, &c, &none);
+    CHECK(index.valid == 0x05u && index.latched[1] == 0);
+    /* Peeking does not count: the next read is unchanged by it. */
+    CHECK(tombo_counter_peek(&c, 900, 2) == 25900 && tombo_counter_read(&c, 900, 2) == 25900);
+    ++passed;
+}
+
+static void test_index_frames_only_when_asked_and_wired(void)
+{
+    struct tombo_board board;
+    struct tombo_frame reply;
+    bool has_reply = false;
+    uint8_t wire[TOMBO_MAX_WIRE];
+    tombo_board_init(&board);
+    CHECK(!board.index_wired && !board.index_enabled);
+    size_t n = make_cmd(TOMBO_CMD_INDEX_ENABLE, 1u, wire);
+    /* No index channels: refused, so the station keeps to the hub rule. */
+    CHECK(tombo_board_handle_command(&board, wire, n, 1u, &reply, &has_reply) == TOMBO_ERR_TYPE);
+    CHECK(has_reply && reply.body.status.code == TOMBO_STATUS_NACK && !board.index_enabled);
+    board.index_wired = true;
+    CHECK(tombo_board_handle_command(&board, wire, n, 2u, &reply, &has_reply) == TOMBO_OK);
+    CHECK(reply.body.status.code == TOMBO_STATUS_ACK && board.index_enabled);
+    n = make_cmd(TOMBO_CMD_INDEX_ENABLE, 2u, wire);
+    CHECK(tombo_board_handle_command(&board, wire, n, 3u, &reply, &has_reply) == TOMBO_ERR_RANGE);
+    CHECK(board.index_enabled);
+    n = make_cmd(TOMBO_CMD_INDEX_ENABLE, 0u, wire);
+    CHECK(tombo_board_handle_command(&board, wire, n, 4u, &reply, &has_reply) == TOMBO_OK && !board.index_enabled);
+    tombo_board_hello_frame(&board, 5u, &reply);
+    CHECK(reply.body.hello.flags == (TOMBO_HELLO_X4 | TOMBO_HELLO_INDEX));
+    struct tombo_index index = {{8192, -8192, 1, 2}, 0x0Fu};
+    struct tombo_frame f;
+    struct tombo_frame back;
+    tombo_board_index_frame(&board, 6u, &index, &f);
+    n = tombo_encode_frame(&f, wire, sizeof wire);
+    CHECK(n > 0u && tombo_decode_frame(wire, n, &back) == TOMBO_OK && back.type == TOMBO_TYPE_INDEX);
+    CHECK(back.body.index.latched[1] == -8192 && back.body.index.valid == 0x0Fu && back.t_us == 6u);
+    ++passed;
+}
+
 int main(int argc, char **argv)
 {
     const char *vectors = argc > 1 ? argv[1] : "../core/vectors/frames.txt";
@@ -450,6 +528,8 @@ int main(int argc, char **argv)
     test_counter_read_survives_a_late_overflow_interrupt();
     test_glitch_filter_and_rate_limits_follow_the_hardware();
     test_command_parser();
+    test_index_latch_between_reads();
+    test_index_frames_only_when_asked_and_wired();
     test_random_round_trip_and_garbage();
     printf("%d passed, %d failed\n", passed, failed);
     return failed == 0 ? 0 : 1;

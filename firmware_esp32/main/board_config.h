@@ -26,4 +26,12 @@ static const int tombo_gpio_a[4] = {CONFIG_TOMBO_GPIO_ROTOR1_A, CONFIG_TOMBO_GPI
 static const int tombo_gpio_b[4] = {CONFIG_TOMBO_GPIO_ROTOR1_B, CONFIG_TOMBO_GPIO_ROTOR2_B,
                                     CONFIG_TOMBO_GPIO_ROTOR3_B, CONFIG_TOMBO_GPIO_ROTOR4_B};
 
+/* The AMT10's index (Z) channel, one pulse a revolution at a fixed blade angle: all four wired, or the
+ * board refuses INDEX_ENABLE and the station keeps to the hub rule. GPIOs 34-39 are input-only: enough. */
+static const int tombo_gpio_index[4] = {CONFIG_TOMBO_GPIO_ROTOR1_INDEX, CONFIG_TOMBO_GPIO_ROTOR2_INDEX,
+                                        CONFIG_TOMBO_GPIO_ROTOR3_INDEX, CONFIG_TOMBO_GPIO_ROTOR4_INDEX};
+#define TOMBO_INDEX_WIRED                                                                                  \
+    (CONFIG_TOMBO_GPIO_ROTOR1_INDEX >= 0 && CONFIG_TOMBO_GPIO_ROTOR2_INDEX >= 0 &&                       \
+     CONFIG_TOMBO_GPIO_ROTOR3_INDEX >= 0 && CONFIG_TOMBO_GPIO_ROTOR4_INDEX >= 0)
+
 #endif

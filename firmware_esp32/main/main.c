@@ -1,11 +1,13 @@
 /*
  * ESP-IDF glue of the Tombo encoder board: four PCNT units in x4 quadrature,
- * a periodic esp_timer that samples them, and the UART to the ground station.
+ * a periodic esp_timer that samples them, the encoders' index pulses on GPIO
+ * interrupts (when wired), and the UART to the ground station.
  * All framing, CRC, accumulation and command parsing is in core/ (host-tested).
  */
 #include <string.h>
 
 #include "board_config.h"
+#include "driver/gpio.h"
 #include "driver/pulse_cnt.h"
 #include "driver/uart.h"
 #include "esp_attr.h"
@@ -31,6 +33,9 @@ static volatile uint8_t s_pending_flags;
 static int64_t s_next_deadline_us;
 static uint16_t s_read_index; /* reads since the last frame */
 static volatile uint32_t s_tx_dropped; /* frames the full TX queue refused since the last TX_OVERRUN */
+/* The index pulses' latches (written by on_index under s_count_lock) and the counts they stand for. */
+static struct tombo_latch s_latch[TOMBO_NUM_ROTORS];
+static struct tombo_index s_index;
 
 typedef struct {
     uint8_t len;
@@ -46,6 +51,41 @@ static bool IRAM_ATTR on_watch_point(pcnt_unit_handle_t unit, const pcnt_watch_e
     portEXIT_CRITICAL_ISR(&s_count_lock);
     s_pending_flags |= TOMBO_FLAG_OVERFLOW;
     return false;
+}
+
+/* The index pulse: latch the hardware counter and the resets seen so far, together (the overflow
+ * interrupt takes the same lock); the sampler converts the latch at its next read. */
+static void IRAM_ATTR on_index(void *ctx)
+{
+    int rotor = (int)(intptr_t)ctx;
+    int raw = 0;
+    portENTER_CRITICAL_ISR(&s_count_lock);
+    if (pcnt_unit_get_count(s_units[rotor], &raw) == ESP_OK) {
+        s_latch[rotor].raw = raw;
+        s_latch[rotor].resets_total = s_resets[rotor];
+        s_latch[rotor].pending = true;
+    }
+    portEXIT_CRITICAL_ISR(&s_count_lock);
+}
+
+static void setup_index(void)
+{
+    if (!TOMBO_INDEX_WIRED) {
+        return;
+    }
+    ESP_ERROR_CHECK(gpio_install_isr_service(ESP_INTR_FLAG_IRAM));
+    for (int i = 0; i < (int)TOMBO_NUM_ROTORS; ++i) {
+        gpio_config_t cfg = {
+            .pin_bit_mask = 1ULL << tombo_gpio_index[i],
+            .mode = GPIO_MODE_INPUT,
+            .pull_up_en = GPIO_PULLUP_DISABLE,
+            .pull_down_en = GPIO_PULLDOWN_DISABLE,
+            .intr_type = GPIO_INTR_POSEDGE,
+        };
+        ESP_ERROR_CHECK(gpio_config(&cfg));
+        ESP_ERROR_CHECK(gpio_isr_handler_add(tombo_gpio_index[i], on_index, (void *)(intptr_t)i));
+    }
+    s_board.index_wired = true;
 }
 
 static bool queue_frame(const struct tombo_frame *f)
@@ -138,6 +178,9 @@ static void sample_cb(void *arg)
          * no longer land between the read and its accumulation. */
         portENTER_CRITICAL(&s_count_lock);
         esp_err_t err = pcnt_unit_get_count(s_units[i], &raw);
+        /* An index pulse since the last read: converted before this read moves the counter on. */
+        tombo_index_take(&s_index, (unsigned)i, &s_counter[i], &s_latch[i]);
+        s_latch[i].pending = false;
         counts[i] = tombo_counter_read(&s_counter[i], err == ESP_OK ? raw : s_counter[i].last_raw, s_resets[i]);
         portEXIT_CRITICAL(&s_count_lock);
         if (err != ESP_OK) {
@@ -145,6 +188,8 @@ static void sample_cb(void *arg)
         }
     }
     struct tombo_frame f;
+    struct tombo_frame idx;
+    bool send_index = false;
     portENTER_CRITICAL(&s_board_lock);
     uint16_t reads = tombo_reads_per_frame(s_board.rate_hz);
     bool send = ++s_read_index >= reads;
@@ -158,11 +203,18 @@ static void sample_cb(void *arg)
         }
         s_next_deadline_us = now + period_us;
         tombo_board_counts_frame(&s_board, (uint32_t)now, counts, flags, &f);
+        send_index = s_board.index_enabled;
+        if (send_index) {
+            tombo_board_index_frame(&s_board, (uint32_t)now, &s_index, &idx);
+        }
     }
     portEXIT_CRITICAL(&s_board_lock);
     if (send) {
         report_tx_overrun((uint32_t)now);
         (void)queue_frame(&f);
+        if (send_index) {
+            (void)queue_frame(&idx);
+        }
     }
 }
 
@@ -254,6 +306,7 @@ void app_main(void)
     for (int i = 0; i < (int)TOMBO_NUM_ROTORS; ++i) {
         setup_encoder(i, s_board.ppr);
     }
+    setup_index();
     s_tx_queue = xQueueCreate(64, sizeof(wire_msg_t));
     xTaskCreate(tx_task, "tombo_tx", 3072, NULL, 10, NULL);
     xTaskCreate(rx_task, "tombo_rx", 3072, NULL, 9, NULL);

@@ -39,10 +39,21 @@ class FrameType(enum.IntEnum):
     COUNTS = 1
     HELLO = 2
     STATUS = 3
+    #: An extension of v1 (the v1 frames above are unchanged): the count each rotor's encoder had at its
+    #: last index pulse. Sent only after the station asked for it (INDEX_ENABLE), so a station that does
+    #: not know the type never receives one; a board without index channels refuses the request.
+    INDEX = 4
     SET_RATE = 0x10
     SET_PPR = 0x11
     PING = 0x12
     HELLO_REQUEST = 0x13
+    INDEX_ENABLE = 0x14
+
+
+#: Hello flags: bit 0 x4 quadrature decoding, bit 1 the encoders' index channels are wired (INDEX frames
+#: can be asked for).
+HELLO_FLAG_X4 = 0x01
+HELLO_FLAG_INDEX = 0x02
 
 
 class StatusCode(enum.IntEnum):
@@ -93,6 +104,8 @@ _BODY: dict[FrameType, struct.Struct] = {
     FrameType.SET_PPR: struct.Struct("<H"),
     FrameType.PING: struct.Struct("<I"),
     FrameType.HELLO_REQUEST: struct.Struct("<"),
+    FrameType.INDEX: struct.Struct("<4iB"),
+    FrameType.INDEX_ENABLE: struct.Struct("<B"),
 }
 
 
@@ -139,7 +152,22 @@ class HelloRequest:
     pass
 
 
-Body = Counts | Hello | Status | SetRate | SetPpr | Ping | HelloRequest
+@dataclass(frozen=True, slots=True)
+class Index:
+    """Per rotor, the cumulative count (same counter as COUNTS) latched at its encoder's last index pulse;
+    ``valid`` has bit i set once rotor i's index has been seen. A blade's angle is then the counts since
+    the latch, modulo a revolution, plus where the index sits on the blade (a mounting constant)."""
+
+    latched: tuple[int, int, int, int]
+    valid: int = 0x0F
+
+
+@dataclass(frozen=True, slots=True)
+class IndexEnable:
+    on: int = 1
+
+
+Body = Counts | Hello | Status | SetRate | SetPpr | Ping | HelloRequest | Index | IndexEnable
 
 _TYPE_OF: dict[type, FrameType] = {
     Counts: FrameType.COUNTS,
@@ -149,6 +177,8 @@ _TYPE_OF: dict[type, FrameType] = {
     SetPpr: FrameType.SET_PPR,
     Ping: FrameType.PING,
     HelloRequest: FrameType.HELLO_REQUEST,
+    Index: FrameType.INDEX,
+    IndexEnable: FrameType.INDEX_ENABLE,
 }
 
 
@@ -238,6 +268,10 @@ def _pack_body(body: Body) -> bytes:
             return fmt.pack(t)
         case HelloRequest():
             return b""
+        case Index(latched=c, valid=v):
+            return fmt.pack(*(_to_i32(x) for x in c), v)
+        case IndexEnable(on=on):
+            return fmt.pack(on)
     raise TypeError(f"not a frame body: {body!r}")
 
 
@@ -260,7 +294,7 @@ def encode_frame(frame: Frame) -> bytes:
 
 #: A whole counts payload in one unpack: the frame that arrives 50-1000+ times a second.
 _COUNTS_PAYLOAD = struct.Struct("<BBHI4iBH")
-_BOARD_TYPES = frozenset({FrameType.COUNTS, FrameType.HELLO, FrameType.STATUS})
+_BOARD_TYPES = frozenset({FrameType.COUNTS, FrameType.HELLO, FrameType.STATUS, FrameType.INDEX})
 
 
 def decode_payload(payload: bytes) -> Frame:
@@ -299,6 +333,10 @@ def decode_payload(payload: bytes) -> Frame:
             body = SetPpr(ppr=v[0])
         case FrameType.PING:
             body = Ping(token=v[0])
+        case FrameType.INDEX:
+            body = Index(latched=(v[0], v[1], v[2], v[3]), valid=v[4])
+        case FrameType.INDEX_ENABLE:
+            body = IndexEnable(on=v[0])
         case _:
             body = HelloRequest()
     return Frame(seq=seq, t_us=t_us, body=body, version=version)

@@ -10,7 +10,7 @@ the C core, so neither implementation can drift alone. Each line:
 
 Fields per type: counts c1 c2 c3 c4 flags | hello fw_major fw_minor ppr rate_hz
 n_rotors flags | status code arg value | set_rate rate_hz | set_ppr ppr |
-ping token | hello_request (none).
+ping token | hello_request (none) | index l1 l2 l3 l4 valid | index_enable on.
 """
 
 from __future__ import annotations
@@ -28,6 +28,8 @@ from groundstation.core.protocol import (  # noqa: E402
     Frame,
     Hello,
     HelloRequest,
+    Index,
+    IndexEnable,
     Ping,
     SetPpr,
     SetRate,
@@ -53,6 +55,11 @@ GOOD: list[tuple[str, Frame]] = [
     ("cmd_set_ppr_2048", Frame(2, 0, SetPpr(2048))),
     ("cmd_ping", Frame(3, 0, Ping(0x01020304))),
     ("cmd_hello_request", Frame(0, 0, HelloRequest())),
+    ("index_all_seen", Frame(41, 20000, Index((8192, -8192, 16384, 123456789), 0x0F))),
+    ("index_none_seen", Frame(0, 0, Index((0, 0, 0, 0), 0x00))),
+    ("index_extremes", Frame(65535, 0xFFFFFFFF, Index((2147483647, -2147483648, -1, 1), 0x05))),
+    ("cmd_index_enable", Frame(4, 0, IndexEnable(1))),
+    ("cmd_index_disable", Frame(5, 0, IndexEnable(0))),
 ]
 
 
@@ -71,6 +78,10 @@ def _fields(frame: Frame) -> list[int]:
             return [b.ppr]
         case Ping():
             return [b.token]
+        case Index():
+            return [*b.latched, b.valid]
+        case IndexEnable():
+            return [b.on]
     return []
 
 
