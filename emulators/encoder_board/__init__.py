@@ -36,9 +36,9 @@ import numpy as np
 from groundstation.core.frames import SPIN
 from groundstation.core.protocol import (
     AMT10E3_PPR,
-    NUM_ROTORS,
     HELLO_FLAG_INDEX,
     HELLO_FLAG_X4,
+    NUM_ROTORS,
     RATE_MAX_HZ,
     RATE_MIN_HZ,
     Counts,
