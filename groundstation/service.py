@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import os
 import signal
 import time
@@ -22,12 +23,15 @@ from typing import Protocol
 
 from groundstation.config import Config
 from groundstation.core.detector import CollisionEvent, make_detector
-from groundstation.core.pipeline import EncoderPipeline, FrameResult
+from groundstation.core.pipeline import EncoderPipeline, FrameResult, ObstacleBearing
 from groundstation.core.protocol import (
+    HELLO_FLAG_INDEX,
     Counts,
     Frame,
+    FrameType,
     Hello,
     HelloRequest,
+    IndexEnable,
     SetPpr,
     SetRate,
     Status,
@@ -89,6 +93,8 @@ class ServiceStats:
     chunks: int = 0
     frames: int = 0
     events: list[CollisionEvent] = field(default_factory=list)
+    #: each detection's obstacle bearing, when the board sends INDEX frames
+    bearings: list[ObstacleBearing] = field(default_factory=list)
     #: processing time per frame in ns (decode + speed + detect), for the link benchmark
     frame_ns: list[int] = field(default_factory=list)
     reconnects: int = 0
@@ -125,12 +131,13 @@ class EncoderService:
         self.last_seq: int | None = None
         self.on_detection = on_detection
         self._board_asked = False  # a SET_RATE/SET_PPR went out on this connection
+        self._index_asked = False  # an INDEX_ENABLE went out on this connection
         #: results waiting for the sinks; drained by ``drain`` after the hot path of their chunk
         self._for_sinks: deque[FrameResult] = deque()
         self._bad_reported = (0.0, 0, 0)  # (monotonic time, decoder errors, speed restarts) last logged
         self._drain_scheduled = False
 
-    def send(self, body: HelloRequest | SetRate | SetPpr) -> bool:
+    def send(self, body: HelloRequest | SetRate | SetPpr | IndexEnable) -> bool:
         self._seq = (self._seq + 1) & 0xFFFF
         return self.link.write(encode_frame(Frame(self._seq, 0, body)))
 
@@ -194,6 +201,16 @@ class EncoderService:
             self.last_seq = result.frame.seq
             for sink in self.sinks:
                 self._feed(sink.on_frame, result)
+            if result.bearing is not None:
+                self.stats.bearings.append(result.bearing)
+                b = result.bearing
+                log.info(
+                    "obstacle of propeller %d at %.0f deg from its hub (body frame, +-%.0f deg)%s",
+                    b.propeller,
+                    math.degrees(b.bearing_body_rad),
+                    math.degrees(b.sigma_rad),
+                    " (wing ambiguous)" if b.ambiguous else "",
+                )
             if result.event is not None:
                 self.stats.events.append(result.event)
                 log.info(
@@ -219,6 +236,17 @@ class EncoderService:
         """The board's hello and answers: set its rate and PPR to the configured ones (once per
         connection), and confirm them from the hello that follows."""
         cfg = self.cfg
+        if isinstance(body, Hello) and body.flags & HELLO_FLAG_INDEX and not self._index_asked:
+            # Encoders with index channels: ask for the latches, so each detection gets its obstacle's
+            # bearing (core.bearing). An old board never says so and is never asked.
+            self._index_asked = True
+            self.send(IndexEnable(1))
+        if isinstance(body, Status) and body.arg == FrameType.INDEX_ENABLE:
+            if body.code == StatusCode.NACK:
+                log.warning(
+                    "the board refused INDEX frames: detections keep the hub rule", extra={"url": self.link.url}
+                )
+            return
         if isinstance(body, Hello):
             wrong = [
                 (name, want, have)
@@ -252,6 +280,7 @@ class EncoderService:
         self.drain()  # the frames before a link change reach the sinks before the change does
         if event.kind == "connected":
             self._board_asked = False
+            self._index_asked = False
             if self.link.stats.connects > 1:
                 self.stats.reconnects += 1
                 self.pipeline.reset_stream()

@@ -92,3 +92,68 @@ def test_bench_bearing_prints_one_line_per_rate(tombo_gs: list[str]) -> None:
     lines = re.findall(r"^bearing error at (\d+) Hz: median ([0-9.]+) deg, p90 ([0-9.]+) deg \(n=(\d+)\)$", out, re.M)
     assert [int(r[0]) for r in lines] == [50, 250, 1000]
     assert all(int(r[3]) == 6 for r in lines)
+
+
+def test_the_pipeline_gives_each_detection_its_bearing_from_index_frames() -> None:
+    """The service's pipeline on a board stream with INDEX frames: four rotors at hover speed, the
+    chapter-4.1 propeller of one of them struck (the bench's impact, its fine-grained angle history), the
+    others steady. After the detection the pipeline gives the obstacle's bearing from that hub in the body
+    frame; without INDEX frames (an old board) the same stream gives the same detection and no bearing."""
+    import numpy as np
+
+    from emulators.physics.propeller import PlanarObstacle, PropellerLog, TomboPropeller
+    from emulators.physics.world import MATERIALS
+    from groundstation.core.detector import make_detector
+    from groundstation.core.frames import PROPELLERS, prop_angle_to_body
+    from groundstation.core.pipeline import EncoderPipeline
+    from groundstation.core.protocol import Counts, Frame, Index
+
+    errors = []
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        rotor = int(rng.integers(0, 4))
+        spin = PROPELLERS[rotor].spin
+        w0 = 4400.0 * TWO_PI / 60.0
+        arm = prop_angle_to_body(math.atan2(PROPELLERS[rotor].y_sign, PROPELLERS[rotor].x_sign), spin)
+        bearing = (arm + rng.uniform(-1.2, 1.2)) % TWO_PI
+        p = TomboPropeller()
+        v = p.voltage_for_speed(w0)
+        p.spin_up(v)
+        p.th1 = rng.uniform(0.0, TWO_PI)
+        p.angle_total = p.th1  # the encoder's zero at wing 0's index angle
+        t_hit = 0.3 + rng.uniform(0.0, 0.01)
+        obs = PlanarObstacle(0.08, bearing, lambda t, t0=t_hit: t0 <= t < t0 + 0.04, contact=MATERIALS["foam"])
+        p.log = PropellerLog()
+        p.step(0.45, v, obs)
+        t_log, a_log = np.array(p.log.t), np.array(p.log.angle)
+        results = {True: [], False: []}
+        for with_index in (True, False):
+            pipe = EncoderPipeline(make_detector("ours"))
+            for k in range(1, 450):
+                t = k / 1000.0
+                steady = w0 * t
+                angles = [steady, steady, steady, steady]
+                angles[rotor] = float(np.interp(t, t_log, a_log))
+                counts = tuple(
+                    math.floor(spin_i * a / TWO_PI * CPR) for spin_i, a in zip((1, 1, -1, -1), angles, strict=True)
+                )
+                latched = tuple(
+                    math.floor(spin_i * (a // TWO_PI) * CPR) for spin_i, a in zip((1, 1, -1, -1), angles, strict=True)
+                )
+                r = pipe.process(Frame(k, 350_000 + k * 1000, Counts(counts)))
+                if r.event is not None:
+                    results[with_index].append(("event", r.event.propeller))
+                if r.bearing is not None:
+                    results[with_index].append(("bearing", r.bearing))
+                if with_index:
+                    pipe.process(Frame(k, 350_000 + k * 1000, Index(latched, 0x0F)))
+        events = [x for x in results[True] if x[0] == "event"]
+        assert events == [x for x in results[False] if x[0] == "event"]  # the index changes no detection
+        assert not [x for x in results[False] if x[0] == "bearing"]
+        found = [x[1] for x in results[True] if x[0] == "bearing"]
+        if events and events[0][1] == rotor + 1:
+            assert found and found[0].propeller == rotor + 1
+            truth = prop_angle_to_body(p.impact_obstacles[0][0], spin)
+            errors.append(math.degrees(angle_error_rad(found[0].bearing_body_rad, truth)))
+    assert len(errors) >= 6, errors
+    assert sorted(errors)[len(errors) // 2] < 12.0, errors

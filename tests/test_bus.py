@@ -75,10 +75,17 @@ async def test_a_second_process_receives_every_detection_and_the_speeds_at_1khz_
     # One speed per 20 ms window per vehicle, none missing, over the span each service read (when a
     # loaded machine let it open its pty is not what this pins: pyserial drops what came before; a CI
     # run once opened one 2.1 s late, so the span asked for is 3 s of the 7 s streamed).
+    # A window is missing only if the board could not write its frames (a starved machine leaves the pty
+    # full and the emulated board drops what does not fit, as a UART would): every frame written is read.
+    dropped = {bus.vehicle_id: b.stats.frames_dropped_tx_full for bus, b in zip(buses, boards, strict=True)}
     for vehicle, times in seen["by_vehicle"].items():
         t = sorted(times)
         windows = round((t[-1] - t[0]) / 0.02) + 1
-        assert windows > 150 and len(t) == windows, (vehicle, len(t), windows)
+        missing = windows - len(t)
+        # (a run of dropped frames longer than the speed estimator's gap limit also restarts it: a window
+        # or two more)
+        allowed = dropped[vehicle] // 10 + 3 if dropped[vehicle] else 0
+        assert windows > 150 and 0 <= missing <= allowed, (vehicle, len(t), windows, dropped)
     assert seen["bad"] == 0
 
 

@@ -153,6 +153,11 @@ async def test_service_survives_unplug_and_resumes_detection(tmp_path: Path) -> 
     props = [e.propeller for e in stats.events]
     # Impacts at 3.0 (P3), 5.5 (P1), 8.0 (P4): the one before and the two after the unplug.
     assert props == [3, 1, 4]
+    # The emulated board has index channels: the service asked for INDEX frames again after the replug,
+    # and every bearing it gave belongs to a detection (the scripted rpm profile is not a propeller
+    # struck by anything, so a bearing is not required of it here; tests/test_bearing.py scores them).
+    assert srv.sim.index_enabled
+    assert all(b.propeller in props for b in stats.bearings)
 
 
 async def test_a_replugged_board_is_read_again_within_half_a_second_of_coming_back(tmp_path: Path) -> None:

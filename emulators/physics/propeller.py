@@ -132,6 +132,9 @@ class TomboPropeller:
         self.supply_v = 16.8  # the pack's voltage at the ESC, kept current by the vehicle
         self.impacts = 0
         self.impact_times: list[float] = []
+        #: truth for the bearing estimate: where each impact's obstacle stood, in this rotor's plane (angle
+        #: in its spin sense from wing 0's angle at the index, i.e. th1 = 0) and its distance from the hub
+        self.impact_obstacles: list[tuple[float, float]] = []
         self.log: PropellerLog | None = None
 
     # --- steady state -----------------------------------------------------------------
@@ -301,6 +304,7 @@ class TomboPropeller:
         c.w_d = w0 * math.sqrt(1.0 - zeta * zeta)
         self.impacts += 1
         self.impact_times.append(self.t)
+        self.impact_obstacles.append((obs.angle_rad, obs.radius_m))
 
     def step(self, dt: float, voltage: float, obstacle: PlanarObstacle | None = None) -> None:
         """Advance by dt, choosing the integrator (rigid or full) as the state requires."""

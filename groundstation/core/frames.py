@@ -62,6 +62,13 @@ PROPELLERS: tuple[Propeller, ...] = (
 SPIN = np.array([p.spin for p in PROPELLERS])
 
 
+def prop_angle_to_body(angle_rad: float, spin: float) -> float:
+    """An angle in a rotor's plane measured in its own spin sense (as its encoder counts, wing 0 at 0 at
+    the index pulse) as a body FRD angle atan2(y, x), and back (the map is its own inverse): a rotor
+    turning counter-clockwise seen from above turns from x towards -y."""
+    return -spin * angle_rad
+
+
 def rotor_positions_frd(l_m: float, d_m: float) -> np.ndarray:
     """(4, 3) rotor hub positions in body FRD for lateral spacing l and longitudinal spacing d (eq. 3.8)."""
     return np.array([[p.x_sign * d_m / 2.0, p.y_sign * l_m / 2.0, 0.0] for p in PROPELLERS])

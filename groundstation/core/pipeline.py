@@ -7,11 +7,46 @@ benchmarks, and gives the same detections for the same bytes.
 
 from __future__ import annotations
 
+import math
+from collections import deque
 from dataclasses import dataclass
 
+from groundstation.core.bearing import BASELINE_INTERVALS, CountSample, estimate_bearing
 from groundstation.core.detector import CollisionEvent, Detector, SeedDetector
-from groundstation.core.protocol import Counts, Frame, FrameDecoder, Hello, counts_per_rev
+from groundstation.core.frames import PROPELLERS, prop_angle_to_body, wrap_pi
+from groundstation.core.protocol import Counts, Frame, FrameDecoder, Hello, Index, counts_per_rev
 from groundstation.core.speed import SpeedEstimator, SpeedUpdate
+
+#: Counts kept per board for timing an impact's onset after its detection [s].
+HISTORY_S = 0.25
+#: After a detection, frames are tried for the bearing this long [s], once this many have arrived after it.
+BEARING_WITHIN_S = 0.1
+BEARING_FRAMES_AFTER = 4
+#: The onset is at most this long before its detection (the detectors' latency, 50 Hz included) [s].
+ONSET_BEFORE_DETECTION_S = 0.04
+
+
+@dataclass(frozen=True, slots=True)
+class ObstacleBearing:
+    """Where the obstacle of a detection lies around the struck rotor's hub, from the blade angle at the
+    onset (``core.bearing``); only with a board that sends INDEX frames."""
+
+    propeller: int
+    onset_t_s: float  # board time of the onset
+    detected_t_s: float  # the detection it belongs to
+    #: body FRD, from the hub: the angle of the obstacle's direction, atan2(y, x) (0 forward, +pi/2 right)
+    bearing_body_rad: float
+    sigma_rad: float
+    ambiguous: bool
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "propeller": self.propeller,
+            "onset_t_s": round(self.onset_t_s, 5),
+            "bearing_body_deg": round(math.degrees(self.bearing_body_rad), 1),
+            "sigma_deg": round(math.degrees(self.sigma_rad), 1),
+            "ambiguous": self.ambiguous,
+        }
 
 
 @dataclass(frozen=True, slots=True)
@@ -19,6 +54,7 @@ class FrameResult:
     frame: Frame
     speed: SpeedUpdate | None = None
     event: CollisionEvent | None = None
+    bearing: ObstacleBearing | None = None
 
 
 class EncoderPipeline:
@@ -40,6 +76,10 @@ class EncoderPipeline:
         self.fast_speed = SpeedEstimator(counts_per_rev(ppr or 2048), fast_s) if fast_s else None
         self.hello: Hello | None = None
         self._ppr_forced = ppr is not None
+        #: the latest INDEX frame (None: the board sends none, and no bearing is estimated)
+        self.index: Index | None = None
+        self._history: deque[tuple[float, tuple[int, ...], tuple[int, ...]]] = deque()
+        self._pending: list[CollisionEvent] = []
 
     @property
     def uses_block_speeds(self) -> bool:
@@ -65,7 +105,11 @@ class EncoderPipeline:
             else:
                 rpm, t_s = update.rpm, update.t_s
             event = self.detector.update(t_s, rpm) if rpm is not None and t_s is not None else None
-            return FrameResult(frame, update, event)
+            bearing = self._track_bearing(update, body.counts, event) if self.index is not None else None
+            return FrameResult(frame, update, event, bearing)
+        if isinstance(body, Index):
+            self.index = body
+            return FrameResult(frame)
         if isinstance(body, Hello):
             self.hello = body
             if not self._ppr_forced:
@@ -74,6 +118,63 @@ class EncoderPipeline:
                     self.fast_speed.set_counts_per_revolution(counts_per_rev(body.ppr))
         return FrameResult(frame)
 
+    def _track_bearing(
+        self, update: SpeedUpdate, counts: tuple[int, ...], event: CollisionEvent | None
+    ) -> ObstacleBearing | None:
+        """Keep the recent counts with the index latches, and time the onset of each detection's impact
+        once enough frames after it have come. After the hot path's detection, never before it."""
+        assert self.index is not None
+        if update.restarted:
+            self._history.clear()
+            self._pending.clear()
+        now = update.t_s
+        self._history.append((now, counts, self.index.latched))
+        while self._history and self._history[0][0] < now - HISTORY_S:
+            self._history.popleft()
+        if event is not None:
+            self._pending.append(event)
+        for ev in list(self._pending):
+            if now - ev.t_s > BEARING_WITHIN_S or not (self.index.valid >> (ev.propeller - 1)) & 1:
+                self._pending.remove(ev)
+                continue
+            if sum(t > ev.t_s for t, _, _ in self._history) < BEARING_FRAMES_AFTER:
+                continue
+            found = self._estimate(ev)
+            if found is not None:
+                self._pending.remove(ev)
+                return found
+        return None
+
+    def _estimate(self, ev: CollisionEvent) -> ObstacleBearing | None:
+        i = ev.propeller - 1
+        # From a few frames before the latest the onset can be (the detector's latency bound) to now: an
+        # older speed change of the controller's must not be taken for the impact.
+        times = [t for t, _, _ in self._history]
+        if len(times) < 2:
+            return None
+        frame_s = (times[-1] - times[0]) / (len(times) - 1)
+        start = ev.t_s - ONSET_BEFORE_DETECTION_S - (BASELINE_INTERVALS + 2) * frame_s
+        rows = [(t, c[i], idx[i]) for t, c, idx in self._history if t >= start]
+        if len(rows) < 2:
+            return None
+        sign = 1 if rows[-1][1] >= rows[0][1] else -1  # counts run down on a rotor wired the other way
+        samples = [CountSample(t, sign * c, sign * ix) for t, c, ix in rows]
+        prop = PROPELLERS[i]
+        arm_body = math.atan2(prop.y_sign, prop.x_sign)
+        est = estimate_bearing(
+            samples, self.speed.counts_per_revolution, prior_rad=(prop_angle_to_body(arm_body, prop.spin),)
+        )
+        if est is None or not ev.t_s - ONSET_BEFORE_DETECTION_S <= est.onset.t_s <= ev.t_s:
+            return None
+        return ObstacleBearing(
+            propeller=ev.propeller,
+            onset_t_s=est.onset.t_s,
+            detected_t_s=ev.t_s,
+            bearing_body_rad=wrap_pi(prop_angle_to_body(est.bearing_rad, prop.spin)),
+            sigma_rad=est.sigma_rad,
+            ambiguous=est.ambiguous,
+        )
+
     def reset_stream(self) -> None:
         """After a reconnect: the board may have rebooted, so start the speed windows afresh."""
         self.decoder.reset_sequence()
@@ -81,3 +182,6 @@ class EncoderPipeline:
         if self.fast_speed is not None:
             self.fast_speed.reset()
         self.detector.reset()
+        self.index = None
+        self._history.clear()
+        self._pending.clear()

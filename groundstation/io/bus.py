@@ -22,6 +22,8 @@ SCHEMA_VERSION = 1
 SCHEMAS: dict[str, tuple[str, ...]] = {
     "encoders": ("t_s", "rpm"),
     "detector/event": ("t_s", "propeller", "ratio", "detector"),
+    # where the obstacle of a detection lies around the struck hub (boards with index channels only)
+    "detector/bearing": ("propeller", "bearing_body_deg", "sigma_deg"),
     "reaction/setpoint": ("kind", "waypoints", "hold"),
     # detection -> setpoint handed to the transport, over the last detections: p50/p99/max and a histogram
     "detector/latency": ("stage", "n"),
@@ -192,7 +194,7 @@ class NullBus:
 
 
 class BusSink:
-    """Service sink: encoder speeds per 20 ms window, every detection, link changes."""
+    """Service sink: encoder speeds per 20 ms window, every detection and its obstacle bearing, link changes."""
 
     def __init__(self, bus: Bus | NullBus) -> None:
         self.bus = bus
@@ -201,6 +203,8 @@ class BusSink:
         sp = result.speed
         if sp is not None and sp.block_rpm is not None:
             self.bus.publish("encoders", {"t_s": sp.block_t_s, "rpm": [round(v, 2) for v in sp.block_rpm]})
+        if result.bearing is not None:
+            self.bus.publish("detector/bearing", result.bearing.as_dict())
 
     def on_event(self, event) -> None:  # type: ignore[no-untyped-def]
         body = event.as_dict()
