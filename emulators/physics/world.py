@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from emulators.physics.params import ContactParams
+from groundstation.core.frames import prop_angle_to_body
 from emulators.physics.propeller import PlanarObstacle
 
 BLADE_TIP_M = 0.115  # 9-inch propellers (section 3.1.1)
@@ -258,7 +259,7 @@ class World:
     def _to_prop(rel_body: np.ndarray, spin: float) -> tuple[float, float]:
         """(radius, angle) in the propeller's spin sense: CCW-from-above rotors turn from x towards -y (FRD)."""
         x, y = float(rel_body[0]), float(rel_body[1])
-        return math.hypot(x, y), math.atan2(-spin * y, x)
+        return math.hypot(x, y), prop_angle_to_body(math.atan2(y, x), spin)
 
     def _bar_in_disc(
         self, bar: Bar, hub: np.ndarray, r: np.ndarray, spin: float
