@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from emulators.physics.params import ContactParams
-from groundstation.core.frames import prop_angle_to_body
 from emulators.physics.propeller import PlanarObstacle
+from groundstation.core.frames import prop_angle_to_body
 
 BLADE_TIP_M = 0.115  # 9-inch propellers (section 3.1.1)
 
