@@ -452,7 +452,7 @@ class FrameDecoder:
             self.last_error = exc
             return None
         self.stats.frames += 1
-        if isinstance(frame.body, Counts | Hello | Status):
+        if isinstance(frame.body, Counts | Hello | Status | Index):  # the board's frames share one sequence
             self._track_seq(frame.seq)
         return frame
 
