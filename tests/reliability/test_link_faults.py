@@ -54,10 +54,15 @@ def test_a_flight_with_the_board_replugged_every_second_reconnects_each_time_wit
     assert m, out.stdout
     unplugs, reconnected, worst_ms = map(int, m.groups())
     assert unplugs >= 10 and reconnected == unplugs and worst_ms <= 500, out.stdout
-    # Detection resumed between the unplugs: strikes were detected on the rotor that was struck (one that
-    # fell inside an unplug is MISSED, and the summary says so: that is the fault injected, not a bug).
+    # Detection resumed between the unplugs: strikes were detected on the rotor that was struck. One that
+    # fell inside an unplug (the first at 3 s of flight time, then every 0.5 s for 0.2 s: the emulator's
+    # schedule) or in the 50 ms before one (detected only after it) is MISSED, and the summary says so: that is the
+    # fault injected, not a bug. Where the strike falls is the real-time flight's chance.
     struck = re.findall(r"propeller (\d): detected on propeller (\d)", out.stdout)
-    assert struck and all(a == b for a, b in struck), out.stdout
+    missed = [float(t) for t in re.findall(r"t=\s*([0-9.]+) s propeller \d: MISSED", out.stdout)]
+    assert all(a == b for a, b in struck), out.stdout
+    assert all(t >= 3.0 and not 0.2 <= (t - 3.0) % 0.5 <= 0.45 for t in missed), out.stdout
+    assert struck or missed, out.stdout
     assert "vehicle: CRASHED" not in out.stdout
 
 
