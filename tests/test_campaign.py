@@ -85,13 +85,18 @@ def test_bench_collision_and_report_commands(tombo_gs: list[str], tmp_path: Path
 SEED_ORDER = (("tombo-on", 1.0, 0.1), ("rigid-on", 2.0, 0.2), ("rigid-off", 3.0, 0.3), ("tombo-off", 4.0, 0.4))
 
 
-def test_summarize_marks_an_ordering_that_differs_from_the_seed() -> None:
-    rows = [
+def seed_ordered_rows() -> list[dict[str, object]]:
+    """Three foam trials per configuration, recovering in the seed's order."""
+    return [
         {"material": "foam", "config": c, "seed": k, "onset_s": 1.0, "imu_onset_s": 1.0, "recovery_s": rec + 0.01 * k,
          "max_deviation_m": dev, "crashed": False, "wall_s": 0.1}
         for c, rec, dev in SEED_ORDER
         for k in range(3)
     ]  # fmt: skip
+
+
+def test_summarize_marks_an_ordering_that_differs_from_the_seed() -> None:
+    rows = seed_ordered_rows()
     assert summarize(rows)["foam"]["order"]["recovery_s"]["same"]
     rows[0]["recovery_s"] = rows[1]["recovery_s"] = rows[2]["recovery_s"] = 9.0
     assert not summarize(rows)["foam"]["order"]["recovery_s"]["same"]
@@ -100,12 +105,7 @@ def test_summarize_marks_an_ordering_that_differs_from_the_seed() -> None:
 def test_trials_that_never_recovered_are_censored_not_dropped() -> None:
     """tombo-on recovers fastest of those that recover, but two of its three trials never do: dropped, they
     would leave it first; censored at the record, it is last, and the report says the seed's order fails."""
-    rows = [
-        {"material": "foam", "config": c, "seed": k, "onset_s": 1.0, "imu_onset_s": 1.0, "recovery_s": rec + 0.01 * k,
-         "max_deviation_m": dev, "crashed": False, "wall_s": 0.1}
-        for c, rec, dev in SEED_ORDER
-        for k in range(3)
-    ]  # fmt: skip
+    rows = seed_ordered_rows()
     rows[1]["recovery_s"] = rows[2]["recovery_s"] = None
     c = summarize(rows)["foam"]["configs"]["tombo-on"]
     assert c["not_recovered"] == 2 and c["recovery_s"]["mean"] == pytest.approx(1.0)

@@ -152,6 +152,24 @@ static int32_t u32_to_i32(uint32_t v)
     return (int32_t)(v - 0x80000000u) - (int32_t)0x7FFFFFFF - 1;
 }
 
+/* The body of counts and index frames: one i32 per rotor, then a u8 (flags, or the valid mask). */
+static size_t put_rotors(uint8_t *p, const int32_t v[TOMBO_NUM_ROTORS], uint8_t tail)
+{
+    for (unsigned i = 0; i < TOMBO_NUM_ROTORS; ++i) {
+        put_u32(p + 4u * i, i32_to_u32(v[i]));
+    }
+    p[4u * TOMBO_NUM_ROTORS] = tail;
+    return 4u * TOMBO_NUM_ROTORS + 1u;
+}
+
+static uint8_t get_rotors(const uint8_t *b, int32_t v[TOMBO_NUM_ROTORS])
+{
+    for (unsigned i = 0; i < TOMBO_NUM_ROTORS; ++i) {
+        v[i] = u32_to_i32(get_u32(b + 4u * i));
+    }
+    return b[4u * TOMBO_NUM_ROTORS];
+}
+
 static size_t pack_payload(const struct tombo_frame *f, uint8_t *p)
 {
     size_t n = TOMBO_HEADER_LEN;
@@ -161,11 +179,7 @@ static size_t pack_payload(const struct tombo_frame *f, uint8_t *p)
     put_u32(p + 4, f->t_us);
     switch (f->type) {
     case TOMBO_TYPE_COUNTS:
-        for (unsigned i = 0; i < TOMBO_NUM_ROTORS; ++i) {
-            put_u32(p + n, i32_to_u32(f->body.counts.counts[i]));
-            n += 4u;
-        }
-        p[n++] = f->body.counts.flags;
+        n += put_rotors(p + n, f->body.counts.counts, f->body.counts.flags);
         break;
     case TOMBO_TYPE_HELLO:
         p[n++] = f->body.hello.fw_major;
@@ -198,11 +212,7 @@ static size_t pack_payload(const struct tombo_frame *f, uint8_t *p)
     case TOMBO_CMD_HELLO:
         break;
     case TOMBO_TYPE_INDEX:
-        for (unsigned i = 0; i < TOMBO_NUM_ROTORS; ++i) {
-            put_u32(p + n, i32_to_u32(f->body.index.latched[i]));
-            n += 4u;
-        }
-        p[n++] = f->body.index.valid;
+        n += put_rotors(p + n, f->body.index.latched, f->body.index.valid);
         break;
     case TOMBO_CMD_INDEX_ENABLE:
         p[n++] = f->body.index_on;
@@ -275,10 +285,7 @@ int tombo_decode_frame(const uint8_t *wire, size_t len, struct tombo_frame *fram
     const uint8_t *b = p + TOMBO_HEADER_LEN;
     switch (f.type) {
     case TOMBO_TYPE_COUNTS:
-        for (unsigned i = 0; i < TOMBO_NUM_ROTORS; ++i) {
-            f.body.counts.counts[i] = u32_to_i32(get_u32(b + 4u * i));
-        }
-        f.body.counts.flags = b[4u * TOMBO_NUM_ROTORS];
+        f.body.counts.flags = get_rotors(b, f.body.counts.counts);
         break;
     case TOMBO_TYPE_HELLO:
         f.body.hello.fw_major = b[0];
@@ -303,10 +310,7 @@ int tombo_decode_frame(const uint8_t *wire, size_t len, struct tombo_frame *fram
         f.body.token = get_u32(b);
         break;
     case TOMBO_TYPE_INDEX:
-        for (unsigned i = 0; i < TOMBO_NUM_ROTORS; ++i) {
-            f.body.index.latched[i] = u32_to_i32(get_u32(b + 4u * i));
-        }
-        f.body.index.valid = b[4u * TOMBO_NUM_ROTORS];
+        f.body.index.valid = get_rotors(b, f.body.index.latched);
         break;
     case TOMBO_CMD_INDEX_ENABLE:
         f.body.index_on = b[0];

@@ -99,15 +99,21 @@ static size_t parse_hex(const char *s, uint8_t *out, size_t cap)
     return n;
 }
 
+/* Four per-rotor values then the trailing byte, as counts and index vectors list them. */
+static uint8_t fill_rotors(int32_t out[4], const long long *v)
+{
+    for (int i = 0; i < 4; ++i) {
+        out[i] = (int32_t)v[i];
+    }
+    return (uint8_t)v[4];
+}
+
 static void fill_fields(struct tombo_frame *f, const long long *v, int nv)
 {
     switch (f->type) {
     case TOMBO_TYPE_COUNTS:
         CHECK(nv == 5);
-        for (int i = 0; i < 4; ++i) {
-            f->body.counts.counts[i] = (int32_t)v[i];
-        }
-        f->body.counts.flags = (uint8_t)v[4];
+        f->body.counts.flags = fill_rotors(f->body.counts.counts, v);
         break;
     case TOMBO_TYPE_HELLO:
         CHECK(nv == 6);
@@ -135,10 +141,7 @@ static void fill_fields(struct tombo_frame *f, const long long *v, int nv)
         break;
     case TOMBO_TYPE_INDEX:
         CHECK(nv == 5);
-        for (int i = 0; i < 4; ++i) {
-            f->body.index.latched[i] = (int32_t)v[i];
-        }
-        f->body.index.valid = (uint8_t)v[4];
+        f->body.index.valid = fill_rotors(f->body.index.latched, v);
         break;
     case TOMBO_CMD_INDEX_ENABLE:
         CHECK(nv == 1);
