@@ -57,6 +57,7 @@ from groundstation.core.errors import ConfigError
 from groundstation.core.frames import enu_to_ned, euler_from_rot, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
 from groundstation.core.mission import Command, MissionSequencer, Output, Step, VehicleView, parse_mission
 from groundstation.core.mission import Setpoint as MissionSetpoint
+from groundstation.core.pipeline import ObstacleBearing
 from groundstation.core.reactions import ReactionPlanner
 
 #: The built-in scenarios are package data (``emulators/scenarios/``): files a lab copies to start its own.
@@ -284,6 +285,19 @@ class MissionRunner:
 
     def on_collision(self, f: Flight, t_s: float, propeller: int) -> Output:
         out = self.sequencer.on_collision(t_s, propeller, self._view(f))
+        self._apply(f, out)
+        return out
+
+    def on_bearing(self, f: Flight, bearing: ObstacleBearing) -> Output:
+        """The obstacle bearing of a detection, as the flight service hands it on."""
+        out = self.sequencer.on_bearing(
+            bearing.detected_t_s,
+            bearing.propeller,
+            (bearing.bearing_body_rad, bearing.other_body_rad),
+            bearing.sigma_rad,
+            bearing.ambiguous,
+            self._view(f),
+        )
         self._apply(f, out)
         return out
 

@@ -16,6 +16,7 @@ fault injection: dropped frames, corrupted bytes, stalls and disconnects.
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import errno
 import logging
@@ -244,6 +245,54 @@ class ProfileAngles:
         return angles
 
 
+class RotorTrace:
+    """The rotor angles a flight's physics produced lately, for an encoder that samples between its steps.
+
+    Each rotor keeps its own points: the end of every physics step, and inside a step every internal
+    step of the propeller model where it stepped finer (an impact is resolved at 50 us; the physics
+    steps at 2.5 ms, in which a hover-speed rotor turns 70 degrees). A board sampling at 1 kHz then
+    reads when a wing met the obstacle, not a straight line across the step.
+    """
+
+    def __init__(self, t_s: float, angles: np.ndarray, horizon_s: float = 0.05) -> None:
+        self.horizon_s = horizon_s
+        self.t: list[list[float]] = [[t_s] for _ in range(NUM_ROTORS)]
+        self.a: list[list[float]] = [[float(x)] for x in angles]
+
+    def add_step(self, t_s: float, angles: np.ndarray, inside: list[list[tuple[float, float]] | None]) -> None:
+        """After a physics step ending at ``t_s``: the rotors' angles then, and ``inside`` the vehicle's
+        ``rotor_trace`` (None for a rotor whose angle moved evenly)."""
+        for i in range(NUM_ROTORS):
+            ts, aa = self.t[i], self.a[i]
+            for t, a in inside[i] or ():
+                if t > ts[-1] + 1e-12 and t < t_s - 1e-12:
+                    ts.append(t)
+                    aa.append(a)
+            ts.append(t_s)
+            aa.append(float(angles[i]))
+            if len(ts) > 256:
+                k = bisect.bisect_left(ts, t_s - self.horizon_s) - 1
+                if k > 0:
+                    del ts[:k], aa[:k]
+
+    def add(self, vehicle) -> None:  # type: ignore[no-untyped-def]
+        self.add_step(vehicle.state.t_s, vehicle.state.rotor_angle, vehicle.rotor_trace)
+
+    def angles_at(self, t_s: float) -> np.ndarray:
+        out = np.empty(NUM_ROTORS)
+        for i in range(NUM_ROTORS):
+            ts, aa = self.t[i], self.a[i]
+            k = bisect.bisect_left(ts, t_s)
+            if k <= 0:
+                out[i] = aa[0]
+            elif k >= len(ts):
+                out[i] = aa[-1]
+            else:
+                t0, t1 = ts[k - 1], ts[k]
+                out[i] = aa[k - 1] + (t_s - t0) / (t1 - t0) * (aa[k] - aa[k - 1])
+        return out
+
+
 class FlightAngles:
     """Rotor angles from the flight emulator, on the same clock: the encoders see the simulated rotors.
 
@@ -254,6 +303,7 @@ class FlightAngles:
     def __init__(self, flight, before_step=None) -> None:  # type: ignore[no-untyped-def]
         self.flight = flight
         self.before_step = before_step  # e.g. the mission: a callable(flight) run before each control step
+        self.trace = RotorTrace(flight.t_s, flight.state.rotor_angle)
 
     def angles_at(self, t_s: float) -> np.ndarray:
         f = self.flight
@@ -261,7 +311,8 @@ class FlightAngles:
             if self.before_step is not None:
                 self.before_step(f)
             f.step()
-        return f.state.rotor_angle.copy()
+            self.trace.add(f.vehicle)
+        return self.trace.angles_at(t_s)
 
 
 # --- the board ---------------------------------------------------------------------
@@ -751,8 +802,9 @@ class PhysicsClockedBoard:
     """The encoder board sampling a flight that someone else steps (the PX4 emulator's thread).
 
     Call ``on_physics_step(t_s)`` after every physics step: every sample time that has passed is read
-    from the rotors (angles interpolated back from the step with the rotor speeds) and written to the
+    from the rotors  and written to the
     port. The board's own clock is the physics clock, so the emulated flight and the encoders agree.
+    The angles between steps come from the physics' own finer steps where it took them (``RotorTrace``).
     """
 
     def __init__(self, flight, port: Port, rate_hz: int = 1000, ppr: int = 2048, seed: int = 0) -> None:  # type: ignore[no-untyped-def]
@@ -763,10 +815,10 @@ class PhysicsClockedBoard:
         self._decoder = FrameDecoder()
         self._next_t = 0.0
         self._hello_sent = False
+        self.trace = RotorTrace(flight.t_s, flight.state.rotor_angle)
 
     def angles_at(self, t_s: float) -> np.ndarray:
-        s = self.flight.state
-        return s.rotor_angle - SPIN * s.rotor_w * max(0.0, self.flight.t_s - t_s)
+        return self.trace.angles_at(t_s)
 
     @property
     def path(self) -> str:
@@ -787,6 +839,7 @@ class PhysicsClockedBoard:
             self.stats.frames_dropped_tx_full += 1
 
     def on_physics_step(self, t_s: float) -> None:
+        self.trace.add(self.flight.vehicle)
         if not self._hello_sent:
             self._send(self.sim.hello())
             self._hello_sent = True

@@ -136,6 +136,10 @@ class TomboPropeller:
         #: in its spin sense from wing 0's angle at the index, i.e. th1 = 0) and its distance from the hub
         self.impact_obstacles: list[tuple[float, float]] = []
         self.log: PropellerLog | None = None
+        #: (t, angle_total) after every internal step of the last ``step`` call, when the owner asks for it
+        #: (a list, not None): an encoder sampling between the owner's steps reads the hub's real motion
+        #: through an impact, not a straight line across 2.5 ms
+        self.trace: list[tuple[float, float]] | None = None
 
     # --- steady state -----------------------------------------------------------------
 
@@ -335,6 +339,8 @@ class TomboPropeller:
                     self.th2 = self.th3 = self.static_deflection(self.w1)
                     self.w2 = self.w3 = 0.0
                     self.rigid = True
+            if self.trace is not None:
+                self.trace.append((self.t, self.angle_total))
             if self.log is not None:
                 self.log.t.append(self.t)
                 self.log.w1.append(self.w1)

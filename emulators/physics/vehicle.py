@@ -110,6 +110,9 @@ class Vehicle:
             for prop_model in self.props:
                 prop_model.current_limit_a = self.config.airframe.esc_current_limit_a
         self.disc_hits: list[DiscHit | None] = [None] * 4
+        #: per rotor, (flight time, signed angle) inside the last step where the propeller model stepped
+        #: finer than it (an impact, a wing recovering); None: the angle moved evenly across the step
+        self.rotor_trace: list[list[tuple[float, float]] | None] = [None] * 4
         self.contact_impulses: list[tuple[DiscHit, np.ndarray]] = []  # (hit, impulse on the obstacle, NED)
         self._bias_fixed = tuple(float(b) for b in self.k_f_bias)
         self._bias = self._bias_fixed
@@ -285,8 +288,13 @@ class Vehicle:
             jammed = isinstance(prop, RigidPropeller) and prop.broken_t is not None
             if prop.rigid and hit is None and not jammed:
                 prop.free_step(dt, v_motor)
+                self.rotor_trace[i] = None
             else:
+                t_prop, t_flight, spin = prop.t, self.state.t_s, SPIN_F[i]
+                prop.trace = []
                 prop.step(dt, v_motor, hit.obstacle if hit is not None else None)
+                self.rotor_trace[i] = [(t_flight + (t - t_prop), spin * a) for t, a in prop.trace]
+                prop.trace = None
             w = max(0.0, prop.w1)
             w_new[i] = w
             ang_new[i] = SPIN_F[i] * prop.angle_total

@@ -176,10 +176,14 @@ def propeller_direction_enu(propeller: int, yaw_enu: float = 0.0) -> np.ndarray:
     """Unit direction (ENU, horizontal) from the body centre towards propeller 1..4, for a vehicle whose
     body x axis points along ENU yaw (0 = east). Body FLU: front-right is (+x, -y)."""
     p = PROPELLERS[propeller - 1]
-    x_flu, y_flu = p.x_sign, -p.y_sign
-    c, s = math.cos(yaw_enu), math.sin(yaw_enu)
-    v = np.array([c * x_flu - s * y_flu, s * x_flu + c * y_flu, 0.0])
-    return v / np.linalg.norm(v)
+    return body_direction_enu(math.atan2(p.y_sign, p.x_sign), yaw_enu)
+
+
+def body_direction_enu(angle_frd_rad: float, yaw_enu: float = 0.0) -> np.ndarray:
+    """Unit direction (ENU, horizontal) of a body FRD angle atan2(y, x) (0 forward, +pi/2 right), for a
+    vehicle whose body x axis points along ENU yaw: right in FRD is clockwise seen from above."""
+    heading = yaw_enu - angle_frd_rad
+    return np.array([math.cos(heading), math.sin(heading), 0.0])
 
 
 def rotate_z(v: np.ndarray | list[float] | tuple[float, ...], angle: float) -> np.ndarray:

@@ -18,7 +18,14 @@ import numpy as np
 
 from groundstation.core.errors import ConfigError
 from groundstation.core.frames import ned_to_enu
-from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, Geofence, Plan, ReactionPlanner, plan_reaction
+from groundstation.core.reactions import (
+    WAYPOINT_ACCEPTANCE_M,
+    Geofence,
+    Plan,
+    ReactionPlanner,
+    bearing_obstacle,
+    plan_reaction,
+)
 
 # --- steps -------------------------------------------------------------------------------------
 
@@ -249,7 +256,8 @@ class MissionSequencer:
         self.waypoints: list[np.ndarray] = []  # still to fly in this step (a goal, a detour)
         self.goal: np.ndarray | None = None
         self.reached: list[tuple[str, list[float]]] = []
-        self.reactions: list[tuple[float, int, str, Plan, list[float]]] = []  # t, propeller, mode, plan, x_c
+        #: t, propeller, mode, plan, x_c, yaw (ENU) at the detection
+        self.reactions: list[tuple[float, int, str, Plan, list[float], float]] = []
         self.offboard = False
         self.waiting = False
         self._step_started_s = 0.0
@@ -345,7 +353,7 @@ class MissionSequencer:
         if planned is None:
             return Output(notices=[f"collision on propeller {propeller} while {kind}: no reaction"])
         mode, plan = planned
-        self.reactions.append((t_s, propeller, mode, plan, [float(x) for x in v.position_enu]))
+        self.reactions.append((t_s, propeller, mode, plan, [float(x) for x in v.position_enu], v.yaw_enu))
         if plan.hold:
             self.waypoints = []
             self.offboard = False
@@ -358,6 +366,53 @@ class MissionSequencer:
         out = Output(reaction=planned)
         if self.waypoints:
             out.setpoint = self._set(self.waypoints[0], f"{mode} reaction to propeller {propeller}")
+        return out
+
+    def on_bearing(
+        self,
+        detected_t_s: float,
+        propeller: int,
+        candidates_body_rad: tuple[float, float],
+        sigma_rad: float,
+        ambiguous: bool,
+        v: VehicleView,
+    ) -> Output:
+        """The obstacle bearing of a detection this sequencer reacted to (it comes a few frames after the
+        detection: the onset is timed from the frames around it), with the estimator's choice of wing first.
+        The obstacle is located from the pose at the detection; a trajectory reaction still being flown is
+        planned again round it, now. A bearing for an older reaction only locates its obstacle.
+
+        Which wing: an obstacle this one merged into that a bearing already located decides (a second
+        strike from inside the airframe's outline, between two rotors, is where the estimator's prior --
+        the arm's outward half -- is wrong); else the estimator's choice, unless it could not tell, when
+        the hub rule stays."""
+        found = next(
+            (r for r in reversed(self.reactions) if r[0] == detected_t_s and r[1] == propeller), None
+        )  # fmt: skip
+        if found is None or found[3].obstacle is None:
+            return Output()
+        _, _, mode, plan, x_c, yaw = found
+        ob = plan.obstacle
+        located = [bearing_obstacle(x_c, propeller, c, sigma_rad, yaw, self.planner.l_a_m) for c in candidates_body_rad]
+        if ob.sigma_m is not None:
+            position, sigma_m = min(located, key=lambda c: float(np.linalg.norm(c[0][:2] - ob.position[:2])))
+        elif ambiguous:
+            return Output(notices=[f"bearing of propeller {propeller}'s obstacle ambiguous: the hub rule stays"])
+        else:
+            position, sigma_m = located[0]
+        latest = found is self.reactions[-1]
+        flying_it = mode == "trajectory" and latest and self.flying and isinstance(self.step, Goto) and self.offboard
+        refined = self.planner.refine(ob, position, sigma_m, v.position_enu, self.goal if flying_it else None)
+        if not flying_it:
+            return Output(notices=[f"obstacle of propeller {propeller} located from its bearing"])
+        if refined.hold or not refined.waypoints:
+            return Output(
+                notices=[f"bearing detour for propeller {propeller} not safe ({refined.reason}): kept the first"]
+            )
+        self.reactions.append((v.t_s, propeller, "bearing", refined, [float(x) for x in v.position_enu], v.yaw_enu))
+        self.waypoints = [np.asarray(w, dtype=float) for w in refined.waypoints]
+        out = Output(reaction=("bearing", refined))
+        out.setpoint = self._set(self.waypoints[0], f"detour round propeller {propeller}'s obstacle from its bearing")
         return out
 
     # --- steps ----------------------------------------------------------------------------

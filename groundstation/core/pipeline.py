@@ -38,6 +38,9 @@ class ObstacleBearing:
     bearing_body_rad: float
     sigma_rad: float
     ambiguous: bool
+    #: the other wing's candidate, 180 degrees round (the station may know better which wing it was: an
+    #: obstacle already on its map)
+    other_body_rad: float = math.nan
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -46,6 +49,7 @@ class ObstacleBearing:
             "bearing_body_deg": round(math.degrees(self.bearing_body_rad), 1),
             "sigma_deg": round(math.degrees(self.sigma_rad), 1),
             "ambiguous": self.ambiguous,
+            "other_body_deg": round(math.degrees(self.other_body_rad), 1),
         }
 
 
@@ -173,6 +177,7 @@ class EncoderPipeline:
             bearing_body_rad=wrap_pi(prop_angle_to_body(est.bearing_rad, prop.spin)),
             sigma_rad=est.sigma_rad,
             ambiguous=est.ambiguous,
+            other_body_rad=wrap_pi(prop_angle_to_body(est.candidates[1 - est.wing], prop.spin)),
         )
 
     def reset_stream(self) -> None:

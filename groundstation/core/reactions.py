@@ -8,12 +8,12 @@ flight (pi/2 = +y, the seed's trajectory experiments).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from groundstation.core.frames import ARM_LENGTH_M, propeller_direction_enu, rotate_z, wrap_pi
+from groundstation.core.frames import ARM_LENGTH_M, body_direction_enu, propeller_direction_enu, rotate_z, wrap_pi
 
 #: Section 4.3.1.1: recovery offsets per propeller in the body frame (d = 1), before rotation by yaw.
 HOVER_OFFSETS = {1: (-1.0, 1.0), 2: (1.0, -1.0), 3: (-1.0, -1.0), 4: (1.0, 1.0)}
@@ -101,6 +101,35 @@ def trajectory_reaction(
     return [x + d * away, x + d * along]
 
 
+# --- where the obstacle is: the hub rule or the blade's bearing -------------------------------------
+
+#: Table 4.2: the Tombo blade's tip is 0.115 m from the hub, its root (the hub's half-length) 0.029 m.
+BLADE_TIP_M = 0.115
+BLADE_ROOT_M = 0.029
+#: Where along the wing an obstacle met from outside is taken to be (the blade's outer two thirds, where
+#: an obstacle entering the disc from its edge meets it), and the spread of that guess [m]: the bearing
+#: gives the direction from the hub, not the distance along the wing.
+CONTACT_RADIUS_M = 0.08
+CONTACT_RADIUS_SIGMA_M = 0.03
+
+
+def bearing_obstacle(
+    x_c: Sequence[float] | np.ndarray,
+    propeller: int,
+    bearing_body_rad: float,
+    sigma_rad: float,
+    yaw: float = 0.0,
+    l_a: float = ARM_LENGTH_M,
+) -> tuple[np.ndarray, float]:
+    """The obstacle's position (ENU) and its 1-sigma horizontal uncertainty [m] from the bearing of the
+    blade that met it (``core.bearing``; body FRD, from the struck rotor's hub): on that bearing from the
+    hub, at ``CONTACT_RADIUS_M`` along the wing. The hub rule (``MapObstacle.sigma_m`` None) knows only
+    the rotor: anywhere in its disc's outer half."""
+    hub = np.asarray(x_c, dtype=float) + l_a * propeller_direction_enu(propeller, yaw)
+    position = hub + CONTACT_RADIUS_M * body_direction_enu(bearing_body_rad, yaw)
+    return position, math.hypot(CONTACT_RADIUS_SIGMA_M, CONTACT_RADIUS_M * sigma_rad)
+
+
 # --- collision map, geofence and the planner ---------------------------------------------------
 
 
@@ -113,6 +142,9 @@ class MapObstacle:
     propeller: int
     confidence: float = 1.0
     hits: int = 1
+    #: 1-sigma horizontal uncertainty of ``position`` from a blade bearing [m]; None: the hub rule (the
+    #: obstacle is put at the struck rotor's hub and the planner keeps its fixed clearance from it)
+    sigma_m: float | None = None
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -121,7 +153,19 @@ class MapObstacle:
             "propeller": self.propeller,
             "confidence": self.confidence,
             "hits": self.hits,
+            "sigma_m": None if self.sigma_m is None else round(self.sigma_m, 4),
         }
+
+    def locate(self, position: np.ndarray, sigma_m: float) -> None:
+        """A blade bearing for this obstacle: it replaces the hub rule's guess, and is averaged (inverse
+        variance) with earlier bearings."""
+        p = np.asarray(position, dtype=float)
+        if self.sigma_m is None:
+            self.position, self.sigma_m = p, sigma_m
+            return
+        w_old, w_new = 1.0 / self.sigma_m**2, 1.0 / sigma_m**2
+        self.position = (self.position * w_old + p * w_new) / (w_old + w_new)
+        self.sigma_m = math.sqrt(1.0 / (w_old + w_new))
 
 
 @dataclass
@@ -154,8 +198,11 @@ class CollisionMap:
                 return ob
         return None
 
-    def clearance_violations(self, a: np.ndarray, b: np.ndarray, clearance_m: float) -> list[MapObstacle]:
-        """Known obstacles within ``clearance_m`` (horizontally) of the segment a -> b."""
+    def clearance_violations(
+        self, a: np.ndarray, b: np.ndarray, clearance_m: float | Callable[[MapObstacle], float]
+    ) -> list[MapObstacle]:
+        """Known obstacles within ``clearance_m`` (horizontally; one figure, or one per obstacle) of the
+        segment a -> b."""
         out = []
         a2, b2 = np.asarray(a, dtype=float)[:2], np.asarray(b, dtype=float)[:2]
         ab = b2 - a2
@@ -163,7 +210,8 @@ class CollisionMap:
         for ob in self.obstacles:
             q = ob.position[:2]
             u = 0.0 if n2 < 1e-12 else min(1.0, max(0.0, float((q - a2) @ ab) / n2))
-            if np.linalg.norm(a2 + u * ab - q) < clearance_m:
+            keep = clearance_m(ob) if callable(clearance_m) else clearance_m
+            if np.linalg.norm(a2 + u * ab - q) < keep:
                 out.append(ob)
         return out
 
@@ -219,6 +267,11 @@ class ReactionPlanner:
     #: centre-to-obstacle distance a planned leg keeps: the blade tips reach 0.35 m (233 mm arm + 115 mm
     #: blade), plus margin for the estimate and for tracking error
     clearance_m: float = 0.6
+    #: an obstacle located by a blade bearing is kept at the reach (arm + blade tip), this margin for the
+    #: tracking error of a struck vehicle, and ``sigma_k`` of its uncertainty -- never more than the hub
+    #: rule's ``clearance_m``
+    tracking_margin_m: float = 0.1
+    sigma_k: float = 2.0
     geofence: Geofence = field(default_factory=Geofence)
     max_clamp_m: float = 0.3  # a reaction moved further than this by the fence is no longer the reaction
     #: a strike on a mapped obstacle this soon after its last one is the same contact (the vehicle carried
@@ -227,6 +280,44 @@ class ReactionPlanner:
     collision_map: CollisionMap = field(default_factory=CollisionMap)
     #: the obstacle the last fresh detour backs away from, and its back-off waypoint (x_r1)
     _backing_off: tuple[MapObstacle, np.ndarray] | None = field(default=None, init=False, repr=False)
+
+    def clearance_for(self, ob: MapObstacle) -> float:
+        """How far a planned leg keeps from this obstacle: the hub rule's fixed clearance, or what a located
+        obstacle's uncertainty needs."""
+        if ob.sigma_m is None:
+            return self.clearance_m
+        need = self.l_a_m + BLADE_TIP_M + self.tracking_margin_m + self.sigma_k * ob.sigma_m
+        return min(self.clearance_m, need)
+
+    def refine(
+        self,
+        ob: MapObstacle,
+        position: np.ndarray,
+        sigma_m: float,
+        x_now: np.ndarray,
+        target: np.ndarray | None,
+    ) -> Plan:
+        """A blade bearing for the obstacle a trajectory reaction goes round: put it where the bearing says
+        and plan that detour again from where the vehicle is now -- straight away from the obstacle until
+        its clearance is kept, then round it to the target -- in place of the seed's fixed one, which had
+        to allow for anywhere in the struck rotor's quadrant. ``target`` None (hovering): locate only."""
+        ob.locate(position, sigma_m)
+        if target is None:
+            return Plan([], reason="located", obstacle=ob)
+        x = np.asarray(x_now, dtype=float)
+        tgt = np.asarray(target, dtype=float)
+        keep = self.clearance_for(ob) + 0.05
+        away = x[:2] - ob.position[:2]
+        dist = math.hypot(float(away[0]), float(away[1]))
+        waypoints = []
+        if dist < keep:
+            if dist < 1e-6:  # on top of it (cannot be, the reach is larger): back away from the target
+                away, dist = x[:2] - tgt[:2], max(1e-6, float(np.linalg.norm(x[:2] - tgt[:2])))
+            waypoints.append(np.array([*(ob.position[:2] + away / dist * keep), x[2]]))
+        plan = self._safe(self._route_around([*waypoints, tgt], x), ob)
+        if plan.waypoints:
+            self._backing_off = (ob, plan.waypoints[0])
+        return plan
 
     def hover(self, x_c: np.ndarray, propeller: int, t_s: float, yaw: float = 0.0, confidence: float = 1.0) -> Plan:
         x = np.asarray(x_c, dtype=float)
@@ -305,7 +396,7 @@ class ReactionPlanner:
             for _ in range(MAX_VIAS_PER_LEG):
                 hits = [
                     ob
-                    for ob in self.collision_map.clearance_violations(prev, w, self.clearance_m)
+                    for ob in self.collision_map.clearance_violations(prev, w, self.clearance_for)
                     if not self._leaving(ob, prev, w)
                 ]
                 if not hits:
@@ -324,7 +415,9 @@ class ReactionPlanner:
         cannot be (boxed in), and then it is dropped."""
         for _ in range(3):
             near = [
-                ob for ob in self.collision_map.obstacles if np.linalg.norm(ob.position[:2] - w[:2]) < self.clearance_m
+                ob
+                for ob in self.collision_map.obstacles
+                if np.linalg.norm(ob.position[:2] - w[:2]) < self.clearance_for(ob)
             ]
             if not near:
                 return w
@@ -332,13 +425,13 @@ class ReactionPlanner:
             away = w[:2] - ob.position[:2]
             dist = float(np.linalg.norm(away))
             away = away / dist if dist > 1e-6 else np.array([1.0, 0.0])
-            w = np.array([*(ob.position[:2] + away * (self.clearance_m + 0.05)), w[2]])
+            w = np.array([*(ob.position[:2] + away * (self.clearance_for(ob) + 0.05)), w[2]])
         return None
 
     def _leaving(self, ob: MapObstacle, a: np.ndarray, b: np.ndarray) -> bool:
         """A leg that starts next to an obstacle and moves away from it is what a detour is for."""
         d_a = float(np.linalg.norm(ob.position[:2] - a[:2]))
-        return d_a < self.clearance_m and float(np.linalg.norm(ob.position[:2] - b[:2])) >= d_a
+        return d_a < self.clearance_for(ob) and float(np.linalg.norm(ob.position[:2] - b[:2])) >= d_a
 
     def _via(self, hits: list[MapObstacle], a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
         cluster = [
@@ -351,11 +444,12 @@ class ReactionPlanner:
         leg = b[:2] - a[:2]
         n = np.array([-leg[1], leg[0]]) / max(float(np.linalg.norm(leg)), 1e-9)
         prefer = 1.0 if float((b[:2] - centre) @ n) >= 0.0 else -1.0
-        radius = self.clearance_m + spread + 0.05
+        radius = max(self.clearance_for(ob) for ob in cluster) + spread + 0.05
         for side in (prefer, -prefer):
             via = np.array([*(centre + side * n * radius), b[2]])
             if all(
-                np.linalg.norm(ob.position[:2] - via[:2]) >= self.clearance_m for ob in self.collision_map.obstacles
+                np.linalg.norm(ob.position[:2] - via[:2]) >= self.clearance_for(ob)
+                for ob in self.collision_map.obstacles
             ):
                 return via
         return None

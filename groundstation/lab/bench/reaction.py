@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from emulators.encoder_board import BoardSim
+from emulators.encoder_board import BoardSim, RotorTrace
 from emulators.physics.flight import Flight, Setpoint
 from emulators.physics.world import Bar, World
 from emulators.scenario import MissionRunner, collisions
@@ -36,10 +36,10 @@ from groundstation.config import Config
 from groundstation.core.detector import DETECTORS, CollisionEvent, make_detector
 from groundstation.core.frames import enu_to_ned, euler_from_rot, ned_to_enu, wrap_pi, yaw_ned_to_enu
 from groundstation.core.mission import Goto, Hover
-from groundstation.core.pipeline import EncoderPipeline
+from groundstation.core.pipeline import EncoderPipeline, ObstacleBearing
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner
 from groundstation.flight import TICK_S
-from groundstation.lab.bench.detection import hover_bar, interpolate_angles, vehicle
+from groundstation.lab.bench.detection import hover_bar, vehicle
 from groundstation.lab.scoring import MATCH_WINDOW_S, match_detections, repeat_contacts
 from groundstation.lab.sim import arena_planner
 
@@ -57,32 +57,25 @@ AFTER_STRIKE_S = 2.0
 #: Section 4.3.2.2, the Tombo drone struck in flight: it turned at most 5 deg in yaw, tilted 22 deg and
 #: lost 0.11 m of height (the figures printed beside ours).
 SEED_STRIKE = {"yaw_deg": 5.0, "tilt_deg": 22.0, "height_loss_m": 0.11}
-
-
-class _LiveRotors:
-    """The rotor angles the physics has produced so far, for the board to sample between steps."""
-
-    def __init__(self, t_s: float, angles: np.ndarray) -> None:
-        self.t = [t_s]
-        self.a = [angles.copy()]
-
-    def add(self, t_s: float, angles: np.ndarray) -> None:
-        self.t.append(t_s)
-        self.a.append(angles.copy())
-        if len(self.t) > 4:
-            del self.t[0], self.a[0]
-
-    def angles_at(self, t_s: float) -> np.ndarray:
-        return interpolate_angles(self.t, self.a, t_s)
+#: Where the collision map puts a struck obstacle: at the struck rotor's hub, or on its blade's bearing.
+MAP_RULES = ("hub", "bearing")
 
 
 class _Rig:
     """The emulated drone with the encoder board and the service's pipeline reading it, in lock-step."""
 
-    def __init__(self, world: World, seed: int, detector: str, rate_hz: int) -> None:
+    def __init__(self, world: World, seed: int, detector: str, rate_hz: int, map_rule: str = "hub") -> None:
+        if map_rule not in MAP_RULES:
+            raise ValueError(f"map_rule must be one of {MAP_RULES}, got {map_rule!r}")
         self.f = Flight(vehicle(), world=world)
         self.seed, self.rate_hz = seed, rate_hz
         self.detector = detector
+        self.map_rule = map_rule
+        self.bearings: list[ObstacleBearing] = []  # the pipeline's, as they come (bearing rule only)
+        #: horizontal path flown since the first strike [m], and where the vehicle was then (ENU)
+        self.path_m = 0.0
+        self.strike_xy: np.ndarray | None = None
+        self._last_xy: np.ndarray | None = None
         self.strike: tuple[float, float, float] | None = None  # (flight time, yaw, height) at the first strike
         self.yaw_dev_rad = self.height_loss_m = self.tilt_rad = 0.0
 
@@ -93,6 +86,12 @@ class _Rig:
             if not any(p.impact_times for p in f.vehicle.props):
                 return
             self.strike = (f.t_s, yaw, -f.state.p[2])
+        xy = ned_to_enu(f.state.p)[:2]
+        if self._last_xy is None:
+            self.strike_xy = xy
+        else:
+            self.path_m += float(np.hypot(*(xy - self._last_xy)))
+        self._last_xy = xy
         t0, yaw0, z0 = self.strike
         if f.t_s - t0 > AFTER_STRIKE_S:
             return
@@ -102,8 +101,10 @@ class _Rig:
 
     def start_encoders(self) -> None:
         f = self.f
-        self.live = _LiveRotors(f.t_s, f.state.rotor_angle)
+        self.live = RotorTrace(f.t_s, f.state.rotor_angle)
         self.board = BoardSim(self.live, rate_hz=self.rate_hz, ppr=2048, seed=self.seed)
+        # With the bearing rule the station asks the board for its index latches, as the service does.
+        self.board.index_enabled = self.map_rule == "bearing"
         self.t_boot = self.board.boot_t_us / 1e6
         self.pipe = EncoderPipeline(make_detector(self.detector))
         self.next_sample = f.t_s
@@ -113,13 +114,18 @@ class _Rig:
         f = self.f
         f.step()
         self._follow_strike()
-        self.live.add(f.t_s, f.state.rotor_angle)
+        self.live.add(f.vehicle)
         events = []
         while self.next_sample <= f.t_s:
             res = self.pipe.process(self.board.sample(self.next_sample))
+            index = self.board.index_frame()
+            if index is not None:
+                self.pipe.process(index)
             self.next_sample += 1.0 / self.rate_hz
             if res.event is not None:
                 events.append(res.event)
+            if res.bearing is not None:
+                self.bearings.append(res.bearing)
         return events
 
     @property
@@ -130,8 +136,24 @@ class _Rig:
     def pose_enu(self) -> tuple[np.ndarray, float]:
         return ned_to_enu(self.f.state.p), yaw_ned_to_enu(euler_from_rot(self.f.state.r)[2])
 
+    def detour_m(self, goal_enu: np.ndarray) -> float | None:
+        """Path flown from the first strike to the target beyond the straight line between them [m]."""
+        if self.strike_xy is None or self._last_xy is None:
+            return None
+        return (
+            self.path_m
+            + float(np.hypot(*(goal_enu[:2] - self._last_xy)))
+            - float(np.hypot(*(goal_enu[:2] - self.strike_xy)))
+        )
+
     def result(
-        self, kind: str, first_event: CollisionEvent | None, reached_at: float | None, repeats: int, crashed: bool
+        self,
+        kind: str,
+        first_event: CollisionEvent | None,
+        reached_at: float | None,
+        repeats: int,
+        crashed: bool,
+        detour_m: float | None = None,
     ) -> ReactionResult:
         """The trial's row: the ground truth of its first collision, and whether ``first_event`` was it."""
         episodes = collisions(self.f)
@@ -158,6 +180,9 @@ class _Rig:
             yaw_dev_deg=None if self.strike is None else round(math.degrees(self.yaw_dev_rad), 2),
             height_loss_m=None if self.strike is None else round(self.height_loss_m, 3),
             tilt_deg=None if self.strike is None else round(math.degrees(self.tilt_rad), 2),
+            map_rule=self.map_rule,
+            detour_m=None if detour_m is None else round(detour_m, 3),
+            bearings=len(self.bearings),
         )
 
 
@@ -180,6 +205,11 @@ class ReactionResult:
     yaw_dev_deg: float | None = None
     height_loss_m: float | None = None
     tilt_deg: float | None = None
+    #: where the map puts a struck obstacle: "hub" (the struck rotor's hub, fixed clearance) or "bearing"
+    map_rule: str = "hub"
+    #: pass: path flown from the first strike to the target beyond the straight line [m] (reached only)
+    detour_m: float | None = None
+    bearings: int = 0  # obstacle bearings the pipeline produced
 
 
 def run_reaction_trial(
@@ -235,14 +265,16 @@ def run_pass_trial(
     timeout_s: float = 30.0,
     offset_m: float | None = None,
     speed_mps: float | None = None,
+    map_rule: str = "hub",
 ) -> ReactionResult:
     """The HIL scenario's second half in lock-step: from hover at [0.5, 0, 1] (ENU) to [0.5, 5, 1] past the
     heavy hanging bar the front-left rotor sweeps, flown by the service's mission sequencer (its goto,
     its trajectory reactions, its waypoint sequencing). Random per seed: the bar's offset from the path
-    and the cruise speed."""
+    and the cruise speed. ``map_rule`` "bearing": the board sends its index latches and every obstacle
+    bearing goes to the sequencer, as the flight service hands it on."""
     rng = np.random.default_rng(5000 + seed)
     world = World()
-    rig = _Rig(world, seed, detector, rate_hz)
+    rig = _Rig(world, seed, detector, rate_hz, map_rule)
     f = rig.f
     start, goal = np.array([0.5, 0.0, 1.0]), np.array([0.5, 5.0, 1.0])
     f.arm()
@@ -263,12 +295,16 @@ def run_pass_trial(
     reached_at: float | None = None
     crashed = False
     t_end = f.t_s + timeout_s
+    used = 0
     while f.t_s < t_end:
         runner(f)
         for event in rig.step():
             first_event = first_event or event
             events.append(event)
             runner.on_collision(f, event.t_s, event.propeller)
+        while rig.bearings[used:]:
+            runner.on_bearing(f, rig.bearings[used])
+            used += 1
         if runner.sequencer.state == "done":
             reached_at = f.t_s
             break
@@ -281,7 +317,8 @@ def run_pass_trial(
     impacts = [(t + rig.t_boot, p) for t, p in collisions(f)]
     matched, _, _ = match_detections(impacts, events)
     repeats = repeat_contacts(strikes, [t - rig.t_boot for t, _, _ in matched])
-    return rig.result("pass", first_event, reached_at, len(repeats), crashed)
+    detour = rig.detour_m(goal) if reached_at is not None else None
+    return rig.result("pass", first_event, reached_at, len(repeats), crashed, detour)
 
 
 def _trial(job: tuple[str, int, str, int]) -> ReactionResult:
