@@ -816,6 +816,18 @@ def cmd_bench_bearing(args: argparse.Namespace) -> int:
     print(f"Obstacle bearing from the blade angle: {args.impacts} emulated impacts per rate, "
           f"{time.perf_counter() - t0:.0f} s")  # fmt: skip
     print(table(results))
+    if args.flights:
+        from groundstation.core.detector import DETECTORS
+        from groundstation.lab.bench.bearing import flights_table, run_flights
+
+        detectors = tuple(d.strip() for d in args.detectors.split(",") if d.strip())
+        unknown = [d for d in detectors if d not in DETECTORS]
+        if unknown:
+            raise ConfigError(f"unknown detector {unknown[0]!r} in --detectors; known: {', '.join(sorted(DETECTORS))}")
+        t0 = time.perf_counter()
+        flown = run_flights(args.flights, detectors, workers=args.workers)
+        print(f"({len(flown)} pass flights in {time.perf_counter() - t0:.0f} s)")
+        print(flights_table(flown))
     return 0
 
 
@@ -1181,6 +1193,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--impacts", type=int, default=300, help="emulated impacts per frame rate (default 300)")
     b.add_argument("--rate-hz", type=int, default=None, help="one frame rate (default: 50, 250 and 1000)")
     b.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    b.add_argument(
+        "--flights", type=int, default=0, help="also fly this many pass flights per rule: hub rule vs bearing (0: none)"
+    )
+    b.add_argument("--detectors", default="ours", help="detectors for the pass flights, comma-separated (ours)")
     b.set_defaults(func=cmd_bench_bearing)
 
     b = bsub.add_parser("step", help="step responses of the emulated drone, plotted")

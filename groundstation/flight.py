@@ -40,7 +40,7 @@ from groundstation.core.mission import (
     fence_violations,
     step_table,
 )
-from groundstation.core.pipeline import FrameResult
+from groundstation.core.pipeline import FrameResult, ObstacleBearing
 from groundstation.core.preflight import Finding, Limits, judge
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, Plan, ReactionPlanner
 from groundstation.io.autopilot import AutopilotBridge, AutopilotCommandError
@@ -186,6 +186,8 @@ class HILService:
             store.add_link_incident(self.flight, "service", "restarted", "the previous service stopped without "
                                     "closing the flight")  # fmt: skip
         self._pending: dict[int, tuple[list[float], Output, StageStamps]] = {}  # id(event) -> hot-path result
+        #: id(bearing) -> where the vehicle was and what the sequencer made of it
+        self._pending_bearings: dict[int, tuple[list[float], Output]] = {}
         self._tasks: set[asyncio.Task[Any]] = set()
         self._mission_task: asyncio.Task[None] | None = None
         self.failure: str | None = None
@@ -218,9 +220,73 @@ class HILService:
     # --- the hot path -----------------------------------------------------------------------
 
     def _on_detection(self, result: FrameResult, stamps: StageStamps) -> None:
-        """Detection -> plan -> setpoint on the transport, synchronously; bookkeeping goes to the tap."""
-        event = result.event
-        assert event is not None
+        """Detection -> plan -> setpoint on the transport, synchronously; bookkeeping goes to the tap. An
+        obstacle bearing (a few frames after its detection) takes the same path: the detour it plans is
+        on the transport before anything records it."""
+        if result.event is not None:
+            self._react(result.event, stamps)
+        if result.bearing is not None:
+            self._on_bearing(result.bearing)
+
+    def _on_bearing(self, bearing: ObstacleBearing) -> None:
+        b = bearing
+        v = self.view()
+        out = self.sequencer.on_bearing(
+            b.detected_t_s, b.propeller, (b.bearing_body_rad, b.other_body_rad), b.sigma_rad, b.ambiguous, v
+        )
+        if out.setpoint is not None:
+            try:
+                self.bridge.send_setpoint(out.setpoint)
+            except AutopilotCommandError as exc:
+                out.notices.append(f"bearing detour setpoint not sent: {exc} (the keep-alive stream resends it)")
+        self._own(self._commands(out.commands))
+        self._pending_bearings[id(bearing)] = ([float(x) for x in v.position_enu], out)
+
+    def _record_bearing(self, bearing: ObstacleBearing) -> None:
+        """After its setpoint left: the located obstacle and the detour planned from it, stored and published."""
+        x_now, out = self._pending_bearings.pop(id(bearing), ([], Output()))
+        for notice in out.notices:
+            log.info("%s", notice)
+        if out.reaction is None:
+            return
+        mode, plan = out.reaction
+        event = next(
+            (r.event for r in reversed(self.reactions)
+             if r.event.t_s == bearing.detected_t_s and r.event.propeller == bearing.propeller),
+            None,
+        )  # fmt: skip
+        if event is not None:
+            self.reactions.append(ReactionRecord(event, x_now, plan, mode, {}))
+        wps = [[float(v) for v in w] for w in plan.waypoints]
+        self.store.add_reaction(self.flight, None, mode, wps, plan.hold, plan.reason)
+        if plan.obstacle is not None:
+            ob = plan.obstacle
+            self.store.add_obstacle(
+                self.flight, ob.t_s, ob.propeller, [float(v) for v in ob.position], ob.confidence, ob.hits
+            )
+        self.bus.publish(
+            "reaction/setpoint",
+            {
+                "kind": mode,
+                "waypoints": wps,
+                "hold": plan.hold,
+                "reason": plan.reason,
+                "t_s": bearing.detected_t_s,
+                "propeller": bearing.propeller,
+                "obstacle": None if plan.obstacle is None else [float(v) for v in plan.obstacle.position],
+                "x_c": x_now,
+                "obstacle_sigma_m": None if plan.obstacle is None else plan.obstacle.sigma_m,
+            },
+        )
+        log.info(
+            "obstacle of propeller %d located from its bearing at %s (+-%.3f m): detour via %s",
+            bearing.propeller,
+            None if plan.obstacle is None else np.round(plan.obstacle.position, 3).tolist(),
+            math.nan if plan.obstacle is None or plan.obstacle.sigma_m is None else plan.obstacle.sigma_m,
+            [np.round(w, 3).tolist() for w in plan.waypoints],
+        )
+
+    def _react(self, event: CollisionEvent, stamps: StageStamps) -> None:
         v = self.view()
         out = self.sequencer.on_collision(event.t_s, event.propeller, v)
         stamps.planned_ns = time.monotonic_ns()
@@ -561,6 +627,8 @@ class _EventTap:
         sp = result.speed
         if sp is not None and sp.block_rpm is not None and sp.block_t_s is not None:
             self.hil.recent_speeds.append((round(sp.block_t_s, 4), *(round(v, 1) for v in sp.block_rpm)))
+        if result.bearing is not None:
+            self.hil._record_bearing(result.bearing)
 
     def on_event(self, event: CollisionEvent) -> None:
         self.hil._record_detection(event)
@@ -587,7 +655,7 @@ class ServiceAdapter:
 
     def status(self) -> dict[str, Any]:
         h = self.hil
-        last = h.reactions[-1].stages_ms if h.reactions else None
+        last = next((r.stages_ms for r in reversed(h.reactions) if r.stages_ms), None)  # a detection's, not a bearing's
         return {
             "vehicle_id": h.cfg.vehicle_id,
             "flight": h.flight,

@@ -1,10 +1,11 @@
 """The encoder service: link -> decoder -> speed -> detector, the hot hand-off, then the sinks.
 
-Each detection goes to ``on_detection`` (the flight service's reaction path) the moment the detector
-returns it, with its stage timestamps; the sinks (store tap, bus, console, JSON lines, live table) are
-fed afterwards from a queue drained on the next turn of the loop, so nothing they do delays a
-reaction. Sinks are null objects when off, never ``if enabled`` checks in the hot path. The first
-SIGINT/SIGTERM drains (stops reading, flushes the raw log, closes the port); the second forces exit.
+Each detection, and each obstacle bearing, goes to ``on_detection`` (the flight service's reaction
+path) the moment the pipeline returns it, with its stage timestamps; the sinks (store tap, bus,
+console, JSON lines, live table) are fed afterwards from a queue drained on the next turn of the
+loop, so nothing they do delays a reaction. Sinks are null objects when off, never ``if enabled``
+checks in the hot path. The first SIGINT/SIGTERM drains (stops reading, flushes the raw log, closes
+the port); the second forces exit.
 """
 
 from __future__ import annotations
@@ -150,7 +151,7 @@ class EncoderService:
             if type(frame.body) is not Counts:
                 self._board_frame(frame.body)
             result = self.pipeline.process(frame)
-            if result.event is not None and self.on_detection is not None:
+            if (result.event is not None or result.bearing is not None) and self.on_detection is not None:
                 stamps = StageStamps(chunk.t_mono_ns or decoded_ns, decoded_ns, time.monotonic_ns())
                 self.on_detection(result, stamps)
             self._for_sinks.append(result)

@@ -86,12 +86,35 @@ def test_an_emulated_impact_read_at_1khz_points_at_the_obstacle() -> None:
 
 def test_bench_bearing_prints_one_line_per_rate(tombo_gs: list[str]) -> None:
     out = subprocess.run(
-        [*tombo_gs, "bench", "bearing", "--impacts", "6", "--workers", "1"],
+        [*tombo_gs, "bench", "bearing", "--impacts", "6", "--workers", "1", "--flights", "1"],
         capture_output=True, text=True, timeout=300, check=True,
     ).stdout  # fmt: skip
     lines = re.findall(r"^bearing error at (\d+) Hz: median ([0-9.]+) deg, p90 ([0-9.]+) deg \(n=(\d+)\)$", out, re.M)
     assert [int(r[0]) for r in lines] == [50, 250, 1000]
     assert all(int(r[3]) == 6 for r in lines)
+    # One pass flight per rule, hub rule and bearing, on the same seed.
+    rows = re.findall(r"^ours\s+(hub|bearing)\s+1\s+1/1\s+0\s+0\s+([0-9.]+) / ", out, re.M)
+    assert [r[0] for r in rows] == ["hub", "bearing"], out
+    assert float(rows[1][1]) < float(rows[0][1])
+    assert re.search(r"^detour with the bearing \(ours\): -?\d+ % shorter \(p50\)$", out, re.M)
+    bad = subprocess.run([*tombo_gs, "bench", "bearing", "--flights", "1", "--detectors", "psychic"],
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert bad.returncode != 0 and "unknown detector 'psychic'" in bad.stderr
+
+
+def test_a_rotor_its_controller_slows_gets_no_bearing() -> None:
+    """After a strike the other rotors rebalance, and a detector may flag one of them: its rate falls a
+    few per cent over milliseconds, where a struck Tombo hub loses a quarter. No bearing for that."""
+    rate = 600_000.0  # counts per second, hover speed at 2048 PPR
+    samples = []
+    t, count = 0.0, 0.0
+    for k in range(40):
+        slowing = 0.0 if k < 20 else min(0.04, 0.004 * (k - 20))  # 4 % in 10 ms: the motor's time constant
+        count += rate * (1.0 - slowing) * 0.001
+        t += 0.001
+        samples.append(CountSample(t, int(count), 0))
+    assert find_onset(samples) is not None  # it is a slowing the onset finder sees ...
+    assert estimate_bearing(samples, 8192) is None  # ... and not an obstacle's
 
 
 def test_the_pipeline_gives_each_detection_its_bearing_from_index_frames() -> None:

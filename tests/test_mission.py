@@ -112,6 +112,42 @@ def test_a_collision_during_a_goto_detours_and_still_ends_at_the_goal() -> None:
     assert out.setpoint is not None and np.allclose(out.setpoint.position_enu, seq.waypoints[0])
 
 
+def test_a_bearing_after_a_goto_detection_replans_the_detour_round_the_located_obstacle() -> None:
+    """The bearing comes a few frames after its detection: the sequencer locates the obstacle from the pose
+    at the detection and flies a new detour at once; the wing an already located obstacle points at wins
+    over the estimator's; an ambiguous first bearing keeps the hub rule."""
+    seq = airborne([Goto((0.0, 1.5, 1.0))])
+    seq.on_collision(3.0, 2, view(3.0, y=0.3, z=1.0))  # propeller 2 faces +y at yaw 0: ahead
+    first = [w.copy() for w in seq.waypoints]
+    ob = seq.reactions[-1][3].obstacle
+    assert ob is not None and ob.sigma_m is None
+    # Ambiguous, and nothing located yet: the hub rule's detour stays.
+    out = seq.on_bearing(3.0, 2, (math.radians(-135.0), math.radians(45.0)), 0.1, True, view(3.004, y=0.3, z=1.0))
+    assert out.setpoint is None and "ambiguous" in out.notices[0]
+    assert all(np.allclose(a, b) for a, b in zip(seq.waypoints, first, strict=True)) and ob.sigma_m is None
+    # Sure: the obstacle is on the blade's bearing, the detour planned again from here.
+    out = seq.on_bearing(3.0, 2, (math.radians(-135.0), math.radians(45.0)), 0.1, False, view(3.004, y=0.3, z=1.0))
+    assert out.reaction is not None and out.reaction[0] == "bearing" and out.setpoint is not None
+    assert ob.sigma_m is not None and np.allclose(out.setpoint.position_enu, seq.waypoints[0])
+    assert np.allclose(seq.waypoints[-1], [0.0, 1.5, 1.0])
+    # A bearing for no reaction of this sequencer changes nothing.
+    assert seq.on_bearing(9.0, 1, (0.0, math.pi), 0.1, False, view(9.0)).setpoint is None
+
+    # Hovering: a bearing only locates. A second strike on that obstacle, its bearing given with the wrong
+    # wing first (an obstacle between two rotors, where the arm's outward half is the wrong prior): the
+    # located obstacle decides.
+    seq = airborne([Hover(10.0)])
+    seq.on_collision(3.0, 3, view(3.0, z=1.0))
+    out = seq.on_bearing(3.0, 3, (math.radians(-60.0), math.radians(120.0)), 0.1, False, view(3.004, z=1.0))
+    assert out.setpoint is None and "located" in out.notices[0]
+    ob = seq.reactions[-1][3].obstacle
+    located = ob.position.copy()
+    seq.on_collision(4.0, 3, view(4.0, x=0.02, z=1.0))
+    assert seq.reactions[-1][3].obstacle is ob
+    seq.on_bearing(4.0, 3, (math.radians(120.0), math.radians(-60.0)), 0.1, False, view(4.004, x=0.02, z=1.0))
+    assert np.linalg.norm(ob.position[:2] - located[:2]) < 0.06  # not the other wing, 16 cm away
+
+
 def test_a_reaction_outside_the_geofence_holds_instead() -> None:
     seq = airborne([Hover(10.0)])
     # At the default fence's +x edge (2.85 m), struck on propeller 4: x_r is 0.5 m further out.

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import subprocess
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from groundstation.lab.bench.reaction import ACCEPT_RADIUS_M, _LiveRotors, run_reaction_trial
+from emulators.encoder_board import RotorTrace
+from groundstation.lab.bench.reaction import ACCEPT_RADIUS_M, run_pass_trial, run_reaction_trial
 
 
 def test_a_detected_hover_strike_sends_the_vehicle_to_x_r_and_it_gets_there() -> None:
@@ -27,11 +30,53 @@ def test_a_reaction_that_never_arrives_is_not_counted_as_reached() -> None:
     assert ACCEPT_RADIUS_M == 0.1
 
 
-def test_live_rotors_interpolate_between_physics_steps() -> None:
-    live = _LiveRotors(0.0, np.zeros(4))
-    live.add(0.0025, np.full(4, 1.0))
-    assert np.allclose(live.angles_at(0.00125), 0.5)
+def test_rotor_trace_interpolates_between_physics_steps_and_follows_the_propeller_model_inside_one() -> None:
+    live = RotorTrace(0.0, np.zeros(4))
+    # Rotor 0 was struck inside the step: it turned 0.9 rad in the first fifth and then almost stopped.
+    live.add_step(0.0025, np.full(4, 1.0), [[(0.0005, 0.9), (0.001, 0.95)], None, None, None])
+    assert np.allclose(live.angles_at(0.00125), [0.95 + 0.05 * 0.25 / 1.5, 0.5, 0.5, 0.5])
+    assert live.angles_at(0.00025)[0] == pytest.approx(0.45)
     assert np.allclose(live.angles_at(0.01), 1.0)  # not beyond what the physics has produced
+
+
+def test_a_struck_rotor_in_flight_leaves_its_fine_steps_for_the_board() -> None:
+    """The flight's vehicle keeps the propeller model's own steps of a struck rotor (50 us through the
+    impact), so the 1 kHz board reads the deceleration where it happened."""
+    from emulators.physics.flight import Flight, Setpoint
+    from emulators.physics.world import Bar, World
+    from groundstation.lab.bench.detection import hover_bar, vehicle
+
+    world = World()
+    f = Flight(vehicle(), world=world)
+    f.arm()
+    f.setpoint = Setpoint(p=np.array([0.0, 0.0, -1.0]))
+    f.run(5.0)
+    world.bars.append(hover_bar(np.random.default_rng(1000)))
+    assert isinstance(world.bars[0], Bar)
+    finest = 1.0
+    for _ in range(2000):
+        f.step()
+        for trace in f.vehicle.rotor_trace:
+            if trace and len(trace) > 1:
+                finest = min(finest, min(b[0] - a[0] for a, b in itertools.pairwise(trace)))
+        if any(p.impact_times for p in f.vehicle.props):
+            break
+    assert any(p.impact_times for p in f.vehicle.props)
+    assert finest <= 6e-5  # the propeller model's FULL_DT, not the physics' 2.5 ms
+
+
+def test_the_bearing_shortens_the_pass_detour_on_one_flight_and_points_at_the_obstacle() -> None:
+    """One pass flight past the heavy bar, flown with the hub rule and with the blade's bearing (the board's
+    index latches, the pipeline's estimate, the sequencer's new detour): both reach the target without a
+    crash, the bearing's detour is shorter, and its first bearing is within 30 deg of where the physics
+    says the bar met the blade."""
+    hub = run_pass_trial(1, map_rule="hub")
+    bearing = run_pass_trial(1, map_rule="bearing")
+    assert hub.bearings == 0 and bearing.bearings >= 1
+    assert hub.detected and bearing.detected and hub.latency_ms == bearing.latency_ms  # same detection
+    assert hub.reached and bearing.reached and not hub.crashed and not bearing.crashed
+    assert bearing.detour_m is not None and hub.detour_m is not None and bearing.detour_m < 0.7 * hub.detour_m
+    assert bearing.bearing_error_deg is not None and bearing.bearing_error_deg < 30.0
 
 
 def test_bench_reaction_command_prints_the_outcome_and_writes_every_trial(tombo_gs: list[str], tmp_path: Path) -> None:

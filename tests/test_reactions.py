@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -226,3 +227,85 @@ def test_a_strike_while_still_backing_off_keeps_backing_off_however_late() -> No
     assert np.allclose(again.waypoints[0], first.waypoints[0])  # still backing off
     assert np.allclose(again.waypoints[-1], goal)
     assert len(planner.collision_map.obstacles) == 1
+
+
+# --- the blade's bearing in the map and the planner (issue 17) ---------------------------------------
+
+
+def _path_m(start: np.ndarray, waypoints: list[np.ndarray]) -> float:
+    pts = [start, *waypoints]
+    return sum(float(np.linalg.norm(b[:2] - a[:2])) for a, b in itertools.pairwise(pts))
+
+
+def _closest_approach_m(start: np.ndarray, waypoints: list[np.ndarray], q: np.ndarray) -> float:
+    """How near the planned path (legs after the first: the first backs away) comes to q."""
+    pts = [start, *waypoints]
+    best = math.inf
+    for a, b in list(itertools.pairwise(pts))[1:]:
+        ab = b[:2] - a[:2]
+        u = min(1.0, max(0.0, float((q[:2] - a[:2]) @ ab) / max(float(ab @ ab), 1e-12)))
+        best = min(best, float(np.linalg.norm(a[:2] + u * ab - q[:2])))
+    return best
+
+
+def test_a_bearing_puts_the_obstacle_on_the_blade_not_at_the_hub() -> None:
+    from groundstation.core.reactions import CONTACT_RADIUS_M, bearing_obstacle
+
+    # Yaw 0 (nose east): propeller 1, front-right, has its hub at +x -y; a bearing straight out along its
+    # arm (body FRD +45 deg: forward and right) puts the obstacle CONTACT_RADIUS_M further out the same way.
+    x_c = np.array([1.0, 2.0, 1.0])
+    pos, sigma = bearing_obstacle(x_c, 1, math.radians(45.0), math.radians(8.0), yaw=0.0)
+    out = np.array([math.sqrt(0.5), -math.sqrt(0.5), 0.0])
+    np.testing.assert_allclose(pos, x_c + (0.233 + CONTACT_RADIUS_M) * out, atol=1e-9)
+    assert 0.03 <= sigma < 0.04  # the distance along the wing dominates; 8 deg at 8 cm is 1.1 cm
+    # Nose north (yaw pi/2): body right is east.
+    pos, _ = bearing_obstacle(x_c, 3, math.radians(90.0), 0.1, yaw=math.pi / 2)
+    hub = x_c + 0.233 * np.array([-math.sqrt(0.5), math.sqrt(0.5), 0.0])  # front-left: north-west
+    np.testing.assert_allclose(pos, hub + CONTACT_RADIUS_M * np.array([1.0, 0.0, 0.0]), atol=1e-9)
+
+
+def test_a_located_obstacle_keeps_the_reach_margin_and_its_uncertainty_never_more_than_the_hub_rule() -> None:
+    from groundstation.core.reactions import BLADE_TIP_M, MapObstacle
+
+    planner = ReactionPlanner()
+    hub_ob = MapObstacle(np.zeros(3), 0.0, 3)
+    assert planner.clearance_for(hub_ob) == planner.clearance_m == 0.6
+    located = MapObstacle(np.zeros(3), 0.0, 3, sigma_m=0.03)
+    assert planner.clearance_for(located) == pytest.approx(0.233 + BLADE_TIP_M + 0.1 + 2 * 0.03)
+    assert planner.clearance_for(MapObstacle(np.zeros(3), 0.0, 3, sigma_m=1.0)) == 0.6
+    # Two bearings of one obstacle: weighted by their uncertainty, and surer together.
+    located.locate(np.array([0.3, 0.0, 0.0]), 0.03)
+    assert located.position[0] == pytest.approx(0.15) and located.sigma_m == pytest.approx(0.03 / math.sqrt(2))
+    hub_ob.locate(np.array([0.3, 0.0, 0.0]), 0.03)  # the first bearing replaces the hub rule's guess
+    assert hub_ob.position[0] == pytest.approx(0.3) and hub_ob.sigma_m == 0.03
+
+
+def test_a_bearing_replans_the_pass_detour_shorter_and_clear_of_the_obstacle() -> None:
+    """The HIL scenario's strike (flight along +y, nose +y, the front-left rotor meets a bar left of the
+    path): the seed's detour allows for anywhere in the rotor's quadrant; the bearing's goes straight away
+    from where the blade met the bar to its clearance, then past it, and is at least 30 % shorter."""
+    from groundstation.core.reactions import bearing_obstacle
+
+    fence = Geofence(lower=(-3, -3, 0), upper=(3, 6, 2.5))
+    goal = np.array([0.5, 5.0, 1.0])
+    x_c = np.array([0.5, 2.79, 1.0])
+    hub_rule = ReactionPlanner(geofence=fence)
+    first = hub_rule.trajectory(x_c, 3, 15.6, goal, yaw=math.pi / 2)
+    planner = ReactionPlanner(geofence=fence)
+    seen = planner.trajectory(x_c, 3, 15.6, goal, yaw=math.pi / 2)
+    assert seen.obstacle is not None and seen.obstacle.sigma_m is None
+    pos, sigma = bearing_obstacle(x_c, 3, math.radians(-30.0), math.radians(8.0), yaw=math.pi / 2)
+    refined = planner.refine(seen.obstacle, pos, sigma, x_c, goal)
+    assert refined.obstacle is seen.obstacle and np.allclose(seen.obstacle.position, pos)
+    keep = planner.clearance_for(seen.obstacle)
+    assert keep < planner.clearance_m
+    assert np.linalg.norm(refined.waypoints[0][:2] - pos[:2]) == pytest.approx(keep + 0.05)
+    assert _closest_approach_m(x_c, refined.waypoints, pos) >= keep - 1e-6
+    np.testing.assert_allclose(refined.waypoints[-1], goal)
+    straight = float(np.linalg.norm(goal[:2] - x_c[:2]))
+    detour_hub = _path_m(x_c, first.waypoints) - straight
+    detour_bearing = _path_m(x_c, refined.waypoints) - straight
+    assert detour_bearing <= 0.7 * detour_hub, (detour_bearing, detour_hub)
+    # Hovering there is no detour to plan again: the obstacle is only located.
+    hovering = planner.refine(seen.obstacle, pos, sigma, x_c, None)
+    assert hovering.waypoints == [] and hovering.reason == "located"

@@ -30,6 +30,10 @@ MIN_DEFICIT_COUNTS = 6.0
 BASELINE_SPREAD = 0.05
 #: Frame intervals before the onset that set the pre-impact rate.
 BASELINE_INTERVALS = 4
+#: An obstacle's blade stops the hub hard: by the last frame fitted the rate is this far below the
+#: pre-impact rate (a quarter, in the emulated pass flights' strikes). A rotor its controller slowed -- the
+#: other rotors rebalancing after a strike, which a detector may flag -- falls 2-3 %: no bearing for that.
+MIN_IMPACT_DROP = 0.08
 
 
 @dataclass(frozen=True)
@@ -47,6 +51,11 @@ class Onset:
     t_s: float
     count: float  # the cumulative count at the onset (fractional: interpolated)
     rate_cps: float  # pre-impact rate, counts per second
+    #: the fitted pulse: its length [s], and the fit's rms residual over the largest deficit fitted
+    pulse_s: float = math.nan
+    misfit: float = math.nan
+    #: how far the rate fell below the pre-impact rate by the last frame fitted (a fraction)
+    drop: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -99,9 +108,13 @@ def find_onset(samples: Sequence[CountSample]) -> Onset | None:
     first_clear = next((s.t_s for s in fit if deficit(s) >= MIN_DEFICIT_COUNTS), None)
     if first_clear is None:
         return None
-    t_on = _pulse_origin([s.t_s for s in fit], [deficit(s) for s in fit], ref.t_s, first_clear)
+    deficits = [deficit(s) for s in fit]
+    t_on, pulse_s, res = _pulse_origin([s.t_s for s in fit], deficits, ref.t_s, first_clear)
     t_on = min(first_clear, max(ref.t_s, t_on))
-    return Onset(t_on, ref.count + base * (t_on - ref.t_s), base)
+    misfit = math.sqrt(res / len(fit)) / max(max(deficits), 1e-9)
+    a, b = fit[-2] if len(fit) >= 2 else ref, fit[-1]
+    drop = 1.0 - (b.count - a.count) / (b.t_s - a.t_s) / base
+    return Onset(t_on, ref.count + base * (t_on - ref.t_s), base, pulse_s, misfit, drop)
 
 
 def _pulse_deficit(s: float) -> float:
@@ -119,10 +132,11 @@ def _pulse_deficit(s: float) -> float:
 PULSE_GRID_S = tuple(0.0004 * 1.25**j for j in range(16))
 
 
-def _pulse_origin(t: list[float], d: list[float], t_min: float, t_max: float) -> float:
+def _pulse_origin(t: list[float], d: list[float], t_min: float, t_max: float) -> tuple[float, float, float]:
     """When the pulse began: the (start, length) whose deficit curve, scaled by least squares, fits the
-    deficits ``d`` at ``t`` best (the start between ``t_min`` and ``t_max``)."""
-    best, best_t = math.inf, t_min + 0.5 * (t_max - t_min)
+    deficits ``d`` at ``t`` best (the start between ``t_min`` and ``t_max``); with that length and the
+    fit's sum of squared residuals."""
+    best, best_t, best_len = math.inf, t_min + 0.5 * (t_max - t_min), math.nan
     steps = 120
     for length in PULSE_GRID_S:
         for j in range(steps + 1):
@@ -136,8 +150,8 @@ def _pulse_origin(t: list[float], d: list[float], t_min: float, t_max: float) ->
                 continue
             res = sum((scale * v - y) ** 2 for v, y in zip(g, d, strict=True))
             if res < best:
-                best, best_t = res, t0
-    return best_t
+                best, best_t, best_len = res, t0, length
+    return best_t, best_len, best
 
 
 def blade_angle_rad(count: float, index_count: int, counts_per_rev: int, index_angle_rad: float = 0.0) -> float:
@@ -155,7 +169,7 @@ def estimate_bearing(
     likely to lie in -- the arm's outward direction (an obstacle outside the airframe meets the outer
     half-disc first), the direction of travel -- which pick one of the two wings."""
     onset = find_onset(samples)
-    if onset is None:
+    if onset is None or not onset.drop >= MIN_IMPACT_DROP:
         return None
     before = [s for s in samples if s.t_s <= onset.t_s]
     index_count = (before[-1] if before else samples[0]).index_count

@@ -180,7 +180,8 @@ class CollisionMap:
         ob = self.near(p)
         if ob is not None:
             w = ob.hits
-            ob.position = (ob.position * w + p) / (w + 1)
+            if ob.sigma_m is None:  # a located obstacle keeps its bearing's position: the hub is a worse guess
+                ob.position = (ob.position * w + p) / (w + 1)
             ob.hits += 1
             ob.t_s = t_s
             ob.confidence = max(ob.confidence, confidence)
@@ -272,6 +273,8 @@ class ReactionPlanner:
     #: rule's ``clearance_m``
     tracking_margin_m: float = 0.1
     sigma_k: float = 2.0
+    #: a detour planned from a bearing first backs at least this far straight away from the obstacle [m]
+    min_back_off_m: float = 0.0
     geofence: Geofence = field(default_factory=Geofence)
     max_clamp_m: float = 0.3  # a reaction moved further than this by the fence is no longer the reaction
     #: a strike on a mapped obstacle this soon after its last one is the same contact (the vehicle carried
@@ -310,10 +313,11 @@ class ReactionPlanner:
         away = x[:2] - ob.position[:2]
         dist = math.hypot(float(away[0]), float(away[1]))
         waypoints = []
-        if dist < keep:
+        back = max(keep, dist + self.min_back_off_m)
+        if dist < back:
             if dist < 1e-6:  # on top of it (cannot be, the reach is larger): back away from the target
                 away, dist = x[:2] - tgt[:2], max(1e-6, float(np.linalg.norm(x[:2] - tgt[:2])))
-            waypoints.append(np.array([*(ob.position[:2] + away / dist * keep), x[2]]))
+            waypoints.append(np.array([*(ob.position[:2] + away / dist * back), x[2]]))
         plan = self._safe(self._route_around([*waypoints, tgt], x), ob)
         if plan.waypoints:
             self._backing_off = (ob, plan.waypoints[0])
@@ -445,8 +449,19 @@ class ReactionPlanner:
         n = np.array([-leg[1], leg[0]]) / max(float(np.linalg.norm(leg)), 1e-9)
         prefer = 1.0 if float((b[:2] - centre) @ n) >= 0.0 else -1.0
         radius = max(self.clearance_for(ob) for ob in cluster) + spread + 0.05
+        # A located obstacle's clearance is tight: the leg to the via point must keep it too (the chord from
+        # a point just outside it to one beside it cuts in), so the via moves out until it does. (The hub
+        # rule's plans are left as they were: its 0.6 m has the few centimetres the chord takes.)
+        tight = {id(ob) for ob in cluster if ob.sigma_m is not None}
+
+        def keep(o: MapObstacle) -> float:
+            return self.clearance_for(o) - 1e-6 if id(o) in tight else 0.0
+
         for side in (prefer, -prefer):
-            via = np.array([*(centre + side * n * radius), b[2]])
+            for grow in range(12 if tight else 1):
+                via = np.array([*(centre + side * n * radius * 1.05**grow), b[2]])
+                if not self.collision_map.clearance_violations(a, via, keep):
+                    break
             if all(
                 np.linalg.norm(ob.position[:2] - via[:2]) >= self.clearance_for(ob)
                 for ob in self.collision_map.obstacles

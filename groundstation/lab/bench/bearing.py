@@ -10,6 +10,12 @@ meets first), for 20-60 ms. The board samples the cumulative count at the frame 
 and latches the count at every index pulse (wing 0 at the index angle). The estimator is given the arm's
 direction as its prior, nothing else. The hub rule, today's collision map, places the obstacle on the arm:
 its error is printed beside.
+
+With ``flights``: the pass flights of ``bench reaction`` (the HIL scenario's flight past the heavy bar,
+lock-step, the service's pipeline and sequencer) flown on the same seeds with the hub rule and with the
+bearing (the board's index latches, the pipeline's estimate, the sequencer's new detour): how far the
+detour went beyond the straight line, how long to the target, repeat contacts, crashes, and the bearing's
+error in flight against the physics' record of where the bar met the blade.
 """
 
 from __future__ import annotations
@@ -133,4 +139,61 @@ def table(results: list[ImpactResult]) -> str:
             f"onset |error| median {np.median(onset):.2f} ms; wrong wing {sum(r.wrong_wing for r in mine)}; "
             f"no estimate {len(mine) - len(errs)}"
         )
+    return "\n".join(lines)
+
+
+# --- the pass flights: hub rule against the bearing ------------------------------------------------
+
+
+def _flight(job: tuple[int, str, str, int]):  # type: ignore[no-untyped-def]
+    from groundstation.lab.bench.reaction import run_pass_trial
+
+    seed, detector, rule, rate_hz = job
+    return run_pass_trial(seed, detector, rate_hz, map_rule=rule)
+
+
+def run_flights(  # type: ignore[no-untyped-def]
+    flights: int, detectors: tuple[str, ...] = ("ours",), rate_hz: int = 1000, workers: int | None = None
+):
+    jobs = [(seed, det, rule, rate_hz) for det in detectors for rule in ("hub", "bearing") for seed in range(flights)]
+    with ProcessPoolExecutor(workers or os.cpu_count() or 1) as pool:
+        return list(pool.map(_flight, jobs, chunksize=2))
+
+
+def flights_table(results) -> str:  # type: ignore[no-untyped-def]
+    def spread(values: list[float], fmt: str) -> str:
+        if not values:
+            return "-"
+        return " / ".join(format(float(v), fmt) for v in np.percentile(values, [50, 90]))
+
+    lines = [
+        f"Pass flights past the heavy bar ({results[0].rate_hz} Hz encoders, the same seeds for each rule): "
+        "hub rule vs blade bearing",
+        f"{'detector':<9} {'map':<8} {'struck':>6} {'reached':>8} {'crashed':>8} {'repeat':>7} "
+        f"{'detour p50 / p90 [m]':>21} {'to target p50 / p90 [s]':>24} {'bearing err p50 / p90':>22}",
+    ]
+    summary = []
+    for det in dict.fromkeys(r.detector for r in results):
+        detour_p50 = {}
+        for rule in ("hub", "bearing"):
+            mine = [r for r in results if r.detector == det and r.map_rule == rule and r.impact_s is not None]
+            n = len(mine)
+            detours = [r.detour_m for r in mine if r.detour_m is not None]
+            times = [r.time_to_reach_s for r in mine if r.time_to_reach_s is not None]
+            errs = [r.bearing_error_deg for r in mine if r.bearing_error_deg is not None]
+            detour_p50[rule] = float(np.median(detours)) if detours else math.nan
+            reached, crashed = sum(r.reached for r in mine), sum(r.crashed for r in mine)
+            lines.append(
+                f"{det:<9} {rule:<8} {n:6d} {reached:4d}/{n:<3d} {crashed:8d} "
+                f"{sum(r.repeat_contacts > 0 for r in mine):7d} {spread(detours, '.2f'):>21} "
+                f"{spread(times, '.2f'):>24} {spread(errs, '.0f') + (' deg' if errs else ''):>22}"
+            )
+        saved = 1.0 - detour_p50["bearing"] / detour_p50["hub"]
+        summary.append(f"detour with the bearing ({det}): {100.0 * saved:.0f} % shorter (p50)")
+    lines += summary
+    lines.append(
+        "detour: path flown from the first strike to the target beyond the straight line between them (reached "
+        "flights); repeat: a contact episode begun after a detected one; bearing err: the first bearing of a flight "
+        "against the physics' impact it timed."
+    )
     return "\n".join(lines)

@@ -34,7 +34,15 @@ from emulators.physics.world import Bar, World
 from emulators.scenario import MissionRunner, collisions
 from groundstation.config import Config
 from groundstation.core.detector import DETECTORS, CollisionEvent, make_detector
-from groundstation.core.frames import enu_to_ned, euler_from_rot, ned_to_enu, wrap_pi, yaw_ned_to_enu
+from groundstation.core.frames import (
+    PROPELLERS,
+    enu_to_ned,
+    euler_from_rot,
+    ned_to_enu,
+    prop_angle_to_body,
+    wrap_pi,
+    yaw_ned_to_enu,
+)
 from groundstation.core.mission import Goto, Hover
 from groundstation.core.pipeline import EncoderPipeline, ObstacleBearing
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner
@@ -72,6 +80,7 @@ class _Rig:
         self.detector = detector
         self.map_rule = map_rule
         self.bearings: list[ObstacleBearing] = []  # the pipeline's, as they come (bearing rule only)
+        self.bearing_errors_deg: list[float | None] = []  # each one's error against the physics' truth
         #: horizontal path flown since the first strike [m], and where the vehicle was then (ENU)
         self.path_m = 0.0
         self.strike_xy: np.ndarray | None = None
@@ -126,7 +135,20 @@ class _Rig:
                 events.append(res.event)
             if res.bearing is not None:
                 self.bearings.append(res.bearing)
+                self.bearing_errors_deg.append(self._bearing_error_deg(res.bearing))
         return events
+
+    def _bearing_error_deg(self, b: ObstacleBearing) -> float | None:
+        """The bearing against the truth of the impact nearest its onset on that rotor (the physics records
+        where each impact's obstacle stood in the rotor's plane)."""
+        i = b.propeller - 1
+        prop = self.f.vehicle.props[i]
+        if not prop.impact_times:
+            return None
+        onset = b.onset_t_s - self.t_boot
+        k = min(range(len(prop.impact_times)), key=lambda j: abs(prop.impact_times[j] - onset))
+        truth = prop_angle_to_body(prop.impact_obstacles[k][0], PROPELLERS[i].spin)
+        return math.degrees(abs(wrap_pi(b.bearing_body_rad - truth)))
 
     @property
     def crashed(self) -> bool:
@@ -183,6 +205,9 @@ class _Rig:
             map_rule=self.map_rule,
             detour_m=None if detour_m is None else round(detour_m, 3),
             bearings=len(self.bearings),
+            bearing_error_deg=None
+            if not self.bearing_errors_deg or self.bearing_errors_deg[0] is None
+            else round(self.bearing_errors_deg[0], 1),
         )
 
 
@@ -210,6 +235,7 @@ class ReactionResult:
     #: pass: path flown from the first strike to the target beyond the straight line [m] (reached only)
     detour_m: float | None = None
     bearings: int = 0  # obstacle bearings the pipeline produced
+    bearing_error_deg: float | None = None  # the first one's, against the impact it timed
 
 
 def run_reaction_trial(
