@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 HOST := firmware_esp32/host
 
-.PHONY: docs docs-check docs-campaign docs-detector docs-fidelity docs-step docs-latency docs-reaction docs-sim sim test venv firmware firmware-main firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
+.PHONY: docs docs-check docs-bearing docs-campaign docs-detector docs-fidelity docs-step docs-latency docs-reaction docs-sim sim test venv firmware firmware-main firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
 
 # The emulated HIL session end to end: PX4 emulator on UDP (MAVSDK), encoder board on a pty clocked by
 # the same physics, obstacles striking the rotors, the service detecting, reacting through offboard,
@@ -102,6 +102,15 @@ docs-reaction: $(STAMP)
 	$(PY) -m groundstation.lab.bench.readme_block --doc docs/benchmarks.md reaction docs/reaction/summary.txt
 	$(PY) -m groundstation.lab.docs stamp docs-reaction
 
+# docs/bearing: obstacle bearing from the blade angle (emulated impacts per frame rate) and the pass flights
+# with the hub rule and with the bearing, and the docs/benchmarks.md block from it.
+docs-bearing: $(STAMP)
+	mkdir -p docs/bearing
+	echo '$$ tombo-gs bench bearing --impacts 300 --flights 60 --detectors ours,seed' > docs/bearing/summary.txt
+	$(VENV)/bin/tombo-gs bench bearing --impacts 300 --flights 60 --detectors ours,seed >> docs/bearing/summary.txt
+	$(PY) -m groundstation.lab.bench.readme_block --doc docs/benchmarks.md bearing docs/bearing/summary.txt
+	$(PY) -m groundstation.lab.docs stamp docs-bearing
+
 # docs/campaign: the chapter-5 campaign (report, summary, trials, box plots), from scratch.
 docs-campaign: $(STAMP)
 	rm -f docs/campaign/trials.csv  # a fresh campaign on today's code, not a resumed one
@@ -143,7 +152,7 @@ docs-step: $(STAMP)
 	$(PY) -m groundstation.lab.docs stamp docs-step
 
 # Every generated file in docs/ (tens of minutes: the benches run), then the check that they match the code.
-docs: docs-sim docs-reaction docs-latency docs-campaign docs-detector docs-fidelity docs-step docs-check
+docs: docs-sim docs-reaction docs-bearing docs-latency docs-campaign docs-detector docs-fidelity docs-step docs-check
 
 # Fast, no bench runs (part of make test): fails and names the file when a generated file is older than
 # the code it depends on (groundstation/lab/docs.py lists what depends on what).

@@ -81,6 +81,7 @@ def serve(
     px4_param: list[str] | None = None,
     replug: tuple[float, float, float] = (0.0, 0.3, 3.0),
     truth_file: str | None = None,
+    index_wired: bool = True,
 ) -> int:
     sc = load(scenario, hil=True)
     flight = sc.make_flight()
@@ -89,7 +90,7 @@ def serve(
     set_params(params, px4_param or [])
     emu.core.load_params(params)
     port = PtyPort(link)
-    board = PhysicsClockedBoard(flight, port, rate_hz=sc.rate_hz, ppr=sc.ppr)
+    board = PhysicsClockedBoard(flight, port, rate_hz=sc.rate_hz, ppr=sc.ppr, index_wired=index_wired)
     board.start()
     replugs = Replugs(port, *replug)
     bars = [spec.bar for spec in sc.bars]
@@ -159,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--replug-down", type=float, default=0.3, metavar="S", help="for S s (default 0.3)")
     parser.add_argument("--replug-after", type=float, default=3.0, metavar="S", help="the first at S s (default 3)")
     parser.add_argument("--truth", metavar="FILE", help="also write the record of the flight here at the end")
+    parser.add_argument("--no-index", action="store_true", help="a board without encoder index channels")
     parser.add_argument("--log-level", default="INFO")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -169,6 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         args.px4_param,
         (args.replug_every, args.replug_down, args.replug_after),
         args.truth,
+        index_wired=not args.no_index,
     )
 
 

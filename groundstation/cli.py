@@ -458,7 +458,13 @@ def cmd_emulate_encoder(args: argparse.Namespace) -> int:
     _build_config(args)
     try:
         profile = make_profile(args.profile, args.duration)
-        sim = BoardSim(ProfileAngles(profile, seed=args.seed), rate_hz=args.rate, ppr=args.ppr, seed=args.seed)
+        sim = BoardSim(
+            ProfileAngles(profile, seed=args.seed),
+            rate_hz=args.rate,
+            ppr=args.ppr,
+            seed=args.seed,
+            index_wired=not args.no_index,
+        )
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     stall = _pair(args.stall, "--stall")
@@ -551,7 +557,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     no_link = [
         flag
         for flag, given in (("--forward", args.forward), ("--no-preflight", args.no_preflight),
-                            ("--keep-running", args.keep_running), ("--replug-every", args.replug_every))
+                            ("--keep-running", args.keep_running), ("--replug-every", args.replug_every),
+                            ("--no-index", args.no_index))
         if given
     ]  # fmt: skip
     if (encoder_only or args.no_autopilot) and no_link:
@@ -594,6 +601,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
                 keep_running=args.keep_running,
                 replug_every_s=args.replug_every,
                 replug_down_s=args.replug_down,
+                index_wired=not args.no_index,
             )
         )
     print(summary.render())
@@ -1020,6 +1028,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--replug-down", type=float, default=0.3, metavar="S", help="how long each unplug lasts (default 0.3 s)"
     )
     p.add_argument(
+        "--no-index",
+        action="store_true",
+        help="the emulated board has no encoder index channels (an old board): obstacles stay on the hub rule",
+    )
+    p.add_argument(
         "--print-scenario",
         action="store_true",
         help="print the built-in scenario (--no-autopilot: the lock-step one) as TOML and exit, to start your own",
@@ -1074,6 +1087,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--disconnect", metavar="T:D", help="unplug at T for D seconds, then come back")
     e.add_argument("--speed", type=float, default=1.0, help="time factor (2 = twice real time)")
     e.add_argument("--seed", type=int, default=0, help="random seed (encoder phase, jitter, faults)")
+    e.add_argument("--no-index", action="store_true", help="no index channels wired (a board before INDEX frames)")
     e.set_defaults(func=cmd_emulate_encoder)
 
     e = esub.add_parser("drone", help="PX4-compatible MAVLink vehicle with flight physics (UDP, like PX4 SITL)")

@@ -222,6 +222,8 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
     # past the bar without a second contact, and the target is reached, is the emulated physics' outcome
     # (#13: about one flight in four today ends in a repeat contact, a yaw spin or a stranded detour);
     # `bench reaction` measures it over many trials, a single real-time flight cannot.
+    # The emulated board has index channels: the service asked for them and timed the hover strike's blade.
+    assert "obstacle of propeller 3 at" in out.stdout + out.stderr
     struck = re.findall(r"t=\s*[\d.]+ s propeller \d: detected on propeller \d", out.stdout)
     assert struck and "MISSED" not in out.stdout, out.stdout  # a strike matched on another rotor is MISSED
     if len(struck) > 1:
@@ -272,6 +274,22 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
         "/events/tombo1",
     ):  # fmt: skip
         assert entity in entities, (entity, sorted(entities))
+
+
+def test_sim_with_an_old_board_keeps_the_hub_rule_and_still_reacts(tombo_gs: list[str], tmp_path: Path) -> None:
+    """A board without index channels (firmware before INDEX frames, or encoders without the index wire):
+    never asked for them, no bearing, every reaction from the hub rule, as before."""
+    out = subprocess.run(
+        [*tombo_gs, "sim", "--quiet", "--no-index", "--no-bus", "--viewer", "none", "--api-port", str(free_tcp_port())],
+        capture_output=True, text=True, timeout=150, cwd=tmp_path,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    both = out.stdout + out.stderr
+    assert "hover reaction to propeller 3" in out.stdout and "reached hover waypoint" in out.stdout
+    assert "obstacle of propeller" not in both and "bearing reaction" not in out.stdout
+    assert "INDEX" not in both  # not even refused: never asked
+    bad = subprocess.run([*tombo_gs, "sim", "--no-autopilot", "--no-index"], capture_output=True, text=True)
+    assert bad.returncode != 0 and "--no-index" in bad.stderr
 
 
 def run_beside_emulators(

@@ -807,10 +807,12 @@ class PhysicsClockedBoard:
     The angles between steps come from the physics' own finer steps where it took them (``RotorTrace``).
     """
 
-    def __init__(self, flight, port: Port, rate_hz: int = 1000, ppr: int = 2048, seed: int = 0) -> None:  # type: ignore[no-untyped-def]
+    def __init__(  # type: ignore[no-untyped-def]
+        self, flight, port: Port, rate_hz: int = 1000, ppr: int = 2048, seed: int = 0, index_wired: bool = True
+    ) -> None:
         self.flight = flight
         self.port = port
-        self.sim = BoardSim(self, rate_hz=rate_hz, ppr=ppr, seed=seed)
+        self.sim = BoardSim(self, rate_hz=rate_hz, ppr=ppr, seed=seed, index_wired=index_wired)
         self.stats = BoardStats()
         self._decoder = FrameDecoder()
         self._next_t = 0.0

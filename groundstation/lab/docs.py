@@ -52,6 +52,11 @@ GENERATED: dict[str, Generated] = {
             ("groundstation/lab/bench/reaction.py", *SCENARIOS),
         ),
         Generated(
+            "docs-bearing",
+            ("docs/bearing/summary.txt",),
+            ("groundstation/lab/bench/bearing.py", "groundstation/lab/bench/reaction.py", *SCENARIOS),
+        ),
+        Generated(
             "docs-latency",
             tuple(
                 f"docs/latency/{n}.{ext}"

@@ -401,11 +401,14 @@ class VehicleProcess:
         log_path: Path,
         replug_every_s: float = 0.0,
         replug_down_s: float = 0.3,
+        index_wired: bool = True,
     ) -> None:
         self.truth_path = log_path.with_name("truth.json")
         self.args = ["--udp", str(mav_port), "--link", str(link), "--truth", str(self.truth_path)]
         if replug_every_s > 0.0:
             self.args += ["--replug-every", str(replug_every_s), "--replug-down", str(replug_down_s)]
+        if not index_wired:
+            self.args.append("--no-index")
         #: wall times (time.time) the board's device came back after each unplug
         self.replugged_at: list[float] = []
         if scenario_path is not None:
@@ -507,6 +510,7 @@ async def run_hil_sim(
     keep_running: bool = False,
     replug_every_s: float = 0.0,
     replug_down_s: float = 0.3,
+    index_wired: bool = True,
 ) -> HILSummary:
     """The full service against the emulated vehicle in its own process (PX4 on UDP for MAVSDK, the
     encoder board on a pty): the service sees exactly what it would see beside hardware."""
@@ -532,6 +536,7 @@ async def run_hil_sim(
             flight_dir / "emulator.log",
             replug_every_s,
             replug_down_s,
+            index_wired,
         )
         link_times = _LinkTimes()
         await vehicle.start()
