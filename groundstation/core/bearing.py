@@ -21,6 +21,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 TWO_PI = 2.0 * math.pi
 #: The rate must fall this far below the pre-impact rate for a frame interval to hold the onset.
 ONSET_DROP = 0.02
@@ -135,23 +137,26 @@ PULSE_GRID_S = tuple(0.0004 * 1.25**j for j in range(16))
 def _pulse_origin(t: list[float], d: list[float], t_min: float, t_max: float) -> tuple[float, float, float]:
     """When the pulse began: the (start, length) whose deficit curve, scaled by least squares, fits the
     deficits ``d`` at ``t`` best (the start between ``t_min`` and ``t_max``); with that length and the
-    fit's sum of squared residuals."""
-    best, best_t, best_len = math.inf, t_min + 0.5 * (t_max - t_min), math.nan
+    fit's sum of squared residuals. The whole grid at once (numpy): it runs on the frame path, a few
+    frames after a detection, and a loop over it took 17 ms -- 17 frames at 1 kHz held up behind it."""
     steps = 120
-    for length in PULSE_GRID_S:
-        for j in range(steps + 1):
-            t0 = t_min + (t_max - t_min) * j / steps
-            g = [_pulse_deficit((x - t0) / length) * length for x in t]
-            gg = sum(v * v for v in g)
-            if gg <= 0.0:
-                continue
-            scale = sum(v * y for v, y in zip(g, d, strict=True)) / gg
-            if scale <= 0.0:
-                continue
-            res = sum((scale * v - y) ** 2 for v, y in zip(g, d, strict=True))
-            if res < best:
-                best, best_t, best_len = res, t0, length
-    return best_t, best_len, best
+    lengths = np.asarray(PULSE_GRID_S)[:, None, None]
+    starts = (t_min + (t_max - t_min) * np.arange(steps + 1) / steps)[None, :, None]
+    x = np.asarray(t, dtype=float)[None, None, :]
+    y = np.asarray(d, dtype=float)[None, None, :]
+    s = (x - starts) / lengths
+    g = np.where(s <= 0.0, 0.0, np.where(s >= 1.0, s - 0.5, 0.5 * (s - np.sin(np.pi * s) / np.pi))) * lengths
+    gg = (g * g).sum(axis=2)
+    gy = (g * y).sum(axis=2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(gg > 0.0, gy / gg, 0.0)
+    res = ((scale[:, :, None] * g - y) ** 2).sum(axis=2)
+    res = np.where((gg > 0.0) & (scale > 0.0), res, np.inf)
+    k = int(np.argmin(res))  # the first of equal minima, in (length, start) order, as a loop would keep
+    i, j = divmod(k, steps + 1)
+    if not np.isfinite(res[i, j]):
+        return t_min + 0.5 * (t_max - t_min), math.nan, math.inf
+    return float(starts[0, j, 0]), float(PULSE_GRID_S[i]), float(res[i, j])
 
 
 def blade_angle_rad(count: float, index_count: int, counts_per_rev: int, index_angle_rad: float = 0.0) -> float:

@@ -83,7 +83,7 @@ class EncoderPipeline:
         #: the latest INDEX frame (None: the board sends none, and no bearing is estimated)
         self.index: Index | None = None
         self._history: deque[tuple[float, tuple[int, ...], tuple[int, ...]]] = deque()
-        self._pending: list[CollisionEvent] = []
+        self._pending: list[tuple[CollisionEvent, int]] = []  # detections awaiting their bearing, frames since
 
     @property
     def uses_block_speeds(self) -> bool:
@@ -135,17 +135,21 @@ class EncoderPipeline:
         self._history.append((now, counts, self.index.latched))
         while self._history and self._history[0][0] < now - HISTORY_S:
             self._history.popleft()
+        # Each detection waits for its frames: counted, not searched for in the history on every frame.
+        if self._pending:
+            self._pending = [(ev, frames + 1) for ev, frames in self._pending]
         if event is not None:
-            self._pending.append(event)
-        for ev in list(self._pending):
+            self._pending.append((event, 0))
+        for waiting in list(self._pending):
+            ev, frames_after = waiting
             if now - ev.t_s > BEARING_WITHIN_S or not (self.index.valid >> (ev.propeller - 1)) & 1:
-                self._pending.remove(ev)
+                self._pending.remove(waiting)
                 continue
-            if sum(t > ev.t_s for t, _, _ in self._history) < BEARING_FRAMES_AFTER:
+            if frames_after < BEARING_FRAMES_AFTER:
                 continue
             found = self._estimate(ev)
             if found is not None:
-                self._pending.remove(ev)
+                self._pending.remove(waiting)
                 return found
         return None
 
