@@ -87,6 +87,10 @@ def serve(
     flight = sc.make_flight()
     emu = PX4Emulator(flight=flight, target_port=udp_port)
     params = px4_params()
+    # The scenario's speed limit is the vehicle's: PX4's MPC_XY_VEL_MAX (loading the parameters below
+    # applies it to the controller). Before, the default 2 m/s replaced the scenario's 0.5 m/s, and the
+    # HIL flights met the heavy bar four times faster than the lock-step ones. --px4-param still wins.
+    params["MPC_XY_VEL_MAX"].value = sc.max_speed_mps
     set_params(params, px4_param or [])
     emu.core.load_params(params)
     port = PtyPort(link)

@@ -14,6 +14,8 @@ Positions are ENU metres (the seed's and ROS's convention; the emulator converts
     uncertain = false        # the chapter-3 uncertainties of a hand-made Tombo set
     arena_air = false        # the chapter-3 arena's slow air (and, with Tombo, the set's thrust wander);
                              # or set air_force_n, air_tau_s, k_f_wander, k_f_wander_tau_s yourself
+    max_speed_mps = 2.0      # horizontal speed limit; in a HIL session PX4's MPC_XY_VEL_MAX (the
+                             # station's preflight wants 0.6 m/s or more: a 0.6 m reaction within 1 s)
 
     [encoder]
     rate_hz = 1000

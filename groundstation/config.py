@@ -75,6 +75,11 @@ class Config:
     d_trajectory_m: float = 0.6
     l_a_m: float = 0.233
     clearance_m: float = 0.6  # centre-to-obstacle distance planned legs keep
+    #: where the collision map puts a struck obstacle: "bearing" (on the blade's bearing, from a board with
+    #: index channels; the hub rule without them) or "hub" (always the struck rotor's hub)
+    map_rule: str = "bearing"
+    #: a located obstacle's clearance is the reach + this margin + 2 sigma of its position (at most clearance_m)
+    located_margin_m: float = 0.1
     #: Geofence (ENU metres, "x,y,z" corners) and minimum altitude every waypoint is clamped to
     geofence_lower: str = "-2.85,-2.0,0.0"
     geofence_upper: str = "2.85,2.0,2.2"
@@ -99,11 +104,15 @@ class Config:
         """The reaction planner these settings describe."""
         from groundstation.core.reactions import ReactionPlanner
 
+        if self.map_rule not in ("bearing", "hub"):
+            raise ConfigError(f"map_rule must be 'bearing' or 'hub', got {self.map_rule!r}")
         return ReactionPlanner(
             d_hover_m=self.d_hover_m,
             d_trajectory_m=self.d_trajectory_m,
             l_a_m=self.l_a_m,
             clearance_m=self.clearance_m,
+            tracking_margin_m=self.located_margin_m,
+            use_bearings=self.map_rule == "bearing",
             geofence=self.geofence(),
         )
 

@@ -29,6 +29,7 @@ def test_layers_defaults_file_environment_flags(tmp_path) -> None:  # type: igno
         ({"TOMBO_GS_ON_ENCODER_LOSS": "panic"}, "on_encoder_loss must be"),
         ({"TOMBO_GS_ON_SHUTDOWN": "flip"}, "on_shutdown must be"),
         ({"TOMBO_GS_D_HOVER_M": "far"}, "d_hover_m must be a number"),
+        ({"TOMBO_GS_MAP_RULE": "psychic"}, "map_rule must be 'bearing' or 'hub'"),
     ],
 )
 def test_bad_settings_are_named(env: dict[str, str], message: str) -> None:
@@ -55,6 +56,7 @@ CHOICES: dict[str, tuple[object, object, object]] = {
     "geofence_upper": ("3,3,3", "2,2,2", "1,1,1.5"),
     "detector_params": ({"r_collision": 0.8}, {"r_collision": 0.85}, {"r_collision": 0.9}),
     "ppr": (1024, 512, 256),
+    "map_rule": ("hub", "bearing", "hub"),
 }
 
 

@@ -133,6 +133,19 @@ def test_a_bearing_after_a_goto_detection_replans_the_detour_round_the_located_o
     # A bearing for no reaction of this sequencer changes nothing.
     assert seq.on_bearing(9.0, 1, (0.0, math.pi), 0.1, False, view(9.0)).setpoint is None
 
+    # map_rule "hub": bearings are ignored, the hub rule's detour stays.
+    from groundstation.config import Config
+
+    hub_only = MissionSequencer([Takeoff(1.0), Goto((0.0, 1.5, 1.0))], Config(map_rule="hub").planner())
+    hub_only.start(view(0.0, mode="HOLD", ground=True))
+    hub_only.commands_done(view(0.0, mode="TAKEOFF"))
+    hub_only.tick(view(2.0, z=0.95, mode="TAKEOFF"))
+    hub_only.commands_done(view(2.0, z=0.95))
+    hub_only.on_collision(3.0, 2, view(3.0, y=0.3, z=1.0))
+    before = [w.copy() for w in hub_only.waypoints]
+    out = hub_only.on_bearing(3.0, 2, (math.radians(-135.0), math.radians(45.0)), 0.1, False, view(3.004, y=0.3, z=1.0))
+    assert out.setpoint is None and all(np.allclose(a, b) for a, b in zip(hub_only.waypoints, before, strict=True))
+
     # Hovering: a bearing only locates. A second strike on that obstacle, its bearing given with the wrong
     # wing first (an obstacle between two rotors, where the arm's outward half is the wrong prior): the
     # located obstacle decides.

@@ -389,7 +389,7 @@ class MissionSequencer:
         found = next(
             (r for r in reversed(self.reactions) if r[0] == detected_t_s and r[1] == propeller), None
         )  # fmt: skip
-        if found is None or found[3].obstacle is None:
+        if found is None or found[3].obstacle is None or not self.planner.use_bearings:
             return Output()
         _, _, mode, plan, x_c, yaw = found
         ob = plan.obstacle

@@ -275,6 +275,8 @@ class ReactionPlanner:
     sigma_k: float = 2.0
     #: a detour planned from a bearing first backs at least this far straight away from the obstacle [m]
     min_back_off_m: float = 0.0
+    #: False: every obstacle stays where the hub rule puts it, bearings or not
+    use_bearings: bool = True
     geofence: Geofence = field(default_factory=Geofence)
     max_clamp_m: float = 0.3  # a reaction moved further than this by the fence is no longer the reaction
     #: a strike on a mapped obstacle this soon after its last one is the same contact (the vehicle carried

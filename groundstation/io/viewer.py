@@ -185,7 +185,8 @@ class FlightView:
                 self._log_collision(vehicle, prop, x_c)
         elif topic == "reaction/setpoint":
             wps = [[float(v) for v in w] for w in body["waypoints"]]
-            if body.get("x_c") is not None and body.get("propeller") is not None:
+            # A bearing's detour follows its detection's reaction: the collision is already marked.
+            if body.get("x_c") is not None and body.get("propeller") is not None and body.get("kind") != "bearing":
                 self._log_collision(vehicle, int(body["propeller"]), body["x_c"])
             if wps:
                 self._target[vehicle] = wps[0]
