@@ -340,3 +340,33 @@ def test_a_starved_emulator_resumes_on_its_clock_without_a_burst_or_an_offboard_
     assert by_sender[after] - by_sender[before + 1] <= 0.05
     clock = json.loads(out.strip().splitlines()[-1])["clock"]
     assert clock["slowdowns"] >= 1 and clock["rtf_min"] < 0.9
+
+
+@pytest.mark.parametrize(("extra", "expected"), [([], 0.6), (["--px4-param", "MPC_XY_VEL_MAX=1.5"], 1.5)])
+def test_a_hil_session_serves_the_scenario_speed_limit(tmp_path, extra: list[str], expected: float) -> None:  # type: ignore[no-untyped-def]
+    """The HIL vehicle process serves the scenario's max_speed_mps (0.6 m/s in the default HIL scenario) as
+    MPC_XY_VEL_MAX, which is what its controller flies at: PX4's default 2 m/s in its place flew the HIL
+    pass four times faster than the lock-step one. A --px4-param still wins."""
+    import subprocess
+    import sys
+
+    port = free_udp_port()
+    client = MavClient(port)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "emulators.hil", "--udp", str(port), "--link", str(tmp_path / "board"), *extra],
+        stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        client.wait("HEARTBEAT", timeout_s=20.0)
+        client.send(client.mav.param_request_read_encode(1, 1, b"MPC_XY_VEL_MAX", -1))
+        value = client.wait("PARAM_VALUE", timeout_s=5.0, cond=lambda m: m.param_id.startswith("MPC_XY_VEL_MAX"))
+        assert value.param_value == pytest.approx(expected)
+    finally:
+        assert proc.stdin is not None
+        proc.stdin.close()  # the vehicle process stops when its parent's pipe closes
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        client.close()
