@@ -234,12 +234,7 @@ class HILService:
         out = self.sequencer.on_bearing(
             b.detected_t_s, b.propeller, (b.bearing_body_rad, b.other_body_rad), b.sigma_rad, b.ambiguous, v
         )
-        if out.setpoint is not None:
-            try:
-                self.bridge.send_setpoint(out.setpoint)
-            except AutopilotCommandError as exc:
-                out.notices.append(f"bearing detour setpoint not sent: {exc} (the keep-alive stream resends it)")
-        self._own(self._commands(out.commands))
+        self._hand_over(out, "bearing detour")
         self._pending_bearings[id(bearing)] = ([float(x) for x in v.position_enu], out)
 
     def _record_bearing(self, bearing: ObstacleBearing) -> None:
@@ -257,27 +252,8 @@ class HILService:
         )  # fmt: skip
         if event is not None:
             self.reactions.append(ReactionRecord(event, x_now, plan, mode, {}))
-        wps = [[float(v) for v in w] for w in plan.waypoints]
-        self.store.add_reaction(self.flight, None, mode, wps, plan.hold, plan.reason)
-        if plan.obstacle is not None:
-            ob = plan.obstacle
-            self.store.add_obstacle(
-                self.flight, ob.t_s, ob.propeller, [float(v) for v in ob.position], ob.confidence, ob.hits
-            )
-        self.bus.publish(
-            "reaction/setpoint",
-            {
-                "kind": mode,
-                "waypoints": wps,
-                "hold": plan.hold,
-                "reason": plan.reason,
-                "t_s": bearing.detected_t_s,
-                "propeller": bearing.propeller,
-                "obstacle": None if plan.obstacle is None else [float(v) for v in plan.obstacle.position],
-                "x_c": x_now,
-                "obstacle_sigma_m": None if plan.obstacle is None else plan.obstacle.sigma_m,
-            },
-        )
+        extra = {"obstacle_sigma_m": None if plan.obstacle is None else plan.obstacle.sigma_m}
+        self._store_and_publish(None, mode, plan, bearing.detected_t_s, bearing.propeller, x_now, extra)
         log.info(
             "obstacle of propeller %d located from its bearing at %s (+-%.3f m): detour via %s",
             bearing.propeller,
@@ -290,13 +266,53 @@ class HILService:
         v = self.view()
         out = self.sequencer.on_collision(event.t_s, event.propeller, v)
         stamps.planned_ns = time.monotonic_ns()
+        stamps.handed_ns = self._hand_over(out, "reaction")
+        self._pending[id(event)] = ([float(x) for x in v.position_enu], out, stamps)
+
+    def _hand_over(self, out: Output, what: str) -> int | None:
+        """The sequencer's setpoint to the transport now and its commands to the commander; when the
+        setpoint was handed over (monotonic ns), or None. A refused setpoint is a notice: the keep-alive
+        stream resends the sequencer's latest within a period."""
+        handed = None
         if out.setpoint is not None:
             try:
-                stamps.handed_ns = self.bridge.send_setpoint(out.setpoint)
+                handed = self.bridge.send_setpoint(out.setpoint)
             except AutopilotCommandError as exc:
-                out.notices.append(f"reaction setpoint not sent: {exc} (the keep-alive stream resends it)")
+                out.notices.append(f"{what} setpoint not sent: {exc} (the keep-alive stream resends it)")
         self._own(self._commands(out.commands))
-        self._pending[id(event)] = ([float(x) for x in v.position_enu], out, stamps)
+        return handed
+
+    def _store_and_publish(
+        self,
+        event_id: int | None,
+        mode: str,
+        plan: Plan,
+        t_s: float,
+        propeller: int,
+        x_c: list[float] | None,
+        extra: dict[str, Any],
+    ) -> None:
+        """A reaction into the store (with the obstacle it planned round) and onto reaction/setpoint."""
+        wps = [[float(v) for v in w] for w in plan.waypoints]
+        self.store.add_reaction(self.flight, event_id, mode, wps, plan.hold, plan.reason)
+        obstacle = None if plan.obstacle is None else [float(v) for v in plan.obstacle.position]
+        if plan.obstacle is not None:
+            ob = plan.obstacle
+            self.store.add_obstacle(self.flight, ob.t_s, ob.propeller, obstacle, ob.confidence, ob.hits)
+        self.bus.publish(
+            "reaction/setpoint",
+            {
+                "kind": mode,
+                "waypoints": wps,
+                "hold": plan.hold,
+                "reason": plan.reason,
+                "t_s": t_s,
+                "propeller": propeller,
+                "x_c": x_c,
+                "obstacle": obstacle,
+                **extra,
+            },
+        )
 
     def on_collision(self, event: CollisionEvent) -> None:
         """A detection from outside the encoder path (tests, replays): the same hot path, then the tap."""
@@ -320,28 +336,8 @@ class HILService:
             self._publish_latency()
             return
         mode, plan = out.reaction
-        wps = [[float(v) for v in w] for w in plan.waypoints]
-        self.store.add_reaction(self.flight, event_id, mode, wps, plan.hold, plan.reason)
-        if plan.obstacle is not None:
-            ob = plan.obstacle
-            self.store.add_obstacle(
-                self.flight, ob.t_s, ob.propeller, [float(v) for v in ob.position], ob.confidence, ob.hits
-            )
+        self._store_and_publish(event_id, mode, plan, event.t_s, event.propeller, x_c, {"stages_ms": stages})
         self.reactions.append(ReactionRecord(event, x_c or [], plan, mode, stages))
-        self.bus.publish(
-            "reaction/setpoint",
-            {
-                "kind": mode,
-                "waypoints": wps,
-                "hold": plan.hold,
-                "reason": plan.reason,
-                "t_s": event.t_s,
-                "propeller": event.propeller,
-                "x_c": x_c,
-                "obstacle": None if plan.obstacle is None else [float(v) for v in plan.obstacle.position],
-                "stages_ms": stages,
-            },
-        )
         self._publish_latency()
         log.info(
             "collision on propeller %d at %s: %s via %s (detected -> handed %.3f ms)",

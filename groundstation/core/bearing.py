@@ -119,15 +119,12 @@ def find_onset(samples: Sequence[CountSample]) -> Onset | None:
     return Onset(t_on, ref.count + base * (t_on - ref.t_s), base, pulse_s, misfit, drop)
 
 
-def _pulse_deficit(s: float) -> float:
+def _pulse_deficit(s: float | np.ndarray) -> np.ndarray:
     """The count deficit after a half-sine force pulse of unit length that leaves the hub one unit of speed
     slower, at ``s`` pulse lengths after it began: the speed deficit rises as (1 - cos pi s) / 2 while the
-    pulse acts (eq. 4.8's Maxwell pulse is about a half sine) and then holds."""
-    if s <= 0.0:
-        return 0.0
-    if s >= 1.0:
-        return s - 0.5
-    return 0.5 * (s - math.sin(math.pi * s) / math.pi)
+    pulse acts (eq. 4.8's Maxwell pulse is about a half sine) and then holds. Elementwise."""
+    s = np.asarray(s, dtype=float)
+    return np.where(s <= 0.0, 0.0, np.where(s >= 1.0, s - 0.5, 0.5 * (s - np.sin(np.pi * s) / np.pi)))
 
 
 #: The pulse lengths the fit tries [s]: from a hard obstacle's to a soft foam's.
@@ -144,8 +141,7 @@ def _pulse_origin(t: list[float], d: list[float], t_min: float, t_max: float) ->
     starts = (t_min + (t_max - t_min) * np.arange(steps + 1) / steps)[None, :, None]
     x = np.asarray(t, dtype=float)[None, None, :]
     y = np.asarray(d, dtype=float)[None, None, :]
-    s = (x - starts) / lengths
-    g = np.where(s <= 0.0, 0.0, np.where(s >= 1.0, s - 0.5, 0.5 * (s - np.sin(np.pi * s) / np.pi))) * lengths
+    g = _pulse_deficit((x - starts) / lengths) * lengths
     gg = (g * g).sum(axis=2)
     gy = (g * y).sum(axis=2)
     with np.errstate(divide="ignore", invalid="ignore"):
