@@ -769,7 +769,7 @@ def cmd_bench_reaction(args: argparse.Namespace) -> int:
     from groundstation.core.detector import DETECTORS
     from groundstation.lab.bench.reaction import table, timed_run, write_csv
 
-    _build_config(args)
+    cfg = _build_config(args)
     detectors = tuple(d.strip() for d in args.detectors.split(",") if d.strip())
     for det in detectors:
         if det not in DETECTORS:
@@ -778,7 +778,8 @@ def cmd_bench_reaction(args: argparse.Namespace) -> int:
     for kind in kinds:
         if kind not in ("hover", "pass"):
             raise ConfigError(f"unknown flight {kind!r} in --flights; known: hover, pass")
-    results, wall_s = timed_run(args.trials, detectors, args.rate_hz, args.workers, kinds)
+    map_rule = args.map_rule or cfg.map_rule
+    results, wall_s = timed_run(args.trials, detectors, args.rate_hz, args.workers, kinds, map_rule)
     print(table(results, wall_s))
     if args.csv:
         Path(args.csv).parent.mkdir(parents=True, exist_ok=True)
@@ -1175,6 +1176,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--rate-hz", type=int, default=1000, help="encoder frame rate (default 1000)")
     b.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     b.add_argument("--csv", default=None, help="also write every trial to this CSV file")
+    b.add_argument(
+        "--map-rule",
+        choices=("bearing", "hub"),
+        default=None,
+        help="what the pass flights' collision map does with a strike (default: the configuration's map_rule, "
+        "bearing): the blade's bearing, or the seed's struck-rotor hub with its fixed detour",
+    )
     b.set_defaults(func=cmd_bench_reaction)
     b = bsub.add_parser(
         "latency", help="impact -> setpoint on the UDP socket through the real pty, service and emulated drone"

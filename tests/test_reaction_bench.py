@@ -93,3 +93,20 @@ def test_bench_reaction_command_prints_the_outcome_and_writes_every_trial(tombo_
     assert [r["seed"] for r in rows] == ["0", "1"] and all(r["detector"] == "ours" for r in rows)
     bad = subprocess.run([*tombo_gs, "bench", "reaction", "--detectors", "psychic"], capture_output=True, text=True)
     assert bad.returncode != 0 and "unknown detector 'psychic'" in bad.stderr
+
+
+def test_bench_reaction_flies_the_configured_map_rule(tombo_gs: list[str], tmp_path: Path) -> None:
+    """The pass flights fly what a session flies: the configuration's map rule (bearing) unless told."""
+    out_csv = tmp_path / "pass.csv"
+    out = subprocess.run(
+        [*tombo_gs, "bench", "reaction", "--trials", "1", "--detectors", "ours", "--flights", "pass", "--workers", "1",
+         "--csv", str(out_csv)],
+        capture_output=True, text=True, timeout=180,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "pass flights map a strike by the bearing rule" in out.stdout
+    with out_csv.open() as fh:
+        (row,) = list(csv.DictReader(fh))
+    assert row["map_rule"] == "bearing" and int(row["bearings"]) >= 1
+    bad = subprocess.run([*tombo_gs, "bench", "reaction", "--map-rule", "psychic"], capture_output=True, text=True)
+    assert bad.returncode != 0 and "invalid choice: 'psychic'" in bad.stderr

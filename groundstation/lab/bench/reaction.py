@@ -245,9 +245,11 @@ def run_reaction_trial(
     link_delay_s: float = LINK_DELAY_S,
     after_s: float = 5.0,
     kind: str = "hover",
+    map_rule: str = "hub",
 ) -> ReactionResult:
+    """``map_rule`` applies to the pass flights; the hover reaction backs off along the struck arm either way."""
     if kind == "pass":
-        return run_pass_trial(seed, detector, rate_hz, link_delay_s)
+        return run_pass_trial(seed, detector, rate_hz, link_delay_s, map_rule=map_rule)
     rng = np.random.default_rng(1000 + seed)  # the detector bench's hover flights use 0..999
     world = World()
     rig = _Rig(world, seed, detector, rate_hz)
@@ -347,9 +349,9 @@ def run_pass_trial(
     return rig.result("pass", first_event, reached_at, len(repeats), crashed, detour)
 
 
-def _trial(job: tuple[str, int, str, int]) -> ReactionResult:
-    kind, seed, det, rate_hz = job
-    return run_reaction_trial(seed, det, rate_hz, kind=kind)
+def _trial(job: tuple[str, int, str, int, str]) -> ReactionResult:
+    kind, seed, det, rate_hz, map_rule = job
+    return run_reaction_trial(seed, det, rate_hz, kind=kind, map_rule=map_rule)
 
 
 def run(  # type: ignore[no-untyped-def]
@@ -358,8 +360,13 @@ def run(  # type: ignore[no-untyped-def]
     rate_hz: int = 1000,
     workers: int | None = None,
     kinds: tuple[str, ...] = ("hover", "pass"),
+    map_rule: str = "bearing",
 ):
-    jobs = [(kind, seed, det, rate_hz) for kind in kinds for det in detectors for seed in range(trials)]
+    """``map_rule``: what the pass flights' collision map does with a strike; the service's default
+    (``Config.map_rule``) unless told otherwise, so that the bench flies what a session flies."""
+    if map_rule not in MAP_RULES:
+        raise ValueError(f"map_rule must be one of {MAP_RULES}, got {map_rule!r}")
+    jobs = [(kind, seed, det, rate_hz, map_rule) for kind in kinds for det in detectors for seed in range(trials)]
     with ProcessPoolExecutor(workers) as pool:
         return list(pool.map(_trial, jobs, chunksize=2))
 
@@ -367,6 +374,8 @@ def run(  # type: ignore[no-untyped-def]
 def table(results: list[ReactionResult], wall_s: float | None = None) -> str:
     head = f"Reaction outcome, {results[0].rate_hz} Hz encoders" if results else "Reaction outcome"
     head += f", {len(results)} trials in {wall_s:.0f} s" if wall_s is not None else ""
+    rules = sorted({r.map_rule for r in results if r.kind == "pass"})
+    head += f"; pass flights map a strike by the {' and '.join(rules)} rule" if rules else ""
     lines = [
         head,
         f"{'flight':<6} {'detector':<9} {'struck':>6} {'detected':>9} {'latency p50':>12} {'reached':>8} "
@@ -427,8 +436,13 @@ def write_csv(results: list[ReactionResult], path: str) -> None:
 
 
 def timed_run(
-    trials: int, detectors: tuple[str, ...], rate_hz: int, workers: int | None, kinds: tuple[str, ...]
+    trials: int,
+    detectors: tuple[str, ...],
+    rate_hz: int,
+    workers: int | None,
+    kinds: tuple[str, ...],
+    map_rule: str = "bearing",
 ) -> tuple[list[ReactionResult], float]:
     t0 = time.perf_counter()
-    res = run(trials, detectors, rate_hz, workers, kinds)
+    res = run(trials, detectors, rate_hz, workers, kinds, map_rule)
     return res, time.perf_counter() - t0
