@@ -5,12 +5,12 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 HOST := firmware_esp32/host
 
-.PHONY: docs docs-check docs-bearing docs-campaign docs-detector docs-fidelity docs-step docs-latency docs-reaction docs-sim sim test venv firmware firmware-main firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
+.PHONY: docs docs-check docs-bearing docs-campaign docs-detector docs-fidelity docs-step docs-latency docs-reaction docs-sim sim test venv kernels firmware firmware-main firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
 
 # The emulated HIL session end to end: PX4 emulator on UDP (MAVSDK), encoder board on a pty clocked by
 # the same physics, obstacles striking the rotors, the service detecting, reacting through offboard,
 # storing, publishing on Zenoh, recording for Rerun, serving REST. Ends with the flight summary.
-sim: $(STAMP)
+sim: $(STAMP) kernels
 	$(VENV)/bin/tombo-gs sim
 
 test: $(STAMP) firmware-test lint docs-check pytest
@@ -22,6 +22,11 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 venv: $(STAMP)
+
+# The emulator's compiled kernels (numba), compiled once per machine into their cache before anything
+# starts an emulator on a deadline; ~10 s the first time, ~1 s after.
+kernels: $(STAMP)
+	$(PY) -m emulators.physics.kernels
 
 firmware:
 	$(MAKE) -C $(HOST) all
@@ -38,7 +43,7 @@ firmware-cross:
 	command -v riscv64-linux-gnu-gcc >/dev/null || (apt-get update -qq && apt-get install -y -qq gcc-riscv64-linux-gnu)
 	$(MAKE) -C $(HOST) cross-rv32
 
-pytest: $(STAMP) firmware
+pytest: $(STAMP) firmware kernels
 	RERUN_ANALYTICS=0 $(PY) -m pytest -q -n 2
 
 lint: $(STAMP)

@@ -31,8 +31,9 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 from emulators.physics.flight import Flight, Setpoint
+from emulators.physics.kernels import expm_so3
 from emulators.physics.params import VehicleConfig
-from groundstation.core.frames import euler_from_rot, expm_so3, quat_from_rot, rot_from_quat
+from groundstation.core.frames import euler_from_rot, quat_from_rot, rot_from_quat
 from groundstation.core.preflight import PARAMS as PREFLIGHT_PARAMS
 from groundstation.core.preflight import offboard_loss_action
 
@@ -647,9 +648,9 @@ class PX4Core:
             t.attitude = self.flight.state.r.copy()
         if not msg.type_mask & 7:
             # Body rates only: integrate the attitude target from them over one stream period.
-            t.attitude = t.attitude @ expm_so3(
-                np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate]) * 0.02
-            )
+            dt = 0.02
+            rates = (msg.body_roll_rate * dt, msg.body_pitch_rate * dt, msg.body_yaw_rate * dt)
+            t.attitude = t.attitude @ expm_so3(*rates)
         if not msg.type_mask & 64:
             t.thrust = float(np.clip(msg.thrust, 0.0, 1.0))
         t.p = t.v = None

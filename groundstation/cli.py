@@ -694,11 +694,19 @@ def cmd_bench_drone(args: argparse.Namespace) -> int:
     from groundstation.lab.bench.drone import collision_speed_bench, speed_bench
 
     _build_config(args)
+    r = collision_speed_bench() if args.collisions else speed_bench(args.duration)
+    text = r.render()
     if args.collisions:
-        r = collision_speed_bench()
-        print(r.render().replace("(takeoff, square, circle, land)", "with two bar collisions, chapter-4.1 rotors"))
-    else:
-        print(speed_bench(args.duration).render())
+        text = text.replace("(takeoff, square, circle, land)", "with two bar collisions, chapter-4.1 rotors")
+    print(text)
+    if args.against:
+        from groundstation.lab.bench.drone import factor_at_revision
+
+        try:
+            before = factor_at_revision(args.against, args.collisions, args.duration)
+        except RuntimeError as exc:
+            raise ConfigError(f"--against: {exc}") from None
+        print(f"  at {args.against}: {before:.0f} emulated s per wall s -> now {r.factor / before:.1f}x that")
     return 0
 
 
@@ -1131,6 +1139,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(b)
     b.add_argument("--duration", type=float, default=60.0, help="emulated seconds (default 60)")
     b.add_argument("--collisions", action="store_true", help="a 10 s flight through two bars with BLDC rotors")
+    b.add_argument(
+        "--against",
+        metavar="REV",
+        help="also run the same bench on git revision REV of this checkout (before a change), in one run",
+    )
     b.set_defaults(func=cmd_bench_drone)
     b = bsub.add_parser("l1", help="Table 3.5 (L1 off/on tracking RMSE) beside the emulator's")
     _add_common(b)

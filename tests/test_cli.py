@@ -598,3 +598,21 @@ def test_run_refuses_a_mission_that_leaves_the_geofence_before_it_connects(tombo
     last = out.stderr.strip().splitlines()[-1]
     assert "the mission leaves the geofence: step 2: goto [9.0, 0.0, 1.0] is outside the geofence" in last, out.stderr
     assert "geofence_upper" in last
+
+
+def test_bench_drone_prints_its_figure_beside_another_revisions(tombo_gs: list[str]) -> None:
+    """`bench drone --against REV`: today's emulated seconds per wall second and REV's, measured in one run
+    (the way the issue's before/after speed figures are made); an unknown revision is a clear error."""
+    out = subprocess.run(
+        [*tombo_gs, "bench", "drone", "--duration", "4", "--against", "HEAD"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0, out.stderr
+    assert re.search(r"-> \d+ emulated s per wall s", out.stdout)
+    assert re.search(r"at HEAD: \d+ emulated s per wall s -> now \d+\.\dx that", out.stdout)
+    bad = subprocess.run(
+        [*tombo_gs, "bench", "drone", "--duration", "1", "--against", "no-such-rev"], capture_output=True, text=True
+    )
+    assert bad.returncode != 0 and "cannot export revision 'no-such-rev'" in bad.stderr

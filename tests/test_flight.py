@@ -113,3 +113,14 @@ def test_external_force_is_rejected_better_with_l1() -> None:
         f.run(4.0)
         errs.append(abs(f.state.p[2] + 1.0))
     assert errs[1] < errs[0] / 3
+
+
+def test_the_rotation_update_is_a_rotation_and_rotates_about_its_axis() -> None:
+    """The rigid body's attitude step (Rodrigues, compiled): orthonormal, det +1, and a turn of theta
+    about z maps x to (cos theta, sin theta); tiny angles take the first-order branch."""
+    from emulators.physics.kernels import expm_so3
+
+    for w in ((0.3, -0.2, 0.9), (1e-10, 0.0, -1e-10), (0.0, 0.0, math.pi / 2)):
+        r = expm_so3(*w)
+        assert np.allclose(r @ r.T, np.eye(3), atol=1e-12) and abs(np.linalg.det(r) - 1.0) < 1e-12
+    assert np.allclose(expm_so3(0.0, 0.0, 0.4) @ [1.0, 0.0, 0.0], [math.cos(0.4), math.sin(0.4), 0.0])

@@ -16,10 +16,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from emulators.physics.kernels import body_step, simple_rotors
 from emulators.physics.params import G, VehicleConfig
 from emulators.physics.propeller import RigidPropeller, TomboPropeller
 from emulators.physics.world import DiscHit
-from groundstation.core.frames import SPIN, expm_so3, rotor_positions_frd
+from groundstation.core.frames import SPIN, rotor_positions_frd
 
 E3 = np.array([0.0, 0.0, 1.0])
 RHO_AIR = 1.225
@@ -122,9 +123,18 @@ class Vehicle:
             SlowNoise(4, cfg.k_f_wander, cfg.k_f_wander_tau_s, cfg.noise_seed + 7919) if cfg.k_f_wander > 0 else None
         )
         self._slope = tuple(float(x) for x in self.k_f_slope)
+        self._bias_fixed_arr = np.array(self._bias_fixed)
+        self._bias_arr = self._bias_fixed_arr
+        self._slope_arr = np.array(self._slope)
+        c = self.thrust_curve
+        self._rotor_params = np.array(
+            [*c.low, *c.high, c.split_pct, self.k_f_nominal, af.motor_tau_s, self.w_hover, ROTOR_INERTIA_KGM2, *SPIN_F]
+        )
         self._rx = tuple(float(x) for x in self.rotor_pos[:, 0])
         self._ry = tuple(float(y) for y in self.rotor_pos[:, 1])
         self._j = tuple(float(j) for j in np.diag(self.inertia))
+        self._j_arr = np.array(self._j)
+        self._rx_arr, self._ry_arr = np.array(self._rx), np.array(self._ry)
         # Ideal induced power T^1.5 / sqrt(2 rho A), over an overall efficiency; the Tombo blade's
         # higher drag drains more current (section 3.3.3).
         self._power_scale = (1.35 if self.config.propeller == "tombo" else 1.0) / (
@@ -138,104 +148,51 @@ class Vehicle:
         the emulator slower than real time by itself (this runs 400-800 times per emulated second)."""
         s = self.state
         af = self.config.airframe
-        curve = self.thrust_curve
-        lo_a, lo_b = curve.low
-        hi_a, hi_b = curve.high
-        split = curve.split_pct
         sag = s.voltage / af.v_nom if self.config.battery_sag else 1.0
-        kfn = self.k_f_nominal
-        inv_tau = dt / af.motor_tau_s
-        w_hover = self.w_hover
-        brake = self.rotor_brake_torque.tolist()
-        failed = self.rotor_failed.tolist()
         if self._k_f_wander is not None:
-            w_k = self._k_f_wander.step(dt)
-            self._bias = tuple(b + w for b, w in zip(self._bias_fixed, w_k, strict=True))
-        bias = self._bias
-        slope = self._slope
-        w_old = s.rotor_w.tolist()
-        ang = s.rotor_angle.tolist()
-        throttle = throttle_pct.tolist() if isinstance(throttle_pct, np.ndarray) else throttle_pct
-        w_new = [0.0, 0.0, 0.0, 0.0]
-        ang_new = [0.0, 0.0, 0.0, 0.0]
-        thrust = [0.0, 0.0, 0.0, 0.0]
+            self._bias_arr = self._bias_fixed_arr + np.array(self._k_f_wander.step(dt))
+            self._bias = tuple(self._bias_arr.tolist())
         contact_force = [0.0, 0.0, 0.0]
         contact_torque = [0.0, 0.0, 0.0]
         yaw_reaction = [0.0]  # chapter-4.1 rotors: the motors' reaction about z, from their torque
         self.contact_impulses = []
-        for i in range(4 if not self.props else 0):  # four scalars: cheaper than any array call
-            x = throttle[i]
-            x = 0.0 if x < 0.0 else (100.0 if x > 100.0 else x)
-            t_nom = (lo_a * x + lo_b) * x if x < split else (hi_a * x + hi_b) * x
-            w_cmd = 0.0 if failed[i] else math.sqrt(t_nom / kfn) * sag
-            w = w_old[i]
-            w += (w_cmd - w) * inv_tau
-            if brake[i]:
-                w -= brake[i] / ROTOR_INERTIA_KGM2 * dt
-            if w < 0.0:
-                w = 0.0
-            w_new[i] = w
-            ang_new[i] = ang[i] + SPIN_F[i] * w * dt
-            k = kfn * (1.0 + bias[i] + slope[i] * (w / w_hover - 1.0))
-            thrust[i] = k * w * w
-        if self.props:
+        if not self.props:
+            s.rotor_w, s.rotor_angle, self.last_thrust = simple_rotors(
+                dt, np.asarray(throttle_pct, dtype=float), s.rotor_w, s.rotor_angle, self.rotor_failed,
+                self.rotor_brake_torque, self._bias_arr, self._slope_arr, sag, self._rotor_params,
+            )  # fmt: skip
+            thrust = self.last_thrust.tolist()
+        else:
+            throttle = throttle_pct.tolist() if isinstance(throttle_pct, np.ndarray) else throttle_pct
+            w_new = [0.0, 0.0, 0.0, 0.0]
+            ang_new = [0.0, 0.0, 0.0, 0.0]
+            thrust = [0.0, 0.0, 0.0, 0.0]
             self._step_bldc(dt, throttle, sag, w_new, ang_new, thrust, contact_force, contact_torque, yaw_reaction)
-        s.rotor_w = np.array(w_new)
-        s.rotor_angle = np.array(ang_new)
-        self.last_thrust = np.array(thrust)
+            s.rotor_w = np.array(w_new)
+            s.rotor_angle = np.array(ang_new)
+            self.last_thrust = np.array(thrust)
         self._battery_scalar(thrust, dt)
 
-        # Forces and moments (eq. 3.8 geometry: M = r x F with F = -T b3).
-        t0, t1, t2, t3 = thrust
-        x0, x1, x2, x3 = self._rx
-        y0, y1, y2, y3 = self._ry
-        t_total = t0 + t1 + t2 + t3
-        ext_t = (self.external_torque_frd + self.hull_torque_frd).tolist()
-        m_x = -(y0 * t0 + y1 * t1 + y2 * t2 + y3 * t3) + ext_t[0] + contact_torque[0]
-        m_y = x0 * t0 + x1 * t1 + x2 * t2 + x3 * t3 + ext_t[1] + contact_torque[1]
-        motors_z = yaw_reaction[0] if self.props else self.c_mf * (t0 + t1 - t2 - t3)
-        m_z = motors_z + ext_t[2] + contact_torque[2]
-
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = s.r.tolist()
-        vx, vy, vz = s.v.tolist()
-        px, py, pz = s.p.tolist()
-        wx, wy, wz = s.omega.tolist()
-        m = self.mass
-        ext_f = (self.external_force_ned + self.hull_force_ned).tolist()
+        # Forces and moments (eq. 3.8 geometry: M = r x F with F = -T b3), eq. 3.6, compiled.
+        torque_extra = self.external_torque_frd + self.hull_torque_frd
+        if self.props:
+            torque_extra = torque_extra + np.array(contact_torque)
+            motors_z = yaw_reaction[0]
+        else:
+            t0, t1, t2, t3 = thrust
+            motors_z = self.c_mf * (t0 + t1 - t2 - t3)
+        force = self.external_force_ned + self.hull_force_ned
         if self._air is not None:
-            air = self._air.step(dt)
-            ext_f = [f + a for f, a in zip(ext_f, air, strict=True)]
-        cfx, cfy, cfz = contact_force  # body frame -> NED below
-        fx = -t_total * r02 + ext_f[0] + r00 * cfx + r01 * cfy + r02 * cfz
-        fy = -t_total * r12 + ext_f[1] + r10 * cfx + r11 * cfy + r12 * cfz
-        fz = -t_total * r22 + m * G + ext_f[2] + r20 * cfx + r21 * cfy + r22 * cfz
-        if self.config.drag:
-            c = af.drag_coeff * math.sqrt(vx * vx + vy * vy + vz * vz)
-            fx -= c * vx
-            fy -= c * vy
-            fz -= c * vz
-        ax, ay, az = fx / m, fy / m, fz / m
-        # IMU specific force in the body frame: R^T (a - g e3).
-        sx, sy, sz = ax, ay, az - G
-        s.accel_body = np.array(
-            [r00 * sx + r10 * sy + r20 * sz, r01 * sx + r11 * sy + r21 * sz, r02 * sx + r12 * sy + r22 * sz]
-        )
-        jx, jy, jz = self._j
-        # Eq. 3.6 with a diagonal J: Ω̇ = J^-1 (M - Ω x JΩ).
-        wx_new = wx + (m_x - (wy * jz * wz - wz * jy * wy)) / jx * dt
-        wy_new = wy + (m_y - (wz * jx * wx - wx * jz * wz)) / jy * dt
-        wz_new = wz + (m_z - (wx * jy * wy - wy * jx * wx)) / jz * dt
-        vx += ax * dt
-        vy += ay * dt
-        vz += az * dt
-        px += vx * dt
-        py += vy * dt
-        pz += vz * dt
-        rot = s.r @ expm_so3((wx_new * dt, wy_new * dt, wz_new * dt))
-        s.omega = np.array([wx_new, wy_new, wz_new])
-        s.v = np.array([vx, vy, vz])
-        s.p = np.array([px, py, pz])
-        s.r = rot
+            force = force + self._air.step(dt)
+        s.r, s.v, s.p, s.omega, s.accel_body = body_step(
+            dt, self.mass, self._j_arr, self.last_thrust, self._rx_arr, self._ry_arr, torque_extra, motors_z,
+            force, np.array(contact_force), s.r, s.v, s.p, s.omega, af.drag_coeff if self.config.drag else 0.0,
+        )  # fmt: skip
+        rot = s.r
+        vz = float(s.v[2])
+        pz = float(s.p[2])
+        t_total = thrust[0] + thrust[1] + thrust[2] + thrust[3]
+        m = self.mass
 
         # Ground: no falling through the floor; resting on it holds the vehicle level.
         s.in_contact = pz >= self.ground_z

@@ -103,25 +103,6 @@ def vee(m: np.ndarray) -> np.ndarray:
     return np.array([m[2, 1], m[0, 2], m[1, 0]])
 
 
-def expm_so3(w: np.ndarray) -> np.ndarray:
-    """Rotation exp(w^) by Rodrigues' formula."""
-    x, y, z = float(w[0]), float(w[1]), float(w[2])
-    theta2 = x * x + y * y + z * z
-    if theta2 < 1e-18:
-        return np.array([[1.0, -z, y], [z, 1.0, -x], [-y, x, 1.0]])
-    theta = math.sqrt(theta2)
-    a = math.sin(theta) / theta
-    b = (1.0 - math.cos(theta)) / theta2
-    # I + a K + b K^2, written out (K = hat(w)).
-    return np.array(
-        [
-            [1.0 - b * (y * y + z * z), -a * z + b * x * y, a * y + b * x * z],
-            [a * z + b * x * y, 1.0 - b * (x * x + z * z), -a * x + b * y * z],
-            [-a * y + b * x * z, a * x + b * y * z, 1.0 - b * (x * x + y * y)],
-        ]
-    )
-
-
 def rot_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """Body FRD -> world NED, ZYX (yaw, pitch, roll) as PX4."""
     cr, sr = math.cos(roll), math.sin(roll)

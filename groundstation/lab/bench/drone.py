@@ -7,6 +7,7 @@ plots step responses.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -90,7 +91,21 @@ class SpeedResult:
         )
 
 
+def warm_up(config: VehicleConfig | None = None) -> float:
+    """Load (or, on a machine's first run, compile) the emulator's compiled kernels outside the timing:
+    a process pays it once, and it is not what a flight costs per second. Returns the seconds it took."""
+    t0 = time.perf_counter()
+    f = Flight(config or VehicleConfig())
+    f.arm()
+    f.setpoint = Setpoint(p=np.array([0.0, 0.0, -1.0]))
+    f.step()
+    f.setpoint = Setpoint(reference=circle_reference(0.0, 1.0, 1.0, 1.0))
+    f.step()
+    return time.perf_counter() - t0
+
+
 def speed_bench(duration_s: float = 60.0, config: VehicleConfig | None = None) -> SpeedResult:
+    warm_up(config)
     f = Flight(config or VehicleConfig())
     f.arm()
     t0 = time.perf_counter()
@@ -107,6 +122,33 @@ def speed_bench(duration_s: float = 60.0, config: VehicleConfig | None = None) -
     f.setpoint = Setpoint(p=np.array([np.nan, np.nan, np.nan]), v=np.array([0.0, 0.0, 0.7]))
     f.run(phase)
     return SpeedResult(emulated_s=f.t_s, wall_s=time.perf_counter() - t0)
+
+
+def factor_at_revision(rev: str, collisions: bool, duration_s: float = 60.0) -> float:
+    """The same bench on another git revision of this checkout (exported to a temporary directory, run in
+    a child process on this interpreter): the figure before a change, measured beside today's."""
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[3]
+    with tempfile.TemporaryDirectory(prefix="tombo-bench-") as tmp:
+        try:
+            archive = subprocess.run(["git", "-C", str(root), "archive", rev], capture_output=True, check=True)
+        except (OSError, subprocess.CalledProcessError) as exc:
+            detail = getattr(exc, "stderr", b"") or str(exc).encode()
+            raise RuntimeError(f"cannot export revision {rev!r} of {root}: {detail.decode().strip()}") from None
+        subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
+        call = "collision_speed_bench()" if collisions else f"speed_bench({duration_s!r})"
+        code = f"from groundstation.lab.bench.drone import *; r = {call}; print(r.emulated_s / r.wall_s)"
+        out = subprocess.run(
+            [sys.executable, "-c", code], cwd=tmp, env={**os.environ, "PYTHONPATH": tmp},
+            capture_output=True, text=True, check=False,
+        )  # fmt: skip
+        if out.returncode != 0:
+            raise RuntimeError(f"the bench at {rev} failed: {out.stderr.strip()[-400:]}")
+        return float(out.stdout.strip().splitlines()[-1])
 
 
 def step_responses(png: str) -> str:
@@ -163,6 +205,7 @@ def collision_speed_bench() -> SpeedResult:
             Bar(pivot=np.array([1.8, 0.17, -2.2]), material="foam", mass_kg=0.15),
         ]
     )
+    warm_up(VehicleConfig(rotor_model="bldc"))
     f = Flight(VehicleConfig(rotor_model="bldc"), world=world)
     f.arm()
     t0 = time.perf_counter()
