@@ -694,11 +694,19 @@ def cmd_bench_drone(args: argparse.Namespace) -> int:
     from groundstation.lab.bench.drone import collision_speed_bench, speed_bench
 
     _build_config(args)
+    r = collision_speed_bench() if args.collisions else speed_bench(args.duration)
+    text = r.render()
     if args.collisions:
-        r = collision_speed_bench()
-        print(r.render().replace("(takeoff, square, circle, land)", "with two bar collisions, chapter-4.1 rotors"))
-    else:
-        print(speed_bench(args.duration).render())
+        text = text.replace("(takeoff, square, circle, land)", "with two bar collisions, chapter-4.1 rotors")
+    print(text)
+    if args.against:
+        from groundstation.lab.bench.drone import factor_at_revision
+
+        try:
+            before = factor_at_revision(args.against, args.collisions, args.duration)
+        except RuntimeError as exc:
+            raise ConfigError(f"--against: {exc}") from None
+        print(f"  at {args.against}: {before:.0f} emulated s per wall s -> now {r.factor / before:.1f}x that")
     return 0
 
 
@@ -769,7 +777,7 @@ def cmd_bench_reaction(args: argparse.Namespace) -> int:
     from groundstation.core.detector import DETECTORS
     from groundstation.lab.bench.reaction import table, timed_run, write_csv
 
-    _build_config(args)
+    cfg = _build_config(args)
     detectors = tuple(d.strip() for d in args.detectors.split(",") if d.strip())
     for det in detectors:
         if det not in DETECTORS:
@@ -778,7 +786,8 @@ def cmd_bench_reaction(args: argparse.Namespace) -> int:
     for kind in kinds:
         if kind not in ("hover", "pass"):
             raise ConfigError(f"unknown flight {kind!r} in --flights; known: hover, pass")
-    results, wall_s = timed_run(args.trials, detectors, args.rate_hz, args.workers, kinds)
+    map_rule = args.map_rule or cfg.map_rule
+    results, wall_s = timed_run(args.trials, detectors, args.rate_hz, args.workers, kinds, map_rule)
     print(table(results, wall_s))
     if args.csv:
         Path(args.csv).parent.mkdir(parents=True, exist_ok=True)
@@ -1130,6 +1139,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(b)
     b.add_argument("--duration", type=float, default=60.0, help="emulated seconds (default 60)")
     b.add_argument("--collisions", action="store_true", help="a 10 s flight through two bars with BLDC rotors")
+    b.add_argument(
+        "--against",
+        metavar="REV",
+        help="also run the same bench on git revision REV of this checkout (before a change), in one run",
+    )
     b.set_defaults(func=cmd_bench_drone)
     b = bsub.add_parser("l1", help="Table 3.5 (L1 off/on tracking RMSE) beside the emulator's")
     _add_common(b)
@@ -1175,6 +1189,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--rate-hz", type=int, default=1000, help="encoder frame rate (default 1000)")
     b.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     b.add_argument("--csv", default=None, help="also write every trial to this CSV file")
+    b.add_argument(
+        "--map-rule",
+        choices=("bearing", "hub"),
+        default=None,
+        help="what the pass flights' collision map does with a strike (default: the configuration's map_rule, "
+        "bearing): the blade's bearing, or the seed's struck-rotor hub with its fixed detour",
+    )
     b.set_defaults(func=cmd_bench_reaction)
     b = bsub.add_parser(
         "latency", help="impact -> setpoint on the UDP socket through the real pty, service and emulated drone"
