@@ -311,6 +311,92 @@ def simple_rotors(dt, throttle, w_old, ang, failed, brake, bias, slope, sag, rp)
     return w_new, ang_new, thrust
 
 
+#: Layout of the three-link propeller's parameter array (propeller.py's TomboPropeller owns it): motor
+#: K_t, K_b, R, L, b_m; links a0 (eq. 4.27's constant part), d, m2 l1 l2, l1, l_d, kappa, k, b; the ESC's
+#: current limit and the pack voltage it is measured at.
+PP_KT, PP_KB, PP_R, PP_L, PP_BM, PP_A0, PP_D, PP_MLL, PP_L1, PP_LD, PP_KAPPA, PP_K, PP_B, PP_ILIM, PP_VBATT = range(15)
+PROP_PARAMS_LEN = 15
+#: Layout of a wing's contact row: active, t0, amplitude, zeta*omega0, omega_d, lever.
+C_ACTIVE, C_T0, C_AMP, C_ZW, C_WD, C_LEVER = range(6)
+
+
+@njit(cache=True)
+def esc_voltage(pp, voltage, w):  # type: ignore[no-untyped-def]
+    """The ESC's voltage for a demanded one at rotor speed w, held within its current limit from the pack
+    (propeller.py's TomboPropeller.esc_voltage says why)."""
+    emf = pp[PP_KB] * w
+    budget = pp[PP_ILIM] * pp[PP_VBATT] * pp[PP_R]
+    if (voltage - emf) * voltage <= budget:
+        return voltage
+    return 0.5 * (emf + math.sqrt(emf * emf + 4.0 * budget))
+
+
+@njit(cache=True)
+def _pulse(c, t):  # type: ignore[no-untyped-def]
+    """Eq. 4.8's Maxwell force pulse of one wing's contact at time t (>= 0; 0 once it has ended)."""
+    if c[C_ACTIVE] == 0.0:
+        return 0.0
+    tau = t - c[C_T0]
+    if tau < 0.0 or tau * c[C_WD] > math.pi:
+        return 0.0
+    return max(0.0, c[C_AMP] * math.exp(-c[C_ZW] * tau) * math.sin(c[C_WD] * tau))
+
+
+@njit(cache=True)
+def _deriv_full(pp, y, voltage, f0, f1, s0, s1, out):  # type: ignore[no-untyped-def]
+    """The three-link propeller's equations (propeller.py's module docstring), M's closed-form solve."""
+    i, w1, th2, w2, th3, w3 = y[0], y[2], y[3], y[4], y[5], y[6]
+    c2, s2 = math.cos(th2), math.sin(th2)
+    c3, s3 = math.cos(th3), math.sin(th3)
+    mll, d, l1, l_d, kappa = pp[PP_MLL], pp[PP_D], pp[PP_L1], pp[PP_LD], pp[PP_KAPPA]
+    a = pp[PP_A0] + 2.0 * mll * (c2 + c3)
+    b = d + mll * c2
+    c = d + mll * c3
+    v2 = l1 * w1 * c2 + l_d * (w1 + w2)  # drag on each wing at l_d from its joint
+    v3 = l1 * w1 * c3 + l_d * (w1 + w3)
+    fd2 = kappa * v2 * abs(v2)
+    fd3 = kappa * v3 * abs(v3)
+    q1 = (
+        pp[PP_KT] * i
+        - pp[PP_BM] * w1
+        + mll * (s2 * (2.0 * w1 * w2 + w2 * w2) + s3 * (2.0 * w1 * w3 + w3 * w3))
+        - fd2 * (l1 * c2 + l_d)
+        - fd3 * (l1 * c3 + l_d)
+        - f0 * (l1 * c2 + s0)
+        - f1 * (l1 * c3 + s1)
+    )
+    q2 = -pp[PP_K] * th2 - pp[PP_B] * w2 - mll * s2 * w1 * w1 - fd2 * l_d - f0 * s0
+    q3 = -pp[PP_K] * th3 - pp[PP_B] * w3 - mll * s3 * w1 * w1 - fd3 * l_d - f1 * s1
+    acc1 = (q1 - (b * q2 + c * q3) / d) / (a - (b * b + c * c) / d)
+    out[0] = (esc_voltage(pp, voltage, w1) - pp[PP_KB] * w1 - pp[PP_R] * i) / pp[PP_L]
+    out[1] = w1
+    out[2] = acc1
+    out[3] = w2
+    out[4] = (q2 - b * acc1) / d
+    out[5] = w3
+    out[6] = (q3 - c * acc1) / d
+
+
+@njit(cache=True)
+def full_rk4(pp, y0, h, voltage, t0, contacts):  # type: ignore[no-untyped-def]
+    """One RK4 step of the full model (state i, th1, w1, th2, w2, th3, w3) with both wings' contact pulses;
+    returns the new state and each wing's contact force at its end."""
+    s0, s1 = contacts[0, C_LEVER], contacts[1, C_LEVER]
+    k = np.empty((4, 7))
+    y = np.empty(7)
+    for stage in range(4):
+        frac = 0.0 if stage == 0 else (1.0 if stage == 3 else 0.5)
+        for n in range(7):
+            y[n] = y0[n] if stage == 0 else y0[n] + frac * h * k[stage - 1, n]
+        t = t0 + frac * h
+        _deriv_full(pp, y, voltage, _pulse(contacts[0], t), _pulse(contacts[1], t), s0, s1, k[stage])
+    out = np.empty(7)
+    for n in range(7):
+        out[n] = y0[n] + h / 6.0 * (k[0, n] + 2.0 * k[1, n] + 2.0 * k[2, n] + k[3, n])
+    t_end = t0 + h
+    return out, _pulse(contacts[0], t_end), _pulse(contacts[1], t_end)
+
+
 def compile_all() -> float:
     """Compile (or load from the cache) every kernel by flying a few steps of each vehicle kind; seconds."""
     import time

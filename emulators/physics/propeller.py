@@ -33,6 +33,9 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
+
+from emulators.physics import kernels
 from emulators.physics.params import (
     BENCH_ENCODER_WINDOW_S,
     CONTACT,
@@ -116,6 +119,12 @@ class TomboPropeller:
         self.mll = lk.m2 * lk.l1 * lk.l2
         self.a0 = motor.j_r + lk.j1 + 2.0 * lk.j2 + 2.0 * lk.m2 * (lk.l1**2 + lk.l2**2)
         self.rigid_inertia = self.a0 + 4.0 * self.mll
+        m = motor
+        self._pp = np.array(
+            [m.k_t, m.k_b, m.r_eff, m.l_a, m.b_m, self.a0, self.d, self.mll, lk.l1, lk.l_d, lk.kappa, lk.k, lk.b,
+             math.inf, 16.8]
+        )  # fmt: skip
+        self._contact_rows = np.zeros((2, 6))
         # state
         self.t = 0.0
         self.i = 0.0
@@ -218,46 +227,6 @@ class TomboPropeller:
         lc = self.contact_params.l_c if lever is None else lever
         th, w = (self.th2, self.w2) if wing == 0 else (self.th3, self.w3)
         return lk.l1 * self.w1 * math.cos(th) + lc * (self.w1 + w)
-
-    def _contact_forces(self, t: float) -> tuple[list[float], list[float]]:
-        """Force (>= 0, opposing the motion) on each wing at time t, and its lever l_c."""
-        f = [0.0, 0.0]
-        for j, c in enumerate(self.contacts):
-            if c.active:
-                f[j] = max(0.0, c.pulse(t - c.t0))
-        return f, [self.contacts[0].lever, self.contacts[1].lever]
-
-    def _deriv_full(self, y: list[float], voltage: float, f: list[float], s: list[float]) -> list[float]:
-        m, lk = self.motor, self.links
-        i, _th1, w1, th2, w2, th3, w3 = y
-        c2, s2 = math.cos(th2), math.sin(th2)
-        c3, s3 = math.cos(th3), math.sin(th3)
-        mll = self.mll
-        a = self.a0 + 2.0 * mll * (c2 + c3)
-        b = self.d + mll * c2
-        c = self.d + mll * c3
-        d = self.d
-        # Drag on each wing at l_d from its joint, normal velocity of that point.
-        v2 = lk.l1 * w1 * c2 + lk.l_d * (w1 + w2)
-        v3 = lk.l1 * w1 * c3 + lk.l_d * (w1 + w3)
-        fd2 = lk.kappa * v2 * abs(v2)
-        fd3 = lk.kappa * v3 * abs(v3)
-        q1 = (
-            m.k_t * i
-            - m.b_m * w1
-            + mll * (s2 * (2.0 * w1 * w2 + w2 * w2) + s3 * (2.0 * w1 * w3 + w3 * w3))
-            - fd2 * (lk.l1 * c2 + lk.l_d)
-            - fd3 * (lk.l1 * c3 + lk.l_d)
-            - f[0] * (lk.l1 * c2 + s[0])
-            - f[1] * (lk.l1 * c3 + s[1])
-        )
-        q2 = -lk.k * th2 - lk.b * w2 - mll * s2 * w1 * w1 - fd2 * lk.l_d - f[0] * s[0]
-        q3 = -lk.k * th3 - lk.b * w3 - mll * s3 * w1 * w1 - fd3 * lk.l_d - f[1] * s[1]
-        acc1 = (q1 - (b * q2 + c * q3) / d) / (a - (b * b + c * c) / d)
-        acc2 = (q2 - b * acc1) / d
-        acc3 = (q3 - c * acc1) / d
-        di = (self.esc_voltage(voltage, w1) - m.k_b * w1 - m.r_eff * i) / m.l_a
-        return [di, w1, acc1, w2, acc2, w3, acc3]
 
     def _deriv_rigid(self, i: float, w1: float, voltage: float) -> tuple[float, float]:
         m = self.motor
@@ -410,26 +379,25 @@ class TomboPropeller:
         self.t += h
 
     def _rk4_full(self, h: float, v: float, obs: PlanarObstacle | None) -> None:
-        y0 = [self.i, self.th1, self.w1, self.th2, self.w2, self.th3, self.w3]
-        t0 = self.t
-
-        def deriv(y: list[float], t: float) -> list[float]:
-            f, s = self._contact_forces(t)
-            return self._deriv_full(y, v, f, s)
-
-        k1 = deriv(y0, t0)
-        k2 = deriv([a + 0.5 * h * b for a, b in zip(y0, k1, strict=True)], t0 + 0.5 * h)
-        k3 = deriv([a + 0.5 * h * b for a, b in zip(y0, k2, strict=True)], t0 + 0.5 * h)
-        k4 = deriv([a + h * b for a, b in zip(y0, k3, strict=True)], t0 + h)
-        y = [a + h / 6.0 * (p + 2 * q + 2 * r + s) for a, p, q, r, s in zip(y0, k1, k2, k3, k4, strict=True)]
-        self.angle_total += y[1] - y0[1]
-        self.i, self.th1, self.w1, self.th2, self.w2, self.th3, self.w3 = y
-        self.th1 %= TWO_PI
-        self.t += h
-        f, _ = self._contact_forces(self.t)
+        """One RK4 step of the full model, compiled (kernels.full_rk4 writes out the equations of this
+        module's docstring)."""
+        pp = self._pp
+        pp[kernels.PP_ILIM], pp[kernels.PP_VBATT] = self.current_limit_a, self.supply_v
+        cs = self._contact_rows
         for j, c in enumerate(self.contacts):
-            c.force_n = f[j]
-            self.peak_force_n = max(self.peak_force_n, f[j])
+            cs[j, 0], cs[j, 1], cs[j, 2], cs[j, 3], cs[j, 4], cs[j, 5] = (
+                1.0 if c.active else 0.0, c.t0, c.amplitude, c.zeta_w0, c.w_d, c.lever
+            )  # fmt: skip
+        th1_0 = self.th1
+        y0 = np.array([self.i, th1_0, self.w1, self.th2, self.w2, self.th3, self.w3])
+        y, f0, f1 = kernels.full_rk4(pp, y0, h, v, self.t, cs)
+        self.i, th1, self.w1, self.th2, self.w2, self.th3, self.w3 = y.tolist()
+        self.angle_total += th1 - th1_0
+        self.th1 = th1 % TWO_PI
+        self.t += h
+        for c, f in zip(self.contacts, (f0, f1), strict=True):
+            c.force_n = f
+            self.peak_force_n = max(self.peak_force_n, f)
 
     def spring_energy(self) -> float:
         return 0.5 * self.links.k * (self.th2**2 + self.th3**2)
