@@ -700,13 +700,12 @@ def cmd_bench_drone(args: argparse.Namespace) -> int:
         text = text.replace("(takeoff, square, circle, land)", "with two bar collisions, chapter-4.1 rotors")
     print(text)
     if args.against:
-        from groundstation.lab.bench.drone import factor_at_revision
+        from groundstation.lab.bench.drone import compare_with_revision
 
         try:
-            before = factor_at_revision(args.against, args.collisions, args.duration)
+            print(compare_with_revision(args.against, args.collisions, args.duration))
         except RuntimeError as exc:
             raise ConfigError(f"--against: {exc}") from None
-        print(f"  at {args.against}: {before:.0f} emulated s per wall s -> now {r.factor / before:.1f}x that")
     return 0
 
 

@@ -611,7 +611,7 @@ def test_bench_drone_prints_its_figure_beside_another_revisions(tombo_gs: list[s
     )
     assert out.returncode == 0, out.stderr
     assert re.search(r"-> \d+ emulated s per wall s", out.stdout)
-    assert re.search(r"at HEAD: \d+ emulated s per wall s -> now \d+\.\dx that", out.stdout)
+    assert re.search(r"against HEAD, 3 alternating runs each: now \d+ .* at HEAD \d+ .*: \d+\.\dx", out.stdout)
     bad = subprocess.run(
         [*tombo_gs, "bench", "drone", "--duration", "1", "--against", "no-such-rev"], capture_output=True, text=True
     )

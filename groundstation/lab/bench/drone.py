@@ -7,10 +7,15 @@ plots step responses.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import subprocess
+import sys
+import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -124,14 +129,9 @@ def speed_bench(duration_s: float = 60.0, config: VehicleConfig | None = None) -
     return SpeedResult(emulated_s=f.t_s, wall_s=time.perf_counter() - t0)
 
 
-def factor_at_revision(rev: str, collisions: bool, duration_s: float = 60.0) -> float:
-    """The same bench on another git revision of this checkout (exported to a temporary directory, run in
-    a child process on this interpreter): the figure before a change, measured beside today's."""
-    import subprocess
-    import sys
-    import tempfile
-    from pathlib import Path
-
+@contextlib.contextmanager
+def revision_tree(rev: str) -> Iterator[Path]:
+    """Git revision ``rev`` of this checkout, exported to a temporary directory for as long as it is used."""
     root = Path(__file__).resolve().parents[3]
     with tempfile.TemporaryDirectory(prefix="tombo-bench-") as tmp:
         try:
@@ -140,15 +140,36 @@ def factor_at_revision(rev: str, collisions: bool, duration_s: float = 60.0) -> 
             detail = getattr(exc, "stderr", b"") or str(exc).encode()
             raise RuntimeError(f"cannot export revision {rev!r} of {root}: {detail.decode().strip()}") from None
         subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
-        call = "collision_speed_bench()" if collisions else f"speed_bench({duration_s!r})"
-        code = f"from groundstation.lab.bench.drone import *; r = {call}; print(r.emulated_s / r.wall_s)"
-        out = subprocess.run(
-            [sys.executable, "-c", code], cwd=tmp, env={**os.environ, "PYTHONPATH": tmp},
-            capture_output=True, text=True, check=False,
-        )  # fmt: skip
-        if out.returncode != 0:
-            raise RuntimeError(f"the bench at {rev} failed: {out.stderr.strip()[-400:]}")
-        return float(out.stdout.strip().splitlines()[-1])
+        yield Path(tmp)
+
+
+def factor_in_tree(tree: Path, collisions: bool, duration_s: float = 60.0) -> float:
+    """The speed bench of the code in ``tree`` (another revision), in a child process on this interpreter."""
+    call = "collision_speed_bench()" if collisions else f"speed_bench({duration_s!r})"
+    code = f"from groundstation.lab.bench.drone import *; r = {call}; print(r.emulated_s / r.wall_s)"
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=tree, env={**os.environ, "PYTHONPATH": str(tree)},
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    if out.returncode != 0:
+        raise RuntimeError(f"the bench in {tree} failed: {out.stderr.strip()[-400:]}")
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def compare_with_revision(rev: str, collisions: bool, duration_s: float = 60.0, rounds: int = 3) -> str:
+    """Today's figure and ``rev``'s, alternating ``rounds`` times so that a shared machine's load falls on
+    both alike; medians, and their ratio."""
+    now, then = [], []
+    with revision_tree(rev) as tree:
+        for _ in range(rounds):
+            r = collision_speed_bench() if collisions else speed_bench(duration_s)
+            now.append(r.factor)
+            then.append(factor_in_tree(tree, collisions, duration_s))
+    a, b = float(np.median(now)), float(np.median(then))
+    return (
+        f"  against {rev}, {rounds} alternating runs each: now {a:.0f} (runs {', '.join(f'{x:.0f}' for x in now)}), "
+        f"at {rev} {b:.0f} (runs {', '.join(f'{x:.0f}' for x in then)}) emulated s per wall s: {a / b:.1f}x"
+    )
 
 
 def step_responses(png: str) -> str:
