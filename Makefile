@@ -144,12 +144,15 @@ docs-fidelity: $(STAMP)
 	$(PY) -m groundstation.lab.docs stamp docs-fidelity
 
 # docs/step_response.png and docs/drone: the emulated drone's speed and step responses (docs/emulator.md's block).
-docs-step: $(STAMP)
+# SPEED_BASELINE: the last commit before the emulator's compiled kernels; the speed figures are printed
+# beside its own, measured in the same run.
+SPEED_BASELINE := e335c71
+docs-step: $(STAMP) kernels
 	mkdir -p docs/drone
-	echo '$$ tombo-gs bench drone' > docs/drone/speed.txt
-	$(VENV)/bin/tombo-gs bench drone >> docs/drone/speed.txt
-	echo '$$ tombo-gs bench drone --collisions' > docs/drone/speed_collisions.txt
-	$(VENV)/bin/tombo-gs bench drone --collisions >> docs/drone/speed_collisions.txt
+	echo '$$ tombo-gs bench drone --against $(SPEED_BASELINE)' > docs/drone/speed.txt
+	$(VENV)/bin/tombo-gs bench drone --against $(SPEED_BASELINE) >> docs/drone/speed.txt
+	echo '$$ tombo-gs bench drone --collisions --against $(SPEED_BASELINE)' > docs/drone/speed_collisions.txt
+	$(VENV)/bin/tombo-gs bench drone --collisions --against $(SPEED_BASELINE) >> docs/drone/speed_collisions.txt
 	echo '$$ tombo-gs bench step --png docs/step_response.png' > docs/drone/step.txt
 	$(VENV)/bin/tombo-gs bench step --png docs/step_response.png | grep -v '^plot:' >> docs/drone/step.txt
 	$(PY) -m groundstation.lab.bench.readme_block --doc docs/emulator.md drone docs/drone/speed.txt \
