@@ -31,7 +31,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 from emulators.physics.flight import Flight, Setpoint
-from emulators.physics.kernels import expm_so3
+from emulators.physics.kernels import compile_all, expm_so3
 from emulators.physics.params import VehicleConfig
 from groundstation.core.frames import euler_from_rot, quat_from_rot, rot_from_quat
 from groundstation.core.preflight import PARAMS as PREFLIGHT_PARAMS
@@ -814,6 +814,9 @@ class PX4Emulator:
         in ``clock`` says by how much) and never runs a burst of steps that no setpoint could reach. Every
         time inside the vehicle (MAVLink time_boot_ms, offboard loss, the board's t_us) is flight time.
         """
+        # The compiled kernels load (or, on a machine's first run, compile) at their first call: do it
+        # before the clock starts, not as a stall in the first physics step (one slowdown in every session).
+        compile_all()
         core = self.core
         period_s = core.flight.ts / self.speed
         sim0 = core.t_s
