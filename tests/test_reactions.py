@@ -237,11 +237,11 @@ def _path_m(start: np.ndarray, waypoints: list[np.ndarray]) -> float:
     return sum(float(np.linalg.norm(b[:2] - a[:2])) for a, b in itertools.pairwise(pts))
 
 
-def _closest_approach_m(start: np.ndarray, waypoints: list[np.ndarray], q: np.ndarray) -> float:
-    """How near the planned path (legs after the first: the first backs away) comes to q."""
+def _closest_approach_m(start: np.ndarray, waypoints: list[np.ndarray], q: np.ndarray, first: bool = False) -> float:
+    """How near the planned path comes to q (legs after the first, which backs away, unless ``first``)."""
     pts = [start, *waypoints]
     best = math.inf
-    for a, b in list(itertools.pairwise(pts))[1:]:
+    for a, b in list(itertools.pairwise(pts))[0 if first else 1 :]:
         ab = b[:2] - a[:2]
         u = min(1.0, max(0.0, float((q[:2] - a[:2]) @ ab) / max(float(ab @ ab), 1e-12)))
         best = min(best, float(np.linalg.norm(a[:2] + u * ab - q[:2])))
@@ -309,3 +309,35 @@ def test_a_bearing_replans_the_pass_detour_shorter_and_clear_of_the_obstacle() -
     # Hovering there is no detour to plan again: the obstacle is only located.
     hovering = planner.refine(seen.obstacle, pos, sigma, x_c, None)
     assert hovering.waypoints == [] and hovering.reason == "located"
+
+
+def test_a_strike_inside_the_clearance_of_a_located_obstacle_never_plans_nearer_to_it() -> None:
+    """Recorded in a default HIL sim (session 10): the front-left rotor struck the heavy bar, its bearing
+    located the bar and the detour backed away from it; 1 s later, still 0.44 m beside the bar (inside its
+    clearance), Algorithm 4.1 flagged the rear-left rotor (the yaw correction slowing it). The fresh detour
+    for that rotor led 0.29 m past the bar, which swung back into two more rotors. Swept over where the
+    vehicle is, which rotor reports, its yaw and the bearing: no plan comes nearer the obstacle being left
+    than the vehicle already is (before the fix 75 of these 324 did, one to 3 cm)."""
+    from groundstation.core.reactions import bearing_obstacle
+
+    goal = np.array([0.5, 5.0, 1.0])
+    x_c = np.array([0.499, 2.758, 0.993])
+    cases = 0
+    for deg, yaw_then, dx, dy, prop in itertools.product(
+        (-15.0, -30.0, -45.0), (1.07, math.pi / 2, 2.07, 2.44), (0.05, 0.1, 0.15), (0.0, 0.1, 0.2), (1, 2, 4)
+    ):
+        planner = ReactionPlanner(geofence=Geofence(lower=(-3, -3, 0), upper=(3, 6, 2.5)))
+        seen = planner.trajectory(x_c, 3, 18.2355, goal, yaw=math.pi / 2)
+        assert seen.obstacle is not None
+        pos, sigma = bearing_obstacle(x_c, 3, math.radians(deg), math.radians(8.0), yaw=math.pi / 2)
+        backing_off = planner.refine(seen.obstacle, pos, sigma, x_c, goal)
+        x = np.array([x_c[0] + dx, x_c[1] + dy, 0.85])
+        now_m = float(np.linalg.norm(x[:2] - pos[:2]))
+        if now_m >= planner.clearance_for(seen.obstacle):
+            continue
+        cases += 1
+        again = planner.trajectory(x, prop, 19.2555, goal, yaw=yaw_then, rest=backing_off.waypoints)
+        np.testing.assert_allclose(again.waypoints[-1], goal)
+        nearest = _closest_approach_m(x, again.waypoints, pos, first=True)
+        assert nearest >= now_m - 0.02, (deg, yaw_then, dx, dy, prop, nearest, now_m)
+    assert cases == 324

@@ -360,13 +360,19 @@ class ReactionPlanner:
         hub = x + self.l_a_m * propeller_direction_enu(propeller, yaw)
         known = self.collision_map.near(hub)
         recent = known is not None and t_s - known.t_s < self.same_contact_s
-        # Still on the way to this obstacle's back-off point (x_r1 not reached), however long ago the
-        # strike: the vehicle is held against the obstacle or was knocked back into it.
-        backing = (
-            bool(rest)
-            and self._backing_off is not None
-            and known is self._backing_off[0]
-            and bool(np.allclose(rest[0], self._backing_off[1]))
+        # Still on the way to a back-off point (x_r1 not reached), however long ago the strike: struck again
+        # by the obstacle it backs away from (held against it, or knocked back into it), or struck anywhere
+        # while still inside that obstacle's clearance. A fresh detour from inside it picks its side from
+        # the rotor that reported last and can cross the obstacle being left: a default HIL sim (Algorithm
+        # 4.1, which flags the yaw correction's rotor 1 s after a strike) went from 0.44 m beside a located
+        # bar to 0.29 m past it that way, and the bar, swinging back, struck two more rotors.
+        leaving = (
+            self._backing_off[0]
+            if rest and self._backing_off is not None and np.allclose(rest[0], self._backing_off[1])
+            else None
+        )
+        backing = leaving is not None and (
+            known is leaving or float(np.linalg.norm(x[:2] - leaving.position[:2])) < self.clearance_for(leaving)
         )
         ob = self.collision_map.add(hub, t_s, propeller, confidence) if detour else None
         if rest and detour and (recent or backing):
