@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -124,3 +127,31 @@ def test_the_rotation_update_is_a_rotation_and_rotates_about_its_axis() -> None:
         r = expm_so3(*w)
         assert np.allclose(r @ r.T, np.eye(3), atol=1e-12) and abs(np.linalg.det(r) - 1.0) < 1e-12
     assert np.allclose(expm_so3(0.0, 0.0, 0.4) @ [1.0, 0.0, 0.0], [math.cos(0.4), math.sin(0.4), 0.0])
+
+
+def test_the_compiled_kernels_compute_exactly_what_their_python_does() -> None:
+    """numba compiles the emulator's inner loops; with NUMBA_DISABLE_JIT=1 the same functions run as plain
+    Python. A flight through a bar strike (controller, rigid body, rotors, the propeller's fine steps
+    through the impact) ends in the same state to the last bit both ways: nothing reassociated, no term
+    dropped by the compiler."""
+    code = (
+        "import numpy as np\n"
+        "from emulators.physics.flight import Flight, Setpoint\n"
+        "from emulators.physics.params import VehicleConfig\n"
+        "from emulators.physics.world import Bar, World\n"
+        "world = World(bars=[Bar(pivot=np.array([0.6, -0.17, -2.2]), material='foam', mass_kg=0.15)])\n"
+        "f = Flight(VehicleConfig(rotor_model='bldc'), world=world)\n"
+        "f.arm(); f.setpoint = Setpoint(p=np.array([0.0, 0.0, -1.0])); f.run(3.0)\n"
+        "f.setpoint = Setpoint(p=np.array([1.2, 0.0, -1.0])); f.run(1.5)\n"
+        "s = f.state\n"
+        "print(repr([*s.p.tolist(), *s.v.tolist(), *s.omega.tolist(), *s.rotor_w.tolist()]))\n"
+        "print(sum(p.impacts for p in f.vehicle.props))\n"
+    )
+    runs = {}
+    for jit in ("0", "1"):
+        env = {**os.environ, "NUMBA_DISABLE_JIT": "0" if jit == "1" else "1"}
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr
+        runs[jit] = out.stdout.split()
+    assert runs["0"] == runs["1"]
+    assert int(runs["1"][-1]) >= 1  # the bar was struck
