@@ -155,3 +155,15 @@ def test_the_compiled_kernels_compute_exactly_what_their_python_does() -> None:
         runs[jit] = out.stdout.split()
     assert runs["0"] == runs["1"]
     assert int(runs["1"][-1]) >= 1  # the bar was struck
+
+
+def test_l1_does_not_wind_up_against_a_saturated_mixer() -> None:
+    """Algorithm 3.1's predictor is driven by the input the vehicle gets. When the mixer saturates (a struck
+    rigid rotor, the vehicle knocked over) that is less than u_c + u_ad; a predictor fed the demand took
+    the shortfall for an uncertainty and wound up: this chapter-3 carbon trial (rigid, L1 on, seed 20)
+    coned at 45 deg tilt with a yaw estimate of 1.2 N m and ended 9.9 m off the circle."""
+    from groundstation.lab.bench.chapter3 import run_trial
+
+    r = run_trial("rigid-on", "carbon", seed=20)
+    assert r.onset_s is not None and not r.crashed
+    assert r.recovery_s is not None and r.max_deviation_m < 0.6

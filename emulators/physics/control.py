@@ -114,7 +114,8 @@ class Allocator:
     def __init__(self, config: VehicleConfig) -> None:
         af = config.airframe
         prop = config.prop
-        self.a_inv = np.ascontiguousarray(np.linalg.inv(mixer_matrix(af.l_m, af.d_m, prop.c_mf)))
+        self.mix = np.ascontiguousarray(mixer_matrix(af.l_m, af.d_m, prop.c_mf))
+        self.a_inv = np.ascontiguousarray(np.linalg.inv(self.mix))
         self.curve = prop.thrust
         self.f_max = prop.thrust.max_thrust_n
         c = self.curve
@@ -207,7 +208,7 @@ class FlightController:
                           self.smoother.limits(), r_d, float(thrust_n))  # fmt: skip
 
     def _step(self, mode, p, v, r, omega, tp, tv, yaw, ref_arr, limits, r_d, thrust_n):  # type: ignore[no-untyped-def]
-        k.control_step(self._state, self._params, self.allocator.a_inv, mode, self.l1_enabled, p, v,
+        k.control_step(self._state, self._params, self.allocator.a_inv, self.allocator.mix, mode, self.l1_enabled, p, v,
                        np.ascontiguousarray(r), omega, tp, tv, float(yaw), limits, ref_arr, r_d, thrust_n,
                        self._throttle, self._rotor_thrust)  # fmt: skip
         return self._throttle.copy()

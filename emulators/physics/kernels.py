@@ -104,8 +104,9 @@ def attitude_moment(r, w, d, pr):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _l1(st, pr, v, r, w, uc):  # type: ignore[no-untyped-def]
-    """Algorithm 3.1, one step; writes u_ad into the state and returns nothing."""
+def _l1_adapt(st, pr, v, r, w):  # type: ignore[no-untyped-def]
+    """Algorithm 3.1 steps 1-7: predictor, prediction error, sigma, the filters, u_ad (into the state).
+    Returns sigma and the prediction error for the predictor's next derivative (``_l1_predict``)."""
     z = np.empty(6)
     for i in range(3):
         z[i] = v[i]
@@ -135,17 +136,28 @@ def _l1(st, pr, v, r, w, uc):  # type: ignore[no-untyped-def]
     st[L1_UAD] = -st[L1_UT]  # step 7
     for i in range(3):
         st[L1_UAD + 1 + i] = -st[L1_UM + i]
-    t_all = uc[0] + st[L1_UAD] + sig[0]  # the predictor's derivative for the next step (eq. 3.26)
+    return sig, zt
+
+
+@njit(cache=True)
+def _l1_predict(st, pr, v, r, w, u, sig, zt):  # type: ignore[no-untyped-def]
+    """The predictor's derivative for the next step (eq. 3.26), driven by ``u``: the (T, M) the rotors were
+    asked for. Where the mixer saturated that is less than u_c + u_ad, and a predictor fed the demand
+    instead sees the shortfall as an uncertainty, estimates it, asks for still more and winds up (a
+    struck rigid carbon trial's yaw estimate grew to 1.2 N m while the vehicle coned at 45 deg tilt)."""
+    m = pr[P_M]
+    jx, jy, jz = pr[P_J], pr[P_J + 1], pr[P_J + 2]
+    t_all = u[0] + sig[0]
     a = pr[P_AS]
     for k in range(3):
         acc = (-r[2 + 3 * k] * t_all + r[3 * k] * sig[4] + r[1 + 3 * k] * sig[5]) / m
         if k == 2:
             acc += G
         st[L1_ZHD + k] = acc + a * zt[k]
-    wx, wy, wz = z[3], z[4], z[5]
-    st[L1_ZHD + 3] = (uc[1] + st[L1_UAD + 1] + sig[1] - (wy * jz * wz - wz * jy * wy)) / jx + a * zt[3]
-    st[L1_ZHD + 4] = (uc[2] + st[L1_UAD + 2] + sig[2] - (wz * jx * wx - wx * jz * wz)) / jy + a * zt[4]
-    st[L1_ZHD + 5] = (uc[3] + st[L1_UAD + 3] + sig[3] - (wx * jy * wy - wy * jx * wx)) / jz + a * zt[5]
+    wx, wy, wz = w[0], w[1], w[2]
+    st[L1_ZHD + 3] = (u[1] + sig[1] - (wy * jz * wz - wz * jy * wy)) / jx + a * zt[3]
+    st[L1_ZHD + 4] = (u[2] + sig[2] - (wz * jx * wx - wx * jz * wz)) / jy + a * zt[4]
+    st[L1_ZHD + 5] = (u[3] + sig[3] - (wx * jy * wy - wy * jx * wx)) / jz + a * zt[5]
 
 
 @njit(cache=True)
@@ -166,11 +178,13 @@ def allocate(u, a_inv, pr, throttle, rotor_thrust):  # type: ignore[no-untyped-d
         elif y < 0.0 and b + y < 0.0:
             scale = min(scale, max(0.0, -b / y))
     lo, hi = math.inf, -math.inf
+    saturated = scale < 1.0
     for i in range(4):
         rotor_thrust[i] = base[i] + scale * yaw[i]
         lo = min(lo, rotor_thrust[i])
         hi = max(hi, rotor_thrust[i])
     if hi > fmax or lo < 0.0:  # keep attitude authority over thrust: shift, then clip
+        saturated = True
         shift = max(0.0, -lo) - max(0.0, hi - fmax)
         for i in range(4):
             rotor_thrust[i] = min(fmax, max(0.0, rotor_thrust[i] + shift))
@@ -180,11 +194,12 @@ def allocate(u, a_inv, pr, throttle, rotor_thrust):  # type: ignore[no-untyped-d
         a, b = (la, lb) if t < split else (ha, hb)
         x = (-b + math.sqrt(b * b + 4.0 * a * (t if t > 0.0 else 0.0))) / (2.0 * a)
         throttle[i] = 100.0 if x > 100.0 else (0.0 if x < 0.0 else x)
+    return saturated
 
 
 @njit(cache=True)
 def control_step(  # type: ignore[no-untyped-def]
-    st, pr, a_inv, mode, l1_on, p, v, r, w, tp, tv, yaw, smoother, ref, r_d_in, thrust_in, throttle, rotor_thrust
+    st, pr, a_inv, mix, mode, l1_on, p, v, r, w, tp, tv, yaw, smoother, ref, r_d_in, thrust_in, throttle, rotor_thrust
 ):
     """One controller step at T_s. ``mode``: MODE_SMOOTHER (the smoother turns the position/velocity target
     tp/tv into the reference, written into ``ref``), MODE_REFERENCE (``ref`` is given), MODE_ATTITUDE
@@ -210,14 +225,20 @@ def control_step(  # type: ignore[no-untyped-def]
     for i in range(4):
         st[U_C + i] = uc[i]
     if l1_on:
-        _l1(st, pr, v, rm, w, uc)
+        sig, zt = _l1_adapt(st, pr, v, rm, w)
     else:
         for i in range(4):
             st[L1_UAD + i] = 0.0
     u = np.empty(4)
     for i in range(4):
         u[i] = uc[i] + st[L1_UAD + i]
-    allocate(u, a_inv, pr, throttle, rotor_thrust)
+    saturated = allocate(u, a_inv, pr, throttle, rotor_thrust)
+    if l1_on:
+        if saturated:  # what the rotors were asked for: eq. 3.8 on the mixed thrusts
+            for i in range(4):
+                u[i] = mix[i, 0] * rotor_thrust[0] + mix[i, 1] * rotor_thrust[1]
+                u[i] += mix[i, 2] * rotor_thrust[2] + mix[i, 3] * rotor_thrust[3]
+        _l1_predict(st, pr, v, rm, w, u, sig, zt)
 
 
 @njit(cache=True)
