@@ -135,7 +135,8 @@ def parameters() -> list[Provenance]:
             "airframe hull stiffness, damping",
             _v((world.HULL_STIFFNESS_N_PER_M, world.HULL_DAMPING_N_S_PER_M)),
             FITTED,
-            "section 4.3.2.2's tilt and height lost after a strike in flight (by hand, two values tried)",
+            "section 4.3.2.2's tilt and height lost after a strike in flight (by hand, two values tried, "
+            "before L1 stopped winding up against the saturated mixer; not refitted since)",
         ),
     ]
 
