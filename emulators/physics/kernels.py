@@ -435,6 +435,10 @@ def compile_all() -> float:
         f.step()
         f.setpoint = Setpoint(attitude=np.eye(3), thrust_n=10.0)
         f.step()
+    # The propeller's fine steps run only through an impact: load them now, not at the first strike (in a
+    # HIL session that was a 0.5 s stall of the simulation clock at the worst moment).
+    pp = np.ones(PROP_PARAMS_LEN)
+    full_rk4(pp, np.zeros(7), 1e-5, 1.0, 0.0, np.zeros((2, 6)))
     return time.perf_counter() - t0
 
 

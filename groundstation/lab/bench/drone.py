@@ -96,21 +96,16 @@ class SpeedResult:
         )
 
 
-def warm_up(config: VehicleConfig | None = None) -> float:
+def warm_up() -> float:
     """Load (or, on a machine's first run, compile) the emulator's compiled kernels outside the timing:
     a process pays it once, and it is not what a flight costs per second. Returns the seconds it took."""
-    t0 = time.perf_counter()
-    f = Flight(config or VehicleConfig())
-    f.arm()
-    f.setpoint = Setpoint(p=np.array([0.0, 0.0, -1.0]))
-    f.step()
-    f.setpoint = Setpoint(reference=circle_reference(0.0, 1.0, 1.0, 1.0))
-    f.step()
-    return time.perf_counter() - t0
+    from emulators.physics.kernels import compile_all
+
+    return compile_all()
 
 
 def speed_bench(duration_s: float = 60.0, config: VehicleConfig | None = None) -> SpeedResult:
-    warm_up(config)
+    warm_up()
     f = Flight(config or VehicleConfig())
     f.arm()
     t0 = time.perf_counter()
@@ -226,7 +221,7 @@ def collision_speed_bench() -> SpeedResult:
             Bar(pivot=np.array([1.8, 0.17, -2.2]), material="foam", mass_kg=0.15),
         ]
     )
-    warm_up(VehicleConfig(rotor_model="bldc"))
+    warm_up()
     f = Flight(VehicleConfig(rotor_model="bldc"), world=world)
     f.arm()
     t0 = time.perf_counter()
