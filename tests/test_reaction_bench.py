@@ -79,17 +79,23 @@ def test_the_bearing_shortens_the_pass_detour_on_one_flight_and_points_at_the_ob
     assert bearing.bearing_error_deg is not None and bearing.bearing_error_deg < 30.0
 
 
-def test_bench_reaction_command_prints_the_outcome_and_writes_every_trial(tombo_gs: list[str], tmp_path: Path) -> None:
-    out_csv = tmp_path / "reaction.csv"
+def _bench_reaction(
+    tombo_gs: list[str], out_csv: Path, trials: int, flights: str, timeout_s: float
+) -> tuple[str, list[dict[str, str]]]:
+    """`bench reaction` with our detector on one worker, its stdout and the trials it wrote."""
     out = subprocess.run(
-        [*tombo_gs, "bench", "reaction", "--trials", "2", "--detectors", "ours", "--flights", "hover", "--workers", "1",
-         "--csv", str(out_csv)],
-        capture_output=True, text=True, timeout=120,
+        [*tombo_gs, "bench", "reaction", "--trials", str(trials), "--detectors", "ours", "--flights", flights,
+         "--workers", "1", "--csv", str(out_csv)],
+        capture_output=True, text=True, timeout=timeout_s,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
-    assert "Reaction outcome, 1000 Hz encoders, 2 trials" in out.stdout and "hover  ours" in out.stdout
     with out_csv.open() as fh:
-        rows = list(csv.DictReader(fh))
+        return out.stdout, list(csv.DictReader(fh))
+
+
+def test_bench_reaction_command_prints_the_outcome_and_writes_every_trial(tombo_gs: list[str], tmp_path: Path) -> None:
+    stdout, rows = _bench_reaction(tombo_gs, tmp_path / "reaction.csv", 2, "hover", 120)
+    assert "Reaction outcome, 1000 Hz encoders, 2 trials" in stdout and "hover  ours" in stdout
     assert [r["seed"] for r in rows] == ["0", "1"] and all(r["detector"] == "ours" for r in rows)
     bad = subprocess.run([*tombo_gs, "bench", "reaction", "--detectors", "psychic"], capture_output=True, text=True)
     assert bad.returncode != 0 and "unknown detector 'psychic'" in bad.stderr
@@ -97,16 +103,8 @@ def test_bench_reaction_command_prints_the_outcome_and_writes_every_trial(tombo_
 
 def test_bench_reaction_flies_the_configured_map_rule(tombo_gs: list[str], tmp_path: Path) -> None:
     """The pass flights fly what a session flies: the configuration's map rule (bearing) unless told."""
-    out_csv = tmp_path / "pass.csv"
-    out = subprocess.run(
-        [*tombo_gs, "bench", "reaction", "--trials", "1", "--detectors", "ours", "--flights", "pass", "--workers", "1",
-         "--csv", str(out_csv)],
-        capture_output=True, text=True, timeout=180,
-    )  # fmt: skip
-    assert out.returncode == 0, out.stderr
-    assert "pass flights map a strike by the bearing rule" in out.stdout
-    with out_csv.open() as fh:
-        (row,) = list(csv.DictReader(fh))
+    stdout, (row,) = _bench_reaction(tombo_gs, tmp_path / "pass.csv", 1, "pass", 180)
+    assert "pass flights map a strike by the bearing rule" in stdout
     assert row["map_rule"] == "bearing" and int(row["bearings"]) >= 1
     bad = subprocess.run([*tombo_gs, "bench", "reaction", "--map-rule", "psychic"], capture_output=True, text=True)
     assert bad.returncode != 0 and "invalid choice: 'psychic'" in bad.stderr
