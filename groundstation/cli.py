@@ -817,7 +817,7 @@ def cmd_bench_reaction(args: argparse.Namespace) -> int:
         if kind not in ("hover", "pass"):
             raise ConfigError(f"unknown flight {kind!r} in --flights; known: hover, pass")
     map_rule = args.map_rule or cfg.map_rule
-    results, wall_s = timed_run(args.trials, detectors, args.rate_hz, args.workers, kinds, map_rule)
+    results, wall_s = timed_run(args.trials, detectors, args.rate_hz, args.workers, kinds, map_rule, args.bar)
     print(table(results, wall_s))
     if args.csv:
         Path(args.csv).parent.mkdir(parents=True, exist_ok=True)
@@ -1237,6 +1237,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="what the pass flights' collision map does with a strike (default: the configuration's map_rule, "
         "bearing): the blade's bearing, or the seed's struck-rotor hub with its fixed detour",
+    )
+    b.add_argument(
+        "--bar",
+        choices=("heavy", "foam", "carbon"),
+        default="heavy",
+        help="the bar the pass flights meet (default heavy: 2 kg, foam-padded, the scenario's); foam: section "
+        "3.4.2's 0.12 kg foam bar; carbon: section 3.4.3's",
     )
     b.set_defaults(func=cmd_bench_reaction)
     b = bsub.add_parser(

@@ -80,12 +80,12 @@ def test_the_bearing_shortens_the_pass_detour_on_one_flight_and_points_at_the_ob
 
 
 def _bench_reaction(
-    tombo_gs: list[str], out_csv: Path, trials: int, flights: str, timeout_s: float
+    tombo_gs: list[str], out_csv: Path, trials: int, flights: str, timeout_s: float, *extra: str
 ) -> tuple[str, list[dict[str, str]]]:
     """`bench reaction` with our detector on one worker, its stdout and the trials it wrote."""
     out = subprocess.run(
         [*tombo_gs, "bench", "reaction", "--trials", str(trials), "--detectors", "ours", "--flights", flights,
-         "--workers", "1", "--csv", str(out_csv)],
+         "--workers", "1", "--csv", str(out_csv), *extra],
         capture_output=True, text=True, timeout=timeout_s,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
@@ -106,5 +106,15 @@ def test_bench_reaction_flies_the_configured_map_rule(tombo_gs: list[str], tmp_p
     stdout, (row,) = _bench_reaction(tombo_gs, tmp_path / "pass.csv", 1, "pass", 180)
     assert "pass flights map a strike by the bearing rule" in stdout
     assert row["map_rule"] == "bearing" and int(row["bearings"]) >= 1
+    assert row["bar"] == "heavy" and 0.22 <= float(row["bar_offset_m"]) <= 0.28
     bad = subprocess.run([*tombo_gs, "bench", "reaction", "--map-rule", "psychic"], capture_output=True, text=True)
     assert bad.returncode != 0 and "invalid choice: 'psychic'" in bad.stderr
+
+
+def test_bench_reaction_flies_past_the_bar_it_is_told(tombo_gs: list[str], tmp_path: Path) -> None:
+    """``--bar foam``: section 3.4.2's light foam bar instead of the heavy one; it is struck and said so."""
+    stdout, (row,) = _bench_reaction(tombo_gs, tmp_path / "foam.csv", 1, "pass", 180, "--bar", "foam")
+    assert "meet the foam bar" in stdout
+    assert row["bar"] == "foam" and row["impact_s"] and row["yaw_dev_deg"]
+    bad = subprocess.run([*tombo_gs, "bench", "reaction", "--bar", "glass"], capture_output=True, text=True)
+    assert bad.returncode != 0 and "invalid choice: 'glass'" in bad.stderr

@@ -193,3 +193,13 @@ def test_a_scenario_can_ask_for_the_arena_air_and_rejects_nonsense() -> None:
         parse(base.format(prop="tombo", extra="air_tau_s = 0"))
     with pytest.raises(ConfigError, match=r"vehicle\.k_f_wander must be"):
         parse(base.format(prop="tombo", extra="k_f_wander = 'lots'"))
+
+
+def test_the_bar_kinds_are_the_seeds_bars() -> None:
+    """Sections 3.4.2 and 3.4.3: the foam bar is 52 mm x 1250 mm, the carbon bar 1000 mm long."""
+    from emulators.physics.world import CARBON_BAR, FOAM_BAR
+
+    assert (FOAM_BAR.length_m, round(2 * FOAM_BAR.radius_m, 3), FOAM_BAR.material) == (1.25, 0.052, "foam")
+    assert (CARBON_BAR.length_m, CARBON_BAR.material) == (1.0, "carbon")
+    bar = FOAM_BAR.hanging([1.0, 2.0, -2.0])
+    assert bar.mass_kg == FOAM_BAR.mass_kg and list(bar.pivot) == [1.0, 2.0, -2.0] and not bar.fixed

@@ -84,6 +84,39 @@ class Bar:
         self.swing_rate = self.swing_rate + np.array([-impulse_ned[1], impulse_ned[0]]) * lever / inertia
 
 
+@dataclass(frozen=True)
+class BarKind:
+    """What a hanging bar is made of and how big it is; ``hanging`` puts one in the world."""
+
+    name: str
+    length_m: float
+    radius_m: float
+    mass_kg: float
+    material: str
+
+    def hanging(self, pivot_ned: np.ndarray | list[float]) -> Bar:
+        return Bar(
+            pivot=np.asarray(pivot_ned, dtype=float),
+            length_m=self.length_m,
+            radius_m=self.radius_m,
+            mass_kg=self.mass_kg,
+            material=self.material,
+        )
+
+
+#: Section 3.4.2's foam bar, 52 mm x 1250 mm; its mass is chosen (polyethylene foam at ~45 kg/m^3). Chapter 5
+#: names free-hanging foam bars as the study's soft obstacles, so it is also what section 4.3.2.2's strike in
+#: flight is compared on.
+FOAM_BAR = BarKind("foam", length_m=1.25, radius_m=0.026, mass_kg=0.12, material="foam")
+#: Section 3.4.3's carbon bar, 8 mm x 8 mm x 1000 mm, foam-wrapped where it is hit; mass chosen: a hollow
+#: tube with a 1 mm wall (28 mm^2 of carbon at 1.6 g/cm^3) is 45 g, and the wrap.
+CARBON_BAR = BarKind("carbon", length_m=1.0, radius_m=0.006, mass_kg=0.05, material="carbon")
+#: Chosen, not the seed's: a foam-padded bar 17 times the foam bar's mass, which stays in the rotor's disc
+#: for several blade passes and swings back slowly (the reaction bench's hard case).
+HEAVY_BAR = BarKind("heavy", length_m=1.6, radius_m=0.026, mass_kg=2.0, material="foam")
+BAR_KINDS = {k.name: k for k in (FOAM_BAR, CARBON_BAR, HEAVY_BAR)}
+
+
 @dataclass
 class Wall:
     """A vertical wall: points p with n . (p - point) < 0 are inside it."""

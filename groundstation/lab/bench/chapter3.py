@@ -16,7 +16,7 @@ import numpy as np
 
 from emulators.physics.flight import Flight, Setpoint, circle_reference
 from emulators.physics.params import AIRFRAME, VehicleConfig, arena_noise, uncertain_tombo
-from emulators.physics.world import Bar, World
+from emulators.physics.world import BAR_KINDS, World
 from groundstation.core.detector import DETECTORS
 
 #: Section 3.4.2-3.4.3 means: recovery time [s], maximum deviation [m].
@@ -34,9 +34,6 @@ SEED = {
         "tombo-on": (2.08, 0.135),
     },
 }
-#: Section 3.4.3's hollow 8 x 8 mm carbon tube, 1 m: with a 1 mm wall (28 mm^2 of carbon at 1.6 g/cm^3)
-#: 45 g, and the foam wrap where it is struck.
-CARBON_BAR_MASS_KG = 0.05
 CONFIGS = ("tombo-off", "rigid-off", "rigid-on", "tombo-on")
 
 
@@ -89,14 +86,8 @@ def run_trial(
     hit_angle = math.pi / 2 + rng.uniform(-0.1, 0.1)
     offset = 0.2 + rng.uniform(-0.03, 0.03)
     bx, by = (radius + offset) * math.cos(hit_angle), (radius + offset) * math.sin(hit_angle)
-    bar_len = 1.25 if material == "foam" else 1.0
-    bar = Bar(
-        pivot=np.array([bx, by, -(alt + bar_len - 0.15)]),
-        length_m=bar_len,
-        radius_m=0.026 if material == "foam" else 0.006,
-        mass_kg=0.12 if material == "foam" else CARBON_BAR_MASS_KG,
-        material=material,
-    )
+    kind = BAR_KINDS[material]
+    bar = kind.hanging([bx, by, -(alt + kind.length_m - 0.15)])
     world = World()
     f = Flight(vehicle_for(config, seed, noise), world=world)
     f.arm()

@@ -522,43 +522,89 @@ def recovery_png(curves: dict[Any, dict[str, Survival]], path: Path) -> None:
 # --- 4.3.2.2: struck in flight -----------------------------------------------------------------------------
 
 
-def _strike(seed: int) -> Any:
+#: Where section 3.4.2's foam bar crosses the struck front-left rotor's disc in the 4.3.2.2 comparison: its
+#: axis this far left of the path [m]. The hub passes 0.165 m left of it and the disc reaches 0.279 m, so
+#: these are crossings 0.025, 0.065 and 0.105 m outboard of the hub (inner, middle, rim). The seed does not
+#: say where its obstacle met the disc; these three are chosen to span it, and weigh equally.
+STRIKE_OFFSETS_M = {"inner": 0.19, "middle": 0.23, "rim": 0.27}
+
+
+def _strike(job: tuple[int, str, float | None]) -> Any:
+    from groundstation.config import Config
     from groundstation.lab.bench.reaction import run_pass_trial
 
-    return run_pass_trial(seed, "ours", 1000)
+    seed, bar, offset = job
+    return run_pass_trial(seed, "ours", 1000, offset_m=offset, map_rule=Config().map_rule, bar=bar)
+
+
+def _strike_stats(rows: list[Any]) -> dict[str, tuple[float, float, float]]:
+    """p50, p90 and max of yaw, tilt and height lost over the struck trials."""
+    out = {}
+    for key in SEED_STRIKE:
+        v = [float(getattr(r, "yaw_dev_deg" if key == "yaw_deg" else key)) for r in rows if r.yaw_dev_deg is not None]
+        p50, p90, mx = (float(x) for x in np.percentile(v, [50, 90, 100])) if v else (math.nan,) * 3
+        out[key] = (p50, p90, mx)
+    return out
 
 
 def strike_in_flight(workers: int, trials: int) -> Section:
-    rows = _pool_map(_strike, list(range(trials)), workers, "4.3.2.2 strikes")
-    struck = [r for r in rows if r.yaw_dev_deg is not None]
+    from emulators.physics.world import FOAM_BAR, HEAVY_BAR
+
+    jobs: list[tuple[int, str, float | None]] = [
+        (seed, FOAM_BAR.name, off) for off in STRIKE_OFFSETS_M.values() for seed in range(trials)
+    ]
+    jobs += [(seed, HEAVY_BAR.name, None) for seed in range(trials)]
+    rows = _pool_map(_strike, jobs, workers, "4.3.2.2 strikes")
+    foam = {name: rows[k * trials : (k + 1) * trials] for k, name in enumerate(STRIKE_OFFSETS_M)}
+    foam_all = [r for band in foam.values() for r in band]
+    heavy = rows[len(STRIKE_OFFSETS_M) * trials :]
     s = Section("Section 4.3.2.2: the Tombo drone struck in flight", "")
     s.body += [
-        f"{trials} pass flights of `tombo-gs bench reaction` (S5 drone, foam-padded heavy bar, our detector at "
-        "1 kHz), the first strike followed for 2 s. Tilt and height lost are not predictions: the airframe "
-        "hull's stiffness was chosen by hand against them (and the S5 attitude gains with a strike in view); "
-        "the yaw is predicted.",
+        "Pass flights of `tombo-gs bench reaction` (S5 drone, our detector at 1 kHz, the configured map rule), "
+        'the first strike followed for 2 s. The seed\'s obstacle is not described beyond "the obstacle"; its '
+        "chapter 5 names free-hanging foam bars as the study's soft obstacles, so the comparison flies section "
+        f"3.4.2's foam bar ({FOAM_BAR.length_m} m, {FOAM_BAR.radius_m * 2e3:.0f} mm, {FOAM_BAR.mass_kg} kg: the "
+        "mass chosen), crossing the struck rotor's disc at three chosen depths, "
+        f"{trials} flights each (random cruise speed 0.4-0.6 m/s). The heavy bar the reaction bench flies "
+        f"({HEAVY_BAR.mass_kg} kg, chosen, random offset 0.22-0.28 m) is beside it. Nothing was fitted to the "
+        "yaw. The airframe hull's stiffness was chosen by hand against the tilt and height lost of the heavy-bar "
+        "flights (and the S5 attitude gains with a strike in view): on that bar those two are not predictions.",
         "",
-        "| quantity | seed | ours p50 | p90 | max | split |",
+        "| bar, crossing | struck | crashed | yaw p50 / p90 / max [deg] | tilt p50 / p90 / max [deg] "
+        "| height lost p50 / p90 / max [m] |",
         "|---|---|---|---|---|---|",
+        f"| seed (4.3.2.2) | 1 | 0 | {SEED_STRIKE['yaw_deg']} (max) | {SEED_STRIKE['tilt_deg']} (max) | "
+        f"{SEED_STRIKE['height_loss_m']} |",
     ]
-    summary = []
-    for key, name, split in (
-        ("yaw_deg", "yaw [deg]", "predicted"),
-        ("tilt_deg", "tilt [deg]", "fitted (by hand)"),
-        ("height_loss_m", "height lost [m]", "fitted (by hand)"),
-    ):
-        v = [getattr(r, "yaw_dev_deg" if key == "yaw_deg" else key) for r in struck]
-        p50, p90, mx = (float(x) for x in np.percentile(v, [50, 90, 100])) if v else (math.nan,) * 3
-        s.body.append(f"| {name} | {SEED_STRIKE[key]} | {p50:.2f} | {p90:.2f} | {mx:.2f} | {split} |")
-        summary.append(f"{name.split(' [')[0]} {p50:.2f} (seed {SEED_STRIKE[key]})")
-    crashed = sum(r.crashed for r in rows)
+
+    def row(label: str, band: list[Any]) -> str:
+        st = _strike_stats(band)
+        struck = sum(r.yaw_dev_deg is not None for r in band)
+        cells = [
+            " / ".join(f"{x:.{d}f}" for x in st[k]) for k, d in (("yaw_deg", 1), ("tilt_deg", 1), ("height_loss_m", 3))
+        ]
+        return f"| {label} | {struck}/{len(band)} | {sum(r.crashed for r in band)} | " + " | ".join(cells) + " |"
+
+    for name, band in foam.items():
+        s.body.append(row(f"foam, {name} ({STRIKE_OFFSETS_M[name] - 0.165:.3f} m out of the hub)", band))
+    s.body.append(row("foam, all three", foam_all))
+    s.body.append(row("heavy, 0.22-0.28 m", heavy))
+    fs, hs = _strike_stats(foam_all), _strike_stats(heavy)
     s.body += [
         "",
-        f"Struck {len(struck)} of {trials}; crashed {crashed}. Where the yaw misses: the emulated vehicle meets "
-        "the bar with several strikes in a row, each pushing the airframe at the rotor's hub, against a yaw "
-        "loop of a few rad/s (the attitude gains are chosen, not the seed's); the seed's drone turned little.",
+        "Why the yaw depends on where the bar meets the disc: each blade pass pushes the wing back along its "
+        "motion, and the airframe takes that push at the rotor's hub; its lever about the centre of mass grows "
+        "from the blade's own radius (a crossing in front of the hub) to the arm plus the radius (at the rim), "
+        "and the heavier the bar, the more blade passes it stays for. The seed's one flight turned 5 deg.",
     ]
-    s.summary = f"4.3.2.2: p50 {', '.join(summary)}; crashed {crashed}/{trials}"
+    crashed = sum(r.crashed for r in foam_all)
+    s.summary = (
+        f"4.3.2.2: section 3.4.2's foam bar at three crossings, p50 yaw {fs['yaw_deg'][0]:.2f} (seed "
+        f"{SEED_STRIKE['yaw_deg']}), tilt {fs['tilt_deg'][0]:.2f} (seed {SEED_STRIKE['tilt_deg']}), height lost "
+        f"{fs['height_loss_m'][0]:.2f} (seed {SEED_STRIKE['height_loss_m']}); crashed {crashed}/{len(foam_all)}; "
+        f"heavy bar: p50 yaw {hs['yaw_deg'][0]:.2f}, tilt {hs['tilt_deg'][0]:.2f}, height lost "
+        f"{hs['height_loss_m'][0]:.2f}; crashed {sum(r.crashed for r in heavy)}/{len(heavy)}"
+    )
     return s
 
 

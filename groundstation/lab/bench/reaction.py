@@ -7,9 +7,11 @@ Two kinds of trial, both on the chapter-4 S5 drone. The emulated encoder board s
 * ``hover``: hovering at 1 m, a foam bar swings into a front rotor (the detector bench's hover flights,
   from a blade-tip graze to a full strike); the first detection sends the section-4.3.1 hover
   reaction x_r. Reached: within the service's 0.1 m acceptance radius.
-* ``pass``: the default HIL scenario's second half, a flight along +y past a heavy hanging bar that the
+* ``pass``: the default HIL scenario's second half, a flight along +y past a hanging bar that the
   front-left rotor sweeps, with random bar offset (0.22-0.28 m from the path) and cruise speed
-  (0.4-0.6 m/s). Reached: the mission's target.
+  (0.4-0.6 m/s). Reached: the mission's target. The bar is the heavy one (``world.HEAVY_BAR``, the
+  scenario's) unless told otherwise; section 3.4.2's light foam bar (``world.FOAM_BAR``) is the one
+  section 4.3.2.2's strike is compared on (``bench fidelity``).
 
 Both are flown by the service's own mission sequencer (``core.mission``, through the emulator's
 ``MissionRunner``): every detection goes to it, its setpoints and commands reach the flight controller
@@ -30,7 +32,7 @@ import numpy as np
 
 from emulators.encoder_board import BoardSim, RotorTrace
 from emulators.physics.flight import Flight, Setpoint
-from emulators.physics.world import Bar, World
+from emulators.physics.world import BAR_KINDS, HEAVY_BAR, World
 from emulators.scenario import MissionRunner, collisions
 from groundstation.config import Config
 from groundstation.core.detector import DETECTORS, CollisionEvent, make_detector
@@ -72,13 +74,23 @@ MAP_RULES = ("hub", "bearing")
 class _Rig:
     """The emulated drone with the encoder board and the service's pipeline reading it, in lock-step."""
 
-    def __init__(self, world: World, seed: int, detector: str, rate_hz: int, map_rule: str = "hub") -> None:
+    def __init__(
+        self,
+        world: World,
+        seed: int,
+        detector: str,
+        rate_hz: int,
+        map_rule: str = "hub",
+        bar: str = "",
+        offset_m: float | None = None,
+    ) -> None:
         if map_rule not in MAP_RULES:
             raise ValueError(f"map_rule must be one of {MAP_RULES}, got {map_rule!r}")
         self.f = Flight(vehicle(), world=world)
         self.seed, self.rate_hz = seed, rate_hz
         self.detector = detector
         self.map_rule = map_rule
+        self.bar, self.offset_m = bar, offset_m  # pass flights: the bar's kind and its axis' offset from the path
         self.bearings: list[ObstacleBearing] = []  # the pipeline's, as they come (bearing rule only)
         self.bearing_errors_deg: list[float | None] = []  # each one's error against the physics' truth
         #: horizontal path flown since the first strike [m], and where the vehicle was then (ENU)
@@ -203,6 +215,8 @@ class _Rig:
             height_loss_m=None if self.strike is None else round(self.height_loss_m, 3),
             tilt_deg=None if self.strike is None else round(math.degrees(self.tilt_rad), 2),
             map_rule=self.map_rule,
+            bar=self.bar,
+            bar_offset_m=None if self.offset_m is None else round(self.offset_m, 4),
             detour_m=None if detour_m is None else round(detour_m, 3),
             bearings=len(self.bearings),
             bearing_error_deg=None
@@ -232,6 +246,10 @@ class ReactionResult:
     tilt_deg: float | None = None
     #: where the map puts a struck obstacle: "hub" (the struck rotor's hub, fixed clearance) or "bearing"
     map_rule: str = "hub"
+    #: pass: the bar's kind (``world.BAR_KINDS``) and how far its axis passes left of the path [m]; the struck
+    #: front-left hub passes 0.165 m left of it and its disc reaches 0.279 m
+    bar: str = ""
+    bar_offset_m: float | None = None
     #: pass: path flown from the first strike to the target beyond the straight line [m] (reached only)
     detour_m: float | None = None
     bearings: int = 0  # obstacle bearings the pipeline produced
@@ -246,10 +264,12 @@ def run_reaction_trial(
     after_s: float = 5.0,
     kind: str = "hover",
     map_rule: str = "hub",
+    bar: str = HEAVY_BAR.name,
 ) -> ReactionResult:
-    """``map_rule`` applies to the pass flights; the hover reaction backs off along the struck arm either way."""
+    """``map_rule`` and ``bar`` apply to the pass flights; the hover reaction backs off along the struck arm
+    either way, and its bar is the detector bench's."""
     if kind == "pass":
-        return run_pass_trial(seed, detector, rate_hz, link_delay_s, map_rule=map_rule)
+        return run_pass_trial(seed, detector, rate_hz, link_delay_s, map_rule=map_rule, bar=bar)
     rng = np.random.default_rng(1000 + seed)  # the detector bench's hover flights use 0..999
     world = World()
     rig = _Rig(world, seed, detector, rate_hz)
@@ -294,22 +314,27 @@ def run_pass_trial(
     offset_m: float | None = None,
     speed_mps: float | None = None,
     map_rule: str = "hub",
+    bar: str = HEAVY_BAR.name,
 ) -> ReactionResult:
     """The HIL scenario's second half in lock-step: from hover at [0.5, 0, 1] (ENU) to [0.5, 5, 1] past the
     heavy hanging bar the front-left rotor sweeps, flown by the service's mission sequencer (its goto,
     its trajectory reactions, its waypoint sequencing). Random per seed: the bar's offset from the path
     and the cruise speed. ``map_rule`` "bearing": the board sends its index latches and every obstacle
-    bearing goes to the sequencer, as the flight service hands it on."""
+    bearing goes to the sequencer, as the flight service hands it on. ``bar``: which hanging bar
+    (``world.BAR_KINDS``); its free end hangs 0.4 m below the flight's altitude."""
+    if bar not in BAR_KINDS:
+        raise ValueError(f"bar must be one of {sorted(BAR_KINDS)}, got {bar!r}")
+    kind = BAR_KINDS[bar]
     rng = np.random.default_rng(5000 + seed)
     world = World()
-    rig = _Rig(world, seed, detector, rate_hz, map_rule)
+    offset = rng.uniform(0.22, 0.28) if offset_m is None else offset_m  # bar axis left of the path
+    rig = _Rig(world, seed, detector, rate_hz, map_rule, bar, offset)
     f = rig.f
     start, goal = np.array([0.5, 0.0, 1.0]), np.array([0.5, 5.0, 1.0])
     f.arm()
     f.setpoint = Setpoint(p=enu_to_ned(start))
     f.run(6.0)
-    offset = rng.uniform(0.22, 0.28) if offset_m is None else offset_m  # bar axis left of the path
-    world.bars.append(Bar(pivot=enu_to_ned([start[0] - offset, 3.0, 2.2]), length_m=1.6, material="foam", mass_kg=2.0))
+    world.bars.append(kind.hanging(enu_to_ned([start[0] - offset, 3.0, start[2] + kind.length_m - 0.4])))
     f.controller.smoother.v_max_xy = rng.uniform(0.4, 0.6) if speed_mps is None else speed_mps
     rig.start_encoders()
     runner = MissionRunner(
@@ -349,9 +374,9 @@ def run_pass_trial(
     return rig.result("pass", first_event, reached_at, len(repeats), crashed, detour)
 
 
-def _trial(job: tuple[str, int, str, int, str]) -> ReactionResult:
-    kind, seed, det, rate_hz, map_rule = job
-    return run_reaction_trial(seed, det, rate_hz, kind=kind, map_rule=map_rule)
+def _trial(job: tuple[str, int, str, int, str, str]) -> ReactionResult:
+    kind, seed, det, rate_hz, map_rule, bar = job
+    return run_reaction_trial(seed, det, rate_hz, kind=kind, map_rule=map_rule, bar=bar)
 
 
 def run(  # type: ignore[no-untyped-def]
@@ -361,12 +386,16 @@ def run(  # type: ignore[no-untyped-def]
     workers: int | None = None,
     kinds: tuple[str, ...] = ("hover", "pass"),
     map_rule: str = "bearing",
+    bar: str = HEAVY_BAR.name,
 ):
     """``map_rule``: what the pass flights' collision map does with a strike; the service's default
-    (``Config.map_rule``) unless told otherwise, so that the bench flies what a session flies."""
+    (``Config.map_rule``) unless told otherwise, so that the bench flies what a session flies. ``bar``:
+    the bar the pass flights meet."""
     if map_rule not in MAP_RULES:
         raise ValueError(f"map_rule must be one of {MAP_RULES}, got {map_rule!r}")
-    jobs = [(kind, seed, det, rate_hz, map_rule) for kind in kinds for det in detectors for seed in range(trials)]
+    if bar not in BAR_KINDS:
+        raise ValueError(f"bar must be one of {sorted(BAR_KINDS)}, got {bar!r}")
+    jobs = [(kind, seed, det, rate_hz, map_rule, bar) for kind in kinds for det in detectors for seed in range(trials)]
     with ProcessPoolExecutor(workers) as pool:
         return list(pool.map(_trial, jobs, chunksize=2))
 
@@ -376,6 +405,8 @@ def table(results: list[ReactionResult], wall_s: float | None = None) -> str:
     head += f", {len(results)} trials in {wall_s:.0f} s" if wall_s is not None else ""
     rules = sorted({r.map_rule for r in results if r.kind == "pass"})
     head += f"; pass flights map a strike by the {' and '.join(rules)} rule" if rules else ""
+    bars = sorted({r.bar for r in results if r.kind == "pass"})
+    head += f" and meet the {' and '.join(bars)} bar" if bars else ""
     lines = [
         head,
         f"{'flight':<6} {'detector':<9} {'struck':>6} {'detected':>9} {'latency p50':>12} {'reached':>8} "
@@ -442,7 +473,8 @@ def timed_run(
     workers: int | None,
     kinds: tuple[str, ...],
     map_rule: str = "bearing",
+    bar: str = HEAVY_BAR.name,
 ) -> tuple[list[ReactionResult], float]:
     t0 = time.perf_counter()
-    res = run(trials, detectors, rate_hz, workers, kinds, map_rule)
+    res = run(trials, detectors, rate_hz, workers, kinds, map_rule, bar)
     return res, time.perf_counter() - t0
