@@ -139,7 +139,6 @@ class EncoderService:
         self._drain_scheduled = False
         #: (board time s, monotonic time s) of the newest counts frame: puts autopilot data on the board's clock
         self._clock_pair: tuple[float, float] | None = None
-        self.autopilot_samples = 0
 
     def send(self, body: HelloRequest | SetRate | SetPpr | IndexEnable) -> bool:
         self._seq = (self._seq + 1) & 0xFFFF
@@ -154,23 +153,25 @@ class EncoderService:
             return
         board_s, mono_s = self._clock_pair
         feed(board_s + (t_rx_mono_s - mono_s), command_pct)
-        self.autopilot_samples += 1
 
     def _handle_chunk(self, chunk: Chunk) -> None:
         t0 = time.perf_counter_ns()
         frames = self.pipeline.decoder.feed(chunk.data)
         decoded_ns = time.monotonic_ns()
         self.stats.chunks += 1
+        newest_board_s: float | None = None
         for frame in frames:
             if type(frame.body) is not Counts:
                 self._board_frame(frame.body)
             result = self.pipeline.process(frame)
             if result.speed is not None and result.speed.t_s is not None:
-                self._clock_pair = (result.speed.t_s, (chunk.t_mono_ns or decoded_ns) / 1e9)
+                newest_board_s = result.speed.t_s
             if (result.event is not None or result.bearing is not None) and self.on_detection is not None:
                 stamps = StageStamps(chunk.t_mono_ns or decoded_ns, decoded_ns, time.monotonic_ns())
                 self.on_detection(result, stamps)
             self._for_sinks.append(result)
+        if newest_board_s is not None:
+            self._clock_pair = (newest_board_s, (chunk.t_mono_ns or decoded_ns) / 1e9)
         if frames and self.keep_timings:
             per = (time.perf_counter_ns() - t0) // len(frames)
             self.stats.frame_ns.extend([per] * len(frames))

@@ -325,6 +325,16 @@ def test_without_fresh_commands_ours_falls_back_to_the_speeds_and_says_so() -> N
     assert hits and hits[0][1].propeller == 3
     assert [k for k, _ in hits] == [k for k, _ in run(RotorResidualDetector(), rows, t0=0.2 + det.autopilot_stale_s)]
     assert det.status["command_samples"] == 20
+    assert det.status["autopilot"] == "speeds only"  # the link stopped: the status says so too
+
+
+def test_the_status_says_commands_only_while_they_are_fresh() -> None:
+    det = RotorResidualDetector()
+    hover_commands(det, 0.0, 0.2)
+    det.update(0.15, [4400.0] * 4)
+    assert det.status["autopilot"] == "commands"
+    det.update(0.2 + det.autopilot_stale_s + 0.05, [4400.0] * 4)
+    assert det.status["autopilot"] == "speeds only"
 
 
 def test_a_command_older_than_the_newest_is_ignored() -> None:

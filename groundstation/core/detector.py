@@ -293,12 +293,16 @@ class RotorResidualDetector(_Configurable):
 
     @property
     def status(self) -> dict[str, object]:
-        """What the detector decides with: ``autopilot`` is "commands" while fresh ones come in, else
-        "speeds only" (today's behaviour without an autopilot link)."""
-        return {
-            "autopilot": "commands" if self.commands.samples else "speeds only",
-            "command_samples": self.commands.samples,
-        }
+        """What the detector decides with: ``autopilot`` is "commands" while fresh ones come in (no older
+        than ``autopilot_stale_s`` against the newest speeds), else "speeds only" (today's behaviour
+        without an autopilot link, and after one stopped)."""
+        t_s = self._history[-1][0] if self._history else None
+        fresh = t_s is not None and self._commands_fresh(t_s)
+        return {"autopilot": "commands" if fresh else "speeds only", "command_samples": self.commands.samples}
+
+    def _commands_fresh(self, t_s: float) -> bool:
+        cm = self.commands
+        return bool(cm.samples) and t_s - cm.newest_t_s <= self.autopilot_stale_s
 
     #: How wrong a predicted change may be, as a share of it: the link's jitter and the motor model's
     #: lag misplace a fast command change by a few ms of a 20 ms horizon (chosen on tuning flights 0-39).
@@ -309,7 +313,7 @@ class RotorResidualDetector(_Configurable):
         small, a strike's is its whole drop: the commands that answer it arrive after the encoder), and
         how far off the yaw-mode residual may be (None: no fresh commands, ``rel`` itself back)."""
         cm = self.commands
-        if not cm.samples or t_s - cm.newest_t_s > self.autopilot_stale_s:
+        if not self._commands_fresh(t_s):
             return rel, None
         now, then = cm.filtered(t_s, self.motor_tau_s), cm.filtered(t_ref, self.motor_tau_s)
         if now is None or then is None:
@@ -404,7 +408,11 @@ class CommandModel:
         # (t_s, filter state at t_s, steady speed proxy held from t_s)
         self._knots: deque[tuple[float, tuple[float, ...], tuple[float, ...]]] = deque()
         self.samples = 0
-        self.newest_t_s = -math.inf
+
+    @property
+    def newest_t_s(self) -> float:
+        """The newest command's time (-inf before the first)."""
+        return self._knots[-1][0] if self._knots else -math.inf
 
     def add(self, t_s: float, steady: Sequence[float], tau_s: float) -> bool:
         """False for a command older than the newest kept (the link reordered it): the held one stands."""
@@ -414,7 +422,6 @@ class CommandModel:
         state = self.filtered(t_s, tau_s) or u
         self._knots.append((t_s, state, u))
         self.samples += 1
-        self.newest_t_s = t_s
         while len(self._knots) > 2 and self._knots[1][0] < t_s - self.KEEP_S:
             self._knots.popleft()
         return True
