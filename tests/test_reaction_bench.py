@@ -107,6 +107,9 @@ def test_bench_reaction_flies_the_configured_map_rule(tombo_gs: list[str], tmp_p
     assert "pass flights map a strike by the bearing rule" in stdout
     assert row["map_rule"] == "bearing" and int(row["bearings"]) >= 1
     assert row["bar"] == "heavy" and 0.22 <= float(row["bar_offset_m"]) <= 0.28
+    # ours reads the autopilot's motor commands as a session's detector does: ~100 a second of flight
+    flown_s = float(row["impact_s"]) - 6.0 + float(row["time_to_reach_s"] or 0.0)
+    assert "ours is fed the motor commands at 100 Hz" in stdout and int(row["commands_fed"]) >= 80 * flown_s
     bad = subprocess.run([*tombo_gs, "bench", "reaction", "--map-rule", "psychic"], capture_output=True, text=True)
     assert bad.returncode != 0 and "invalid choice: 'psychic'" in bad.stderr
 

@@ -13,6 +13,9 @@ Two kinds of trial, both on the chapter-4 S5 drone. The emulated encoder board s
   scenario's) unless told otherwise; section 3.4.2's light foam bar (``world.FOAM_BAR``) is the one
   section 4.3.2.2's strike is compared on (``bench fidelity``).
 
+Our detector is fed the autopilot's motor commands as the service's bridge receives them (the detector
+bench's ``AutopilotLink``: 100 Hz, 8 +- 4 ms late), so that the bench flies what a session flies.
+
 Both are flown by the service's own mission sequencer (``core.mission``, through the emulator's
 ``MissionRunner``): every detection goes to it, its setpoints and commands reach the flight controller
 ``link_delay_s`` later, and it is ticked at the service's rate.
@@ -49,7 +52,7 @@ from groundstation.core.mission import Goto, Hover
 from groundstation.core.pipeline import EncoderPipeline, ObstacleBearing
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner
 from groundstation.flight import TICK_S
-from groundstation.lab.bench.detection import hover_bar, vehicle
+from groundstation.lab.bench.detection import AutopilotLink, hover_bar, vehicle
 from groundstation.lab.scoring import MATCH_WINDOW_S, match_detections, repeat_contacts
 from groundstation.lab.sim import arena_planner
 
@@ -99,6 +102,11 @@ class _Rig:
         self._last_xy: np.ndarray | None = None
         self.strike: tuple[float, float, float] | None = None  # (flight time, yaw, height) at the first strike
         self.yaw_dev_rad = self.height_loss_m = self.tilt_rad = 0.0
+        #: A detector that reads the autopilot's motor commands gets them as the service's bridge does
+        #: (the detector bench's link: 100 Hz, 8 +- 4 ms late): (receipt on the board's clock, commands).
+        self.link = AutopilotLink()
+        self._link_rng = np.random.default_rng(seed + 31)
+        self._commands_due: list[tuple[float, np.ndarray]] = []
 
     def _follow_strike(self) -> None:
         f = self.f
@@ -129,6 +137,8 @@ class _Rig:
         self.t_boot = self.board.boot_t_us / 1e6
         self.pipe = EncoderPipeline(make_detector(self.detector))
         self.next_sample = f.t_s
+        self.feed_commands = getattr(self.pipe.detector, "autopilot_sample", None)
+        self.next_command = f.t_s
 
     def step(self) -> list[CollisionEvent]:
         """One physics step; the detections of the frames the board sent during it."""
@@ -136,8 +146,18 @@ class _Rig:
         f.step()
         self._follow_strike()
         self.live.add(f.vehicle)
+        link = self.link
+        while self.feed_commands is not None and self.next_command <= f.t_s:
+            late = link.delay_s + self._link_rng.uniform(-link.jitter_s, link.jitter_s)
+            self._commands_due.append((self.next_command + self.t_boot + late, f.throttle.copy()))
+            self._commands_due.sort(key=lambda c: c[0])
+            self.next_command += 1.0 / link.rate_hz
         events = []
         while self.next_sample <= f.t_s:
+            due = self._commands_due
+            while due and due[0][0] <= self.next_sample + self.t_boot:
+                rx, commands = due.pop(0)
+                self.feed_commands(rx, list(commands))  # type: ignore[misc]
             res = self.pipe.process(self.board.sample(self.next_sample))
             index = self.board.index_frame()
             if index is not None:
@@ -219,6 +239,7 @@ class _Rig:
             bar_offset_m=None if self.offset_m is None else round(self.offset_m, 4),
             detour_m=None if detour_m is None else round(detour_m, 3),
             bearings=len(self.bearings),
+            commands_fed=int(getattr(self.pipe.detector, "status", {}).get("command_samples", 0)),
             bearing_error_deg=None
             if not self.bearing_errors_deg or self.bearing_errors_deg[0] is None
             else round(self.bearing_errors_deg[0], 1),
@@ -254,6 +275,7 @@ class ReactionResult:
     detour_m: float | None = None
     bearings: int = 0  # obstacle bearings the pipeline produced
     bearing_error_deg: float | None = None  # the first one's, against the impact it timed
+    commands_fed: int = 0  # autopilot motor commands the detector took (0: it does not read them)
 
 
 def run_reaction_trial(
@@ -407,6 +429,12 @@ def table(results: list[ReactionResult], wall_s: float | None = None) -> str:
     head += f"; pass flights map a strike by the {' and '.join(rules)} rule" if rules else ""
     bars = sorted({r.bar for r in results if r.kind == "pass"})
     head += f" and meet the {' and '.join(bars)} bar" if bars else ""
+    if any(r.detector == "ours" for r in results):
+        link = AutopilotLink()
+        head += (
+            f"; ours is fed the motor commands at {link.rate_hz:.0f} Hz, {link.delay_s * 1e3:.0f} +- "
+            f"{link.jitter_s * 1e3:.0f} ms late"
+        )
     lines = [
         head,
         f"{'flight':<6} {'detector':<9} {'struck':>6} {'detected':>9} {'latency p50':>12} {'reached':>8} "
