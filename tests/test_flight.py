@@ -167,24 +167,3 @@ def test_l1_does_not_wind_up_against_a_saturated_mixer() -> None:
     r = run_trial("rigid-on", "carbon", seed=20)
     assert r.onset_s is not None and not r.crashed
     assert r.recovery_s is not None and r.max_deviation_m < 0.6
-
-
-def test_px4_gains_become_torques_through_its_allocators_normalisation() -> None:
-    """A unit normalised yaw torque moves every rotor of a quad X by its full command (4 f_max c_mf N m), a
-    unit roll torque each by 1/sqrt(2) of it; PX4 1.15's default roll tune lands within 5 % of the S5's
-    hand-chosen roll gains, and its yaw tune is what the S5 flies."""
-    from emulators.physics.params import PX4_1_15_TUNE, S5_AIRFRAME, S5_GAINS, Px4AttitudeTune, px4_gains_si
-
-    f_max = TOMBO.thrust.max_thrust_n
-    unit_yaw = Px4AttitudeTune(yaw_p=1.0, yawrate_p=1.0)
-    k_r, k_omega = px4_gains_si(unit_yaw, S5_AIRFRAME, TOMBO)
-    assert k_omega[2] == pytest.approx(4.0 * f_max * TOMBO.c_mf) and k_r[2] == pytest.approx(k_omega[2])
-    y_arm = S5_AIRFRAME.l_m / 2.0
-    assert k_omega[0] == pytest.approx(4.0 * f_max * y_arm / math.sqrt(2.0) * unit_yaw.rollrate_p)
-    k_r, k_omega = px4_gains_si(PX4_1_15_TUNE, S5_AIRFRAME, TOMBO)
-    assert k_r[0] == pytest.approx(S5_GAINS.k_r[0], rel=0.05) and k_omega[0] == pytest.approx(
-        S5_GAINS.k_omega[0], rel=0.05
-    )
-    assert (k_r[2], k_omega[2]) == pytest.approx((S5_GAINS.k_r[2], S5_GAINS.k_omega[2]))
-    doubled = px4_gains_si(Px4AttitudeTune(yawrate_p=0.4), S5_AIRFRAME, TOMBO)
-    assert doubled[1][2] == pytest.approx(2.0 * k_omega[2]) and doubled[0][2] == pytest.approx(2.0 * k_r[2])

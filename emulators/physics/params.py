@@ -144,56 +144,7 @@ GAINS = ControlGains()
 #: tilted 22 deg and lost 0.11 m. Doubling K_R and tripling K_Omega on roll and pitch (measured with
 #: a hover kick and a bar strike in the emulator: kick mean |roll| 2.07 -> 0.44 deg, step response
 #: unchanged, bar strike at 0.5 m/s: 0.06 m lost, 34 deg tilt) is what a PX4 rate-loop tune gives.
-
-
-@dataclass(frozen=True)
-class Px4AttitudeTune:
-    """PX4's multicopter attitude and rate loop gains in its own units: the angle loop's P (rate setpoint
-    per rad of error, MC_*_P) and the rate loop's P (normalised torque per rad/s, MC_*RATE_P times
-    MC_*RATE_K). PX4 1.15's defaults, the firmware the S5 flew (mc_att_control_params.c,
-    mc_rate_control_params.c); 1.15 has no yaw torque low-pass yet (MC_YAWRATE_FC came in 1.16)."""
-
-    roll_p: float = 6.5
-    pitch_p: float = 6.5
-    yaw_p: float = 2.8
-    rollrate_p: float = 0.15
-    pitchrate_p: float = 0.15
-    yawrate_p: float = 0.2
-
-
-PX4_1_15_TUNE = Px4AttitudeTune()
-
-
-def px4_gains_si(
-    tune: Px4AttitudeTune, airframe: Airframe, prop: PropellerType
-) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-    """(K_R, K_Omega) in N m/rad and N m s/rad that a PX4 tune gives this airframe. PX4's rate loop outputs
-    a normalised torque, which its control allocator turns into rotor commands through the pseudo-inverse
-    of the rotors' effectiveness, with the roll and pitch columns scaled by sqrt(|column|^2 / (n / 2)) and
-    the yaw column by its largest entry (ControlAllocationPseudoInverse); with thrust linear in the command
-    (THR_MDL_FAC 0) and a full command giving the thrust curve's maximum, a unit normalised torque is 1 /
-    that scale in N m. The geometric controller's K_Omega is then the rate P in N m s, and K_R the angle P
-    times it (the cascade's torque per rad of error)."""
-    from groundstation.core.frames import mixer_matrix
-
-    effectiveness = mixer_matrix(airframe.l_m, airframe.d_m, prop.c_mf) * prop.thrust.max_thrust_n
-    mix = np.linalg.inv(effectiveness)  # rotor commands (0..1) per (T, M1, M2, M3)
-    half = mix.shape[0] / 2.0
-    rp_scale = max(math.sqrt(float(mix[:, 1] @ mix[:, 1]) / half), math.sqrt(float(mix[:, 2] @ mix[:, 2]) / half))
-    unit = (1.0 / rp_scale, 1.0 / rp_scale, 1.0 / float(mix[:, 3].max()))
-    k_omega = (tune.rollrate_p * unit[0], tune.pitchrate_p * unit[1], tune.yawrate_p * unit[2])
-    k_r = (tune.roll_p * k_omega[0], tune.pitch_p * k_omega[1], tune.yaw_p * k_omega[2])
-    return k_r, k_omega
-
-
-_PX4_K_R, _PX4_K_OMEGA = px4_gains_si(PX4_1_15_TUNE, S5_AIRFRAME, TOMBO)
-#: Roll and pitch: chosen as above (PX4 1.15's defaults through ``px4_gains_si`` give roll K_R 6.15 and
-#: K_Omega 0.95, within 4 % of these; pitch 6.15 and 0.95, stiffer than these). Yaw: PX4 1.15's defaults
-#: through ``px4_gains_si`` (K_R 1.09, K_Omega 0.39), where chapter 3's chosen 0.16 and 0.1 (a 3 rad/s yaw
-#: pole) had been kept: a yaw loop 4-7 times softer than the firmware the S5 flew, which let a strike's
-#: push at the struck hub turn the drone twice as far (bench fidelity, section 4.3.2.2). Derived with the
-#: Tombo set; on rigid propellers (c_mf 0.0157) the same firmware would give 0.44 of it.
-S5_GAINS = ControlGains(k_r=(6.4, 4.2, _PX4_K_R[2]), k_omega=(0.96, 0.63, _PX4_K_OMEGA[2]))
+S5_GAINS = ControlGains(k_r=(6.4, 4.2, 0.16), k_omega=(0.96, 0.63, 0.1))
 
 
 @dataclass(frozen=True)
