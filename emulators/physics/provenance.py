@@ -89,16 +89,10 @@ def parameters() -> list[Provenance]:
         Provenance("S5 mass, arm", _v((s5.mass_kg, params.ARM_LENGTH_M), "kg, m"), SEED, "section 4.2.1"),
         Provenance("S5 inertia", _v(s5.inertia_kgm2, "kg m^2"), CHOSEN, "Table 3.1's scaled by mass"),
         Provenance(
-            "S5 K_R, K_Omega roll, pitch",
-            _v((*s5g.k_r[:2], *s5g.k_omega[:2])),
+            "S5 K_R, K_Omega",
+            _v((*s5g.k_r, *s5g.k_omega)),
             CHOSEN,
             "a PX4 rate-loop tune; set with a hover kick and a bar strike in view (4.3.2.2)",
-        ),
-        Provenance(
-            "S5 K_R, K_Omega yaw",
-            _v((s5g.k_r[2], s5g.k_omega[2])),
-            CHOSEN,
-            "rate loop at half the 60 ms rotors' bandwidth, J_zz / (2 tau); K_R = PX4 1.15's MC_YAW_P 2.8 x it",
         ),
         # chapter 4.1 motor and propeller
         Provenance("motor K_t, K_b, R, L, b_m, J_r", "Table 4.1", SEED, "Table 4.1"),
