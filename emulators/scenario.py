@@ -24,7 +24,7 @@ Positions are ENU metres (the seed's and ROS's convention; the emulator converts
     [[bars]]
     pivot = [0.13, 0.17, 2.2]   # ENU, m
     length_m = 1.25
-    material = "foam"           # or "carbon"
+    material = "foam"           # or "padded" (a foam pad on a rigid core), "carbon", "rod"
     fixed = false
     release_deg = [0.0, 25.0]   # initial swing (about north, about east), released at t = release_s
     release_s = 4.0
@@ -193,8 +193,8 @@ def parse(text: str, origin: str = "scenario") -> Scenario:
         bar = Bar(
             pivot=enu_to_ned(_vec(b.get("pivot"), f"{origin}: bars[{k}].pivot")),
             length_m=float(b.get("length_m", 1.25)),
-            radius_m=float(b.get("radius_m", 0.026 if material == "foam" else 0.006)),
-            mass_kg=float(b.get("mass_kg", 0.15 if material == "foam" else 0.08)),
+            radius_m=float(b.get("radius_m", 0.026 if material in ("foam", "padded") else 0.006)),
+            mass_kg=float(b.get("mass_kg", 0.15 if material in ("foam", "padded") else 0.08)),
             material=material,
             fixed=bool(b.get("fixed", False)),
         )

@@ -167,3 +167,22 @@ def test_l1_does_not_wind_up_against_a_saturated_mixer() -> None:
     r = run_trial("rigid-on", "carbon", seed=20)
     assert r.onset_s is not None and not r.crashed
     assert r.recovery_s is not None and r.max_deviation_m < 0.6
+
+
+def test_the_s5_rotor_answers_like_its_yaw_loop_assumes_and_the_yaw_loop_is_half_as_fast() -> None:
+    """S5_ROTOR_TAU_S is what the chapter-4.1 rotor does about hover (63 % of a small voltage step), and the
+    S5's yaw rate loop is set to half that bandwidth, with PX4's yaw angle gain on top."""
+    from emulators.physics.params import PX4_MC_YAW_P, S5_AIRFRAME, S5_GAINS, S5_ROTOR_TAU_S
+    from emulators.physics.propeller import TomboPropeller
+
+    prop = TomboPropeller()
+    prop.spin_up(prop.voltage_for_speed(460.0))
+    w0, target, t_s, dt = prop.w1, 500.0, 0.0, 0.0005
+    v = prop.voltage_for_speed(target)
+    while prop.w1 - w0 < 0.632 * (target - w0) and t_s < 1.0:
+        prop.free_step(dt, v)
+        t_s += dt
+    assert t_s == pytest.approx(S5_ROTOR_TAU_S, rel=0.1)
+    bandwidth = S5_GAINS.k_omega[2] / S5_AIRFRAME.inertia_kgm2[2]
+    assert bandwidth == pytest.approx(0.5 / S5_ROTOR_TAU_S)
+    assert S5_GAINS.k_r[2] == pytest.approx(PX4_MC_YAW_P * S5_GAINS.k_omega[2])

@@ -345,8 +345,9 @@ PROP_PARAMS_LEN = 18
 RY_I, RY_W, RY_TH, RY_ANGLE, RY_T, RY_TH2, RY_TH3 = range(7)
 PROP_STATE_LEN = 7
 TWO_PI = 2.0 * math.pi
-#: Layout of a wing's contact row: active, t0, amplitude, zeta*omega0, omega_d, lever.
-C_ACTIVE, C_T0, C_AMP, C_ZW, C_WD, C_LEVER = range(6)
+#: Layout of a wing's contact row: active, t0, amplitude, zeta*omega0, omega_d, lever, crush force (inf: none).
+C_ACTIVE, C_T0, C_AMP, C_ZW, C_WD, C_LEVER, C_CRUSH = range(7)
+CONTACT_ROW_LEN = 7
 
 
 @njit(cache=True)
@@ -425,13 +426,14 @@ def rotor_loads(pp4, y4, bias, slope, k_f, w_hover, c_mf, spin, w_out, angle_out
 
 @njit(cache=True)
 def _pulse(c, t):  # type: ignore[no-untyped-def]
-    """Eq. 4.8's Maxwell force pulse of one wing's contact at time t (>= 0; 0 once it has ended)."""
+    """Eq. 4.8's Maxwell force pulse of one wing's contact at time t (>= 0; 0 once it has ended), capped at
+    the obstacle's crush force."""
     if c[C_ACTIVE] == 0.0:
         return 0.0
     tau = t - c[C_T0]
     if tau < 0.0 or tau * c[C_WD] > math.pi:
         return 0.0
-    return max(0.0, c[C_AMP] * math.exp(-c[C_ZW] * tau) * math.sin(c[C_WD] * tau))
+    return min(c[C_CRUSH], max(0.0, c[C_AMP] * math.exp(-c[C_ZW] * tau) * math.sin(c[C_WD] * tau)))
 
 
 @njit(cache=True)
@@ -643,7 +645,7 @@ def compile_all() -> float:
     # The propeller's fine steps run only through an impact: load them now, not at the first strike (in a
     # HIL session that was a 0.5 s stall of the simulation clock at the worst moment).
     pp = np.ones(PROP_PARAMS_LEN)
-    full_rk4(pp, np.zeros(7), 1e-5, 1.0, 0.0, np.zeros((2, 6)))
+    full_rk4(pp, np.zeros(7), 1e-5, 1.0, 0.0, np.zeros((2, CONTACT_ROW_LEN)))
     # The world's queries and a swinging bar: one through the vehicle's centre, a rotor and the airframe.
     from emulators.physics.world import Bar, World
 

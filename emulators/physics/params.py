@@ -144,7 +144,21 @@ GAINS = ControlGains()
 #: tilted 22 deg and lost 0.11 m. Doubling K_R and tripling K_Omega on roll and pitch (measured with
 #: a hover kick and a bar strike in the emulator: kick mean |roll| 2.07 -> 0.44 deg, step response
 #: unchanged, bar strike at 0.5 m/s: 0.06 m lost, 34 deg tilt) is what a PX4 rate-loop tune gives.
-S5_GAINS = ControlGains(k_r=(6.4, 4.2, 0.16), k_omega=(0.96, 0.63, 0.1))
+#: PX4 1.15's yaw angle gain (MC_YAW_P, its default: the yaw rate setpoint per rad of yaw error).
+PX4_MC_YAW_P = 2.8
+#: The S5 rotor's speed time constant about hover, s: the chapter-4.1 motor (Table 4.1) turning the Tombo
+#: propeller (Table 4.2 inertia), as ``TomboPropeller`` answers a small voltage step (tests/test_flight.py).
+S5_ROTOR_TAU_S = 0.06
+#: Yaw: a rate loop at half the rotors' bandwidth, K_Omega = J_zz / (2 tau), and PX4's angle gain on top,
+#: K_R = MC_YAW_P K_Omega. Chapter 3's chosen yaw loop (0.16, 0.1, a 3 rad/s pole for the L1Quad
+#: ArduPilot drone) had been kept, and it let a strike's push at the struck hub turn the S5 twice as far
+#: (section 4.3.2.2 in bench fidelity). PX4 1.15's default rate gain (MC_YAWRATE_P 0.2: 0.39 N m s/rad on
+#: this airframe through PX4's allocator, whose unit yaw torque moves every rotor through its full
+#: command, 4 f_max c_mf = 1.94 N m) is 2.4 times this one and rings with 60 ms rotors: the default
+#: lock-step scenario's goto start swung the rotors between 2400 and 6800 rpm. This one is MC_YAWRATE_P
+#: 0.084 in PX4's units, the kind of value a lab tuning heavy rotors would set.
+_S5_K_OMEGA_YAW = S5_AIRFRAME.inertia_kgm2[2] / (2.0 * S5_ROTOR_TAU_S)
+S5_GAINS = ControlGains(k_r=(6.4, 4.2, PX4_MC_YAW_P * _S5_K_OMEGA_YAW), k_omega=(0.96, 0.63, _S5_K_OMEGA_YAW))
 
 
 @dataclass(frozen=True)
@@ -278,6 +292,10 @@ class ContactParams:
     #: predicted with it. ``tombo-gs bench fidelity`` does the fit and says if this is no longer its result.
     k_c: float = 8000.0  # N / m
     l_c: float = 0.071  # m from the wing joint (seed)
+    #: A crushable obstacle (a free foam bar) holds the wing with at most this force: eq. 4.8's pulse is
+    #: capped at it, and the contact ends once the blade has cut across the obstacle's width. None: the
+    #: obstacle does not crush (the seed's force gauge, a rod, a padded rigid core).
+    crush_n: float | None = None
 
 
 #: The bench of section 4.1.2 read the propeller's speed with its AMT10E3 encoder at 250 Hz (section

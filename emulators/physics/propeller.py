@@ -65,6 +65,7 @@ class PlanarObstacle:
     angle_rad: float
     present: Callable[[float], bool] = lambda t: True
     contact: ContactParams | None = None  # the obstacle's own stiffness (foam is softer than carbon)
+    width_m: float = math.inf  # how far a blade that crushes it must cut to be through (a bar's diameter)
 
 
 @dataclass
@@ -79,11 +80,14 @@ class ContactState:
     force_n: float = 0.0
     prev_rel: float | None = None  # wing angle relative to the obstacle at the previous step
     lever: float = 0.071  # where on the wing it strikes, from the joint (l_c)
+    crush_n: float = math.inf  # the obstacle's crush force: the pulse never exceeds it
+    swept0_rad: float = 0.0  # the struck point's angle (unwrapped) at the impact
+    through_rad: float = math.inf  # the angle it sweeps to cut across a crushable obstacle
 
     def pulse(self, tau: float) -> float:
         if tau < 0.0 or tau * self.w_d > math.pi:
             return 0.0
-        return self.amplitude * math.exp(-self.zeta_w0 * tau) * math.sin(self.w_d * tau)
+        return min(self.crush_n, self.amplitude * math.exp(-self.zeta_w0 * tau) * math.sin(self.w_d * tau))
 
     @property
     def duration_s(self) -> float:
@@ -145,7 +149,7 @@ class TomboPropeller:
         self._pp[kernels.PP_ILIM], self._pp[kernels.PP_VBATT] = math.inf, 16.8
         self._set_params()
         self._y = np.zeros(kernels.PROP_STATE_LEN)
-        self._contact_rows = np.zeros((2, 6))
+        self._contact_rows = np.zeros((2, kernels.CONTACT_ROW_LEN))
         self.w2 = self.w3 = 0.0  # the wings' rates relative to the hub (the rest of the state is in _y)
         self.contacts = [ContactState(), ContactState()]
         self.rigid = True
@@ -268,7 +272,8 @@ class TomboPropeller:
     def _start_contacts(self, obs: PlanarObstacle | None) -> None:
         """A wing that sweeps forward across the obstacle's angle while it is in the disc is struck."""
         for j, c in enumerate(self.contacts):
-            if c.active and self.t - c.t0 > c.duration_s:
+            if c.active and (self.t - c.t0 > c.duration_s or self._swept(j) - c.swept0_rad >= c.through_rad):
+                # The pulse has ended, or the blade has cut through a crushable obstacle.
                 c.active = False
                 c.force_n = 0.0
             if obs is None:
@@ -286,6 +291,10 @@ class TomboPropeller:
             if crossed and reaches and not c.active:
                 self._impact(j, lever, obs)
             c.prev_rel = rel
+
+    def _swept(self, wing: int) -> float:
+        """How far the wing has turned (unwrapped hub angle plus its own fold): what a cut is measured by."""
+        return self.angle_total + (self.th2 if wing == 0 else self.th3)
 
     def lever_for(self, obs: PlanarObstacle) -> float:
         """The wing is struck where the obstacle stands: its radius minus the hub half-length."""
@@ -307,6 +316,9 @@ class TomboPropeller:
         c.amplitude = m_eff * w0 * v0 / math.sqrt(1.0 - zeta * zeta)
         c.zeta_w0 = zeta * w0
         c.w_d = w0 * math.sqrt(1.0 - zeta * zeta)
+        c.crush_n = math.inf if cp.crush_n is None else cp.crush_n
+        c.swept0_rad = self._swept(wing)
+        c.through_rad = math.inf if cp.crush_n is None else obs.width_m / max(obs.radius_m, 1e-3)
         self.impacts += 1
         self.impact_times.append(self.t)
         self.impact_obstacles.append((obs.angle_rad, obs.radius_m))
@@ -402,8 +414,8 @@ class TomboPropeller:
         pp = self._pp
         cs = self._contact_rows
         for j, c in enumerate(self.contacts):
-            cs[j, 0], cs[j, 1], cs[j, 2], cs[j, 3], cs[j, 4], cs[j, 5] = (
-                1.0 if c.active else 0.0, c.t0, c.amplitude, c.zeta_w0, c.w_d, c.lever
+            cs[j, 0], cs[j, 1], cs[j, 2], cs[j, 3], cs[j, 4], cs[j, 5], cs[j, 6] = (
+                1.0 if c.active else 0.0, c.t0, c.amplitude, c.zeta_w0, c.w_d, c.lever, c.crush_n
             )  # fmt: skip
         th1_0 = self.th1
         y0 = np.array([self.i, th1_0, self.w1, self.th2, self.w2, self.th3, self.w3])

@@ -89,10 +89,16 @@ def parameters() -> list[Provenance]:
         Provenance("S5 mass, arm", _v((s5.mass_kg, params.ARM_LENGTH_M), "kg, m"), SEED, "section 4.2.1"),
         Provenance("S5 inertia", _v(s5.inertia_kgm2, "kg m^2"), CHOSEN, "Table 3.1's scaled by mass"),
         Provenance(
-            "S5 K_R, K_Omega",
-            _v((*s5g.k_r, *s5g.k_omega)),
+            "S5 K_R, K_Omega roll, pitch",
+            _v((*s5g.k_r[:2], *s5g.k_omega[:2])),
             CHOSEN,
             "a PX4 rate-loop tune; set with a hover kick and a bar strike in view (4.3.2.2)",
+        ),
+        Provenance(
+            "S5 K_R, K_Omega yaw",
+            _v((s5g.k_r[2], s5g.k_omega[2])),
+            CHOSEN,
+            "rate loop at half the 60 ms rotors' bandwidth, J_zz / (2 tau); K_R = PX4 1.15's MC_YAW_P 2.8 x it",
         ),
         # chapter 4.1 motor and propeller
         Provenance("motor K_t, K_b, R, L, b_m, J_r", "Table 4.1", SEED, "Table 4.1"),
@@ -120,6 +126,19 @@ def parameters() -> list[Provenance]:
         Provenance("bar masses", "0.12, 0.05 kg", CHOSEN, "foam density; a 1 mm carbon wall"),
         Provenance(
             "foam contact b_c, k_c", _v((world.FOAM.b_c, world.FOAM.k_c)), CHOSEN, "a yielding, nearly plastic pad"
+        ),
+        Provenance(
+            "foam crush force",
+            _v(world.FOAM.crush_n, "N"),
+            FITTED,
+            f"section 4.3.2.2's struck rotor, its first two 20 ms windows (0.88, 0.74 of hover; {fid}); by hand, "
+            "20-60 N tried (under the earlier yaw loop); a PE foam's ~80 kPa plateau over the blade edge gives the same",
+        ),
+        Provenance(
+            "heavy bar's padding",
+            _v((world.PADDED.b_c, world.PADDED.k_c)),
+            CHOSEN,
+            "the foam's pad over a rigid core: it does not crush through",
         ),
         Provenance(
             "carbon contact b_c, k_c", _v((world.CARBON.b_c, world.CARBON.k_c)), SEED, "section 4.1.1.4's values"

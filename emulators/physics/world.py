@@ -27,11 +27,19 @@ BLADE_TIP_M = 0.115  # 9-inch propellers (section 3.1.1)
 #: Maxwell model a small b_c means a large damping ratio, eq. 4.9), so the impact is nearly plastic and
 #: passes about half the momentum of an elastic one. The carbon bar is wrapped in a thin foam layer in
 #: the seed's experiment (section 3.4.3): stiff and nearly elastic, the seed's own b_c and k_c.
-FOAM = ContactParams(b_c=1.2, k_c=2500.0, l_c=0.071)
+#: A free foam bar also crushes: a blade edge pushed into polyethylene foam meets its plateau stress
+#: (~80 kPa) over the edge's ~7 mm x 52 mm, ~30 N, and cuts across the bar once it has swept its diameter.
+#: The crush force is fitted to section 4.3.2.2's struck rotor (its first two 20 ms windows, 0.88 and
+#: 0.74 of the hover speed; `tombo-gs bench fidelity` prints ours beside them); without it one blade pass
+#: took 27 % of the rotor's speed, where the seed's rotor lost 12-16 % per 20 ms window.
+FOAM = ContactParams(b_c=1.2, k_c=2500.0, l_c=0.071, crush_n=30.0)
+#: A rigid bar under a foam pad (the reaction bench's heavy bar): the pad gives as the foam does, but the
+#: blade bottoms out on the core and cannot cut through, so eq. 4.8's pulse runs in full.
+PADDED = ContactParams(b_c=1.2, k_c=2500.0, l_c=0.071)
 CARBON = ContactParams(b_c=200.0, k_c=18000.0, l_c=0.071)
 #: A bare rod or pole (section 4.3.2.2's obstacle, section 3.4.4's rod): hard and elastic.
 ROD = ContactParams(b_c=2000.0, k_c=60000.0, l_c=0.071)
-MATERIALS = {"foam": FOAM, "carbon": CARBON, "rod": ROD}
+MATERIALS = {"foam": FOAM, "padded": PADDED, "carbon": CARBON, "rod": ROD}
 
 
 @dataclass
@@ -113,7 +121,7 @@ FOAM_BAR = BarKind("foam", length_m=1.25, radius_m=0.026, mass_kg=0.12, material
 CARBON_BAR = BarKind("carbon", length_m=1.0, radius_m=0.006, mass_kg=0.05, material="carbon")
 #: Chosen, not the seed's: a foam-padded bar 17 times the foam bar's mass, which stays in the rotor's disc
 #: for several blade passes and swings back slowly (the reaction bench's hard case).
-HEAVY_BAR = BarKind("heavy", length_m=1.6, radius_m=0.026, mass_kg=2.0, material="foam")
+HEAVY_BAR = BarKind("heavy", length_m=1.6, radius_m=0.026, mass_kg=2.0, material="padded")
 BAR_KINDS = {k.name: k for k in (FOAM_BAR, CARBON_BAR, HEAVY_BAR)}
 
 
@@ -211,7 +219,9 @@ class World:
                 bar = self.bars[mark - 1]
                 x, y, along = disc[i, kernels.D_X : kernels.D_ALONG + 1].tolist()
                 radius, angle = self._to_prop(x, y, float(spin[i]))
-                hits[i] = DiscHit(i, PlanarObstacle(radius, angle, contact=bar.contact), bar, along)
+                hits[i] = DiscHit(
+                    i, PlanarObstacle(radius, angle, contact=bar.contact, width_m=2.0 * bar.radius_m), bar, along
+                )
                 continue
             if self.walls:
                 hub = p_ned + r @ rotor_pos_frd[i]

@@ -36,6 +36,7 @@ from emulators.physics import params, provenance
 from emulators.physics.params import BENCH_ENCODER_WINDOW_S, ContactParams
 from emulators.physics.propeller import TomboPropeller, impact_experiment, window_speeds
 from groundstation.lab.bench.chapter3 import AFTER_ONSET_S, CENSOR_AT_S, CONFIGS, RECOVERY_DWELL_S, SEED, run_trial
+from groundstation.lab.bench.reaction import SEED_STRIKE, SEED_STRUCK_RPM
 from groundstation.lab.bench.validate_collision import SEQUENCES, TABLE_4_3
 from groundstation.lab.survival import Survival, kaplan_meier
 
@@ -52,8 +53,6 @@ CALIBRATION_CASES = (0, 1, 2)
 #: Seeds of the fit's trials and of the evaluation's: disjoint, so the calibration bar's own rows are
 #: not scored on the trials that were fitted.
 FIT_SEEDS = range(1000, 1030)
-#: Section 4.3.2.2's drone struck in flight.
-SEED_STRIKE = {"yaw_deg": 5.0, "tilt_deg": 22.0, "height_loss_m": 0.11}
 
 
 @dataclass
@@ -597,6 +596,23 @@ def strike_in_flight(workers: int, trials: int) -> Section:
         "from the blade's own radius (a crossing in front of the hub) to the arm plus the radius (at the rim), "
         "and the heavier the bar, the more blade passes it stays for. The seed's one flight turned 5 deg.",
     ]
+    seed_ratios = [x / SEED_STRUCK_RPM[0] for x in SEED_STRUCK_RPM[1:]]
+    s.body += [
+        "",
+        "The struck rotor's speed in 20 ms windows from the first strike (the first centred on it), over its "
+        "speed before, median of the foam flights; the seed's from its recorded sequence "
+        f"({' - '.join(f'{x:.0f}' for x in SEED_STRUCK_RPM)} rpm). The foam's crush force (parameters below) "
+        "was fitted by hand to the first two windows; the rest of the sequence, and the yaw, are predicted.",
+        "",
+        "| | " + " | ".join(f"{20 * k} ms" for k in range(len(seed_ratios))) + " |",
+        "|---|" + "---|" * len(seed_ratios),
+        "| seed (4.3.2.2) | " + " | ".join(f"{x:.2f}" for x in seed_ratios) + " |",
+    ]
+    for name, band in [*foam.items(), ("all three", foam_all)]:
+        seqs = [r.struck_speed_ratios for r in band if r.struck_speed_ratios]
+        n = min((len(q) for q in seqs), default=0)
+        med = np.median(np.array([q[:n] for q in seqs]), axis=0) if n else []
+        s.body.append(f"| foam, {name} | " + " | ".join(f"{x:.2f}" for x in med) + " |")
     crashed = sum(r.crashed for r in foam_all)
     s.summary = (
         f"4.3.2.2: section 3.4.2's foam bar at three crossings, p50 yaw {fs['yaw_deg'][0]:.2f} (seed "

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 
@@ -70,6 +71,10 @@ AFTER_STRIKE_S = 2.0
 #: Section 4.3.2.2, the Tombo drone struck in flight: it turned at most 5 deg in yaw, tilted 22 deg and
 #: lost 0.11 m of height (the figures printed beside ours).
 SEED_STRIKE = {"yaw_deg": 5.0, "tilt_deg": 22.0, "height_loss_m": 0.11}
+#: Section 4.3.2.2's struck Tombo propeller 3, 20 ms encoder windows from before the strike [rpm].
+SEED_STRUCK_RPM = (4450.0, 3900.0, 3300.0, 2775.0, 2675.0, 2925.0, 3325.0, 3850.0, 4425.0)
+#: The struck rotor's speed is read in windows this long, the first centred on the first strike [s].
+STRUCK_WINDOW_S = 0.02
 #: Where the collision map puts a struck obstacle: at the struck rotor's hub, or on its blade's bearing.
 MAP_RULES = ("hub", "bearing")
 
@@ -102,6 +107,10 @@ class _Rig:
         self._last_xy: np.ndarray | None = None
         self.strike: tuple[float, float, float] | None = None  # (flight time, yaw, height) at the first strike
         self.yaw_dev_rad = self.height_loss_m = self.tilt_rad = 0.0
+        #: (flight time, rotor speeds [rad/s]): the last 0.1 s before the first strike, then 0.2 s after it
+        self._speeds: deque[tuple[float, np.ndarray]] | list[tuple[float, np.ndarray]] = deque(
+            maxlen=int(0.1 / self.f.ts) + 1
+        )
         #: A detector that reads the autopilot's motor commands gets them as the service's bridge does
         #: (the detector bench's link: 100 Hz, 8 +- 4 ms late): (receipt on the board's clock, commands).
         self.link = AutopilotLink()
@@ -112,9 +121,13 @@ class _Rig:
         f = self.f
         roll, pitch, yaw = euler_from_rot(f.state.r)
         if self.strike is None:
+            self._speeds.append((f.t_s, f.state.rotor_w.copy()))
             if not any(p.impact_times for p in f.vehicle.props):
                 return
             self.strike = (f.t_s, yaw, -f.state.p[2])
+            self._speeds = list(self._speeds)
+        elif f.t_s - self.strike[0] <= 0.2:
+            self._speeds.append((f.t_s, f.state.rotor_w.copy()))
         xy = ned_to_enu(f.state.p)[:2]
         if self._last_xy is None:
             self.strike_xy = xy
@@ -127,6 +140,26 @@ class _Rig:
         self.yaw_dev_rad = max(self.yaw_dev_rad, abs(wrap_pi(yaw - yaw0)))
         self.height_loss_m = max(self.height_loss_m, z0 + f.state.p[2])
         self.tilt_rad = max(self.tilt_rad, abs(roll), abs(pitch))
+
+    def struck_speed_ratios(self, prop: int | None, impact_s: float | None) -> tuple[float, ...] | None:
+        """The struck rotor's speed in 20 ms windows from the strike on, over its speed before it: what
+        section 4.3.2.2's recorded sequence gives (its first window is the one the strike falls in)."""
+        if prop is None or impact_s is None or not self._speeds:
+            return None
+        t = np.array([s[0] for s in self._speeds])
+        w = np.array([s[1][prop - 1] for s in self._speeds])
+        half = STRUCK_WINDOW_S / 2
+        before = w[t < impact_s - half]
+        if before.size == 0:
+            return None
+        out = []
+        for k in range(len(SEED_STRUCK_RPM) - 1):
+            lo = impact_s - half + STRUCK_WINDOW_S * k
+            sel = w[(t > lo) & (t <= lo + STRUCK_WINDOW_S)]
+            if sel.size == 0:
+                break
+            out.append(round(float(sel.mean() / before.mean()), 3))
+        return tuple(out)
 
     def start_encoders(self) -> None:
         f = self.f
@@ -234,6 +267,7 @@ class _Rig:
             yaw_dev_deg=None if self.strike is None else round(math.degrees(self.yaw_dev_rad), 2),
             height_loss_m=None if self.strike is None else round(self.height_loss_m, 3),
             tilt_deg=None if self.strike is None else round(math.degrees(self.tilt_rad), 2),
+            struck_speed_ratios=self.struck_speed_ratios(prop, impact_s),
             map_rule=self.map_rule,
             bar=self.bar,
             bar_offset_m=None if self.offset_m is None else round(self.offset_m, 4),
@@ -265,6 +299,8 @@ class ReactionResult:
     yaw_dev_deg: float | None = None
     height_loss_m: float | None = None
     tilt_deg: float | None = None
+    #: the struck rotor's speed in 20 ms windows from the first strike, over its speed before it
+    struck_speed_ratios: tuple[float, ...] | None = None
     #: where the map puts a struck obstacle: "hub" (the struck rotor's hub, fixed clearance) or "bearing"
     map_rule: str = "hub"
     #: pass: the bar's kind (``world.BAR_KINDS``) and how far its axis passes left of the path [m]; the struck
