@@ -630,3 +630,20 @@ def test_bench_drone_prints_its_figure_beside_another_revisions(tombo_gs: list[s
         [*tombo_gs, "bench", "drone", "--duration", "1", "--against", "no-such-rev"], capture_output=True, text=True
     )
     assert bad.returncode != 0 and "cannot export revision 'no-such-rev'" in bad.stderr
+
+
+def test_the_reaction_benchs_bar_choices_are_the_worlds_bar_kinds() -> None:
+    """The CLI spells the choices out (importing the physics would slow every command's start); this keeps
+    them the world's."""
+    from emulators.physics.world import BAR_KINDS
+    from groundstation.cli import build_parser
+
+    import argparse
+
+    def sub(parser: argparse.ArgumentParser, name: str) -> argparse.ArgumentParser:
+        return next(
+            a.choices[name] for a in parser._actions if isinstance(a, argparse._SubParsersAction) and name in a.choices
+        )
+
+    bar = next(a for a in sub(sub(build_parser(), "bench"), "reaction")._actions if a.dest == "bar")
+    assert set(bar.choices) == set(BAR_KINDS)

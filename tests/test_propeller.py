@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from emulators.physics.propeller import (
@@ -157,3 +158,34 @@ def test_rigid_propeller_breaks_and_stops_like_the_seeds() -> None:
     tombo.step(0.2, tombo.voltage_for_speed(w0), PlanarObstacle(0.1, 0.6, lambda t: 0.0005 <= t < 0.03))
     assert tombo.impacts >= 1  # the Tombo blade takes the same hit and keeps turning
     assert tombo.w1 * RPM > 2000.0
+
+
+def test_a_crushing_foam_holds_the_blade_at_its_crush_force_and_lets_it_cut_through() -> None:
+    """The free foam bar crushes (world.FOAM.crush_n); the heavy bar's pad on a rigid core does not. At the
+    seed's hover speed the same strike on the padded core peaks far above the crush force, takes more of the
+    rotor's speed, and each pulse runs its half period (the yielding pad's is ~30 ms, cut short as the blade
+    passes), where the blade cuts across the foam bar's 52 mm in 1-3 ms as the rotor slows."""
+    from emulators.physics.world import FOAM, PADDED
+
+    assert FOAM.crush_n is not None and PADDED.crush_n is None
+    w0 = 4450.0 / RPM
+    runs = {}
+    for name, material in (("foam", FOAM), ("padded", PADDED)):
+        p = TomboPropeller()
+        v = p.voltage_for_speed(w0)
+        p.spin_up(v)
+        p.log = PropellerLog()
+        p.step(0.1, v, PlanarObstacle(0.1, 0.6, lambda t: 0.0005 <= t < 0.03, contact=material, width_m=0.052))
+        t, f = np.array(p.log.t), np.array(p.log.force)
+        longest = 0.0
+        for t0 in p.impact_times:
+            after = t[(t >= t0) & (f > 0.0)]
+            gaps = np.flatnonzero(np.diff(after) > 2e-4)
+            longest = max(longest, (after[gaps[0]] if gaps.size else after[-1]) - t0)
+        runs[name] = (p.peak_force_n, min(p.log.w1), longest, len(p.impact_times))
+    foam, padded = runs["foam"], runs["padded"]
+    assert foam[0] <= FOAM.crush_n + 1e-9 < padded[0]
+    assert foam[1] > padded[1]  # the crushing foam takes less of the rotor's speed
+    # 52 mm at 0.1 m is 0.52 rad of blade travel: ~1.1 ms at 4450 rpm, plus the wing's own give.
+    assert foam[2] < 0.004 and foam[2] < 0.25 * padded[2]
+    assert foam[3] >= 2 and padded[3] >= 2

@@ -177,6 +177,10 @@ class AutopilotLink:
     delay_s: float = 0.008
     jitter_s: float = 0.004
 
+    def late_s(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """How old each of the next ``n`` commands is when it arrives [s]."""
+        return self.delay_s + rng.uniform(-self.jitter_s, self.jitter_s, size=n)
+
     def receipts(self, flight: RecordedFlight, offset_s: float, seed: int) -> list[tuple[float, np.ndarray]]:
         """(time of receipt on the board's clock, the four commands) in order of receipt."""
         if flight.commands_pct is None:
@@ -184,7 +188,7 @@ class AutopilotLink:
         rng = np.random.default_rng(seed + 31)
         times = np.arange(0.0, flight.duration_s, 1.0 / self.rate_hz)
         idx = np.clip(np.searchsorted(flight.t_s, times, side="right") - 1, 0, len(flight.t_s) - 1)
-        rx = times + offset_s + self.delay_s + rng.uniform(-self.jitter_s, self.jitter_s, size=len(times))
+        rx = times + offset_s + self.late_s(rng, len(times))
         order = np.argsort(rx, kind="stable")
         return [(float(rx[k]), flight.commands_pct[idx[k]]) for k in order]
 

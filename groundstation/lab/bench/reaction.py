@@ -26,6 +26,7 @@ propeller, whether and when the reaction got there, repeat contacts, and crashes
 
 from __future__ import annotations
 
+import heapq
 import math
 import time
 from collections import deque
@@ -115,7 +116,9 @@ class _Rig:
         #: (the detector bench's link: 100 Hz, 8 +- 4 ms late): (receipt on the board's clock, commands).
         self.link = AutopilotLink()
         self._link_rng = np.random.default_rng(seed + 31)
-        self._commands_due: list[tuple[float, np.ndarray]] = []
+        #: commands in flight on the link, a heap by arrival: (arrival on the board's clock, sent count, commands)
+        self._commands_due: list[tuple[float, int, np.ndarray]] = []
+        self._sent = 0
 
     def _follow_strike(self) -> None:
         f = self.f
@@ -181,15 +184,15 @@ class _Rig:
         self.live.add(f.vehicle)
         link = self.link
         while self.feed_commands is not None and self.next_command <= f.t_s:
-            late = link.delay_s + self._link_rng.uniform(-link.jitter_s, link.jitter_s)
-            self._commands_due.append((self.next_command + self.t_boot + late, f.throttle.copy()))
-            self._commands_due.sort(key=lambda c: c[0])
+            late = float(link.late_s(self._link_rng, 1)[0])
+            self._sent += 1  # ties arrive in the order sent
+            heapq.heappush(self._commands_due, (self.next_command + self.t_boot + late, self._sent, f.throttle.copy()))
             self.next_command += 1.0 / link.rate_hz
         events = []
         while self.next_sample <= f.t_s:
             due = self._commands_due
             while due and due[0][0] <= self.next_sample + self.t_boot:
-                rx, commands = due.pop(0)
+                rx, _, commands = heapq.heappop(due)
                 self.feed_commands(rx, list(commands))  # type: ignore[misc]
             res = self.pipe.process(self.board.sample(self.next_sample))
             index = self.board.index_frame()
