@@ -635,10 +635,10 @@ def test_bench_drone_prints_its_figure_beside_another_revisions(tombo_gs: list[s
 def test_the_reaction_benchs_bar_choices_are_the_worlds_bar_kinds() -> None:
     """The CLI spells the choices out (importing the physics would slow every command's start); this keeps
     them the world's."""
+    import argparse
+
     from emulators.physics.world import BAR_KINDS
     from groundstation.cli import build_parser
-
-    import argparse
 
     def sub(parser: argparse.ArgumentParser, name: str) -> argparse.ArgumentParser:
         return next(

@@ -132,7 +132,8 @@ def parameters() -> list[Provenance]:
             _v(world.FOAM.crush_n, "N"),
             FITTED,
             f"section 4.3.2.2's struck rotor, its first two 20 ms windows (0.88, 0.74 of hover; {fid}); by hand, "
-            "20-60 N tried (under the earlier yaw loop); a PE foam's ~80 kPa plateau over the blade edge gives the same",
+            "20-60 N tried (under the earlier yaw loop); a PE foam's ~80 kPa plateau over the blade edge gives as "
+            "much",
         ),
         Provenance(
             "heavy bar's padding",
