@@ -189,3 +189,23 @@ def test_a_crushing_foam_holds_the_blade_at_its_crush_force_and_lets_it_cut_thro
     # 52 mm at 0.1 m is 0.52 rad of blade travel: ~1.1 ms at 4450 rpm, plus the wing's own give.
     assert foam[2] < 0.004 and foam[2] < 0.25 * padded[2]
     assert foam[3] >= 2 and padded[3] >= 2
+
+
+def test_a_wing_folded_back_past_a_crushing_obstacle_slips_off_it() -> None:
+    """Held at the crush force, a Tombo wing folds back; once not even its tip reaches the obstacle the
+    contact is over (the blade slipped past), while the same wing unfolded stays in it."""
+    from emulators.physics.world import FOAM
+
+    p = TomboPropeller()
+    v = p.voltage_for_speed(450.0)
+    p.spin_up(v)
+    obs = PlanarObstacle(0.105, 0.0, contact=FOAM, width_m=0.052)
+    p._impact(0, p.lever_for(obs), obs)
+    c = p.contacts[0]
+    assert c.active and math.isfinite(c.through_rad)
+    p.th2 = 0.0
+    assert not p._contact_over(0, c, obs)
+    p.th2 = -math.radians(80.0)  # folded back: the tip is now well inside 0.105 m
+    assert p._strike_point(0, p.links.link_length)[1] < 0.1
+    assert p._contact_over(0, c, obs)
+    assert p._contact_over(0, c, None)  # and a crushing obstacle that has left the disc holds nothing

@@ -293,8 +293,8 @@ class ContactParams:
     k_c: float = 8000.0  # N / m
     l_c: float = 0.071  # m from the wing joint (seed)
     #: A crushable obstacle (a free foam bar) holds the wing with at most this force: eq. 4.8's pulse is
-    #: capped at it, and the contact ends once the blade has cut across the obstacle's width. None: the
-    #: obstacle does not crush (the seed's force gauge, a rod, a padded rigid core).
+    #: capped at it, and the contact ends once the blade has cut across the obstacle's width or folded past
+    #: it. None: the obstacle does not crush (the seed's force gauge, a rod, a padded rigid core).
     crush_n: float | None = None
 
 

@@ -272,8 +272,7 @@ class TomboPropeller:
     def _start_contacts(self, obs: PlanarObstacle | None) -> None:
         """A wing that sweeps forward across the obstacle's angle while it is in the disc is struck."""
         for j, c in enumerate(self.contacts):
-            if c.active and (self.t - c.t0 > c.duration_s or self._swept(j) - c.swept0_rad >= c.through_rad):
-                # The pulse has ended, or the blade has cut through a crushable obstacle.
+            if c.active and self._contact_over(j, c, obs):
                 c.active = False
                 c.force_n = 0.0
             if obs is None:
@@ -292,9 +291,25 @@ class TomboPropeller:
                 self._impact(j, lever, obs)
             c.prev_rel = rel
 
-    def _swept(self, wing: int) -> float:
-        """How far the wing has turned (unwrapped hub angle plus its own fold): what a cut is measured by."""
-        return self.angle_total + (self.th2 if wing == 0 else self.th3)
+    def _contact_over(self, wing: int, c: ContactState, obs: PlanarObstacle | None) -> bool:
+        """Eq. 4.8's pulse has run its half period; or, on an obstacle that crushes (which holds the wing at
+        a bounded force, so the wing keeps moving and folds), the obstacle has left the disc, the struck point
+        has cut across it, or the wing has folded back so far that not even its tip reaches it any more
+        (it slips past, the Tombo's way)."""
+        if self.t - c.t0 > c.duration_s:
+            return True
+        if math.isinf(c.through_rad):
+            return False
+        if obs is None or self._swept(wing, c.lever) - c.swept0_rad >= c.through_rad:
+            return True
+        return self._strike_point(wing, self.links.link_length)[1] < obs.radius_m - self.STRIKE_TOLERANCE_M
+
+    def _swept(self, wing: int, lever: float) -> float:
+        """How far the wing's point ``lever`` from its joint has turned (unwrapped): what a cut is measured by.
+        A wing folding back under the load turns it less than the hub."""
+        angle, _ = self._strike_point(wing, lever)
+        base = self.th1 + (0.0 if wing == 0 else math.pi)
+        return self.angle_total + (angle - base + math.pi) % TWO_PI - math.pi
 
     def lever_for(self, obs: PlanarObstacle) -> float:
         """The wing is struck where the obstacle stands: its radius minus the hub half-length."""
@@ -317,7 +332,7 @@ class TomboPropeller:
         c.zeta_w0 = zeta * w0
         c.w_d = w0 * math.sqrt(1.0 - zeta * zeta)
         c.crush_n = math.inf if cp.crush_n is None else cp.crush_n
-        c.swept0_rad = self._swept(wing)
+        c.swept0_rad = self._swept(wing, lever)
         c.through_rad = math.inf if cp.crush_n is None else obs.width_m / max(obs.radius_m, 1e-3)
         self.impacts += 1
         self.impact_times.append(self.t)

@@ -28,7 +28,8 @@ BLADE_TIP_M = 0.115  # 9-inch propellers (section 3.1.1)
 #: passes about half the momentum of an elastic one. The carbon bar is wrapped in a thin foam layer in
 #: the seed's experiment (section 3.4.3): stiff and nearly elastic, the seed's own b_c and k_c.
 #: A free foam bar also crushes: a blade edge pushed into polyethylene foam meets its plateau stress
-#: (~80 kPa) over the edge's ~7 mm x 52 mm, ~30 N, and cuts across the bar once it has swept its diameter.
+#: (~80 kPa) over the edge's ~7 mm x 52 mm, ~30 N; the blade cuts across the bar once it has swept its
+#: diameter, or a Tombo wing folded back by that force slips past it.
 #: The crush force is fitted to section 4.3.2.2's struck rotor (its first two 20 ms windows, 0.88 and
 #: 0.74 of the hover speed; `tombo-gs bench fidelity` prints ours beside them); without it one blade pass
 #: took 27 % of the rotor's speed, where the seed's rotor lost 12-16 % per 20 ms window.
