@@ -47,6 +47,7 @@ def test_kill_9_mid_flight_loses_nothing_and_the_restart_goes_on_with_the_same_f
     drone, board, pty = emulated_drone_and_board(tombo_gs, mav_port, 300)
     store = tmp_path / "gs.sqlite"
     reported: dict[int, tuple[float, int]] = {}  # event id -> (t_s, propeller), as the API said
+    run: subprocess.Popen[str] | None = None
     try:
         for kill in range(KILLS + 1):
             api_port = free_tcp_port()
@@ -61,7 +62,13 @@ def test_kill_9_mid_flight_loses_nothing_and_the_restart_goes_on_with_the_same_f
                     if len(reported) > seen_before:
                         break
                 time.sleep(0.1)
-            assert len(reported) > seen_before, f"run {kill}: no new event reported in 40 s"
+            if len(reported) <= seen_before:
+                run.kill()
+                err = run.communicate(timeout=10)[1]
+                raise AssertionError(
+                    f"run {kill}: no new event reported in 40 s (board alive: {board.poll() is None}, drone alive: "
+                    f"{drone.poll() is None}, run's exit code {run.returncode}); its log:\n{err[-4000:]}"
+                )
             if kill < KILLS:
                 time.sleep(rng.uniform(0.0, 2.0))  # a random moment: between events, or while one is stored
                 os.kill(run.pid, signal.SIGKILL)
@@ -80,6 +87,11 @@ def test_kill_9_mid_flight_loses_nothing_and_the_restart_goes_on_with_the_same_f
             missing = {i: e for i, e in reported.items() if stored.get(i) != e}
             assert not missing, f"after kill {kill}: reported but not stored: {missing}"
     finally:
+        if run is not None and run.poll() is None:  # a failed check: stop it, so that nothing outlives the test
+            run.kill()
+            run.wait(10)
+        if run is not None and run.stderr is not None and not run.stderr.closed:
+            run.stderr.close()
         for proc in (drone, board):
             proc.terminate()
             proc.wait(10)
