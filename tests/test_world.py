@@ -8,7 +8,7 @@ import pytest
 from emulators.encoder_board import BoardSim, FlightAngles
 from emulators.physics.flight import Flight, Setpoint
 from emulators.physics.params import VehicleConfig
-from emulators.physics.world import Bar, Wall, World
+from emulators.physics.world import FOAM_BAR, HEAVY_BAR, Bar, Wall, World
 from groundstation.core.detector import SeedDetector
 from groundstation.core.frames import euler_from_rot
 from groundstation.core.pipeline import EncoderPipeline
@@ -95,6 +95,49 @@ def test_the_bar_swings_away_after_the_impact() -> None:
     f, *_ = fly_into_bar("tombo", "foam", seconds=1.5)
     bar = f.world.bars[0]  # type: ignore[union-attr]
     assert np.abs(bar.swing).max() > 0.01 or np.abs(bar.swing_rate).max() > 0.05
+
+
+def test_a_free_bar_swings_as_a_uniform_rod_about_its_end() -> None:
+    """Period 2 pi sqrt(2 L / 3 g) for small swings: the same inertia the strikes' pushes act on."""
+    bar = Bar(pivot=np.zeros(3), length_m=1.25, damping=0.0)
+    bar.push(np.array([0.0, 0.01, 0.0]), at_distance_m=0.85)  # a small east knock
+    dt, t, crossings = 0.0025, 0.0, []
+    prev = bar.swing[0]
+    while t < 4.0:
+        bar.step(dt)
+        t += dt
+        if prev < 0.0 <= bar.swing[0] or prev > 0.0 >= bar.swing[0]:
+            crossings.append(t)
+        prev = bar.swing[0]
+    period = 2.0 * (crossings[-1] - crossings[0]) / (len(crossings) - 1)
+    assert period == pytest.approx(2.0 * np.pi * np.sqrt(2.0 * 1.25 / (3.0 * 9.81)), rel=0.01)
+
+
+def _swing_peaks(bar: Bar, knock_ns: float) -> list[float]:
+    """The bar's successive swing amplitudes (rad) after an east knock 0.85 m down it, over 3 s."""
+    bar.push(np.array([0.0, knock_ns, 0.0]), at_distance_m=0.85)
+    peaks, prev, rising = [], 0.0, True
+    for _ in range(1200):
+        bar.step(0.0025)
+        a = abs(float(bar.swing[0]))
+        if rising and a < prev:
+            peaks.append(prev)
+        rising = a >= prev
+        prev = a
+    return peaks
+
+
+def test_the_air_takes_a_light_bar_knocked_hard_back_slower_and_lower_and_leaves_a_heavy_one() -> None:
+    """A foam bar flung at ~3 m/s by the blades (0.28 N s) loses much of its swing to quadratic air drag
+    within a swing; the 2 kg bar, knocked to the same speed, loses little; a gentle knock hardly decays."""
+    foam = _swing_peaks(FOAM_BAR.hanging(np.zeros(3)), 0.28)
+    assert foam[1] < 0.7 * foam[0]
+    heavy_bar = HEAVY_BAR.hanging(np.zeros(3))
+    speed_per_ns = 0.85**2 / heavy_bar.inertia_kgm2 / (0.85**2 / FOAM_BAR.hanging(np.zeros(3)).inertia_kgm2)
+    heavy = _swing_peaks(heavy_bar, 0.28 / speed_per_ns)
+    assert heavy[1] > 0.75 * heavy[0]  # the suspension's own losses (Bar.damping) take ~14 % a swing
+    gentle = _swing_peaks(FOAM_BAR.hanging(np.zeros(3)), 0.005)
+    assert gentle[1] > 0.8 * gentle[0]
 
 
 def test_wall_is_felt_by_the_rotors_facing_it() -> None:

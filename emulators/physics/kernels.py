@@ -500,10 +500,12 @@ H_ON, H_FX, H_FY, H_FZ, H_ALONG = range(5)
 
 
 @njit(cache=True)
-def pendulum_step(swing, rate, neg_g_over_l, damping, dt):  # type: ignore[no-untyped-def]
-    """A free-hanging bar's swing about the north and east axes (world.py's Bar.step), in place."""
+def pendulum_step(swing, rate, neg_g_over_l, damping, drag, dt):  # type: ignore[no-untyped-def]
+    """A free-hanging bar's swing about the north and east axes (world.py's Bar.step), in place; ``drag``
+    the air's quadratic drag on the swing (1/rad), along the swing's own direction."""
+    speed = math.sqrt(rate[0] * rate[0] + rate[1] * rate[1])
     for k in range(2):
-        acc = neg_g_over_l * math.sin(swing[k]) - damping * rate[k]
+        acc = neg_g_over_l * math.sin(swing[k]) - damping * rate[k] - drag * speed * rate[k]
         rate[k] = rate[k] + acc * dt
         swing[k] = swing[k] + rate[k] * dt
 

@@ -154,6 +154,11 @@ class TomboPropeller:
         self.contacts = [ContactState(), ContactState()]
         self.rigid = True
         self.peak_force_n = 0.0
+        #: the contact forces' impulse on the wings since ``step`` began, in this rotor's plane (along the
+        #: struck point's direction, sin and cos parts; N s): the airframe takes it at the hub. A pulse on
+        #: a crushing obstacle lasts 1-2 ms, under one physics step, so the force at the step's end misses
+        #: most pulses and counts the others for the whole step.
+        self.hub_impulse_ns = [0.0, 0.0]
         self.impacts = 0
         self.impact_times: list[float] = []
         #: truth for the bearing estimate: where each impact's obstacle stood, in this rotor's plane (angle
@@ -341,6 +346,7 @@ class TomboPropeller:
     def step(self, dt: float, voltage: float, obstacle: PlanarObstacle | None = None) -> None:
         """Advance by dt, choosing the integrator (rigid or full) as the state requires."""
         end = self.t + dt
+        self.hub_impulse_ns = [0.0, 0.0]
         while self.t < end - 1e-12:
             obs = obstacle if obstacle is not None and obstacle.present(self.t) else None
             if self.rigid:
@@ -439,9 +445,13 @@ class TomboPropeller:
         self.angle_total += th1 - th1_0
         self.th1 = th1 % TWO_PI
         self.t += h
-        for c, f in zip(self.contacts, (f0, f1), strict=True):
+        for j, (c, f) in enumerate(zip(self.contacts, (f0, f1), strict=True)):
             c.force_n = f
             self.peak_force_n = max(self.peak_force_n, f)
+            if f > 0.0:
+                beta, _ = self._strike_point(j, c.lever)
+                self.hub_impulse_ns[0] += f * h * math.sin(beta)
+                self.hub_impulse_ns[1] += f * h * math.cos(beta)
 
     def spring_energy(self) -> float:
         return 0.5 * self.links.k * (self.th2**2 + self.th3**2)

@@ -264,22 +264,20 @@ class Vehicle:
         for i, hit in enumerate(self.disc_hits):
             if hit is None:
                 continue
-            prop = self.props[i]
-            for j, c in enumerate(prop.contacts):
-                if c.force_n <= 0.0:
-                    continue
-                # The wing is pushed back along its motion. The moment of that force about the rotor axis
-                # is what brakes the rotor (the propeller model has it); the airframe feels the force itself
-                # through the motor bearing, at the hub.
-                beta, _ = prop._strike_point(j, c.lever)
-                spin = SPIN_F[i]
-                px, py = self._rx[i], self._ry[i]
-                fx, fy = c.force_n * math.sin(beta), spin * c.force_n * math.cos(beta)
-                force[0] += fx
-                force[1] += fy
-                # In the rotor plane at the hub (z = 0): no roll or pitch moment, only yaw.
-                torque[2] += px * fy - py * fx
-                self.contact_impulses.append((hit, -(s.r @ np.array([fx, fy, 0.0])) * dt))
+            ix, iy = self.props[i].hub_impulse_ns
+            if ix == 0.0 and iy == 0.0:
+                continue
+            # Each wing is pushed back along its motion. The moment of that force about the rotor axis is
+            # what brakes the rotor (the propeller model has it); the airframe feels the force itself through
+            # the motor bearing, at the hub: the impulse over the step, as a mean force.
+            spin = SPIN_F[i]
+            px, py = self._rx[i], self._ry[i]
+            fx, fy = ix / dt, spin * iy / dt
+            force[0] += fx
+            force[1] += fy
+            # In the rotor plane at the hub (z = 0): no roll or pitch moment, only yaw.
+            torque[2] += px * fy - py * fx
+            self.contact_impulses.append((hit, -(s.r @ np.array([fx, fy, 0.0])) * dt))
 
     def esc_currents_a(self) -> list[float]:
         """Each ESC's current as its telemetry reports it (A, drawn from the pack: the ESC's shunt is on

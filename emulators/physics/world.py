@@ -22,6 +22,10 @@ from emulators.physics.propeller import PlanarObstacle
 from groundstation.core.frames import prop_angle_to_body
 
 BLADE_TIP_M = 0.115  # 9-inch propellers (section 3.1.1)
+#: Air at sea level [kg/m^3], and a cylinder's drag coefficient across the flow at the Reynolds numbers of
+#: a swinging bar (~1e4 at 3 m/s for 52 mm; textbook, about 1.0-1.2 from 1e3 to 2e5).
+AIR_DENSITY_KGM3 = 1.2
+CYLINDER_DRAG_COEFF = 1.2
 
 #: Contact of a wing with each material. Foam gives way: a soft spring and a dashpot that yields (in the
 #: Maxwell model a small b_c means a large damping ratio, eq. 4.9), so the impact is nearly plastic and
@@ -56,7 +60,7 @@ class Bar:
     mass_kg: float = 0.05
     material: str = "foam"
     fixed: bool = False
-    damping: float = 0.3  # 1/s, air drag on the swing
+    damping: float = 0.3  # 1/s, the suspension's losses (chosen); the air's drag is ``drag_per_rad``
     swing: np.ndarray = field(default_factory=lambda: np.zeros(2))  # angles about north and east axes, rad
     swing_rate: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
@@ -77,20 +81,36 @@ class Bar:
         kernels.bar_end(self.pivot, self.swing, self.length_m, end)
         return self.pivot, end
 
+    @property
+    def inertia_kgm2(self) -> float:
+        """About the pivot: a uniform rod about its end, m L^2 / 3."""
+        return self.mass_kg * self.length_m**2 / 3.0
+
     def step(self, dt: float, g: float = 9.81) -> None:
         if self.fixed:
             return
-        # Small-angle-free pendulum about two axes (a spherical pendulum, decoupled for these swings).
-        kernels.pendulum_step(self.swing, self.swing_rate, -g / self.length_m, self.damping, dt)
+        # Small-angle-free pendulum about two axes (a spherical pendulum, decoupled for these swings). The
+        # rod's own: gravity's moment m g L/2 over the inertia that ``push`` uses, so omega^2 = 3 g / (2 L)
+        # (a point mass at the end would swing 22 % slower and come back into the vehicle's path later).
+        neg_g_over_l = -self.mass_kg * g * 0.5 * self.length_m / self.inertia_kgm2
+        kernels.pendulum_step(self.swing, self.swing_rate, neg_g_over_l, self.damping, self.drag_per_rad, dt)
+
+    @property
+    def drag_per_rad(self) -> float:
+        """The air's drag on the swinging rod over its inertia (1/rad): each length ds at s from the pivot
+        moves at omega s and feels rho Cd D (omega s)^2 / 2, whose moment integrates to rho Cd D omega^2 L^4 / 8.
+        A light foam bar knocked to 3 m/s loses about half its swing to it in one half period (so it comes
+        back into the vehicle's path slower and lower); a 2 kg bar hardly notices."""
+        diameter_m = 2.0 * self.radius_m
+        return AIR_DENSITY_KGM3 * CYLINDER_DRAG_COEFF * diameter_m * self.length_m**4 / 8.0 / self.inertia_kgm2
 
     def push(self, impulse_ned: np.ndarray, at_distance_m: float) -> None:
-        """An impulse at a distance down the bar changes its swing rate (rod about its end: I = m L^2 / 3)."""
+        """An impulse at a distance down the bar changes its swing rate (about the pivot)."""
         if self.fixed:
             return
-        inertia = self.mass_kg * self.length_m**2 / 3.0
         lever = max(0.05, min(at_distance_m, self.length_m))
         # North impulse swings about the east axis (ay), east impulse about the north axis (-ax).
-        self.swing_rate = self.swing_rate + np.array([-impulse_ned[1], impulse_ned[0]]) * lever / inertia
+        self.swing_rate = self.swing_rate + np.array([-impulse_ned[1], impulse_ned[0]]) * lever / self.inertia_kgm2
 
 
 @dataclass(frozen=True)
