@@ -125,6 +125,12 @@ def parameters() -> list[Provenance]:
         Provenance("foam bar 52 mm x 1250 mm, carbon 8 x 8 x 1000 mm", "sections 3.4.2-3.4.3", SEED, "3.4.2, 3.4.3"),
         Provenance("bar masses", "0.12, 0.05 kg", CHOSEN, "foam density; a 1 mm carbon wall"),
         Provenance(
+            "bar swing: air density, cylinder drag coefficient, suspension damping",
+            _v((world.AIR_DENSITY_KGM3, world.CYLINDER_DRAG_COEFF, world.Bar.damping)),
+            CHOSEN,
+            "sea-level air; a cylinder across the flow at Re ~1e4 (textbook); the suspension's losses by hand",
+        ),
+        Provenance(
             "foam contact b_c, k_c", _v((world.FOAM.b_c, world.FOAM.k_c)), CHOSEN, "a yielding, nearly plastic pad"
         ),
         Provenance(
