@@ -41,7 +41,7 @@ from groundstation.core.mission import (
     step_table,
 )
 from groundstation.core.pipeline import FrameResult, ObstacleBearing
-from groundstation.core.preflight import Finding, Limits, judge
+from groundstation.core.preflight import Finding, Limits, judge, settling
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, Plan, ReactionPlanner
 from groundstation.io.autopilot import AutopilotBridge, AutopilotCommandError
 from groundstation.io.bus import Bus, BusSink, NullBus
@@ -606,12 +606,26 @@ class HILService:
             self.store.end_flight(self.flight)
 
 
-async def preflight(bridge: AutopilotBridge, cfg: Config) -> list[Finding]:
+#: How long preflight waits for the vehicle's state checks to pass by themselves [s]: PX4's estimator
+#: converges and its arming checks clear within seconds of boot, and a loaded host can delay the first
+#: SYS_STATUS past the first look (seen: a 4-vehicle latency bench failed its preflight on "sensors" and
+#: "armable" after a 1 s MAVLink silence at start-up).
+PREFLIGHT_SETTLE_S = 10.0
+
+
+async def preflight(bridge: AutopilotBridge, cfg: Config, settle_s: float = PREFLIGHT_SETTLE_S) -> list[Finding]:
     """The vehicle's parameters and state judged against this station's reaction distances and
-    geofence ceiling (``core.preflight``)."""
-    facts = await bridge.preflight_facts()
+    geofence ceiling (``core.preflight``); while only state checks fail, asked again for up to
+    ``settle_s``."""
     limits = Limits(reaction_distance_m=max(cfg.d_hover_m, cfg.d_trajectory_m), ceiling_m=cfg.geofence().upper[2])
-    return judge(facts, limits)
+    deadline = time.monotonic() + settle_s
+    while True:
+        findings = judge(await bridge.preflight_facts(), limits)
+        if not settling(findings) or time.monotonic() >= deadline:
+            return findings
+        waiting = ", ".join(f.name for f in findings if not f.ok)
+        log.info("preflight: waiting up to %.0f s for the vehicle: %s", deadline - time.monotonic(), waiting)
+        await asyncio.sleep(0.5)
 
 
 class _EventTap:

@@ -3,7 +3,16 @@ names the parameter and the value to set."""
 
 from __future__ import annotations
 
-from groundstation.core.preflight import PARAMS, Limits, VehicleFacts, judge, offboard_loss_action
+from groundstation.core.preflight import (
+    PARAMS,
+    STATE_CHECKS,
+    Finding,
+    Limits,
+    VehicleFacts,
+    judge,
+    offboard_loss_action,
+    settling,
+)
 
 ARENA = Limits(reaction_distance_m=0.6, ceiling_m=2.2)
 PX4_DEFAULTS = {name: default for name, (_, default) in PARAMS.items()}
@@ -70,3 +79,17 @@ def test_state_checks_and_unreadable_parameters() -> None:
     assert "could not be read" in bad["NAV_RCL_ACT"] and "charge or swap" in bad["battery"]
     # nothing said about the offboard action it could not work out
     assert "COM_OBL_RC_ACT" not in bad
+
+
+def test_only_the_vehicle_state_is_worth_waiting_for() -> None:
+    """A PX4 still booting passes its state checks by itself; a wrong parameter stays wrong."""
+    state = Finding("armable", False, "armable: not ready")
+    param = Finding("COM_OF_LOSS_T", False, "COM_OF_LOSS_T: too long")
+    ok = Finding("sensors", True, "sensors: ok")
+    assert settling([state, ok])
+    assert not settling([state, param])
+    assert not settling([ok])
+    # the names are the judgement's own: a vehicle reporting nothing fails exactly these, and only waits
+    silent = judge(facts(READY, local_position_ok=None, armable=None, sensors_ok=None, position_age_s=None), ARENA)
+    assert set(failed(silent)) == STATE_CHECKS
+    assert settling(silent)

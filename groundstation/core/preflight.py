@@ -47,6 +47,10 @@ REACTION_TIME_S = 1.0
 MIN_BATTERY = 0.3
 #: Newest position estimate must be at most this old [s]
 MAX_POSITION_AGE_S = 1.0
+#: The checks of the vehicle's own state, which a PX4 still booting, or a link just up and slow to bring
+#: the first SYS_STATUS, reports not ready for a while and then passes without anyone doing anything
+#: (a parameter, by contrast, stays wrong until it is set).
+STATE_CHECKS = frozenset({"local position", "sensors", "armable", "position stream"})
 
 
 @dataclass(frozen=True)
@@ -266,3 +270,9 @@ def judge(facts: VehicleFacts, limits: Limits) -> list[Finding]:
             )
         )
     return out
+
+
+def settling(findings: list[Finding]) -> bool:
+    """Worth asking again shortly: something failed, and only checks the vehicle settles by itself."""
+    failed = [f for f in findings if not f.ok]
+    return bool(failed) and all(f.name in STATE_CHECKS for f in failed)
