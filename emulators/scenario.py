@@ -54,7 +54,7 @@ import numpy as np
 
 from emulators.physics.flight import Flight, Setpoint
 from emulators.physics.params import AIRFRAME, S5_AIRFRAME, S5_GAINS, VehicleConfig, arena_noise, uncertain_tombo
-from emulators.physics.world import MATERIALS, Bar, Wall, World
+from emulators.physics.world import FOAM_OUTSIDE, MATERIALS, Bar, Wall, World
 from groundstation.core.errors import ConfigError
 from groundstation.core.frames import enu_to_ned, euler_from_rot, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
 from groundstation.core.mission import Command, MissionSequencer, Output, Step, VehicleView, parse_mission
@@ -190,11 +190,12 @@ def parse(text: str, origin: str = "scenario") -> Scenario:
         material = b.get("material", "foam")
         if material not in MATERIALS:
             raise ConfigError(f"{origin}: bars[{k}].material must be one of {sorted(MATERIALS)}")
+        foam = material in FOAM_OUTSIDE
         bar = Bar(
             pivot=enu_to_ned(_vec(b.get("pivot"), f"{origin}: bars[{k}].pivot")),
             length_m=float(b.get("length_m", 1.25)),
-            radius_m=float(b.get("radius_m", 0.026 if material in ("foam", "padded") else 0.006)),
-            mass_kg=float(b.get("mass_kg", 0.15 if material in ("foam", "padded") else 0.08)),
+            radius_m=float(b.get("radius_m", 0.026 if foam else 0.006)),
+            mass_kg=float(b.get("mass_kg", 0.15 if foam else 0.08)),
             material=material,
             fixed=bool(b.get("fixed", False)),
         )

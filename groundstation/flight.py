@@ -533,6 +533,8 @@ class HILService:
             await asyncio.sleep(0.05)
 
     async def _land_blind(self) -> None:
+        """A Land sent into a silent link: the commander retries it, logs every failed try and stores the
+        incident after the last; nothing is left to do with the error here but not end the task on it."""
         with contextlib.suppress(AutopilotCommandError):
             await self.commander.run(Command("land"))
 
@@ -619,8 +621,11 @@ async def preflight(bridge: AutopilotBridge, cfg: Config, settle_s: float = PREF
     ``settle_s``."""
     limits = Limits(reaction_distance_m=max(cfg.d_hover_m, cfg.d_trajectory_m), ceiling_m=cfg.geofence().upper[2])
     deadline = time.monotonic() + settle_s
+    params = None  # read once: only the state is waited for
     while True:
-        findings = judge(await bridge.preflight_facts(), limits)
+        facts = await bridge.preflight_facts(params=params)
+        params = facts.params
+        findings = judge(facts, limits)
         if not settling(findings) or time.monotonic() >= deadline:
             return findings
         waiting = ", ".join(f.name for f in findings if not f.ok)

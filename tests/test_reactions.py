@@ -283,7 +283,7 @@ def test_a_located_obstacle_keeps_the_reach_margin_and_its_uncertainty_never_mor
 def test_a_bearing_replans_the_pass_detour_shorter_and_clear_of_the_obstacle() -> None:
     """The HIL scenario's strike (flight along +y, nose +y, the front-left rotor meets a bar left of the
     path): the seed's detour allows for anywhere in the rotor's quadrant; the bearing's goes straight away
-    from where the blade met the bar to its clearance, then past it, and is at least 30 % shorter."""
+    from where the blade met the bar, by the seed's d, then past it, and is still at least 30 % shorter."""
     from groundstation.core.reactions import bearing_obstacle
 
     fence = Geofence(lower=(-3, -3, 0), upper=(3, 6, 2.5))
@@ -299,7 +299,12 @@ def test_a_bearing_replans_the_pass_detour_shorter_and_clear_of_the_obstacle() -
     assert refined.obstacle is seen.obstacle and np.allclose(seen.obstacle.position, pos)
     keep = planner.clearance_for(seen.obstacle)
     assert keep < planner.clearance_m
-    assert np.linalg.norm(refined.waypoints[0][:2] - pos[:2]) == pytest.approx(keep + 0.05)
+    # The back-off: straight away from where the blade met the bar, d further than the vehicle is from it.
+    away = float(np.linalg.norm(x_c[:2] - pos[:2]))
+    assert away + planner.d_trajectory_m > keep + 0.05
+    assert np.linalg.norm(refined.waypoints[0][:2] - pos[:2]) == pytest.approx(away + planner.d_trajectory_m)
+    back = (refined.waypoints[0][:2] - x_c[:2]) / planner.d_trajectory_m
+    np.testing.assert_allclose(back, (x_c[:2] - pos[:2]) / away, atol=1e-9)
     assert _closest_approach_m(x_c, refined.waypoints, pos) >= keep - 1e-6
     np.testing.assert_allclose(refined.waypoints[-1], goal)
     straight = float(np.linalg.norm(goal[:2] - x_c[:2]))

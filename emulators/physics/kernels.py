@@ -347,7 +347,7 @@ PROP_STATE_LEN = 7
 TWO_PI = 2.0 * math.pi
 #: Layout of a wing's contact row: active, t0, amplitude, zeta*omega0, omega_d, lever, crush force (inf: none).
 C_ACTIVE, C_T0, C_AMP, C_ZW, C_WD, C_LEVER, C_CRUSH = range(7)
-CONTACT_ROW_LEN = 7
+CONTACT_ROW_LEN = C_CRUSH + 1
 
 
 @njit(cache=True)

@@ -11,13 +11,14 @@ Pure: state in, state out; no I/O.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from emulators.physics import kernels
-from emulators.physics.params import ContactParams
+from emulators.physics.params import ContactParams, G
 from emulators.physics.propeller import PlanarObstacle
 from groundstation.core.frames import prop_angle_to_body
 
@@ -40,11 +41,14 @@ CYLINDER_DRAG_COEFF = 1.2
 FOAM = ContactParams(b_c=1.2, k_c=2500.0, l_c=0.071, crush_n=30.0)
 #: A rigid bar under a foam pad (the reaction bench's heavy bar): the pad gives as the foam does, but the
 #: blade bottoms out on the core and cannot cut through, so eq. 4.8's pulse runs in full.
-PADDED = ContactParams(b_c=1.2, k_c=2500.0, l_c=0.071)
+PADDED = dataclasses.replace(FOAM, crush_n=None)
 CARBON = ContactParams(b_c=200.0, k_c=18000.0, l_c=0.071)
 #: A bare rod or pole (section 4.3.2.2's obstacle, section 3.4.4's rod): hard and elastic.
 ROD = ContactParams(b_c=2000.0, k_c=60000.0, l_c=0.071)
 MATERIALS = {"foam": FOAM, "padded": PADDED, "carbon": CARBON, "rod": ROD}
+#: Materials whose bars are foam outside (section 3.4.2's 52 mm foam bar), the others thin rods: a
+#: scenario's bar of one gets that bar's radius and mass unless it says otherwise.
+FOAM_OUTSIDE = frozenset({"foam", "padded"})
 
 
 @dataclass
@@ -74,6 +78,13 @@ class Bar:
         self.swing = np.array(self.swing, dtype=float)
         self.swing_rate = np.array(self.swing_rate, dtype=float)
         self._end = np.empty(3)  # scratch for the free end, rewritten by every query
+        # Size and mass are fixed once the bar hangs: what each physics step needs of them, computed once.
+        self._inertia_kgm2 = self.mass_kg * self.length_m**2 / 3.0
+        self._neg_g_over_l = -self.mass_kg * G * 0.5 * self.length_m / self._inertia_kgm2
+        diameter_m = 2.0 * self.radius_m
+        self._drag_per_rad = (
+            AIR_DENSITY_KGM3 * CYLINDER_DRAG_COEFF * diameter_m * self.length_m**4 / 8.0 / self._inertia_kgm2
+        )
 
     def endpoints(self) -> tuple[np.ndarray, np.ndarray]:
         """Pivot and free end."""
@@ -84,16 +95,15 @@ class Bar:
     @property
     def inertia_kgm2(self) -> float:
         """About the pivot: a uniform rod about its end, m L^2 / 3."""
-        return self.mass_kg * self.length_m**2 / 3.0
+        return self._inertia_kgm2
 
-    def step(self, dt: float, g: float = 9.81) -> None:
+    def step(self, dt: float) -> None:
         if self.fixed:
             return
         # Small-angle-free pendulum about two axes (a spherical pendulum, decoupled for these swings). The
         # rod's own: gravity's moment m g L/2 over the inertia that ``push`` uses, so omega^2 = 3 g / (2 L)
         # (a point mass at the end would swing 22 % slower and come back into the vehicle's path later).
-        neg_g_over_l = -self.mass_kg * g * 0.5 * self.length_m / self.inertia_kgm2
-        kernels.pendulum_step(self.swing, self.swing_rate, neg_g_over_l, self.damping, self.drag_per_rad, dt)
+        kernels.pendulum_step(self.swing, self.swing_rate, self._neg_g_over_l, self.damping, self._drag_per_rad, dt)
 
     @property
     def drag_per_rad(self) -> float:
@@ -101,8 +111,7 @@ class Bar:
         moves at omega s and feels rho Cd D (omega s)^2 / 2, whose moment integrates to rho Cd D omega^2 L^4 / 8.
         A light foam bar knocked to 3 m/s loses about half its swing to it in one half period (so it comes
         back into the vehicle's path slower and lower); a 2 kg bar hardly notices."""
-        diameter_m = 2.0 * self.radius_m
-        return AIR_DENSITY_KGM3 * CYLINDER_DRAG_COEFF * diameter_m * self.length_m**4 / 8.0 / self.inertia_kgm2
+        return self._drag_per_rad
 
     def push(self, impulse_ned: np.ndarray, at_distance_m: float) -> None:
         """An impulse at a distance down the bar changes its swing rate (about the pivot)."""

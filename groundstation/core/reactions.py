@@ -273,8 +273,6 @@ class ReactionPlanner:
     #: rule's ``clearance_m``
     tracking_margin_m: float = 0.1
     sigma_k: float = 2.0
-    #: a detour planned from a bearing first backs at least this far straight away from the obstacle [m]
-    min_back_off_m: float = 0.0
     #: False: every obstacle stays where the hub rule puts it, bearings or not
     use_bearings: bool = True
     geofence: Geofence = field(default_factory=Geofence)
@@ -303,9 +301,15 @@ class ReactionPlanner:
         target: np.ndarray | None,
     ) -> Plan:
         """A blade bearing for the obstacle a trajectory reaction goes round: put it where the bearing says
-        and plan that detour again from where the vehicle is now -- straight away from the obstacle until
-        its clearance is kept, then round it to the target -- in place of the seed's fixed one, which had
-        to allow for anywhere in the struck rotor's quadrant. ``target`` None (hovering): locate only."""
+        and plan that detour again from where the vehicle is now -- straight away from the obstacle by the
+        seed's reaction distance d (``d_trajectory_m``, as its x_r1 backs d from x_c) and at least to its
+        clearance, then round it to the target -- in place of the seed's fixed one, which had to allow for
+        anywhere in the struck rotor's quadrant. ``target`` None (hovering): locate only.
+
+        Backing off only to the clearance (0.25 m from a strike on a 0.35 m reach) left the vehicle beside
+        a bar it had flung: in 180 pass flights past the heavy bar Algorithm 4.1's reactions crashed 4 times
+        and touched it again twice, and a foam bar swinging back struck a third of the flights again
+        (``tombo-gs bench bearing``, ``bench fidelity``); backing d, none and 1 in 30."""
         ob.locate(position, sigma_m)
         if target is None:
             return Plan([], reason="located", obstacle=ob)
@@ -315,7 +319,7 @@ class ReactionPlanner:
         away = x[:2] - ob.position[:2]
         dist = math.hypot(float(away[0]), float(away[1]))
         waypoints = []
-        back = max(keep, dist + self.min_back_off_m)
+        back = max(keep, dist + self.d_trajectory_m)
         if dist < back:
             if dist < 1e-6:  # on top of it (cannot be, the reach is larger): back away from the target
                 away, dist = x[:2] - tgt[:2], max(1e-6, float(np.linalg.norm(x[:2] - tgt[:2])))

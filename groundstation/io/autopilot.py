@@ -12,7 +12,7 @@ import asyncio
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -312,11 +312,16 @@ class AutopilotBridge:
         async for rc in self.tel.subscribe_rc_status():
             self.rc = rc
 
-    async def preflight_facts(self, wait_s: float = 1.5) -> VehicleFacts:
+    async def preflight_facts(
+        self, wait_s: float = 1.5, params: Mapping[str, float | None] | None = None
+    ) -> VehicleFacts:
         """Parameters and state for ``core.preflight.judge``: parameters through MAVSDK's param plugin,
         health, battery and RC from the watchers that run since connect (subscribing anew per check and
-        dropping the stream after a timeout stalled MAVSDK's callback thread: a 2.6 s telemetry gap)."""
-        params = {name: await self.read_param(name) for name in PREFLIGHT_PARAMS}
+        dropping the stream after a timeout stalled MAVSDK's callback thread: a 2.6 s telemetry gap).
+        ``params``: the parameters of an earlier call, when only the vehicle's state is asked again (each
+        read can wait up to its timeout: a settle loop re-reading them all would ask once in seconds)."""
+        if params is None:
+            params = {name: await self.read_param(name) for name in PREFLIGHT_PARAMS}
         deadline = time.monotonic() + wait_s
         while (self.health is None or self.battery is None) and time.monotonic() < deadline:
             await asyncio.sleep(0.05)

@@ -108,10 +108,9 @@ class _Rig:
         self._last_xy: np.ndarray | None = None
         self.strike: tuple[float, float, float] | None = None  # (flight time, yaw, height) at the first strike
         self.yaw_dev_rad = self.height_loss_m = self.tilt_rad = 0.0
-        #: (flight time, rotor speeds [rad/s]): the last 0.1 s before the first strike, then 0.2 s after it
-        self._speeds: deque[tuple[float, np.ndarray]] | list[tuple[float, np.ndarray]] = deque(
-            maxlen=int(0.1 / self.f.ts) + 1
-        )
+        #: (flight time, rotor speeds [rad/s]): the last 0.1 s before the first strike, and 0.2 s after it
+        self._speeds_before: deque[tuple[float, np.ndarray]] = deque(maxlen=int(0.1 / self.f.ts) + 1)
+        self._speeds_after: list[tuple[float, np.ndarray]] = []
         #: A detector that reads the autopilot's motor commands gets them as the service's bridge does
         #: (the detector bench's link: 100 Hz, 8 +- 4 ms late): (receipt on the board's clock, commands).
         self.link = AutopilotLink()
@@ -124,13 +123,12 @@ class _Rig:
         f = self.f
         roll, pitch, yaw = euler_from_rot(f.state.r)
         if self.strike is None:
-            self._speeds.append((f.t_s, f.state.rotor_w.copy()))
+            self._speeds_before.append((f.t_s, f.state.rotor_w.copy()))
             if not any(p.impact_times for p in f.vehicle.props):
                 return
             self.strike = (f.t_s, yaw, -f.state.p[2])
-            self._speeds = list(self._speeds)
         elif f.t_s - self.strike[0] <= 0.2:
-            self._speeds.append((f.t_s, f.state.rotor_w.copy()))
+            self._speeds_after.append((f.t_s, f.state.rotor_w.copy()))
         xy = ned_to_enu(f.state.p)[:2]
         if self._last_xy is None:
             self.strike_xy = xy
@@ -147,10 +145,11 @@ class _Rig:
     def struck_speed_ratios(self, prop: int | None, impact_s: float | None) -> tuple[float, ...] | None:
         """The struck rotor's speed in 20 ms windows from the strike on, over its speed before it: what
         section 4.3.2.2's recorded sequence gives (its first window is the one the strike falls in)."""
-        if prop is None or impact_s is None or not self._speeds:
+        speeds = [*self._speeds_before, *self._speeds_after]
+        if prop is None or impact_s is None or not speeds:
             return None
-        t = np.array([s[0] for s in self._speeds])
-        w = np.array([s[1][prop - 1] for s in self._speeds])
+        t = np.array([s[0] for s in speeds])
+        w = np.array([s[1][prop - 1] for s in speeds])
         half = STRUCK_WINDOW_S / 2
         before = w[t < impact_s - half]
         if before.size == 0:
