@@ -32,6 +32,9 @@ COMMAND_TIMEOUT_S = 5.0
 #: SET_MESSAGE_INTERVAL; PX4 streams none of it by default): the detector's command model needs them
 #: within a few ms of the encoders (``bench detector`` assumes this rate).
 MOTOR_COMMAND_HZ = 100.0
+#: How long ``connect`` waits for the landed state after the first position [s]: PX4 streams
+#: EXTENDED_SYS_STATE at 1-5 Hz, depending on the MAVLink instance's mode.
+LANDED_STATE_WAIT_S = 3.0
 #: DShot outputs as PX4 reports them (actuator_outputs for a DShot ESC: 0 stopped, 1..1999 throttle).
 DSHOT_MIN, DSHOT_MAX = 1.0, 1999.0
 
@@ -177,6 +180,32 @@ class AutopilotBridge:
                 break
             if time.monotonic() > deadline:
                 raise LinkTimeoutError("autopilot connected but never healthy (GPS/position estimate?)")
+        await self._await_vehicle_state(timeout_s)
+
+    async def _await_vehicle_state(self, timeout_s: float) -> None:
+        """Return once the vehicle's position and landed state have arrived. Health comes first on the
+        link, position and EXTENDED_SYS_STATE a little later: a service restarted while the vehicle flew
+        (after a kill -9) read the defaults there, a vehicle at the origin in an unknown landed state, took
+        it for one on the ground and commanded an arm that PX4 refuses in the air (1 run of the crash test
+        in ~15). No position is an error; a PX4 that sends no landed state is flown on its position alone."""
+        tel = self.telemetry
+        deadline = time.monotonic() + timeout_s
+        while tel.updated_s == 0.0:
+            if time.monotonic() > deadline:
+                raise LinkTimeoutError(
+                    f"autopilot healthy but it sent no position (LOCAL_POSITION_NED) in {timeout_s:.0f} s — check "
+                    "its MAVLink stream rates (PX4: MAV_x_MODE, `mavlink status` in its shell)"
+                )
+            await asyncio.sleep(0.01)
+        deadline = time.monotonic() + LANDED_STATE_WAIT_S
+        while tel.landed == "UNKNOWN" and time.monotonic() < deadline:
+            await asyncio.sleep(0.01)
+        if tel.landed == "UNKNOWN":
+            log.warning(
+                "the autopilot sends no landed state (EXTENDED_SYS_STATE) within %.0f s: a takeoff step decides "
+                "from the altitude alone whether the vehicle is already airborne",
+                LANDED_STATE_WAIT_S,
+            )
 
     async def close(self) -> None:
         self.offboard_active = False
