@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 from pathlib import Path
 
 import numpy as np
@@ -18,12 +17,7 @@ from groundstation.core.reactions import ReactionPlanner
 from groundstation.flight import HILService
 from groundstation.io.autopilot import AutopilotBridge
 from groundstation.io.store import Store
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.mavclient import free_udp_port
 
 
 def _hovering_at_1_m() -> Flight:
@@ -38,7 +32,7 @@ def _hovering_at_1_m() -> Flight:
 async def test_a_service_restarted_in_flight_sees_the_vehicle_airborne_and_skips_the_takeoff(tmp_path: Path) -> None:
     """The first thing a mission does is decide whether to take off, from the state ``connect`` leaves:
     the position and landed state must be there, not the defaults (the origin, landed state unknown)."""
-    port = _free_udp_port()
+    port = free_udp_port()
     emu = PX4Emulator(target_port=port, flight=_hovering_at_1_m()).start()
     bridge = AutopilotBridge(f"udpin://0.0.0.0:{port}")
     store = Store(tmp_path / "gs.sqlite")
@@ -62,7 +56,7 @@ async def test_a_service_restarted_in_flight_sees_the_vehicle_airborne_and_skips
 async def test_an_autopilot_that_sends_no_position_is_a_clear_error() -> None:
     """Healthy but silent about its position (a MAVLink instance in a mode that drops it): connect says
     what is missing and where to look, instead of flying on a position it never had."""
-    port = _free_udp_port()
+    port = free_udp_port()
     emu = PX4Emulator(target_port=port)
     emu.core.streams[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED].hz = 0.0  # what PX4's SET_MESSAGE_INTERVAL -1 does
     emu.start()
