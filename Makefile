@@ -11,7 +11,7 @@ HOST := firmware_esp32/host
 # the same physics, obstacles striking the rotors, the service detecting, reacting through offboard,
 # storing, publishing on Zenoh, recording for Rerun, serving REST. Ends with the flight summary.
 sim: $(STAMP) kernels
-	$(VENV)/bin/tombo-gs sim
+	$(VENV)/bin/tombo-gs sim --check
 
 test: $(STAMP) firmware-test lint docs-check pytest
 

@@ -6,10 +6,13 @@ samples their angles on the simulation clock, so the encoder frames and the MAVL
 flight time whatever the host's load. Nothing here shares memory, a GIL or a clock with the service.
 
 The parent talks to it in JSON lines: on stdout ``{"vehicle": ...}`` once the UDP socket and the pty
-are up, ``{"clock": ...}`` once a wall second, and ``{"truth": ...}`` (what really happened: collisions,
-strikes on each obstacle, final position, crash, clock) after the stop. It stops on SIGTERM or when its
-stdin closes (the parent died or finished); SIGINT is left to the parent, which lands or holds the
-vehicle first, as beside a real drone.
+are up, ``{"clock": ...}`` once a wall second, ``{"fault": ...}`` as each injected fault happens (with
+the monotonic time: one clock for every process on the machine), and ``{"truth": ...}`` (what really
+happened: collisions, strikes on each obstacle, final position, crash, the commands PX4 received, clock)
+after the stop. On stdin it takes faults to inject now, one JSON object a line (``{"fault": "freeze",
+"for_s": 2}``: the kinds of ``emulators.scenario.FAULT_KINDS``). It stops on SIGTERM or when its stdin
+closes (the parent died or finished); SIGINT is left to the parent, which lands or holds the vehicle
+first, as beside a real drone.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -27,7 +31,7 @@ from typing import Any
 
 from emulators.encoder_board import PhysicsClockedBoard, PtyPort
 from emulators.px4 import PX4Emulator, px4_params, set_params
-from emulators.scenario import collisions, load, release_bars
+from emulators.scenario import FAULT_KINDS, FaultSpec, collisions, load, release_bars
 from groundstation.core.frames import ned_to_enu
 
 log = logging.getLogger("tombo.emulator.vehicle")
@@ -38,16 +42,90 @@ def _emit(kind: str, body: dict[str, Any]) -> None:
     sys.stdout.flush()
 
 
-def _stop_when_stdin_closes(emu: PX4Emulator) -> None:
+def _stop_when_stdin_closes(emu: PX4Emulator, faults: Faults) -> None:
+    """Faults from stdin, one JSON line each, until it closes; then stop."""
+
     def watch() -> None:
+        buf = b""
         try:  # os.read, not sys.stdin: a daemon thread blocked in a buffered read aborts the interpreter's exit
-            while os.read(0, 4096):
-                pass
+            while data := os.read(0, 4096):
+                buf += data
+                *lines, buf = buf.split(b"\n")
+                for line in lines:
+                    if line.strip():
+                        faults.request(line)
         except OSError:
             pass
         emu.stop_soon()
 
     threading.Thread(target=watch, name="stdin-watch", daemon=True).start()
+
+
+class Faults:
+    """Faults injected into the running vehicle: from the scenario's [[faults]] at their flight time, or
+    from the parent's stdin at once. Each is applied on the physics thread (under the emulator's lock)
+    and told to the parent with the monotonic time it took effect."""
+
+    def __init__(self, emu: PX4Emulator, board: PhysicsClockedBoard, port: PtyPort, scheduled: list[FaultSpec]):
+        self.emu, self.board, self.port = emu, board, port
+        self.scheduled = sorted(scheduled, key=lambda f: f.at_s)
+        self._requests: list[dict[str, Any]] = []
+        self._lock = threading.Lock()
+        self._replug_at_s: float | None = None
+        self.hover_since_s: float | None = None
+
+    def request(self, line: bytes) -> None:
+        try:
+            body = json.loads(line)
+            if body.get("fault") not in FAULT_KINDS:
+                raise ValueError(f"unknown fault {body.get('fault')!r}; known: {', '.join(FAULT_KINDS)}")
+        except (ValueError, AttributeError) as exc:
+            log.error("fault request %r not understood: %s", line[:200], exc)
+            return
+        with self._lock:
+            self._requests.append(body)
+
+    def __call__(self, core: Any) -> None:
+        t_s = core.t_s
+        if self.hover_since_s is None and core.armed and -core.flight.state.p[2] > 0.5:
+            self.hover_since_s = t_s
+        with self._lock:
+            now, self._requests = self._requests, []
+        while self.scheduled:
+            f = self.scheduled[0]
+            if f.after_hover and self.hover_since_s is None:
+                break
+            start = f.at_s + (self.hover_since_s or 0.0 if f.after_hover else 0.0)
+            if t_s < start:
+                break
+            now.append(self.scheduled.pop(0).as_command())
+        for body in now:
+            self._apply(core, body)
+        if self._replug_at_s is not None and t_s >= self._replug_at_s:
+            self._replug_at_s = None
+            self.port.open()
+            _emit("fault", {"fault": "replugged", "t_s": round(t_s, 4), "mono": time.monotonic()})
+
+    def _apply(self, core: Any, body: dict[str, Any]) -> None:
+        kind = body["fault"]
+        for_s = float(body.get("for_s", math.inf))
+        wall_s = for_s if math.isfinite(for_s) else 1e9
+        if kind == "freeze":
+            self.board.freeze(for_s)
+        elif kind == "unplug":
+            self.port.unplug()
+            self._replug_at_s = core.t_s + for_s
+        elif kind == "downlink":
+            self.emu.mute(wall_s, downlink_only=True)
+        elif kind == "uplink":
+            self.emu.mute_uplink(wall_s)
+        elif kind == "rc_takeover":
+            core.rc_takeover("ALTCTL" if body.get("mode") == "altitude" else "POSCTL")
+        elif kind == "battery":
+            core.battery_drained = max(0.0, core.battery_remaining() + core.battery_drained - float(body["remaining"]))
+        log.warning("fault injected at flight time %.3f s: %s", core.t_s, body)
+        _emit("fault", {**body, "for_s": for_s if math.isfinite(for_s) else None, "t_s": round(core.t_s, 4),
+                        "mono": time.monotonic()})  # fmt: skip
 
 
 class Replugs:
@@ -97,6 +175,7 @@ def serve(
     board = PhysicsClockedBoard(flight, port, rate_hz=sc.rate_hz, ppr=sc.ppr, index_wired=index_wired)
     board.start()
     replugs = Replugs(port, *replug)
+    faults = Faults(emu, board, port, sc.faults)
     bars = [spec.bar for spec in sc.bars]
     strikes_seen = [0] * len(flight.vehicle.props)
     obstacle_strikes: list[tuple[float, int]] = []  # (flight time, index of the bar struck)
@@ -112,13 +191,14 @@ def serve(
                         (prop.impact_times[-1], next(k for k, b in enumerate(bars) if b is hit.source))
                     )
         replugs(core.t_s)
+        faults(core)
         board.on_physics_step(core.t_s)
 
     emu.hooks.append(world_events)
     emu.clock_listeners.append(lambda t_s, rtf: _emit("clock", {"t_s": round(t_s, 3), "rtf": round(rtf, 3)}))
     signal.signal(signal.SIGTERM, lambda *_: emu.stop_soon())
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _stop_when_stdin_closes(emu)
+    _stop_when_stdin_closes(emu, faults)
     _emit(
         "vehicle",
         {
@@ -144,6 +224,9 @@ def serve(
             "frames_written": board.stats.frames_written,
             "t_s": flight.t_s,
             "clock": emu.clock.as_dict(),
+            # every command PX4 took: (monotonic s, MAV_CMD, param2, param3); SET_MODE as DO_SET_MODE
+            "commands": [list(c) for c in emu.core.commands_rx],
+            "events": emu.core.events,
         }
         if truth_file:  # kept with the flight, and read by the parent if the pipe lost the line
             tmp = Path(truth_file).with_suffix(".tmp")

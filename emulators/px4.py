@@ -50,6 +50,7 @@ from groundstation.core.preflight import offboard_loss_action
 log = logging.getLogger("tombo.emulator.px4")
 
 # PX4 custom mode: main mode in bits 16-23, sub mode in bits 24-31 (px4_custom_mode.h).
+MAIN_ALTCTL = 2
 MAIN_POSCTL = 3
 MAIN_AUTO = 4
 MAIN_OFFBOARD = 6
@@ -60,6 +61,7 @@ SUB_AUTO_RTL = 5
 SUB_AUTO_LAND = 6
 
 MODES: dict[str, tuple[int, int]] = {
+    "ALTCTL": (MAIN_ALTCTL, 0),
     "POSCTL": (MAIN_POSCTL, 0),
     "HOLD": (MAIN_AUTO, SUB_AUTO_LOITER),
     "TAKEOFF": (MAIN_AUTO, SUB_AUTO_TAKEOFF),
@@ -114,6 +116,11 @@ PX4_DEFAULTS: dict[str, tuple[float, bool]] = {  # name: (value, is INT32)
     "COM_DISARM_LAND": (2.0, False),
     "COM_DISARM_PRFLT": (10.0, False),
     "COM_DL_LOSS_T": (10, True),
+    # battery failsafe (PX4 v1.14+: battery_status / commander): warn at low, act per COM_LOW_BAT_ACT
+    "BAT_LOW_THR": (0.15, False),
+    "BAT_CRIT_THR": (0.07, False),
+    "BAT_EMERGEN_THR": (0.05, False),
+    "COM_LOW_BAT_ACT": (0, True),
     "MAV_SYS_ID": (1, True),
     "MIS_TAKEOFF_ALT": (2.5, False),
     "MPC_LAND_SPEED": (0.7, False),
@@ -227,12 +234,23 @@ class PX4Core:
     #: when a list: (flight time received, the sender's time_boot_ms) of every position setpoint, so a
     #: test can check that none was lost or reordered when the emulator was starved
     setpoint_trace: list[tuple[float, int]] | None = None
+    #: the pack's capacity [Ah] (the physics' battery model drains charge from it): fault injection lowers it
+    #: to run PX4's low-battery failsafe mid-flight
+    battery_capacity_ah: float = 1.5
+    #: the battery warning level reached: 0 none, 1 low, 2 critical, 3 emergency (PX4's battery_status)
+    battery_warning: int = 0
+    #: fault injection: charge taken off the state of charge at once (0..1)
+    battery_drained: float = 0.0
     _takeoff_alt: float = 0.0
     _heartbeat_now: bool = False
     _esc_packets: int = 0  # ESC_INFO's counter of telemetry packets
 
     def __post_init__(self) -> None:
         self.mav = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
+        #: messages made outside ``handle`` (STATUSTEXT from a failsafe in ``step``), sent with the next ``due``
+        self.outbox_later: list[Any] = []
+        #: the RC transmitter has taken over (a manual mode): the station's setpoints no longer fly it
+        self.rc_in_control = False
         self.params["TOMBO_L1_EN"].value = 1 if self.flight.controller.l1_enabled else 0
         for msg_id, hz in (
             (mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1.0),
@@ -304,7 +322,7 @@ class PX4Core:
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return self.heartbeat()
         if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
-            remaining = max(0, min(100, int(100 * (1.0 - s.charge_used_ah / 1.5))))
+            remaining = round(100 * self.battery_remaining())
             return m.sys_status_encode(
                 SENSORS,
                 SENSORS,
@@ -345,7 +363,7 @@ class PX4Core:
             )  # fmt: skip
         if msg_id == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
             cells = [int(s.voltage * 1000 / 4)] * 4 + [65535] * 6
-            remaining = max(0, min(100, int(100 * (1.0 - s.charge_used_ah / 1.5))))
+            remaining = round(100 * self.battery_remaining())
             return m.battery_status_encode(
                 0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500, cells,
                 int(s.current_a * 100), int(s.charge_used_ah * 1000), -1, remaining,
@@ -392,6 +410,51 @@ class PX4Core:
         if msg_id == mavlink.MAVLINK_MSG_ID_PROTOCOL_VERSION:
             return m.protocol_version_encode(200, 100, 200, [0] * 8, [0] * 8)
         return None
+
+    def battery_remaining(self) -> float:
+        """State of charge, 0..1, from the charge the physics drew out of ``battery_capacity_ah``."""
+        used = self.flight.state.charge_used_ah / self.battery_capacity_ah + self.battery_drained
+        return max(0.0, min(1.0, 1.0 - used))
+
+    def status_text(self, text: str, severity: int = mavlink.MAV_SEVERITY_WARNING) -> None:
+        """A STATUSTEXT as PX4 sends its failsafe and arming messages (the station reads who acted there)."""
+        self.events.append(f"says {text}")
+        self.outbox_later.append(self.mav.statustext_encode(severity, text.encode()[:50]))
+
+    def rc_takeover(self, mode: str = "POSCTL") -> None:
+        """The pilot flips the RC transmitter's mode switch: PX4 leaves whatever it flies for a manual
+        mode and holds where it is (sticks centred), whatever the ground station streams."""
+        if mode not in ("POSCTL", "ALTCTL"):
+            raise ValueError(f"RC takeover mode {mode!r}: choose POSCTL or ALTCTL")
+        self.rc_in_control = True
+        self.events.append(f"rc takeover {mode}")
+        self.set_mode(mode)
+        self.flight.hold_here()
+
+    def _check_battery(self) -> None:
+        """PX4's battery failsafe: at BAT_LOW_THR a warning, and COM_LOW_BAT_ACT's action (1 Return, 2 Land,
+        3 Return at critical and Land at emergency; 0 warns only); only in the air, once per level."""
+        remaining = self.battery_remaining()
+        p = self.params
+        level = 0
+        for n, name in ((1, "BAT_LOW_THR"), (2, "BAT_CRIT_THR"), (3, "BAT_EMERGEN_THR")):
+            if remaining <= p[name].value:
+                level = n
+        if level <= self.battery_warning:
+            return
+        self.battery_warning = level
+        act = int(p["COM_LOW_BAT_ACT"].value)
+        if not self.armed or self.flight.state.on_ground:
+            self.status_text(f"Low battery level! ({remaining:.0%})")
+            return
+        if (act == 1 and level >= 1) or (act == 3 and level == 2):
+            self.status_text("Low battery level! Returning to land")
+            self._start_rtl()
+        elif (act == 2 and level >= 1) or (act == 3 and level >= 3):
+            self.status_text("Critical battery level! Landing")
+            self._start_land()
+        else:
+            self.status_text(f"Low battery level! ({remaining:.0%})")
 
     def motor_outputs(self) -> list[int]:
         """The four motor outputs as PX4 reports them for DShot ESCs (actuator_outputs): 0 disarmed, else
@@ -457,6 +520,9 @@ class PX4Core:
                 self._param_changed(name)
                 self.outbox.append(self.param_value(name))
         elif kind == "SET_MODE":
+            # PX4 obeys SET_MODE from any system on the link, as DO_SET_MODE (another ground station too)
+            main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
+            self.commands_rx.append((time.monotonic(), int(mavlink.MAV_CMD_DO_SET_MODE), float(main), float(sub)))
             self._set_mode_custom(msg.custom_mode, mavlink.MAV_CMD_DO_SET_MODE, ack=False)
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:
@@ -603,8 +669,8 @@ class PX4Core:
             self._apply_offboard()
         elif name == "RTL":  # MAVSDK's return_to_launch is this mode switch, not MAV_CMD_NAV_RETURN_TO_LAUNCH
             self._start_rtl()
-        elif name == "POSCTL":
-            self.set_mode("POSCTL")
+        elif name in ("POSCTL", "ALTCTL"):
+            self.set_mode(name)
             self.flight.hold_here()
         else:
             self.set_mode(name)
@@ -712,7 +778,9 @@ class PX4Core:
             self._start_land()
         if self.mode == "OFFBOARD" and self.t_s - self.offboard.t_s > self.params["COM_OF_LOSS_T"].value:
             self._offboard_lost()
-        if self.armed and s.in_contact and self.mode in ("LAND", "HOLD", "POSCTL", "RTL"):
+        if self.armed:
+            self._check_battery()
+        if self.armed and s.in_contact and self.mode in ("LAND", "HOLD", "POSCTL", "ALTCTL", "RTL"):
             if self.landed_since_s is None:
                 self.landed_since_s = self.t_s
             limit = (
@@ -728,6 +796,8 @@ class PX4Core:
     def due(self) -> list[Any]:
         """Streamed messages due at the current simulated time (and a heartbeat after any change)."""
         out = []
+        if self.outbox_later:
+            out, self.outbox_later = self.outbox_later, []
         if self._heartbeat_now:
             self._heartbeat_now = False
             out.append(self.heartbeat())
@@ -778,6 +848,7 @@ class PX4Emulator:
         self.hooks: list[Any] = []  # callables run after every physics step (encoder board, world)
         self._muted_until = 0.0
         self._uplink_open = False
+        self._uplink_muted_until = 0.0
         self.clock = ClockStats()
         self.clock_listeners: list[Any] = []  # called with (flight t_s, real-time factor) once a window
 
@@ -805,6 +876,11 @@ class PX4Emulator:
         only from the vehicle (a telemetry radio whose uplink still works)."""
         self._muted_until = time.monotonic() + seconds
         self._uplink_open = downlink_only
+
+    def mute_uplink(self, seconds: float) -> None:
+        """Fault injection: nothing the ground station sends arrives for ``seconds`` of wall time, while
+        the vehicle's telemetry still does (a radio whose uplink died)."""
+        self._uplink_muted_until = time.monotonic() + seconds
 
     def _send(self, msgs: list[Any]) -> None:
         if self.link_delay_s > 0.0 and msgs:
@@ -836,7 +912,8 @@ class PX4Emulator:
                 return
             except OSError:
                 return  # e.g. ICMP port unreachable surfaced as ECONNREFUSED
-            if time.monotonic() < self._muted_until and not self._uplink_open:
+            now = time.monotonic()
+            if (now < self._muted_until and not self._uplink_open) or now < self._uplink_muted_until:
                 continue  # the radio is down: what was sent is lost
             self.peers.add(addr)
             try:

@@ -112,6 +112,51 @@ def release_bars(specs: list[BarSpec], t_s: float, p_ned: np.ndarray, v_ned: np.
         spec.update(t_s, p_ned, v_ned)
 
 
+#: Faults a scenario can inject into the emulated vehicle ([[faults]] tables), and what each takes:
+#: ``freeze`` the board stops sending with its port open (``for_s``, default the rest of the flight);
+#: ``unplug`` the board's pty and path gone for ``for_s``; ``downlink`` / ``uplink`` MAVLink silent one way
+#: for ``for_s``; ``rc_takeover`` the pilot's mode switch to ``mode`` (position | altitude); ``battery`` the
+#: pack's charge falls to ``remaining`` (0..1: PX4's low-battery failsafe, COM_LOW_BAT_ACT).
+FAULT_KINDS = ("freeze", "unplug", "downlink", "uplink", "rc_takeover", "battery")
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    kind: str
+    at_s: float  # flight time, or after the vehicle is first steady in the air with after_hover
+    for_s: float = math.inf
+    mode: str = "position"
+    remaining: float = 0.1
+    after_hover: bool = False
+
+    def as_command(self) -> dict[str, Any]:
+        """The fault as the emulated vehicle's stdin takes it (``emulators.hil``)."""
+        return {"fault": self.kind, "for_s": self.for_s, "mode": self.mode, "remaining": self.remaining}
+
+
+def parse_fault(raw: Any, where: str) -> FaultSpec:
+    if not isinstance(raw, dict) or raw.get("kind") not in FAULT_KINDS:
+        raise ConfigError(f"{where}.kind must be one of {', '.join(FAULT_KINDS)}; got {raw!r}")
+    known = {"kind", "at_s", "for_s", "mode", "remaining", "after_hover"}
+    if unknown := set(raw) - known:
+        raise ConfigError(f"{where}: unknown keys {sorted(unknown)}; known: {sorted(known)}")
+    numbers = {}
+    for key in ("at_s", "for_s", "remaining"):
+        if key in raw:
+            v = raw[key]
+            if isinstance(v, bool) or not isinstance(v, int | float) or not v >= 0 or (key != "for_s" and v > 1e6):
+                raise ConfigError(f"{where}.{key} must be a number >= 0, got {v!r}")
+            numbers[key] = float(v)
+    if "at_s" not in numbers:
+        raise ConfigError(f"{where} needs at_s (seconds of flight when it happens)")
+    mode = raw.get("mode", "position")
+    if mode not in ("position", "altitude"):
+        raise ConfigError(f"{where}.mode must be position or altitude, got {mode!r}")
+    if numbers.get("remaining", 0.1) > 1.0:
+        raise ConfigError(f"{where}.remaining is the charge left, 0..1; got {numbers['remaining']!r}")
+    return FaultSpec(raw["kind"], mode=mode, after_hover=bool(raw.get("after_hover", False)), **numbers)
+
+
 @dataclass
 class Scenario:
     name: str
@@ -124,6 +169,7 @@ class Scenario:
     walls: list[Wall]
     mission: list[dict[str, Any]]
     max_speed_mps: float = 2.0
+    faults: list[FaultSpec] = field(default_factory=list)
 
     def make_flight(self) -> Flight:
         f = Flight(self.vehicle, world=self.make_world())
@@ -224,6 +270,7 @@ def parse(text: str, origin: str = "scenario") -> Scenario:
         walls=walls,
         mission=mission,
         max_speed_mps=float(veh.get("max_speed_mps", 2.0)),
+        faults=[parse_fault(f, f"{origin}: faults[{k}]") for k, f in enumerate(data.get("faults", []))],
     )
 
 

@@ -47,11 +47,20 @@ class SessionPlan:
     acceptance_m: float = WAYPOINT_ACCEPTANCE_M
 
 
-async def shutdown_action(cfg: Config, bridge: AutopilotBridge) -> None:
+#: How long a write of the flight's store may wait for another connection's lock [s]: it runs on the
+#: event loop, so it fails fast and the row waits in memory (``recorder.Recorder``).
+STORE_BUSY_TIMEOUT_S = 0.02
+
+
+async def shutdown_action(cfg: Config, bridge: AutopilotBridge, hands_off: str | None = None) -> None:
     """Stopping the service must not leave PX4 in offboard with no setpoints: hold (or land) first,
-    retried; a failure is logged with what the operator must do, and the stop goes on."""
+    retried; a failure is logged with what the operator must do, and the stop goes on. A vehicle that
+    someone else took over (``hands_off``) is left to them."""
     tel = bridge.telemetry
     if bridge.system is None or cfg.on_shutdown == "none" or not tel.armed or tel.landed == "ON_GROUND":
+        return
+    if hands_off is not None:
+        log.warning("service stopping; the vehicle is not this station's (%s): no %s sent", hands_off, cfg.on_shutdown)
         return
     log.warning("service stopping while the vehicle flies: commanding %s (on_shutdown)", cfg.on_shutdown)
     command = bridge.hold if cfg.on_shutdown == "hold" else bridge.land
@@ -78,7 +87,7 @@ async def fly_session(plan: SessionPlan, on_service: Callable[[HILService], None
     api: tuple[object, asyncio.Task[None]] | None = None
     hil: HILService | None = None
     try:
-        store = Store(plan.store_path)
+        store = Store(plan.store_path, busy_timeout_s=STORE_BUSY_TIMEOUT_S)
         unfinished = store.unfinished_flight(cfg.vehicle_id)
         flight_id = unfinished[1] if unfinished else plan.flight_id or logs.get("flight_id")
         if flight_id:
@@ -104,7 +113,7 @@ async def fly_session(plan: SessionPlan, on_service: Callable[[HILService], None
         return hil
     finally:
         if bridge is not None:
-            await shutdown_action(cfg, bridge)
+            await shutdown_action(cfg, bridge, None if hil is None else hil.commander.hands_off)
         await stop_api(api)
         if bus is not None:
             bus.close()

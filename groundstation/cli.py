@@ -7,6 +7,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -141,6 +142,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         api_host=args.api_host,
         api_port=args.api_port,
         on_encoder_loss=args.on_encoder_loss,
+        encoder_stall_ms=args.encoder_stall_ms,
+        on_store_failure=args.on_store_failure,
         on_shutdown=args.on_shutdown,
         mavlink=args.mavlink,
         **_flight_overrides(args),
@@ -156,7 +159,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             for flag, given in (
                 ("--mission", args.mission), ("--store", args.store), ("--forward", args.forward),
                 ("--no-preflight", args.no_preflight), ("--on-shutdown", args.on_shutdown),
-                ("--on-encoder-loss", args.on_encoder_loss), ("--api-host", args.api_host),
+                ("--on-encoder-loss", args.on_encoder_loss), ("--on-store-failure", args.on_store_failure),
+                ("--api-host", args.api_host),
                 ("--api-port", args.api_port), ("--viewer", args.viewer), ("--zenoh-listen", args.zenoh_listen),
                 ("--zenoh-connect", args.zenoh_connect), ("--no-bus", args.no_bus),
             )
@@ -468,6 +472,12 @@ def cmd_emulate_encoder(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     stall = _pair(args.stall, "--stall")
+    if args.freeze_at is not None:
+        if stall is not None:
+            raise ConfigError("--freeze-at and --stall both stop the board's frames: give one")
+        stall = (args.freeze_at, args.freeze_for if args.freeze_for is not None else math.inf)
+    elif args.freeze_for is not None:
+        raise ConfigError("--freeze-for needs --freeze-at S (when the board hangs)")
     unplug = _pair(args.disconnect, "--disconnect")
     faults = FaultPlan(
         drop_prob=args.drop,
@@ -522,6 +532,16 @@ def cmd_emulate_drone(args: argparse.Namespace) -> int:
         emu.core.deny_commands[400] = -1  # MAV_CMD_COMPONENT_ARM_DISARM
     if args.setpoint_trace:
         emu.core.setpoint_trace = []
+    if args.rc_takeover_at is not None:
+        rc_mode = "ALTCTL" if args.rc_mode == "altitude" else "POSCTL"
+        taken = [False]
+
+        def rc_switch(core) -> None:  # type: ignore[no-untyped-def]
+            if not taken[0] and core.t_s >= args.rc_takeover_at:
+                taken[0] = True
+                core.rc_takeover(rc_mode)
+
+        emu.hooks.append(rc_switch)
     print(
         json.dumps(
             {"px4_emulator": f"udp://127.0.0.1:{emu.port}", "sends_to": args.udp, "props": args.props, "l1": args.l1}
@@ -955,6 +975,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="when the encoder link drops in flight (default continue: fly the plan, detection off, warn)",
     )
     p.add_argument(
+        "--encoder-stall-ms",
+        type=float,
+        metavar="MS",
+        help="no encoder frame for this long on an open port is an encoder loss (default 0: the larger of 10 frame "
+        "periods and 50 ms)",
+    )
+    p.add_argument(
+        "--on-store-failure",
+        choices=["continue", "hold", "land"],
+        help="when the store or raw log cannot be written, e.g. a full disk (default continue: records kept in "
+        "memory and written when it works again)",
+    )
+    p.add_argument(
         "--on-shutdown", choices=["hold", "land", "none"], help="what PX4 is told on Ctrl-C while flying (hold)"
     )
     p.add_argument("--api-host", help="REST API address (default 127.0.0.1)")
@@ -1123,6 +1156,13 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--drop", type=float, default=0.0, help="probability of dropping each frame")
     e.add_argument("--corrupt", type=float, default=0.0, help="probability of flipping a bit in each frame")
     e.add_argument("--stall", metavar="T:D", help="send nothing from T for D seconds")
+    e.add_argument(
+        "--freeze-at",
+        type=float,
+        metavar="S",
+        help="hang at S s: no frames and no answers, the port left open (a hung ESP32 behind its USB bridge)",
+    )
+    e.add_argument("--freeze-for", type=float, metavar="S", help="with --freeze-at: for S s (default: for good)")
     e.add_argument("--disconnect", metavar="T:D", help="unplug at T for D seconds, then come back")
     e.add_argument("--speed", type=float, default=1.0, help="time factor (2 = twice real time)")
     e.add_argument("--seed", type=int, default=0, help="random seed (encoder phase, jitter, faults)")
@@ -1152,6 +1192,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--setpoint-trace",
         metavar="FILE",
         help="at exit, write every position setpoint received (flight time, sender's time_boot_ms) as JSON",
+    )
+    e.add_argument(
+        "--rc-takeover-at",
+        type=float,
+        metavar="S",
+        help="the pilot flips the RC mode switch at S s of flight: PX4 leaves offboard (or any mode) for --rc-mode",
+    )
+    e.add_argument(
+        "--rc-mode", choices=["position", "altitude"], default="position", help="the RC switch's mode (position)"
     )
     e.add_argument(
         "--link-delay-ms",
@@ -1294,6 +1343,8 @@ def build_parser() -> argparse.ArgumentParser:
 EXTRA_OF = {
     "rerun": "view",
     "pymavlink": "emulators",
+    "numba": "emulators",
+    "llvmlite": "emulators",
     "scipy": "bench",
     "matplotlib": "bench",
     "httpx": "bench",

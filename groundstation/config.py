@@ -52,6 +52,13 @@ class Config:
     #: what the vehicle does when the encoder link drops in flight: continue (fly the plan, detection off,
     #: warn), hold (PX4 Hold), land
     on_encoder_loss: str = "continue"
+    #: no encoder frame for this long [ms] on an open port is an encoder loss (a board hung with its port
+    #: open, its USB bridge still enumerated): the on_encoder_loss action runs and /health says so. 0: the
+    #: larger of 10 frame periods at the board's rate and 50 ms (longer than this host's own wake-up stalls)
+    encoder_stall_ms: float = 0.0
+    #: what the vehicle does when the store or the raw log cannot be written (disk full, read-only,
+    #: locked): continue (records kept in memory and written when the store works again), hold, land
+    on_store_failure: str = "continue"
     #: the board's frame rate [Hz] and encoder PPR the station sets on connect when its hello differs
     #: (0: leave the board as it is)
     board_rate: int = 0
@@ -204,6 +211,10 @@ def load_with_origins(
             origins[key] = Origin(layer, detail[layer])
     if cfg.on_encoder_loss not in ("continue", "hold", "land"):
         raise ConfigError(f"on_encoder_loss must be continue, hold or land, got {cfg.on_encoder_loss!r}")
+    if cfg.on_store_failure not in ("continue", "hold", "land"):
+        raise ConfigError(f"on_store_failure must be continue, hold or land, got {cfg.on_store_failure!r}")
+    if not 0.0 <= cfg.encoder_stall_ms <= 60_000.0:
+        raise ConfigError(f"encoder_stall_ms must be 0 (automatic) .. 60000 ms, got {cfg.encoder_stall_ms!r}")
     if cfg.on_shutdown not in ("hold", "land", "none"):
         raise ConfigError(f"on_shutdown must be hold, land or none, got {cfg.on_shutdown!r}")
     if cfg.viewer not in ("none", "rrd", "native", "web"):

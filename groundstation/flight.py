@@ -48,7 +48,9 @@ from groundstation.io.bus import Bus, BusSink, NullBus
 from groundstation.io.link import LinkEvent
 from groundstation.io.store import Store
 from groundstation.io.viewer import RecordingBus
+from groundstation.recorder import Recorder, Ref
 from groundstation.service import EncoderService, Sink, StageStamps
+from groundstation.supervisor import Supervisor
 
 log = logging.getLogger("tombo.flight")
 
@@ -65,6 +67,23 @@ MAVLINK_STALE_S = 1.5
 OFFBOARD_LOSS_S = 1.0
 #: Detection -> setpoint-handed latencies kept for the histogram on the bus and in /status.
 LATENCY_WINDOW = 1000
+#: How often the store watch writes records kept while the store failed, and looks at the raw log [s].
+STORE_WATCH_S = 0.5
+#: The flight modes (MAVSDK's names) each command of this station leads to, PX4's own next steps
+#: included (a takeover is a change to any other mode): Takeoff ends in Hold, Return in Land, and
+#: MAVSDK's offboard stop (before Hold, Land, Return) switches to Hold.
+MODES_AFTER: dict[str, frozenset[str]] = {
+    "takeoff": frozenset({"TAKEOFF", "HOLD", "READY"}),
+    "start_offboard": frozenset({"OFFBOARD"}),
+    "hold": frozenset({"HOLD", "READY"}),
+    "land": frozenset({"HOLD", "READY", "LAND"}),
+    "rtl": frozenset({"HOLD", "READY", "RETURN_TO_LAUNCH", "LAND"}),
+}
+#: Commands the station does not send while the vehicle is someone else's (the pilot's, PX4's, another
+#: ground station's), until an operator's ``start`` hands it back.
+TAKES_THE_VEHICLE = frozenset({"arm", "takeoff", "start_offboard"})
+#: Manual modes: a change to one of them comes from the RC transmitter's mode switch.
+RC_MODES = frozenset({"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE"})
 
 
 class MissionError(GroundStationError):
@@ -93,9 +112,21 @@ class Commander:
         self.incident = incident
         self._lock = asyncio.Lock()
         self.failures = 0
+        #: the modes this station's last mode command leads to (None: it has commanded none)
+        self.expected_modes: frozenset[str] | None = None
+        #: why the vehicle is not this station's to command (a takeover), until an operator's start
+        self.hands_off: str | None = None
 
     async def run(self, cmd: Command) -> None:
+        if self.hands_off is not None and cmd.name in TAKES_THE_VEHICLE:
+            raise AutopilotCommandError(
+                cmd.name, f"not sent: {self.hands_off}; an operator's start (tombo-gs command start) hands it back"
+            )
         async with self._lock:
+            if self.hands_off is not None and cmd.name in TAKES_THE_VEHICLE:
+                raise AutopilotCommandError(cmd.name, f"not sent: {self.hands_off}")
+            if cmd.name in MODES_AFTER:
+                self.expected_modes = MODES_AFTER[cmd.name]
             tries = SAFETY_TRIES if cmd.safety else 1
             for attempt in range(1, tries + 1):
                 try:
@@ -166,10 +197,20 @@ class HILService:
         # The tap (store + bus of detections) comes first among the sinks: an event is in SQLite before
         # anyone hears of it. The reaction itself does not wait for any sink (``_on_detection``).
         self.encoder = EncoderService(
-            cfg, [_EventTap(self), BusSink(self.bus), *(sinks or [])], on_detection=self._on_detection
+            cfg,
+            [_EventTap(self), BusSink(self.bus), *(sinks or [])],
+            on_detection=self._on_detection,
+            on_link=self._on_encoder_lost,
         )
         self.commander = Commander(bridge, self.incident)
+        self.supervisor = Supervisor()
         bridge.on_motor_commands = self.encoder.autopilot_commands
+        bridge.on_mode = self._on_mode
+        bridge.on_task_died = self._on_bridge_task_died
+        #: each takeover: (monotonic s, old mode, new mode, who asked)
+        self.takeovers: list[tuple[float, str, str, str]] = []
+        #: each failsafe command sent: (monotonic s it was handed to the commander, action, reason)
+        self.failsafes: list[tuple[float, str, str]] = []
         self.link_recoveries = 0
         self.reactions: list[ReactionRecord] = []
         self.latencies_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
@@ -178,14 +219,14 @@ class HILService:
         self.flight, self.flight_id, resumed = store.open_flight(
             flight_id or time.strftime("%Y%m%d-%H%M%S"), cfg.vehicle_id, cfg.raw_log
         )
+        self.records = Recorder(store, self.flight, on_failure=self._store_failed)
         if resumed:
             log.warning(
                 "flight %s was never closed (the service before this one was killed or crashed): recording goes on "
                 "in it",
                 self.flight_id,
             )
-            store.add_link_incident(self.flight, "service", "restarted", "the previous service stopped without "
-                                    "closing the flight")  # fmt: skip
+            self.records.add_incident("service", "restarted", "the previous service stopped without closing the flight")
         self._pending: dict[int, tuple[list[float], Output, StageStamps]] = {}  # id(event) -> hot-path result
         #: id(bearing) -> where the vehicle was and what the sequencer made of it
         self._pending_bearings: dict[int, tuple[list[float], Output]] = {}
@@ -215,7 +256,8 @@ class HILService:
         )
 
     def incident(self, link: str, kind: str, detail: str) -> None:
-        self.store.add_link_incident(self.flight, link, kind, detail)
+        """Recorded after whatever answered it: kept in memory while the store fails, then on the bus."""
+        self.records.add_incident(link, kind, detail)
         self.bus.publish("health", {"ok": False, "link": link, "kind": kind, "detail": detail})
 
     # --- the hot path -----------------------------------------------------------------------
@@ -275,7 +317,7 @@ class HILService:
         setpoint was handed over (monotonic ns), or None. A refused setpoint is a notice: the keep-alive
         stream resends the sequencer's latest within a period."""
         handed = None
-        if out.setpoint is not None:
+        if out.setpoint is not None and self.commander.hands_off is None:
             try:
                 handed = self.bridge.send_setpoint(out.setpoint)
             except AutopilotCommandError as exc:
@@ -285,7 +327,7 @@ class HILService:
 
     def _store_and_publish(
         self,
-        event_id: int | None,
+        event_id: Ref | None,
         mode: str,
         plan: Plan,
         t_s: float,
@@ -295,11 +337,11 @@ class HILService:
     ) -> None:
         """A reaction into the store (with the obstacle it planned round) and onto reaction/setpoint."""
         wps = [[float(v) for v in w] for w in plan.waypoints]
-        self.store.add_reaction(self.flight, event_id, mode, wps, plan.hold, plan.reason)
+        self.records.add_reaction(event_id, mode, wps, plan.hold, plan.reason)
         obstacle = None if plan.obstacle is None else [float(v) for v in plan.obstacle.position]
         if plan.obstacle is not None:
             ob = plan.obstacle
-            self.store.add_obstacle(self.flight, ob.t_s, ob.propeller, obstacle, ob.confidence, ob.hits)
+            self.records.add_obstacle(ob.t_s, ob.propeller, obstacle, ob.confidence, ob.hits)
         self.bus.publish(
             "reaction/setpoint",
             {
@@ -326,7 +368,7 @@ class HILService:
         x_c, out, stamps = self._pending.pop(id(event), (None, Output(), None))
         stages = stamps.as_ms() if stamps is not None else {}
         before = [list(row) for row in self.recent_speeds]
-        event_id = self.store.add_event(self.flight, event, position_enu=x_c, speeds=before, stages_ms=stages)
+        event_id = self.records.add_event(event, x_c, before, stages)
         self._own(self._complete_speeds_later(event_id, event.t_s, before))
         if stages.get("handed") is not None:
             self.latencies_ms.append(stages["handed"] - stages["detected"])  # type: ignore[operator]
@@ -371,7 +413,7 @@ class HILService:
     def _publish_latency(self) -> None:
         self.bus.publish("detector/latency", {"stage": "detected->handed", **self.latency_summary()})
 
-    async def _complete_speeds_later(self, event_id: int, t_s: float, before: list[list[float]]) -> None:
+    async def _complete_speeds_later(self, event_id: Ref, t_s: float, before: list[list[float]]) -> None:
         """Store the window once the board's clock has passed SPEEDS_AFTER_S after the detection (it can
         lag the wall clock); checked every 0.1 s for 3 s, then stored with what there is."""
         for _ in range(30):
@@ -381,7 +423,7 @@ class HILService:
             await asyncio.sleep(0.1)
         last = before[-1][0] if before else -math.inf
         after_rows = [list(r) for r in self.recent_speeds if r[0] > max(t_s, last)]
-        self.store.set_event_speeds(event_id, before + after_rows)
+        self.records.set_event_speeds(event_id, before + after_rows)
 
     # --- tasks ------------------------------------------------------------------------------
 
@@ -426,7 +468,12 @@ class HILService:
                 try:
                     await self.commander.run(cmd)
                 except AutopilotCommandError as exc:
-                    nxt = self.sequencer.command_failed(cmd, str(exc.result), self.view())
+                    why = str(exc.result)
+                    said = self.bridge.last_status_text
+                    if said is not None and time.monotonic() - said[0] < 5.0:
+                        why += f" (PX4: {said[1]})"
+                    log.error("%s refused: %s", cmd.name, why)
+                    nxt = self.sequencer.command_failed(cmd, why, self.view())
                     break
             out = nxt if nxt is not None else self.sequencer.commands_done(self.view())
 
@@ -453,8 +500,14 @@ class HILService:
             raise MissionError(self.failure or "mission failed")
 
     def start_mission(self, preflight_first: bool = True) -> asyncio.Task[None]:
+        """Fly the mission (an operator's ``start``, or the session's own at its start). After a takeover
+        this is what hands the vehicle back to the station."""
         if self.sequencer.flying or (self._mission_task is not None and not self._mission_task.done()):
             raise CommandRefused(f"a mission is already flying ({self.sequencer.state}): abort it first")
+        if self.commander.hands_off is not None:
+            log.warning("the operator's start hands the vehicle back to the station (%s)", self.commander.hands_off)
+            self.commander.hands_off = None
+        self.commander.expected_modes = frozenset({self.bridge.telemetry.flight_mode})
         self._mission_task = asyncio.get_running_loop().create_task(self.fly_mission(preflight_first), name="mission")
         return self._mission_task
 
@@ -468,30 +521,140 @@ class HILService:
             "steps": [step_table(step) for step in seq.steps],
             "reached": len(seq.reached),
             "failure": self.failure,
+            "hands_off": self.commander.hands_off,
         }
 
     async def abort(self, reason: str = "abort") -> None:
         out = self.sequencer.abort(reason)
         log.warning("%s", out.notices[0])
-        self.incident("mission", "aborted", reason)
-        await self.commander.run(out.commands[0])
+        try:
+            await self.commander.run(out.commands[0])
+        finally:
+            self.incident("mission", "aborted", reason)
 
     async def failsafe(self, action: str, reason: str) -> None:
-        """The configured action for a lost link: hold, land or continue (logged and stored either way)."""
-        self.incident("failsafe", action, reason)
-        if action == "continue":
-            log.warning("%s: keeping the plan (failsafe action continue)", reason)
+        """The configured action for a lost link or a failing part: hold, land or continue. The command
+        goes out first; the incident is recorded once it was acknowledged or had failed every try. While
+        the vehicle is someone else's (a takeover) the station commands nothing: it only records."""
+        if action == "continue" or self.commander.hands_off is not None:
+            why = "failsafe action continue" if action == "continue" else f"hands off: {self.commander.hands_off}"
+            log.warning("%s: keeping the plan (%s)", reason, why)
+            self.incident("failsafe", "continue" if action == "continue" else "hands_off", f"{reason}; {why}")
             return
         log.warning("%s: commanding %s", reason, action)
+        self.failsafes.append((time.monotonic(), action, reason))
         self.sequencer.abort(reason)
-        await self.commander.run(Command(action))
+        try:
+            await self.commander.run(Command(action))
+        finally:
+            self.incident("failsafe", action, reason)
 
-    # --- watchdogs --------------------------------------------------------------------------
+    def _run_failsafe(self, action: str, reason: str) -> None:
+        """``failsafe`` as an owned task, from a callback (a link event, a task's death)."""
+        self._own(self._failsafe_quietly(action, reason))
+
+    async def _failsafe_quietly(self, action: str, reason: str) -> None:
+        # A command that failed every try is logged and stored by the commander; the task ends there.
+        with contextlib.suppress(AutopilotCommandError):
+            await self.failsafe(action, reason)
+
+    def _on_encoder_lost(self, event: LinkEvent) -> None:
+        """The hot hand-off of a lost or stalled board: the encoder-loss action starts before any sink
+        records the loss."""
+        action = self.cfg.on_encoder_loss
+        log.warning("encoder link %s during flight: detection is OFF until it returns (action %s)", event.kind, action)
+        self._run_failsafe(action, f"encoder link {event.kind}: {event.detail}")
+
+    def _store_failed(self, reason: str) -> None:
+        action = self.cfg.on_store_failure
+        self.bus.publish("health", {"ok": False, "link": "store", "kind": "failing", "detail": reason})
+        if action != "continue":
+            self._run_failsafe(action, f"the store cannot be written ({reason})")
+
+    # --- who flies the vehicle --------------------------------------------------------------
+
+    def _on_mode(self, old: str, new: str) -> None:
+        """PX4's flight mode changed. A change this station did not command while it flies the vehicle
+        (a mission, or offboard) is a takeover: the RC switch, another ground station's SET_MODE or
+        DO_SET_MODE, or one of PX4's failsafes. The station then stops commanding at once, ends the
+        mission, never switches back to offboard and never arms by itself until an operator's start."""
+        expected = self.commander.expected_modes
+        ours = expected is not None and new in expected
+        flying = self.sequencer.flying or self.bridge.offboard_active
+        if ours or not flying or self.commander.hands_off is not None:
+            log.info("flight mode %s -> %s", old, new)
+            return
+        who = self._who_changed_mode(new)
+        now = time.monotonic()
+        self.commander.hands_off = f"PX4 left {old} for {new}, not at this station's command ({who})"
+        self.bridge.release()  # no more setpoints: the vehicle is not ours
+        out = self.sequencer.hand_over(self.commander.hands_off)
+        self.takeovers.append((now, old, new, who))
+        log.warning(
+            "%s: the station has stopped commanding and ended the mission; `tombo-gs command start` flies it again",
+            self.commander.hands_off,
+        )
+        for notice in out.notices[1:]:
+            log.info("%s", notice)
+        self.incident("autopilot", "takeover", f"mode {old} -> {new}; asked by {who}")
+
+    def _who_changed_mode(self, new: str) -> str:
+        text = self.bridge.last_status_text
+        if text is not None and time.monotonic() - text[0] < 3.0:
+            return f"PX4: {text[1]!r}"
+        if new in RC_MODES:
+            return "the RC transmitter's mode switch"
+        if self.bridge.telemetry_age_s() > MAVLINK_STALE_S:
+            return "PX4, during a MAVLink silence (its data-link failsafe?)"
+        return "another ground station, or a PX4 failsafe that sent no message"
+
+    # --- tasks and watchdogs ----------------------------------------------------------------
+
+    def _on_bridge_task_died(self, name: str, error: BaseException) -> None:
+        """A telemetry stream of the bridge ended: what the station sees of the vehicle is incomplete."""
+        self.incident("autopilot", "task_died", f"{name}: {error!r}")
+        self._run_failsafe("hold", f"the autopilot bridge's {name} stream died ({error!r})")
+
+    def _task_died(self, action: str) -> Callable[[str, BaseException], None]:
+        def answer(name: str, error: BaseException) -> None:
+            if action == "none":
+                self.incident("service", "task_died", f"{name}: {error!r}; nothing it guarded")
+                return
+            self._run_failsafe(action, f"the service's {name} task died ({error!r})")
+
+        return answer
+
+    async def _watch_store(self, stop: asyncio.Event) -> None:
+        """Writes the records kept while the store failed, and reports a raw log that cannot be written
+        (logged once per few seconds with what it is losing)."""
+        raw = self.encoder.link.raw_log
+        reported: tuple[float, int] = (0.0, 0)
+        while not stop.is_set():
+            if self.records.pending:
+                self.records.flush()
+            if raw is not None and raw.failing is not None:
+                now = time.monotonic()
+                if reported[0] == 0.0:
+                    self.incident("raw_log", "failing", f"{raw.path}: {raw.failing}")
+                    self._store_failed(f"raw log {raw.path}: {raw.failing}")
+                if now - reported[0] >= 5.0:
+                    log.error(
+                        "the raw log %s cannot be written (%s): %d chunks (%d bytes) missing from it; detection goes "
+                        "on — free the disk (df -h %s)",
+                        raw.path, raw.failing, raw.chunks_lost, raw.bytes_lost, raw.path.parent,
+                    )  # fmt: skip
+                    reported = (now, raw.chunks_lost)
+            elif raw is not None and reported[0] != 0.0:
+                log.warning("the raw log %s is written again; %d chunks are missing from it", raw.path, raw.chunks_lost)
+                self.incident("raw_log", "restored", f"{raw.path}: {raw.chunks_lost} chunks missing")
+                reported = (0.0, 0)
+            await asyncio.sleep(STORE_WATCH_S)
 
     async def _watch_autopilot_link(self, stop: asyncio.Event) -> None:
         """Failsafe: MAVLink silence (telemetry stops) is recorded after ``mavlink_silence_s``; when the link
         returns after more than PX4's offboard-loss time, command Hold, since whatever the vehicle did
-        meanwhile (PX4 left offboard) is unknown; a silence of ``mavlink_land_after_s`` commands Land."""
+        meanwhile (PX4 left offboard) is unknown; a silence of ``mavlink_land_after_s`` commands Land. The
+        commands go out before anything is recorded; a vehicle someone else flies is left to them."""
         silence_s, land_after_s = self.cfg.mavlink_silence_s, self.cfg.mavlink_land_after_s
         lost_at: float | None = None
         landing = False
@@ -502,41 +665,31 @@ class HILService:
                 lost_at = loop.time() - age
                 landing = False
                 log.warning("MAVLink silent for %.2f s: recording, will command Hold when it returns", age)
-                self.store.add_link_incident(self.flight, "mavlink", "silence", f"no telemetry for {age:.2f} s")
+                self.records.add_incident("mavlink", "silence", f"no telemetry for {age:.2f} s")
                 self.bus.publish("health", {"ok": False, "link": "mavlink silent"})
             elif lost_at is not None and not landing and loop.time() - lost_at >= land_after_s:
                 landing = True
                 log.error("MAVLink silent for %.0f s: commanding Land (mavlink_land_after_s)", land_after_s)
-                self.incident("failsafe", "land", f"MAVLink silent for {land_after_s:.0f} s")
-                self.sequencer.abort("MAVLink silent")
-                self._own(self._land_blind())
+                self._run_failsafe("land", f"MAVLink silent for {land_after_s:.0f} s")
             elif lost_at is not None and age < silence_s / 2:
                 down = loop.time() - lost_at
                 self.link_recoveries += 1
                 lost_at = None
-                if landing or down < OFFBOARD_LOSS_S or not self.bridge.offboard_active:
-                    # A short gap (PX4 still flew our setpoints), a landing under way, or PX4 in a mode of its
-                    # own (takeoff, land, hold): a Hold now would cut a takeoff or a landing short.
-                    why = "landing" if landing else ("short" if down < OFFBOARD_LOSS_S else "not offboard")
+                hands_off = self.commander.hands_off is not None
+                if landing or down < OFFBOARD_LOSS_S or not self.bridge.offboard_active or hands_off:
+                    # A short gap (PX4 still flew our setpoints), a landing under way, PX4 in a mode of its
+                    # own (takeoff, land, hold), or a vehicle someone else flies: a Hold now would cut a
+                    # takeoff or a landing short, or fight the pilot.
+                    why = (
+                        "landing" if landing else "short" if down < OFFBOARD_LOSS_S else
+                        "hands off" if hands_off else "not offboard"
+                    )  # fmt: skip
                     log.warning("MAVLink back after %.2f s (%s): no action", down, why)
-                    self.store.add_link_incident(
-                        self.flight, "mavlink", "restored", f"back after {down:.2f} s; {why}, no action"
-                    )
+                    self.records.add_incident("mavlink", "restored", f"back after {down:.2f} s; {why}, no action")
                     continue
                 log.warning("MAVLink back after %.1f s: commanding Hold", down)
-                self.store.add_link_incident(self.flight, "mavlink", "restored", f"back after {down:.1f} s; Hold")
-                self.sequencer.abort("MAVLink link lost and back")
-                # A Hold that fails every try is logged and stored as an incident by the commander; the
-                # watchdog goes on watching the link.
-                with contextlib.suppress(AutopilotCommandError):
-                    await self.commander.run(Command("hold"))
+                await self._failsafe_quietly("hold", f"MAVLink link lost for {down:.1f} s and back")
             await asyncio.sleep(0.05)
-
-    async def _land_blind(self) -> None:
-        """A Land sent into a silent link: the commander retries it, logs every failed try and stores the
-        incident after the last; nothing is left to do with the error here but not end the task on it."""
-        with contextlib.suppress(AutopilotCommandError):
-            await self.commander.run(Command("land"))
 
     async def _publish_state(self, stop: asyncio.Event, rate_hz: float = 60.0) -> None:
         """State at ``rate_hz`` on a fixed schedule (sleeping to the next tick, not for a period, so the
@@ -563,12 +716,17 @@ class HILService:
 
     async def run(self, stop: asyncio.Event, exit_after_mission: bool = True) -> None:
         """Fly the mission while the encoder path runs; with ``exit_after_mission`` False (``tombo-gs run``)
-        keep watching after it (or with no mission at all) until ``stop``. An encoder task that dies runs
-        the ``on_encoder_loss`` action; a mission that fails raises MissionError after Hold."""
-        encoder = asyncio.create_task(self.encoder.run(stop), name="encoder")
-        publisher = asyncio.create_task(self._publish_state(stop), name="state publisher")
-        watchdog = asyncio.create_task(self._watch_autopilot_link(stop), name="mavlink watchdog")
-        stopper = asyncio.create_task(stop.wait(), name="stop")
+        keep watching after it (or with no mission at all) until ``stop``. Every long-lived task is the
+        supervisor's: one that dies runs the failsafe of what it guarded (the encoder path the
+        ``on_encoder_loss`` action, the MAVLink watchdog Hold, the store watch ``on_store_failure``); a
+        mission that fails raises MissionError after Hold."""
+        sup = self.supervisor
+        sup.stop_event = stop
+        encoder = sup.start("encoder", self.encoder.run(stop), self._task_died(self.cfg.on_encoder_loss))
+        sup.start("state publisher", self._publish_state(stop), self._task_died("none"))
+        sup.start("mavlink watchdog", self._watch_autopilot_link(stop), self._task_died("hold"))
+        sup.start("store watch", self._watch_store(stop), self._task_died(self.cfg.on_store_failure))
+        stopper = asyncio.get_running_loop().create_task(stop.wait(), name="stop")
         self.bus.serve_status(lambda: ServiceAdapter(self).status())
         mission = self.start_mission() if self.sequencer.steps else None
         try:
@@ -576,10 +734,8 @@ class HILService:
             while True:
                 done, _ = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
                 if encoder in done:
-                    exc = None if encoder.cancelled() else encoder.exception()
-                    if exc is not None:
-                        log.error("encoder path died: %r", exc)
-                        await self.failsafe(self.cfg.on_encoder_loss, f"encoder task died ({exc!r})")
+                    # its death ran the encoder-loss action (the supervisor); the flight cannot be watched
+                    await asyncio.sleep(0)
                     break
                 if stopper in done:
                     break
@@ -596,16 +752,22 @@ class HILService:
             raise
         finally:
             stop.set()
-            for task in (self._mission_task, publisher, watchdog, stopper):
-                if task is not None and not task.done():
-                    task.cancel()
-            await asyncio.gather(encoder, publisher, watchdog, stopper, return_exceptions=True)
+            if self._mission_task is not None and not self._mission_task.done():
+                self._mission_task.cancel()
+            stopper.cancel()
+            await sup.stop()
+            await asyncio.gather(stopper, return_exceptions=True)
             if self._mission_task is not None:
                 await asyncio.gather(self._mission_task, return_exceptions=True)
             self.encoder.drain()
             if self._tasks:  # commands in flight finish; the speed windows are stored with what there is
                 await asyncio.wait(set(self._tasks), timeout=2 * SAFETY_TRIES * SAFETY_RETRY_S + 6.0)
-            self.store.end_flight(self.flight)
+            self.records.end_flight()
+            if not self.records.flush():
+                log.error(
+                    "the store %s still cannot be written at the end of the flight: %d records are lost (%s)",
+                    self.store.path, self.records.pending, self.records.failing,
+                )  # fmt: skip
 
 
 #: How long preflight waits for the vehicle's state checks to pass by themselves [s]: PX4's estimator
@@ -650,17 +812,9 @@ class _EventTap:
         self.hil._record_detection(event)
 
     def on_link(self, event: LinkEvent) -> None:
-        if event.kind != "disconnected":
-            return
-        hil = self.hil
-        action = hil.cfg.on_encoder_loss
-        detail = f"{event.detail}; action {action}"
-        log.warning("encoder link lost during flight: detection is OFF until it returns (action %s)", action)
-        if action == "continue":
-            hil.incident("encoder", event.kind, detail)
-            return
-        hil.store.add_link_incident(hil.flight, "encoder", event.kind, detail)
-        hil._own(hil.failsafe(action, "encoder link lost"))
+        """Recorded only: the encoder-loss action was started by the hot hand-off before this ran."""
+        if event.kind in ("disconnected", "stalled", "resumed"):
+            self.hil.incident("encoder", event.kind, f"{event.detail}; action {self.hil.cfg.on_encoder_loss}")
 
 
 class ServiceAdapter:
@@ -688,6 +842,8 @@ class ServiceAdapter:
             "detections": len(h.encoder.stats.events),
             "latency": {"last_stages_ms": last, "detected_to_handed": h.latency_summary()},
             "command_failures": h.commander.failures,
+            "hands_off": h.commander.hands_off,
+            "store": h.records.as_dict(),
         }
 
     def health(self) -> dict[str, Any]:
@@ -695,18 +851,40 @@ class ServiceAdapter:
         h = self.hil
         link = h.encoder.link.stats
         age = h.bridge.telemetry_age_s()
+        silence = h.encoder.silence_s()
+        if not link.connected:
+            encoder_link = {"ok": False, "detail": "not connected"}
+        elif h.encoder.stalled_since_s is not None and silence is not None:
+            encoder_link = {"ok": False, "detail": f"no encoder frames for {silence * 1e3:.0f} ms ({link.url})"}
+        else:
+            encoder_link = {"ok": True, "detail": link.url}
         checks: dict[str, dict[str, Any]] = {
-            "encoder_link": {"ok": bool(link.connected), "detail": link.url if link.connected else "not connected"},
+            "encoder_link": encoder_link,
             "mavlink": {
                 "ok": age < MAVLINK_STALE_S,
                 "detail": f"telemetry {age:.2f} s old" if age != math.inf else "no telemetry yet",
             },
         }
+        rec = h.records
+        raw = h.encoder.link.raw_log
         try:
             h.store.db.execute("SELECT 1").fetchone()
             checks["store"] = {"ok": True, "detail": str(h.store.path)}
         except Exception as exc:  # a closed or broken database is what this check is for
             checks["store"] = {"ok": False, "detail": f"{type(exc).__name__}: {exc}"}
+        if rec.failing is not None:
+            checks["store"] = {
+                "ok": False,
+                "detail": f"cannot be written ({rec.failing}): {rec.pending} records kept in memory",
+            }
+        if raw is not None and raw.failing is not None:
+            checks["raw_log"] = {
+                "ok": False,
+                "detail": f"cannot be written ({raw.failing}): {raw.chunks_lost} chunks missing",
+            }
+        if h.supervisor.deaths:
+            d = h.supervisor.deaths[-1]
+            checks["tasks"] = {"ok": False, "detail": f"{len(h.supervisor.deaths)} died; last {d.name}: {d.error!r}"}
         last_t = h.encoder.pipeline.speed.last_t_s
         checks["detector"] = {
             "ok": last_t is not None,

@@ -105,6 +105,23 @@ class ServiceStats:
 
 #: Damaged input from the board is logged at most this often [s], with counts by kind.
 BAD_INPUT_LOG_S = 5.0
+#: The automatic stall threshold: this many frame periods at the board's rate, and never less than
+#: STALL_MIN_S (this host's own event-loop stalls reach tens of ms under load; a board is not hung then).
+STALL_PERIODS = 10
+STALL_MIN_S = 0.05
+#: How often the stall watch looks at the age of the newest frame [s]: a frozen board is noticed within
+#: the threshold plus this.
+STALL_CHECK_S = 0.005
+#: The board's rate assumed before its hello says (the seed's 50 Hz: the longest automatic threshold).
+ASSUMED_RATE_HZ = 50
+
+
+def stall_threshold_s(encoder_stall_ms: float, rate_hz: float | None) -> float:
+    """The silence [s] after which an open port counts as a lost board: the configured one, or the larger
+    of STALL_PERIODS frame periods and STALL_MIN_S."""
+    if encoder_stall_ms > 0.0:
+        return encoder_stall_ms / 1000.0
+    return max(STALL_PERIODS / float(rate_hz or ASSUMED_RATE_HZ), STALL_MIN_S)
 
 
 class EncoderService:
@@ -117,7 +134,10 @@ class EncoderService:
         *,
         keep_timings: bool = False,
         on_detection: DetectionHandler | None = None,
+        on_link: Callable[[LinkEvent], None] | None = None,
     ) -> None:
+        """``on_detection`` and ``on_link`` are the hot hand-offs: a detection, and a lost or stalled board,
+        reach them before any sink (the store, the bus) hears of it."""
         self.cfg = cfg
         self.pipeline = EncoderPipeline(
             make_detector(cfg.detector, **cfg.detector_params), window_s=cfg.window_ms / 1000.0, ppr=cfg.ppr
@@ -131,6 +151,15 @@ class EncoderService:
         self.first_seq: int | None = None  # board seq of the first and last frame seen (benchmarks count loss)
         self.last_seq: int | None = None
         self.on_detection = on_detection
+        self.on_link = on_link
+        #: monotonic time [s] of the newest chunk that held frames (None: none on this connection yet)
+        self.last_frame_mono_s: float | None = None
+        self._connected_mono_s: float | None = None
+        #: when the board went silent on an open port (monotonic s), while it is
+        self.stalled_since_s: float | None = None
+        self.stalls = 0
+        #: the board's frame rate from its hello (None until one arrives)
+        self.board_rate_hz: int | None = None
         self._board_asked = False  # a SET_RATE/SET_PPR went out on this connection
         self._index_asked = False  # an INDEX_ENABLE went out on this connection
         #: results waiting for the sinks; drained by ``drain`` after the hot path of their chunk
@@ -159,6 +188,10 @@ class EncoderService:
         frames = self.pipeline.decoder.feed(chunk.data)
         decoded_ns = time.monotonic_ns()
         self.stats.chunks += 1
+        if frames:
+            if self.stalled_since_s is not None:
+                self._resumed(decoded_ns / 1e9)
+            self.last_frame_mono_s = decoded_ns / 1e9
         newest_board_s: float | None = None
         for frame in frames:
             if type(frame.body) is not Counts:
@@ -182,6 +215,56 @@ class EncoderService:
                 asyncio.get_running_loop().call_soon(self.drain)
             except RuntimeError:  # no loop (a replay feeding chunks by hand): feed the sinks now
                 self.drain()
+
+    # --- a board that goes silent with its port open ------------------------------------------
+
+    def stall_threshold_s(self) -> float:
+        return stall_threshold_s(self.cfg.encoder_stall_ms, self.board_rate_hz)
+
+    def silence_s(self, now_s: float | None = None) -> float | None:
+        """How long the open port has sent no frame [s] (None: not connected)."""
+        if not self.link.stats.connected or self._connected_mono_s is None:
+            return None
+        now_s = time.monotonic() if now_s is None else now_s
+        return now_s - (self.last_frame_mono_s or self._connected_mono_s)
+
+    def check_stall(self, now_s: float | None = None) -> None:
+        """A connected board that has sent no frame for the stall threshold is an encoder loss: a
+        ``stalled`` link event, to the hot hand-off first and then the sinks. (The port raises nothing:
+        a hung ESP32 behind an enumerated USB bridge just stops talking.)"""
+        silence = self.silence_s(now_s)
+        if self.stalled_since_s is not None or silence is None:
+            return
+        threshold = self.stall_threshold_s()
+        if silence < threshold:
+            return
+        now = time.monotonic() if now_s is None else now_s
+        self.stalled_since_s = now - silence
+        self.stalls += 1
+        detail = f"no encoder frames for {silence * 1e3:.0f} ms (stall threshold {threshold * 1e3:.0f} ms)"
+        log.warning("board on %s stopped sending with its port open: %s", self.link.url, detail,
+                    extra={"url": self.link.url})  # fmt: skip
+        self._handle_link(LinkEvent("stalled", detail, time.time_ns()))
+
+    def _resumed(self, now_s: float) -> None:
+        """Frames again after a stall: the same recovery as a replug (speed windows restarted, the
+        board's clock taken anew, its hello asked for)."""
+        assert self.stalled_since_s is not None
+        silent = now_s - self.stalled_since_s
+        self.stalled_since_s = None
+        self.pipeline.reset_stream()
+        self._clock_pair = None
+        self._board_asked = False
+        self._index_asked = False
+        log.info("board on %s sends again after %.0f ms: speed windows restarted", self.link.url, silent * 1e3,
+                 extra={"url": self.link.url})  # fmt: skip
+        self._handle_link(LinkEvent("resumed", f"frames again after {silent * 1e3:.0f} ms of silence", time.time_ns()))
+        self.send(HelloRequest())
+
+    async def _watch_stall(self) -> None:
+        while True:
+            await asyncio.sleep(STALL_CHECK_S)
+            self.check_stall()
 
     def _report_bad_input(self) -> None:
         """Damaged frames and speed restarts, logged at most once per BAD_INPUT_LOG_S with what kind: a
@@ -266,6 +349,7 @@ class EncoderService:
                 )
             return
         if isinstance(body, Hello):
+            self.board_rate_hz = body.rate_hz or None
             wrong = [
                 (name, want, have)
                 for name, want, have in (("rate", cfg.board_rate, body.rate_hz), ("PPR", cfg.board_ppr, body.ppr))
@@ -295,8 +379,17 @@ class EncoderService:
             self.send(HelloRequest())  # the hello after it says what the board runs now
 
     def _handle_link(self, event: LinkEvent) -> None:
+        if self.on_link is not None and event.kind in ("disconnected", "stalled"):
+            self.on_link(event)  # the failsafe's command before any sink records anything
         self.drain()  # the frames before a link change reach the sinks before the change does
+        if event.kind == "disconnected":
+            self._connected_mono_s = None
+            self.last_frame_mono_s = None
+            self.stalled_since_s = None
         if event.kind == "connected":
+            self._connected_mono_s = time.monotonic()
+            self.last_frame_mono_s = None
+            self.stalled_since_s = None
             self._board_asked = False
             self._index_asked = False
             if self.link.stats.connects > 1:
@@ -310,16 +403,18 @@ class EncoderService:
 
     async def run(self, stop: asyncio.Event) -> ServiceStats:
         async with self.link:
-            reader = asyncio.create_task(self._read())
-            stopper = asyncio.create_task(stop.wait())
-            done, _ = await asyncio.wait({reader, stopper}, return_when=asyncio.FIRST_COMPLETED)
-            for task in (reader, stopper):
+            reader = asyncio.create_task(self._read(), name="encoder reader")
+            stall_watch = asyncio.create_task(self._watch_stall(), name="encoder stall watch")
+            stopper = asyncio.create_task(stop.wait(), name="encoder stop")
+            done, _ = await asyncio.wait({reader, stall_watch, stopper}, return_when=asyncio.FIRST_COMPLETED)
+            for task in (reader, stall_watch, stopper):
                 task.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
                     await task
             self.drain()  # nothing decoded is lost at shutdown
-            if reader in done and reader.exception() is not None:
-                raise reader.exception()  # type: ignore[misc]
+            for task in (reader, stall_watch):
+                if task in done and task.exception() is not None:
+                    raise task.exception()  # type: ignore[misc]
         return self.stats
 
     async def _read(self) -> None:

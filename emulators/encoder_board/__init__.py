@@ -915,6 +915,15 @@ class PhysicsClockedBoard:
         self._next_t = 0.0
         self._hello_sent = False
         self.trace = RotorTrace(flight.t_s, flight.state.rotor_angle)
+        #: a hung board (fault injection): until this flight time it sends nothing and answers nothing,
+        #: its port open all the while
+        self.frozen_until_s: float | None = None
+        self._freeze_request: float | None = None
+
+    def freeze(self, for_s: float = math.inf) -> None:
+        """Hang the board from the next physics step for ``for_s`` of flight time (inf: for good); safe
+        from another thread."""
+        self._freeze_request = for_s
 
     def angles_at(self, t_s: float) -> np.ndarray:
         return self.trace.angles_at(t_s)
@@ -939,6 +948,15 @@ class PhysicsClockedBoard:
 
     def on_physics_step(self, t_s: float) -> None:
         self.trace.add(self.flight.vehicle)
+        if self._freeze_request is not None:
+            self.frozen_until_s, self._freeze_request = t_s + self._freeze_request, None
+        if self.frozen_until_s is not None:
+            if t_s < self.frozen_until_s:
+                while self._next_t <= t_s:  # the samples it would have sent are gone
+                    self.stats.frames_stalled += 1
+                    self._next_t += self.sim.period_s
+                return
+            self.frozen_until_s = None
         if not self._hello_sent:
             self._send(self.sim.hello())
             self._hello_sent = True

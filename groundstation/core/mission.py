@@ -227,6 +227,9 @@ class Output:
 TAKEOFF_MARGIN_M = 0.1
 TAKEOFF_TIMEOUT_S = 30.0
 TAKEOFF_TRIES = 3
+#: A refused arm or takeoff is tried again this long after the refusal [s]: PX4's arming checks (the
+#: estimator, the sensors, a safety switch) take seconds to change their answer, not milliseconds.
+TAKEOFF_RETRY_S = 2.0
 #: A takeoff that left PX4's TAKEOFF mode this long after the command, still on the ground, ended there.
 TAKEOFF_STALL_S = 2.0
 GOTO_TIMEOUT_S = 60.0
@@ -237,7 +240,8 @@ class MissionSequencer:
     """Steps through a mission; the only writer of the active setpoint.
 
     Life: ``idle`` -> each step's name -> ``done``; ``abort`` -> ``aborted`` (Hold); a step that cannot
-    complete -> ``failed``. ``waiting`` is True while the shell has commands in flight: the sequencer
+    complete -> ``failed``; someone else took the vehicle (the pilot, PX4, another ground station) ->
+    ``taken_over``, with no command at all. ``waiting`` is True while the shell has commands in flight: the sequencer
     does not advance until ``commands_done`` (or ``command_failed``) says how they went.
     """
 
@@ -263,12 +267,14 @@ class MissionSequencer:
         self._step_started_s = 0.0
         self._tries = 0
         self._yaw_enu: float | None = None
+        #: a refused takeoff's next try: (when, why), sent by ``tick`` once the time has come
+        self._retry_at: tuple[float, str] | None = None
 
     # --- queries --------------------------------------------------------------------------
 
     @property
     def flying(self) -> bool:
-        return self.state not in ("idle", "done", "aborted", "failed")
+        return self.state not in ("idle", "done", "aborted", "failed", "taken_over")
 
     @property
     def step(self) -> Step | None:
@@ -297,7 +303,18 @@ class MissionSequencer:
         self.waypoints, self.goal = [], None
         self.offboard = False
         self.waiting = False
+        self._retry_at = None
         return Output(commands=[Command("hold")], notices=[f"mission aborted during {was}: {reason}"])
+
+    def hand_over(self, reason: str) -> Output:
+        """The vehicle is someone else's now: stop, with no command (a Hold would fight the pilot)."""
+        was = self.state
+        self.state = "taken_over"
+        self.waypoints, self.goal = [], None
+        self.offboard = False
+        self.waiting = False
+        self._retry_at = None
+        return Output(notices=[f"mission ended during {was}: {reason}"])
 
     def commands_done(self, v: VehicleView) -> Output:
         """The shell's commands of the last output were all acknowledged."""
@@ -320,6 +337,18 @@ class MissionSequencer:
             return Output()
         step = self.step
         elapsed = v.t_s - self._step_started_s
+        if self._retry_at is not None:
+            if v.t_s < self._retry_at[0]:
+                return Output()
+            _, why = self._retry_at
+            self._retry_at = None
+            assert isinstance(step, Takeoff)
+            self._step_started_s = v.t_s
+            self.waiting = True
+            return Output(
+                commands=[Command("arm"), Command("takeoff", step.altitude_m)],
+                notices=[f"{why}: trying again ({self._tries}/{TAKEOFF_TRIES})"],
+            )
         if isinstance(step, Takeoff):
             return self._tick_takeoff(step, v, elapsed)
         if isinstance(step, Hover):
@@ -496,11 +525,8 @@ class MissionSequencer:
             return Output(failed=f"takeoff to {step.altitude_m} m failed {self._tries} times ({why}){fix}")
         self._tries += 1
         self._step_started_s = v.t_s
-        self.waiting = True
-        return Output(
-            commands=[Command("arm"), Command("takeoff", step.altitude_m)],
-            notices=[f"{why}: again ({self._tries}/{TAKEOFF_TRIES})"],
-        )
+        self._retry_at = (v.t_s + TAKEOFF_RETRY_S, why)
+        return Output(notices=[f"{why}: trying again in {TAKEOFF_RETRY_S:.0f} s ({self._tries}/{TAKEOFF_TRIES})"])
 
     def _fly_waypoints(self, v: VehicleView) -> Output:
         out = Output()

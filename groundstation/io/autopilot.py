@@ -122,6 +122,13 @@ class AutopilotBridge:
         self.motor_commands_rx = 0
         self.motor_commands_error: str | None = None
         self.esc = EscTelemetry()
+        #: called on the event loop with (old, new) at each change of PX4's flight mode (MAVSDK's names)
+        self.on_mode: Callable[[str, str], None] | None = None
+        #: called with (task name, error) when one of the telemetry tasks ends while connected
+        self.on_task_died: Callable[[str, BaseException], None] | None = None
+        #: PX4's newest STATUSTEXT: (monotonic receipt s, text); its failsafes announce themselves there
+        self.last_status_text: tuple[float, str] | None = None
+        self._closing = False
 
     async def connect(self, timeout_s: float = 20.0, require_healthy: bool = True) -> None:
         """Connect and wait for the autopilot (and, with ``require_healthy``, for its health checks);
@@ -160,17 +167,15 @@ class AutopilotBridge:
         self.offboard = Offboard(self.system._system)
         self.tel = TelemetryAsync(self.system)
         self._tasks = [
-            asyncio.create_task(self._watch_position()),
-            asyncio.create_task(self._watch_attitude()),
-            asyncio.create_task(self._watch_armed()),
-            asyncio.create_task(self._watch_mode()),
-            asyncio.create_task(self._watch_landed()),
-            asyncio.create_task(self._watch_health()),
-            asyncio.create_task(self._watch_battery()),
-            asyncio.create_task(self._watch_rc()),
-            asyncio.create_task(self._watch_motor_commands()),
-            asyncio.create_task(self._watch_esc()),
-        ]
+            asyncio.create_task(watch(), name=watch.__name__.removeprefix("_watch_"))
+            for watch in (
+                self._watch_position, self._watch_attitude, self._watch_armed, self._watch_mode, self._watch_landed,
+                self._watch_health, self._watch_battery, self._watch_rc, self._watch_motor_commands, self._watch_esc,
+                self._watch_status_text,
+            )
+        ]  # fmt: skip
+        for task in self._tasks:
+            task.add_done_callback(self._telemetry_task_done)
         if not require_healthy:
             return
         log.info("waiting for the autopilot to be healthy")
@@ -207,7 +212,26 @@ class AutopilotBridge:
                 LANDED_STATE_WAIT_S,
             )
 
+    def _telemetry_task_done(self, task: asyncio.Task[None]) -> None:
+        """A telemetry stream that ends while connected is no longer watching what it watched: say so with
+        its traceback now (not at close), and tell the flight service."""
+        if self._closing:
+            return
+        error: BaseException = (
+            RuntimeError("cancelled") if task.cancelled() else task.exception() or RuntimeError("stream ended")
+        )
+        log.error("autopilot telemetry task %s ended: %r", task.get_name(), error,
+                  exc_info=None if task.cancelled() else task.exception())  # fmt: skip
+        if self.on_task_died is not None:
+            self.on_task_died(task.get_name(), error)
+
+    def release(self) -> None:
+        """The vehicle is someone else's now (the pilot's, PX4's failsafe, another ground station's): stop
+        the keep-alive setpoints without any command of our own (a mode switch would fight theirs)."""
+        self.offboard_active = False
+
     async def close(self) -> None:
+        self._closing = True
         self.offboard_active = False
         tasks = [*self._tasks, *([self._stream] if self._stream is not None else [])]
         for t in tasks:
@@ -248,7 +272,19 @@ class AutopilotBridge:
 
     async def _watch_mode(self) -> None:
         async for mode in self.tel.subscribe_flight_mode():
-            self.telemetry.flight_mode = getattr(mode, "name", str(mode))
+            old, new = self.telemetry.flight_mode, getattr(mode, "name", str(mode))
+            self.telemetry.flight_mode = new
+            if new != old and self.on_mode is not None:
+                try:
+                    self.on_mode(old, new)
+                except Exception:  # the mode watch must go on watching: a failed answer is logged, loudly
+                    log.exception("answering the mode change %s -> %s failed", old, new)
+
+    async def _watch_status_text(self) -> None:
+        async for status in self.tel.subscribe_status_text():
+            text = str(getattr(status, "text", status))
+            self.last_status_text = (time.monotonic(), text)
+            log.info("PX4 says: %s", text)
 
     async def _watch_landed(self) -> None:
         async for landed in self.tel.subscribe_landed_state():

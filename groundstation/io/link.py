@@ -86,7 +86,7 @@ class Chunk:
 
 @dataclass(frozen=True, slots=True)
 class LinkEvent:
-    kind: Literal["connected", "disconnected", "open_failed"]
+    kind: Literal["connected", "disconnected", "open_failed", "stalled", "resumed"]
     detail: str
     t_rx_ns: int
 
@@ -218,9 +218,13 @@ class SerialLink:
         t = time.time_ns()
         self.stats.bytes_rx += len(data)
         self.stats.chunks_rx += 1
-        if self.raw_log is not None:
-            self.raw_log.write(t, data)
         return Chunk(t, data, t_mono)
+
+    def _keep(self, chunk: Chunk) -> None:
+        """The chunk into the raw log, after the pipeline has had it: a full disk costs the log that chunk
+        (counted in the writer) and never the detector its frames."""
+        if self.raw_log is not None:
+            self.raw_log.write(chunk.t_rx_ns, chunk.data)
 
     def _attach(self, port: serial.SerialBase) -> None:
         with self._port_lock:
@@ -316,7 +320,9 @@ class SerialLink:
                 if not lost.done():
                     lost.set_result("end of file: the device or peer closed the connection")
                 return
-            put(self._received(data))
+            chunk = self._received(data)
+            put(chunk)
+            self._keep(chunk)
 
         loop.add_reader(fd, on_readable)
         try:
@@ -342,4 +348,5 @@ class SerialLink:
                     loop.call_soon_threadsafe(self.on_chunk or self._queue.put_nowait, chunk)
                 except RuntimeError:
                     return "event loop closed"
+                self._keep(chunk)
         return "closed"

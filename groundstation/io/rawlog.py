@@ -8,7 +8,10 @@ the same decoder as the live link.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import struct
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
@@ -18,22 +21,54 @@ RECORD = struct.Struct("<qI")
 
 
 class RawLogWriter:
+    """Appends records; a write that fails (disk full, read-only, a quota) never raises into the reader.
+
+    The file is unbuffered, so a record is either on disk or counted lost: a record cut short by a full
+    disk is truncated away before the next good one, and the log stays readable to the end. ``failing``
+    says why while writes fail; ``chunks_lost`` and ``bytes_lost`` what the log is missing."""
+
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fresh = not self.path.exists() or self.path.stat().st_size == 0
-        self._fh: BinaryIO = open(self.path, "ab")  # noqa: SIM115 - closed in close()
+        self._fh: BinaryIO = open(self.path, "ab", buffering=0)  # noqa: SIM115 - closed in close()
         if fresh:
             self._fh.write(MAGIC)
-            self._fh.flush()
+        self._good_end = self.path.stat().st_size
         self.bytes_written = 0
+        self.failing: str | None = None
+        self.failed_since_s: float | None = None  # wall clock
+        self.chunks_lost = 0
+        self.bytes_lost = 0
+        self.failures = 0  # how many times writes started failing
 
-    def write(self, t_rx_ns: int, data: bytes) -> None:
-        self._fh.write(RECORD.pack(t_rx_ns, len(data)) + data)
-        self._fh.flush()
+    def write(self, t_rx_ns: int, data: bytes) -> bool:
+        """Append one chunk; False (and counted) when it could not be written."""
+        record = RECORD.pack(t_rx_ns, len(data)) + data
+        try:
+            if self.failing is not None:
+                self._fh.truncate(self._good_end)  # drop a record a full disk cut short
+            written = self._fh.write(record)
+            if written != len(record):
+                raise OSError(errno.ENOSPC, f"short write ({written} of {len(record)} bytes)")
+        except OSError as exc:
+            if self.failing is None:
+                self.failures += 1
+                self.failed_since_s = time.time()
+            self.failing = f"{type(exc).__name__}: {exc.strerror or exc}"
+            self.chunks_lost += 1
+            self.bytes_lost += len(data)
+            return False
+        self._good_end += len(record)
         self.bytes_written += len(data)
+        if self.failing is not None:
+            self.failing = None
+            self.failed_since_s = None
+        return True
 
     def close(self) -> None:
+        with contextlib.suppress(OSError):  # a full disk at close loses nothing more than it already has
+            self._fh.truncate(self._good_end)
         self._fh.close()
 
 

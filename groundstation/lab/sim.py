@@ -327,6 +327,10 @@ class HILSummary:
     emulator_log: str = ""
     #: per unplug of the board: seconds from the device coming back to the link reconnected (None: never)
     replug_recoveries: list[float | None] = field(default_factory=list)
+    #: detections that match no impact (each may have flown a real detour)
+    false_alarms: list[CollisionEvent] = field(default_factory=list)
+    #: the station's hands-off moments: (old mode, new mode, who asked)
+    takeovers: list[tuple[str, str, str]] = field(default_factory=list)
 
     @property
     def target_reached(self) -> bool:
@@ -338,6 +342,8 @@ class HILSummary:
     def ok(self) -> bool:
         return (
             not self.missed
+            and not self.false_alarms
+            and not self.takeovers
             and self.target_reached
             and not self.crashed
             and not self.repeat_contacts
@@ -358,6 +364,8 @@ class HILSummary:
         for t, prop in self.missed:
             lines.append(f"  t={t:7.3f} s propeller {prop}: MISSED")
         lines.append(f"detections: {len(self.detections)}")
+        for e in self.false_alarms:
+            lines.append(f"  t={e.t_s:7.3f} s propeller {e.propeller}: FALSE ALARM (matches no impact)")
         if self.replug_recoveries:
             done = [r for r in self.replug_recoveries if r is not None]
             lines.append(
@@ -377,13 +385,29 @@ class HILSummary:
             )
         if self.crashed:
             lines.append("vehicle: CRASHED")
+        for old, new, who in self.takeovers:
+            lines.append(f"vehicle taken over: {old} -> {new} ({who}); the station let go")
         lines.append(f"store: {self.store}   raw frame log: {self.raw_log}")
         if self.emulator_log:
             lines.append(f"emulated vehicle's log: {self.emulator_log}")
         if self.recording:
             lines.append(f"Rerun recording: {self.recording}   (view it: rerun {self.recording})")
-        lines.append(f"result: {'ok' if self.ok else 'MISMATCH'}")
+        lines.append(f"result: {'ok' if self.ok else 'MISMATCH (' + self.why_not() + ')'}")
         return "\n".join(lines)
+
+    def why_not(self) -> str:
+        """What made the flight not ok, in a few words."""
+        reasons = [
+            f"{len(self.missed)} missed" if self.missed else "",
+            f"{len(self.false_alarms)} false alarms" if self.false_alarms else "",
+            "taken over" if self.takeovers else "",
+            "target not reached" if not self.target_reached else "",
+            "crashed" if self.crashed else "",
+            f"{len(self.repeat_contacts)} repeat contacts" if self.repeat_contacts else "",
+            "slow reconnect" if not all(r is not None and r <= REPLUG_RECOVERY_S for r in self.replug_recoveries)
+            else "",
+        ]  # fmt: skip
+        return ", ".join(r for r in reasons if r) or "ok"
 
 
 class VehicleProcess:
@@ -586,7 +610,7 @@ async def run_hil_sim(
         raise StartupError(f"the emulated vehicle ended without its record of the flight; its log: {vehicle.log_path}")
     boot = vehicle.ready["boot_t_us"] / 1e6
     impacts = [(t + boot, int(p)) for t, p in truth["collisions"]]
-    matched, missed, _ = match_detections(impacts, hil.encoder.stats.events)
+    matched, missed, false_alarms = match_detections(impacts, hil.encoder.stats.events)
     obstacle_strikes = [(float(t), int(k)) for t, k in truth["obstacle_strikes"]]
     repeats = repeat_contacts(obstacle_strikes, [t - boot for t, _, _ in matched])
     goal = next((step["position"] for step in reversed(sc.mission) if step["do"] == "goto"), None)
@@ -619,6 +643,8 @@ async def run_hil_sim(
         crashed=bool(truth["crashed"]),
         matched=matched,
         missed=missed,
+        false_alarms=list(false_alarms),
+        takeovers=[(old, new, who) for _, old, new, who in hil.takeovers],
         repeat_contacts=repeats,
         rtf_min=float(clock["rtf_min"]),
         rtf_mean=float(clock["rtf_mean"]),
