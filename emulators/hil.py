@@ -107,6 +107,7 @@ class Faults:
             _emit("fault", {"fault": "replugged", "t_s": round(t_s, 4), "mono": time.monotonic()})
 
     def _apply(self, core: Any, body: dict[str, Any]) -> None:
+        mono = time.monotonic()  # before it takes effect: a mode change it causes is logged after this
         kind = body["fault"]
         for_s = float(body.get("for_s", math.inf))
         wall_s = for_s if math.isfinite(for_s) else 1e9
@@ -125,7 +126,7 @@ class Faults:
             core.battery_drained = max(0.0, core.battery_remaining() + core.battery_drained - float(body["remaining"]))
         log.warning("fault injected at flight time %.3f s: %s", core.t_s, body)
         _emit("fault", {**body, "for_s": for_s if math.isfinite(for_s) else None, "t_s": round(core.t_s, 4),
-                        "mono": time.monotonic()})  # fmt: skip
+                        "mono": mono})  # fmt: skip
 
 
 class Replugs:
@@ -227,6 +228,8 @@ def serve(
             # every command PX4 took: (monotonic s, MAV_CMD, param2, param3); SET_MODE as DO_SET_MODE
             "commands": [list(c) for c in emu.core.commands_rx],
             "events": emu.core.events,
+            "modes": [list(m) for m in emu.core.mode_log],
+            "arm_requests": emu.core.arm_requests,
         }
         if truth_file:  # kept with the flight, and read by the parent if the pipe lost the line
             tmp = Path(truth_file).with_suffix(".tmp")

@@ -251,6 +251,9 @@ class PX4Core:
         self.outbox_later: list[Any] = []
         #: the RC transmitter has taken over (a manual mode): the station's setpoints no longer fly it
         self.rc_in_control = False
+        #: every mode change (monotonic s, mode) and every arm request received (monotonic s)
+        self.mode_log: list[tuple[float, str]] = []
+        self.arm_requests: list[float] = []
         self.params["TOMBO_L1_EN"].value = 1 if self.flight.controller.l1_enabled else 0
         for msg_id, hz in (
             (mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1.0),
@@ -290,6 +293,7 @@ class PX4Core:
         if name != self.mode:
             log.info("mode %s -> %s", self.mode, name)
             self.events.append(f"mode {name}")
+            self.mode_log.append((time.monotonic(), name))
             self.mode = name
             self._heartbeat_now = True
 
@@ -559,6 +563,8 @@ class PX4Core:
         log.debug("command %s %s", cmd, msg)
         p = [msg.param1, msg.param2, msg.param3, msg.param4]
         p7 = msg.param7 if kind == "COMMAND_LONG" else msg.z
+        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and _nan_to(p[0], 0.0) >= 0.5:
+            self.arm_requests.append(time.monotonic())  # refused or not
         accepted = mavlink.MAV_RESULT_ACCEPTED
         left = self.deny_commands.get(int(cmd), 0)
         if left != 0:

@@ -908,6 +908,23 @@ def cmd_bench_step(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_faults(args: argparse.Namespace) -> int:
+    from groundstation.lab.bench.faults import FAULTS, render, run_bench
+
+    _build_config(args, log_level=args.log_level or "WARNING")  # the sessions' own INFO lines would drown the table
+    chosen = [f.strip() for f in args.faults.split(",") if f.strip()] if args.faults else list(FAULTS)
+    unknown = [f for f in chosen if f not in FAULTS]
+    if unknown:
+        raise ConfigError(f"--faults: unknown {unknown}; known: {', '.join(FAULTS)}")
+    if args.trials < 1 or not 50 <= args.rate_hz <= 2000:
+        raise ConfigError("--trials must be >= 1 and --rate-hz within 50..2000")
+    trials = asyncio.run(run_bench(chosen, args.trials, args.rate_hz, args.first_seed))
+    print(render(trials, args.rate_hz))
+    if args.json:
+        print(json.dumps([t.__dict__ for t in trials], default=str))
+    return 0 if all(t.answered for t in trials) else 1
+
+
 #: A flight whose service died (kill -9, a crash, power) is resumed by a `run` started within this long
 #: of its store's last write; later, a new flight starts.
 RESUME_WITHIN_S = 600.0
@@ -1336,6 +1353,17 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(b)
     b.add_argument("--png", default="docs/step_response.png", help="where to save the plot")
     b.set_defaults(func=cmd_bench_step)
+
+    b = bsub.add_parser(
+        "faults", help="the default HIL session flown with one fault per trial: what reached the MAVLink wire"
+    )
+    _add_common(b)
+    b.add_argument("--trials", type=int, default=10, help="sessions per fault (default 10)")
+    b.add_argument("--rate-hz", type=int, default=1000, help="the encoder board's frame rate (default 1000)")
+    b.add_argument("--faults", metavar="LIST", help="comma-separated subset (default all; see the module's list)")
+    b.add_argument("--first-seed", type=int, default=1, help="seed of the first trial (the fault's moment)")
+    b.add_argument("--json", action="store_true", help="also print every trial as JSON")
+    b.set_defaults(func=cmd_bench_faults)
     return parser
 
 

@@ -68,11 +68,11 @@ class Supervisor:
         name = task.get_name()
         if task.cancelled():
             error: BaseException = RuntimeError(f"task {name} was cancelled while the service ran")
-        elif task.exception() is not None:
+        elif failed:
             error = task.exception()  # type: ignore[assignment]
         else:
             error = RuntimeError(f"task {name} ended while the service ran")
-        log.error("service task %s died: %r", name, error, exc_info=error if task.exception() is not None else None)
+        log.error("service task %s died: %r", name, error, exc_info=error if failed else None)
         self.deaths.append(Death(name, error))
         handler = self._handlers.get(name) or self.on_death
         if handler is not None:

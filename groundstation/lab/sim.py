@@ -17,6 +17,7 @@ import logging
 import tempfile
 import time
 import tomllib
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -426,9 +427,14 @@ class VehicleProcess:
         replug_every_s: float = 0.0,
         replug_down_s: float = 0.3,
         index_wired: bool = True,
+        px4_params: list[str] | None = None,
     ) -> None:
         self.truth_path = log_path.with_name("truth.json")
         self.args = ["--udp", str(mav_port), "--link", str(link), "--truth", str(self.truth_path)]
+        for assignment in px4_params or []:
+            self.args += ["--px4-param", assignment]
+        #: each fault the vehicle injected, as it said (kind, flight t_s, monotonic s)
+        self.faults: list[dict[str, Any]] = []
         if replug_every_s > 0.0:
             self.args += ["--replug-every", str(replug_every_s), "--replug-down", str(replug_down_s)]
         if not index_wired:
@@ -508,6 +514,13 @@ class VehicleProcess:
                 self.truth = body
             elif kind == "replug" and body.get("phase") == "up":
                 self.replugged_at.append(float(body["wall"]))
+            elif kind == "fault":
+                self.faults.append(body)
+
+    def inject(self, fault: dict[str, Any]) -> None:
+        """A fault for the vehicle to inject now (``emulators.hil`` reads its stdin)."""
+        assert self.proc is not None and self.proc.stdin is not None
+        self.proc.stdin.write((json.dumps(fault) + "\n").encode())
 
     async def stop(self, timeout_s: float = 10.0) -> None:
         """SIGTERM, wait for its last line (the truth), SIGKILL if it does not go."""
@@ -535,9 +548,14 @@ async def run_hil_sim(
     replug_every_s: float = 0.0,
     replug_down_s: float = 0.3,
     index_wired: bool = True,
+    px4_params: list[str] | None = None,
+    raw_log_dir: Path | None = None,
+    during: Callable[[VehicleProcess, Any], Awaitable[None]] | None = None,
 ) -> HILSummary:
     """The full service against the emulated vehicle in its own process (PX4 on UDP for MAVSDK, the
-    encoder board on a pty): the service sees exactly what it would see beside hardware."""
+    encoder board on a pty): the service sees exactly what it would see beside hardware. ``during``
+    (``bench faults``) runs beside the flight from the moment the flight service exists, with the vehicle
+    and the service; it is cancelled when the session ends."""
     import socket
 
     from emulators.scenario import load
@@ -548,7 +566,7 @@ async def run_hil_sim(
         s.bind(("127.0.0.1", 0))
         mav_port = s.getsockname()[1]
     flight_dir = _flight_dir(cfg)
-    raw_log = flight_dir / "frames.tomboraw"
+    raw_log = (raw_log_dir or flight_dir) / "frames.tomboraw"
     store_path = flight_dir / "groundstation.sqlite"
     rrd_path = flight_dir / "flight.rrd"
     t0 = time.monotonic()
@@ -561,6 +579,7 @@ async def run_hil_sim(
             replug_every_s,
             replug_down_s,
             index_wired,
+            px4_params,
         )
         link_times = _LinkTimes()
         await vehicle.start()
@@ -578,8 +597,12 @@ async def run_hil_sim(
             exit_after_mission=not keep_running,
         )
 
+        beside: list[asyncio.Task[None]] = []
+
         def publish_clock(service: Any) -> None:
             vehicle.on_clock.append(lambda body: service.bus.publish("sim/clock", body))
+            if during is not None:
+                beside.append(asyncio.get_running_loop().create_task(during(vehicle, service), name="beside"))
 
         session = asyncio.create_task(fly_session(plan, on_service=publish_clock))
         died = asyncio.create_task(vehicle.exited.wait())
@@ -603,6 +626,11 @@ async def run_hil_sim(
             died.cancel()
             if not session.done():
                 session.cancel()
+            for task in beside:
+                task.cancel()
+            for result in await asyncio.gather(*beside, return_exceptions=True):
+                if isinstance(result, Exception):
+                    log.error("what ran beside the flight failed: %r", result, exc_info=result)
             await vehicle.stop()
     wall = time.monotonic() - t0
     truth = vehicle.truth
