@@ -1367,24 +1367,50 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-#: The optional package each extra brings (pyproject.toml), for the error that names the extra to install
-EXTRA_OF = {
-    "rerun": "view",
-    "pymavlink": "emulators",
-    "numba": "emulators",
-    "llvmlite": "emulators",
-    "scipy": "bench",
-    "matplotlib": "bench",
-    "httpx": "bench",
-    "dask": "cluster",
-    "distributed": "cluster",
+#: The packages of each extra (pyproject.toml's [project.optional-dependencies]), looked for before a
+#: command that needs them starts: a bench must not run for minutes and then fail on its plot's import.
+EXTRA_PACKAGES = {
+    "view": ("rerun",),
+    "emulators": ("pymavlink", "numba"),
+    "bench": ("pymavlink", "numba", "scipy", "matplotlib", "httpx"),
+    "cluster": ("dask", "distributed"),
 }
+
+
+#: The extra that brings each package, for the error that names the extra to install (a package of the
+#: emulators is named by that extra, though [bench] brings it too).
+EXTRA_OF = {package: extra for extra in ("bench", "cluster", "view", "emulators") for package in EXTRA_PACKAGES[extra]}
+EXTRA_OF["llvmlite"] = "emulators"  # numba's compiler
+
+
+def needed_extras(args: argparse.Namespace) -> list[str]:
+    """The extras a parsed command line needs."""
+    command = args.command
+    if command == "bench":
+        return ["bench", *(["cluster"] if getattr(args, "executor", None) == "dask" else [])]
+    if command == "sim" or (command == "emulate" and args.device == "drone"):
+        return ["emulators"]
+    if command == "view":
+        return ["view"]
+    return []
+
+
+def require_extras(args: argparse.Namespace) -> None:
+    """Raise ModuleNotFoundError for the first package missing from an extra this command needs (``main``
+    turns it into the line that names the extra)."""
+    import importlib.util
+
+    for extra in needed_extras(args):
+        for package in EXTRA_PACKAGES[extra]:
+            if importlib.util.find_spec(package) is None:
+                raise ModuleNotFoundError(f"No module named {package!r}", name=package)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        require_extras(args)
         return int(args.func(args))
     except GroundStationError as exc:
         print(f"tombo-gs {args.command}: error: {exc}", file=sys.stderr)
@@ -1393,6 +1419,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         extra = EXTRA_OF.get((exc.name or "").split(".")[0])
         if extra is None:
             raise
+        if args.command == "bench" and extra == "emulators":
+            extra = "bench"  # the bench extra brings the emulators too
         print(
             f"tombo-gs {args.command}: error: this needs the [{extra}] extra ({exc.name} is not installed): "
             f"pip install 'tombo-gs[{extra}]'",

@@ -79,6 +79,10 @@ MODES_AFTER: dict[str, frozenset[str]] = {
     "land": frozenset({"HOLD", "READY", "LAND"}),
     "rtl": frozenset({"HOLD", "READY", "RETURN_TO_LAUNCH", "LAND"}),
 }
+#: After a new mode command, a change to a mode the one before led to still counts as ours for this long
+#: [s]: PX4's Takeoff -> Hold heartbeat can reach MAVSDK after the offboard start the station sent when
+#: it saw the takeoff altitude in the position stream (both happen at the same height).
+MODES_GRACE_S = 1.0
 #: Commands the station does not send while the vehicle is someone else's (the pilot's, PX4's, another
 #: ground station's), until an operator's ``start`` hands it back.
 TAKES_THE_VEHICLE = frozenset({"arm", "takeoff", "start_offboard"})
@@ -112,8 +116,10 @@ class Commander:
         self.incident = incident
         self._lock = asyncio.Lock()
         self.failures = 0
-        #: the modes this station's last mode command leads to (None: it has commanded none)
+        #: the modes this station's last mode command leads to (None: it has commanded none), and the ones
+        #: of the command before it, until a monotonic time (``MODES_GRACE_S``)
         self.expected_modes: frozenset[str] | None = None
+        self._previous_modes: tuple[frozenset[str], float] = (frozenset(), 0.0)
         #: why the vehicle is not this station's to command (a takeover), until an operator's start
         self.hands_off: str | None = None
 
@@ -126,7 +132,7 @@ class Commander:
             if self.hands_off is not None and cmd.name in TAKES_THE_VEHICLE:
                 raise AutopilotCommandError(cmd.name, f"not sent: {self.hands_off}")
             if cmd.name in MODES_AFTER:
-                self.expected_modes = MODES_AFTER[cmd.name]
+                self.expect(MODES_AFTER[cmd.name])
             tries = SAFETY_TRIES if cmd.safety else 1
             for attempt in range(1, tries + 1):
                 try:
@@ -141,6 +147,20 @@ class Commander:
                         self.incident("autopilot", "command_failed", f"{exc} after {tries} tries")
                         raise
                     await asyncio.sleep(SAFETY_RETRY_S)
+
+    def expect(self, modes: frozenset[str]) -> None:
+        if self.expected_modes is not None:
+            self._previous_modes = (self.expected_modes, time.monotonic() + MODES_GRACE_S)
+        self.expected_modes = modes
+
+    def ours(self, old: str, new: str) -> bool:
+        """Whether a change from ``old`` to ``new`` follows from this station's own commands: a mode its
+        last command leads to, or a late report of a step within the command before (Takeoff -> Hold
+        heard after the offboard start)."""
+        previous, until = self._previous_modes
+        return (self.expected_modes is not None and new in self.expected_modes) or (
+            old in previous and new in previous and time.monotonic() < until
+        )
 
     async def _send(self, cmd: Command) -> None:
         b = self.bridge
@@ -507,7 +527,7 @@ class HILService:
         if self.commander.hands_off is not None:
             log.warning("the operator's start hands the vehicle back to the station (%s)", self.commander.hands_off)
             self.commander.hands_off = None
-        self.commander.expected_modes = frozenset({self.bridge.telemetry.flight_mode})
+        self.commander.expect(frozenset({self.bridge.telemetry.flight_mode}))
         self._mission_task = asyncio.get_running_loop().create_task(self.fly_mission(preflight_first), name="mission")
         return self._mission_task
 
@@ -578,8 +598,7 @@ class HILService:
         (a mission, or offboard) is a takeover: the RC switch, another ground station's SET_MODE or
         DO_SET_MODE, or one of PX4's failsafes. The station then stops commanding at once, ends the
         mission, never switches back to offboard and never arms by itself until an operator's start."""
-        expected = self.commander.expected_modes
-        ours = expected is not None and new in expected
+        ours = self.commander.ours(old, new) or old == "UNKNOWN"  # the first report is no change
         flying = self.sequencer.flying or self.bridge.offboard_active
         if ours or not flying or self.commander.hands_off is not None:
             log.info("flight mode %s -> %s", old, new)

@@ -12,9 +12,10 @@ import httpx
 import pytest
 import uvicorn
 
-from emulators.encoder_board import BoardSim, EncoderBoardServer, ProfileAngles, PtyPort, make_profile
+from emulators.encoder_board import BoardSim, EncoderBoardServer, FaultPlan, ProfileAngles, PtyPort, make_profile
 from emulators.px4 import PX4Emulator
 from groundstation.config import Config
+from groundstation.core.mission import Command
 from groundstation.core.reactions import Geofence, ReactionPlanner
 from groundstation.flight import HILService, ServiceAdapter
 from groundstation.io.api import create_app
@@ -33,20 +34,31 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
 
 @contextlib.asynccontextmanager
 async def served(
-    tmp_path: Path, mission: list, speed: float, run_service: bool, cors: tuple[str, ...] = (), detector: str = "seed"
-):  # type: ignore[no-untyped-def,type-arg]
+    tmp_path: Path,
+    mission: list,  # type: ignore[type-arg]
+    speed: float,
+    run_service: bool,
+    cors: tuple[str, ...] = (),
+    detector: str = "seed",
+    board_faults: FaultPlan | None = None,
+    store_path: Path | None = None,
+    **settings: object,
+):  # type: ignore[no-untyped-def]
     """The PX4 emulator (UDP), an encoder board (pty), the flight service and its REST API through
     uvicorn. ``run_service``: the whole service (``HILService.run``, flying ``mission``) instead of its
-    encoder path alone."""
+    encoder path alone. ``board_faults``: the board's fault plan; ``settings``: Config fields."""
     mav_port = free_port(socket.SOCK_DGRAM)
     emu = PX4Emulator(target_port=mav_port, speed=speed).start()
     board = EncoderBoardServer(
-        BoardSim(ProfileAngles(make_profile("hover", 90.0)), rate_hz=100), PtyPort(tmp_path / "board")
+        BoardSim(ProfileAngles(make_profile("hover", 90.0)), rate_hz=100),
+        PtyPort(tmp_path / "board"),
+        faults=board_faults,
     ).start()  # a link: an unplug's new pty may get another /dev/pts number
-    store = Store(tmp_path / "gs.sqlite")
+    store = Store(store_path or tmp_path / "gs.sqlite", busy_timeout_s=0.02)
     bridge = AutopilotBridge(f"udpin://0.0.0.0:{mav_port}")
     await bridge.connect()
-    hil = HILService(Config(serial=board.path, detector=detector), bridge, ReactionPlanner(), store, mission)
+    cfg = Config(serial=board.path, detector=detector).replace(**settings)
+    hil = HILService(cfg, bridge, ReactionPlanner(), store, mission)
     stop = asyncio.Event()
     runner = asyncio.create_task(hil.run(stop, exit_after_mission=False) if run_service else hil.encoder.run(stop))
     fence = Geofence(lower=(-3, -3, 0), upper=(3, 3, 2.5))
@@ -131,7 +143,8 @@ async def take_off_into_offboard(client, hil, emu) -> None:  # type: ignore[no-u
     deadline = time.monotonic() + 15
     while time.monotonic() < deadline and -emu.core.flight.state.p[2] < 0.9:
         await asyncio.sleep(0.1)
-    await hil.bridge.start_offboard()
+    # through the commander, as the service's own offboard start goes: it knows the mode change is its own
+    await hil.commander.run(Command("start_offboard"))
 
 
 MUTATING = [

@@ -383,12 +383,20 @@ def create_app(
             raise invalid("body", msg="body must be JSON") from None
         if not isinstance(body, dict) or not body:
             raise invalid("body", msg="expected an object of parameters")
-        values = {k: v for k, v in body.items() if k != "detector"}
-        for k, v in values.items():
+        values: dict[str, float] = {}
+        for k, v in body.items():
+            if k == "detector":
+                continue
             if isinstance(v, bool) or not isinstance(v, int | float):
                 raise invalid("body", k, msg="must be a number")
+            try:
+                values[k] = float(v)  # an integer of 400 digits does not fit
+            except OverflowError:
+                raise invalid("body", k, msg="too large for a number (a float)") from None
+            if not math.isfinite(values[k]):
+                raise invalid("body", k, msg="must be a finite number (not NaN or infinity)")
         try:
-            return service.set_detector_config({k: float(v) for k, v in values.items()})
+            return service.set_detector_config(values)
         except ValueError as exc:
             field = next((k for k in values if k in str(exc)), "body")
             raise invalid("body", field, msg=str(exc)) from None
