@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 HOST := firmware_esp32/host
 
-.PHONY: docs docs-check docs-bearing docs-campaign docs-detector docs-fidelity docs-step docs-latency docs-reaction docs-sim sim test venv kernels firmware firmware-main firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
+.PHONY: docs docs-check docs-faults docs-bearing docs-campaign docs-detector docs-fidelity docs-step docs-latency docs-reaction docs-sim sim test venv kernels firmware firmware-main firmware-test firmware-cross pytest lint format bench-link mavproxy-check docs-screenshot clean
 
 # The emulated HIL session end to end: PX4 emulator on UDP (MAVSDK), encoder board on a pty clocked by
 # the same physics, obstacles striking the rotors, the service detecting, reacting through offboard,
@@ -90,14 +90,32 @@ docs-latency: $(STAMP)
 	  docs/latency/seed_50hz.txt docs/latency/ours_1000hz_4vehicles.txt
 	$(PY) -m groundstation.lab.docs stamp docs-latency
 
-# docs/sim: the sample output of the README, a default `tombo-gs sim` flight on today's code.
+# docs/sim: the sample output of the README, a default `tombo-gs sim` flight on today's code, then
+# SIM_REPEATS more, each judged (the README states how many ended ok).
+SIM_REPEATS ?= 20
 docs-sim: $(STAMP)
 	mkdir -p docs/sim
 	rm -rf /tmp/tombo-docs-sim && mkdir -p /tmp/tombo-docs-sim
 	echo '$$ make sim' > docs/sim/summary.txt
 	cd /tmp/tombo-docs-sim && $(CURDIR)/$(VENV)/bin/tombo-gs sim --quiet --api-port 0 --no-bus | sed '/^$$/d' >> $(CURDIR)/docs/sim/summary.txt
 	$(PY) -m groundstation.lab.bench.readme_block sim docs/sim/summary.txt
+	echo '$$ make sim  # $(SIM_REPEATS) times in a row, each flight judged by sim --check' > docs/sim/repeat.txt
+	cd /tmp/tombo-docs-sim && ok=0 && for i in $$(seq 1 $(SIM_REPEATS)); do \
+	  last=$$($(CURDIR)/$(VENV)/bin/tombo-gs sim --quiet --check --api-port 0 --no-bus | tail -1); \
+	  [ "$$last" = "result: ok" ] && ok=$$((ok + 1)); \
+	  echo "flight $$i: $$last" >> $(CURDIR)/docs/sim/repeat.txt; \
+	done; echo "$$ok of $(SIM_REPEATS) default flights ended with result: ok" >> $(CURDIR)/docs/sim/repeat.txt
+	$(PY) -m groundstation.lab.bench.readme_block sim-repeat docs/sim/repeat.txt
 	$(PY) -m groundstation.lab.docs stamp docs-sim
+
+# docs/faults: every fault injected into the default HIL session (needs root: the disk faults mount a tmpfs).
+FAULT_TRIALS ?= 3
+docs-faults: $(STAMP) kernels
+	mkdir -p docs/faults
+	echo '$$ tombo-gs bench faults --trials $(FAULT_TRIALS)' > docs/faults/summary.txt
+	cd /tmp && $(CURDIR)/$(VENV)/bin/tombo-gs bench faults --trials $(FAULT_TRIALS) | grep -v '^\[' >> $(CURDIR)/docs/faults/summary.txt
+	$(PY) -m groundstation.lab.bench.readme_block --doc docs/benchmarks.md faults docs/faults/summary.txt
+	$(PY) -m groundstation.lab.docs stamp docs-faults
 
 # docs/reaction: the reaction outcome, 30 trials per flight and detector, and the docs/benchmarks.md block from it.
 docs-reaction: $(STAMP)
@@ -164,7 +182,7 @@ docs-step: $(STAMP) kernels
 	$(PY) -m groundstation.lab.docs stamp docs-step
 
 # Every generated file in docs/ (tens of minutes: the benches run), then the check that they match the code.
-docs: docs-sim docs-reaction docs-bearing docs-latency docs-campaign docs-detector docs-fidelity docs-step docs-check
+docs: docs-sim docs-reaction docs-bearing docs-latency docs-campaign docs-detector docs-fidelity docs-step docs-faults docs-check
 
 # Fast, no bench runs (part of make test): fails and names the file when a generated file is older than
 # the code it depends on (groundstation/lab/docs.py lists what depends on what).

@@ -39,6 +39,12 @@ Positions are ENU metres (the seed's and ROS's convention; the emulator converts
     [[mission]]
     do = "goto"
     position = [0.0, 3.0, 1.0]
+
+    [[faults]]                  # the HIL session's vehicle (``tombo-gs sim``) injects these
+    kind = "freeze"             # freeze | unplug | downlink | uplink | rc_takeover | battery (FAULT_KINDS)
+    at_s = 2.0                  # flight time; with after_hover = true, after the vehicle first hovers
+    after_hover = true
+    for_s = 0.5                 # how long (default: the rest of the flight)
 """
 
 from __future__ import annotations

@@ -708,6 +708,7 @@ class HILService:
                     continue
                 log.warning("MAVLink back after %.1f s: commanding Hold", down)
                 await self._failsafe_quietly("hold", f"MAVLink link lost for {down:.1f} s and back")
+                self.records.add_incident("mavlink", "restored", f"back after {down:.1f} s; Hold")
             await asyncio.sleep(0.05)
 
     async def _publish_state(self, stop: asyncio.Event, rate_hz: float = 60.0) -> None:
@@ -964,8 +965,11 @@ class ServiceAdapter:
                 h.sequencer.abort(f"REST {name}")
             if name == "kill":
                 log.critical("KILL from the operator: motors off")
-                h.incident("operator", "kill", "motors off on the operator's command")
-            await h.commander.run(Command(name))
+            try:
+                await h.commander.run(Command(name))
+            finally:
+                if name == "kill":
+                    h.incident("operator", "kill", "motors off on the operator's command")
 
 
 def _embedded_server_class():  # type: ignore[no-untyped-def]

@@ -254,11 +254,12 @@ async def test_mavlink_silence_is_recorded_and_the_vehicle_is_told_to_hold_when_
     unmuted_at = time.monotonic() + 3.5
     incidents = await silence_then_recovery(hil, emu, 3.0)  # the radio drops for 3 s
     kinds = [i["kind"] for i in incidents]
-    assert kinds[:2] == ["silence", "restored"]
+    # the Hold went out first, then the failsafe and the link's return were recorded
+    assert kinds[:3] == ["silence", "hold", "restored"], incidents
     # noticed within mavlink_silence_s (0.5 s) of the last telemetry, give or take the 50 ms poll and a
     # loaded host; the detail says how old the telemetry was when it was noticed
     assert 0.5 <= float(incidents[0]["detail"].split()[-2]) < 1.0, incidents[0]
-    assert incidents[1]["detail"].endswith("Hold")
+    assert incidents[2]["detail"].endswith("Hold")
     deadline = time.monotonic() + 5
     while time.monotonic() < deadline and emu.core.mode != "HOLD":
         await asyncio.sleep(0.1)

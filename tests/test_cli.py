@@ -212,13 +212,17 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
     assert listener.stdout is not None and listener.stdout.readline().strip() == "ready"
     try:
         out = subprocess.run(
-            [*tombo_gs, "sim", "--quiet", "--zenoh-listen", zenoh_ep, "--api-port", str(free_tcp_port())],
+            [*tombo_gs, "sim", "--quiet", "--check", "--zenoh-listen", zenoh_ep, "--api-port", str(free_tcp_port())],
             capture_output=True, text=True, timeout=150, cwd=tmp_path,
         )  # fmt: skip
     finally:
         listener.send_signal(signal.SIGTERM)
         seen = json.loads(listener.communicate(timeout=20)[0].strip().splitlines()[-1])
+    # The verdict: every strike detected on its rotor, no false alarm, no repeat contact, no crash, the
+    # target reached (--check exits 1 otherwise). A flight that does not end ok is a defect of the
+    # emulator or the planner, not of this test.
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert out.stdout.rstrip().endswith("result: ok") and "FALSE ALARM" not in out.stdout, out.stdout[-3000:]
     # The emulated vehicle flew in its own process, on its own clock, and said how fast that ran.
     rtf_min, rtf_mean = map(float, re.search(r"real-time factor: ([\d.]+) min, ([\d.]+) mean", out.stdout).groups())
     assert 0.0 < rtf_min <= rtf_mean <= 1.1
@@ -227,16 +231,13 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
     # ... answered by flying to x_r (reached = within the 0.1 m acceptance radius, through MAVLink) ...
     assert "reached hover waypoint" in out.stdout
     # ... then every collision of the flight detected on the propeller that was struck, and a strike in
-    # flight (the bar on the +y leg) answered with a trajectory reaction. Whether the detour then gets
-    # past the bar without a second contact, and the target is reached, is the emulated physics' outcome
-    # (#13: about one flight in four today ends in a repeat contact, a yaw spin or a stranded detour);
-    # `bench reaction` measures it over many trials, a single real-time flight cannot.
+    # flight (the bar on the +y leg) answered with a trajectory reaction that got past it.
     # The emulated board has index channels: the service asked for them and timed the hover strike's blade.
     assert "obstacle of propeller 3 at" in out.stdout + out.stderr
     struck = re.findall(r"t=\s*[\d.]+ s propeller \d: detected on propeller \d", out.stdout)
     assert struck and "MISSED" not in out.stdout, out.stdout  # a strike matched on another rotor is MISSED
-    if len(struck) > 1:
-        assert "trajectory reaction to propeller" in out.stdout, out.stdout
+    assert len(struck) >= 2 and "trajectory reaction to propeller" in out.stdout, out.stdout
+    assert "repeat contacts with a known obstacle: 0" in out.stdout and "target [0.5, 5.0, 1.0]: reached" in out.stdout
     reactions = int(out.stdout.split("reactions sent: ")[1].split()[0])
     detections = int(out.stdout.split("detections: ")[1].split()[0])
     assert reactions >= 1

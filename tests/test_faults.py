@@ -9,6 +9,7 @@ order and the absence of a command are exact.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import os
 import subprocess
@@ -413,3 +414,50 @@ def test_a_missing_extra_is_named_before_anything_runs(
     assert done.returncode == 2, (done.returncode, done.stderr[-500:])
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and f"[{extra}] extra" in lines[0] and missing in lines[0], done.stderr[-500:]
+
+
+def test_a_scenarios_fault_step_freezes_the_board_in_a_sim_and_the_service_holds(
+    tombo_gs: list[str], tmp_path: Path
+) -> None:
+    """``[[faults]]`` in a scenario: the sim's vehicle hangs its board 1 s after it first hovers; the
+    service (``on_encoder_loss = hold`` from the environment) commands Hold and records the stall."""
+    import sqlite3
+
+    from emulators.scenario import DEFAULT_HIL_SCENARIO
+
+    scenario = tmp_path / "frozen.toml"
+    scenario.write_text(
+        DEFAULT_HIL_SCENARIO.replace("duration_s = 26.0", "duration_s = 12.0")
+        + '\n[[faults]]\nkind = "freeze"\nat_s = 1.0\nafter_hover = true\nfor_s = 2.0\n'
+    )
+    env = {**os.environ, "TOMBO_GS_ON_ENCODER_LOSS": "hold"}
+    out = subprocess.run(
+        [*tombo_gs, "sim", "--quiet", "--check", "--scenario", str(scenario), "--api-port", "0", "--no-bus",
+         "--viewer", "none"],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path, env=env,
+    )  # fmt: skip
+    assert out.returncode == 1 and "result: MISMATCH" in out.stdout, out.stdout[-2000:] + out.stderr[-2000:]
+    store = next(tmp_path.glob("runs/tombo1/*/groundstation.sqlite"))
+    with contextlib.closing(sqlite3.connect(store)) as db:
+        kinds = [tuple(r) for r in db.execute("SELECT link, kind FROM link_incidents ORDER BY id")]
+    # the Hold ended the mission (and with it the sim) before the board came back
+    assert kinds.index(("encoder", "stalled")) < kinds.index(("failsafe", "hold")), kinds
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ('kind = "melt"\nat_s = 1.0', "kind must be one of"),
+        ('kind = "freeze"', "needs at_s"),
+        ('kind = "freeze"\nat_s = -1.0', "at_s must be a number >= 0"),
+        ('kind = "battery"\nat_s = 1.0\nremaining = 2.0', "remaining is the charge left"),
+        ('kind = "rc_takeover"\nat_s = 1.0\nmode = "acro"', "mode must be position or altitude"),
+        ('kind = "freeze"\nat_s = 1.0\nwhen = 3', "unknown keys"),
+    ],
+)
+def test_a_bad_fault_step_is_named(table: str, message: str) -> None:
+    from emulators.scenario import DEFAULT_HIL_SCENARIO, parse
+    from groundstation.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=message):
+        parse(DEFAULT_HIL_SCENARIO + f"\n[[faults]]\n{table}\n", "test")

@@ -193,22 +193,35 @@ def test_a_second_start_while_flying_is_refused() -> None:
         seq.replace_steps([Goto((1.0, 1.0, 1.0))])
 
 
-def test_a_refused_arm_is_tried_again_then_fails_the_mission() -> None:
+def test_a_refused_arm_is_tried_again_seconds_later_then_fails_the_mission() -> None:
+    """PX4's arming checks take seconds to change their answer: each try waits TAKEOFF_RETRY_S."""
+    from groundstation.core.mission import TAKEOFF_RETRY_S
+
     seq = MissionSequencer([Takeoff(1.0), Hover(5.0)])
     out = seq.start(view(0.0, mode="HOLD", ground=True))
+    t = 0.0
     for attempt in (2, 3):
-        out = seq.command_failed(out.commands[0], "DENIED", view(float(attempt), mode="HOLD", ground=True))
-        assert [c.name for c in out.commands] == ["arm", "takeoff"] and f"({attempt}/3)" in out.notices[0]
-    out = seq.command_failed(out.commands[0], "DENIED", view(4.0, mode="HOLD", ground=True))
+        refused = out.commands[0]
+        out = seq.command_failed(refused, "DENIED", view(t, mode="HOLD", ground=True))
+        assert out.commands == [] and f"({attempt}/3)" in out.notices[0]
+        assert seq.tick(view(t + TAKEOFF_RETRY_S - 0.1, mode="HOLD", ground=True)).commands == []
+        t += TAKEOFF_RETRY_S
+        out = seq.tick(view(t, mode="HOLD", ground=True))
+        assert [c.name for c in out.commands] == ["arm", "takeoff"]
+    out = seq.command_failed(out.commands[0], "DENIED", view(t, mode="HOLD", ground=True))
     assert out.failed is not None and "failed 3 times" in out.failed and seq.state == "failed"
 
 
 def test_a_takeoff_that_ends_on_the_ground_is_commanded_again() -> None:
+    from groundstation.core.mission import TAKEOFF_RETRY_S
+
     seq = MissionSequencer([Takeoff(1.0)])
     seq.start(view(0.0, mode="HOLD", ground=True))
     seq.commands_done(view(0.0, mode="TAKEOFF"))
     assert seq.tick(view(1.0, z=0.0, mode="TAKEOFF")).commands == []
     out = seq.tick(view(2.5, z=0.0, mode="HOLD"))  # PX4 dropped to Hold on the ground
+    assert out.commands == [] and "trying again" in out.notices[0]
+    out = seq.tick(view(2.5 + TAKEOFF_RETRY_S, z=0.0, mode="HOLD"))
     assert [c.name for c in out.commands] == ["arm", "takeoff"]
 
 

@@ -45,7 +45,10 @@ class Generated:
 GENERATED: dict[str, Generated] = {
     g.target: g
     for g in (
-        Generated("docs-sim", ("docs/sim/summary.txt",), ("groundstation/lab/sim.py", *SCENARIOS)),
+        Generated(
+            "docs-sim", ("docs/sim/summary.txt", "docs/sim/repeat.txt"), ("groundstation/lab/sim.py", *SCENARIOS)
+        ),
+        Generated("docs-faults", ("docs/faults/summary.txt",), ("groundstation/lab/bench/faults.py", *SCENARIOS)),
         Generated(
             "docs-reaction",
             ("docs/reaction/summary.txt", "docs/reaction/trials.csv"),
