@@ -95,7 +95,7 @@ class Faults:
             f = self.scheduled[0]
             if f.after_hover and self.hover_since_s is None:
                 break
-            start = f.at_s + (self.hover_since_s or 0.0 if f.after_hover else 0.0)
+            start = f.at_s + ((self.hover_since_s or 0.0) if f.after_hover else 0.0)
             if t_s < start:
                 break
             now.append(self.scheduled.pop(0).as_command())

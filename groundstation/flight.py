@@ -137,6 +137,7 @@ class Commander:
             for attempt in range(1, tries + 1):
                 try:
                     await self._send(cmd)
+                    self._grace_from_now()
                     if attempt > 1:
                         self.incident("autopilot", "command_retried", f"{cmd.name} acknowledged on try {attempt}")
                     return
@@ -152,6 +153,13 @@ class Commander:
         if self.expected_modes is not None:
             self._previous_modes = (self.expected_modes, time.monotonic() + MODES_GRACE_S)
         self.expected_modes = modes
+
+    def _grace_from_now(self) -> None:
+        """The late reports of the command before count from its successor's acknowledgement (a loaded
+        host can take a second to acknowledge an offboard start)."""
+        previous, until = self._previous_modes
+        if previous and until > 0.0:
+            self._previous_modes = (previous, max(until, time.monotonic() + MODES_GRACE_S))
 
     def ours(self, old: str, new: str) -> bool:
         """Whether a change from ``old`` to ``new`` follows from this station's own commands: a mode its
@@ -466,8 +474,9 @@ class HILService:
 
     async def apply(self, out: Output) -> None:
         """Carry out one sequencer output: the setpoint at once, notices logged and stored, commands in
-        order (each result fed back to the sequencer), a failure raised as MissionError."""
-        while True:
+        order (each result fed back to the sequencer), a failure raised as MissionError. Nothing more once
+        the vehicle was taken over."""
+        while self.commander.hands_off is None:
             if out.setpoint is not None and self.bridge.offboard_active:
                 try:
                     self.bridge.send_setpoint(out.setpoint)
@@ -527,6 +536,7 @@ class HILService:
         if self.commander.hands_off is not None:
             log.warning("the operator's start hands the vehicle back to the station (%s)", self.commander.hands_off)
             self.commander.hands_off = None
+        self.bridge.released = False
         self.commander.expect(frozenset({self.bridge.telemetry.flight_mode}))
         self._mission_task = asyncio.get_running_loop().create_task(self.fly_mission(preflight_first), name="mission")
         return self._mission_task
@@ -552,13 +562,16 @@ class HILService:
         finally:
             self.incident("mission", "aborted", reason)
 
-    async def failsafe(self, action: str, reason: str) -> None:
+    async def failsafe(self, action: str, reason: str, fault: tuple[str, str, str] | None = None) -> None:
         """The configured action for a lost link or a failing part: hold, land or continue. The command
-        goes out first; the incident is recorded once it was acknowledged or had failed every try. While
-        the vehicle is someone else's (a takeover) the station commands nothing: it only records."""
+        goes out first; the fault (``fault``: link, kind, detail) and the failsafe are recorded once it was
+        acknowledged or had failed every try. While the vehicle is someone else's (a takeover) the station
+        commands nothing: it only records."""
         if action == "continue" or self.commander.hands_off is not None:
             why = "failsafe action continue" if action == "continue" else f"hands off: {self.commander.hands_off}"
             log.warning("%s: keeping the plan (%s)", reason, why)
+            if fault is not None:
+                self.incident(*fault)
             self.incident("failsafe", "continue" if action == "continue" else "hands_off", f"{reason}; {why}")
             return
         log.warning("%s: commanding %s", reason, action)
@@ -567,29 +580,32 @@ class HILService:
         try:
             await self.commander.run(Command(action))
         finally:
+            if fault is not None:
+                self.incident(*fault)
             self.incident("failsafe", action, reason)
 
-    def _run_failsafe(self, action: str, reason: str) -> None:
+    def _run_failsafe(self, action: str, reason: str, fault: tuple[str, str, str] | None = None) -> None:
         """``failsafe`` as an owned task, from a callback (a link event, a task's death)."""
-        self._own(self._failsafe_quietly(action, reason))
+        self._own(self._failsafe_quietly(action, reason, fault))
 
-    async def _failsafe_quietly(self, action: str, reason: str) -> None:
+    async def _failsafe_quietly(self, action: str, reason: str, fault: tuple[str, str, str] | None = None) -> None:
         # A command that failed every try is logged and stored by the commander; the task ends there.
         with contextlib.suppress(AutopilotCommandError):
-            await self.failsafe(action, reason)
+            await self.failsafe(action, reason, fault)
 
     def _on_encoder_lost(self, event: LinkEvent) -> None:
-        """The hot hand-off of a lost or stalled board: the encoder-loss action starts before any sink
-        records the loss."""
+        """The hot hand-off of a lost or stalled board: the encoder-loss action starts before anything
+        records the loss (the failsafe records it after its command)."""
         action = self.cfg.on_encoder_loss
         log.warning("encoder link %s during flight: detection is OFF until it returns (action %s)", event.kind, action)
-        self._run_failsafe(action, f"encoder link {event.kind}: {event.detail}")
+        fault = ("encoder", event.kind, f"{event.detail}; action {action}")
+        self._run_failsafe(action, f"encoder link {event.kind}: {event.detail}", fault)
 
     def _store_failed(self, reason: str) -> None:
         action = self.cfg.on_store_failure
-        self.bus.publish("health", {"ok": False, "link": "store", "kind": "failing", "detail": reason})
         if action != "continue":
             self._run_failsafe(action, f"the store cannot be written ({reason})")
+        self.bus.publish("health", {"ok": False, "link": "store", "kind": "failing", "detail": reason})
 
     # --- who flies the vehicle --------------------------------------------------------------
 
@@ -631,15 +647,16 @@ class HILService:
 
     def _on_bridge_task_died(self, name: str, error: BaseException) -> None:
         """A telemetry stream of the bridge ended: what the station sees of the vehicle is incomplete."""
-        self.incident("autopilot", "task_died", f"{name}: {error!r}")
-        self._run_failsafe("hold", f"the autopilot bridge's {name} stream died ({error!r})")
+        fault = ("autopilot", "task_died", f"{name}: {error!r}")
+        self._run_failsafe("hold", f"the autopilot bridge's {name} stream died ({error!r})", fault)
 
     def _task_died(self, action: str) -> Callable[[str, BaseException], None]:
         def answer(name: str, error: BaseException) -> None:
+            fault = ("service", "task_died", f"{name}: {error!r}")
             if action == "none":
-                self.incident("service", "task_died", f"{name}: {error!r}; nothing it guarded")
+                self.incident(*fault)
                 return
-            self._run_failsafe(action, f"the service's {name} task died ({error!r})")
+            self._run_failsafe(action, f"the service's {name} task died ({error!r})", fault)
 
         return answer
 
@@ -654,8 +671,8 @@ class HILService:
             if raw is not None and raw.failing is not None:
                 now = time.monotonic()
                 if reported[0] == 0.0:
-                    self.incident("raw_log", "failing", f"{raw.path}: {raw.failing}")
                     self._store_failed(f"raw log {raw.path}: {raw.failing}")
+                    self.incident("raw_log", "failing", f"{raw.path}: {raw.failing}")
                 if now - reported[0] >= 5.0:
                     log.error(
                         "the raw log %s cannot be written (%s): %d chunks (%d bytes) missing from it; detection goes "
@@ -772,6 +789,10 @@ class HILService:
             raise
         finally:
             stop.set()
+            # What follows (the session's shutdown Hold) is this station's own: no takeover to watch for.
+            self.bridge.on_mode = None
+            if self.sequencer.flying:
+                self.sequencer.abort("the service stops")
             if self._mission_task is not None and not self._mission_task.done():
                 self._mission_task.cancel()
             stopper.cancel()
@@ -783,7 +804,7 @@ class HILService:
             if self._tasks:  # commands in flight finish; the speed windows are stored with what there is
                 await asyncio.wait(set(self._tasks), timeout=2 * SAFETY_TRIES * SAFETY_RETRY_S + 6.0)
             self.records.end_flight()
-            if not self.records.flush():
+            if not self.records.flush(batch=None):
                 log.error(
                     "the store %s still cannot be written at the end of the flight: %d records are lost (%s)",
                     self.store.path, self.records.pending, self.records.failing,
@@ -832,9 +853,10 @@ class _EventTap:
         self.hil._record_detection(event)
 
     def on_link(self, event: LinkEvent) -> None:
-        """Recorded only: the encoder-loss action was started by the hot hand-off before this ran."""
-        if event.kind in ("disconnected", "stalled", "resumed"):
-            self.hil.incident("encoder", event.kind, f"{event.detail}; action {self.hil.cfg.on_encoder_loss}")
+        """The board's return; its loss is recorded by the failsafe the hot hand-off started, after its
+        command."""
+        if event.kind == "resumed":
+            self.hil.incident("encoder", event.kind, event.detail)
 
 
 class ServiceAdapter:

@@ -25,12 +25,17 @@ log = logging.getLogger("tombo.recorder")
 
 #: A failing store is logged at most this often [s], with what is kept and what is lost.
 TROUBLE_LOG_S = 5.0
-#: Rows kept in memory while the store fails; past this the oldest speed windows go first, then rows
-#: are dropped and counted (a day of collisions is a few thousand rows).
-MAX_PENDING = 200_000
+#: Rows kept in memory while the store fails; past this new rows are dropped and counted as lost (a
+#: day of collisions is a few thousand rows, each with its speed windows: tens of kB).
+MAX_PENDING = 20_000
+#: Rows written per flush of the store watch: a store that works again is caught up over a few turns
+#: of the event loop, not in one that the reactions would wait behind.
+FLUSH_BATCH = 200
 
-#: What a failing store raises: SQLite's own errors (full, read-only, locked, I/O) and the OS's.
-STORE_ERRORS = (sqlite3.Error, OSError)
+#: What a failing store raises that may clear (full, read-only, locked, an I/O error): the row waits.
+TEMPORARY = (sqlite3.OperationalError, OSError)
+#: What never clears for that row (a constraint, a closed connection, a bad value): logged, dropped.
+PERMANENT = (sqlite3.Error, TypeError, ValueError)
 
 
 @dataclass
@@ -86,9 +91,10 @@ class Recorder:
         stages_ms: dict[str, float | None],
     ) -> Ref:
         ref = Ref()
+        wall = time.time()
 
         def write() -> None:
-            ref.id = self.store.add_event(self.flight, event, position_enu, speeds, stages_ms)
+            ref.id = self.store.add_event(self.flight, event, position_enu, speeds, stages_ms, wall)
 
         self._write("event", write)
         return ref
@@ -101,8 +107,11 @@ class Recorder:
         self._write("speeds", write)
 
     def add_reaction(self, ref: Ref | None, kind: str, waypoints: list[list[float]], hold: bool, reason: str) -> None:
+        wall = time.time()
+
         def write() -> None:
-            self.store.add_reaction(self.flight, None if ref is None else ref.id, kind, waypoints, hold, reason)
+            event = None if ref is None else ref.id
+            self.store.add_reaction(self.flight, event, kind, waypoints, hold, reason, wall)
 
         self._write("reaction", write)
 
@@ -110,7 +119,8 @@ class Recorder:
         self._write("obstacle", lambda: self.store.add_obstacle(self.flight, t_s, propeller, xyz, confidence, hits))
 
     def add_incident(self, link: str, kind: str, detail: str) -> None:
-        self._write("incident", lambda: self.store.add_link_incident(self.flight, link, kind, detail))
+        wall = time.time()
+        self._write("incident", lambda: self.store.add_link_incident(self.flight, link, kind, detail, wall))
 
     def end_flight(self) -> None:
         self._write("end", lambda: self.store.end_flight(self.flight))
@@ -118,15 +128,21 @@ class Recorder:
     # --- the queue --------------------------------------------------------------------------
 
     def _write(self, kind: str, write: Callable[[], None]) -> None:
-        if self._pending:  # rows go in in order: behind the ones still waiting
+        if self._pending:  # rows go in in order: behind the ones still waiting (the store watch writes them)
             self._keep(kind, write)
-            self.flush()
             return
         try:
             write()
-        except STORE_ERRORS as exc:
+        except TEMPORARY as exc:
             self._keep(kind, write)
             self._failed(exc)
+        except PERMANENT as exc:
+            self._dropped(kind, exc)
+
+    def _dropped(self, kind: str, exc: BaseException) -> None:
+        self.lost += 1
+        log.error("a %s row could not be stored and never will be (%s: %s): dropped", kind, type(exc).__name__, exc,
+                  exc_info=exc)  # fmt: skip
 
     def _keep(self, kind: str, write: Callable[[], None]) -> None:
         if len(self._pending) >= MAX_PENDING:
@@ -134,18 +150,24 @@ class Recorder:
             return
         self._pending.append((kind, write))
 
-    def flush(self) -> bool:
-        """Write what waits, in order; True when nothing waits any more. Called by the flight service's
-        store watch (and by every new write while rows wait)."""
-        while self._pending:
-            _, write = self._pending[0]
+    def flush(self, batch: int | None = FLUSH_BATCH) -> bool:
+        """Write what waits, in order, ``batch`` rows at most (None: all); True when nothing waits any more.
+        Called by the flight service's store watch, and once more at the end of the flight."""
+        written = 0
+        while self._pending and (batch is None or written < batch):
+            kind, write = self._pending[0]
             try:
                 write()
-            except STORE_ERRORS as exc:
+            except TEMPORARY as exc:
                 self._failed(exc)
                 return False
+            except PERMANENT as exc:
+                self._dropped(kind, exc)
             self._pending.popleft()
+            written += 1
             self.written_late += 1
+        if self._pending:
+            return False
         if self.failing is not None:
             down = time.monotonic() - (self.failed_since_s or time.monotonic())
             log.warning(

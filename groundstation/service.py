@@ -114,6 +114,9 @@ STALL_MIN_S = 0.05
 STALL_CHECK_S = 0.005
 #: The board's rate assumed before its hello says (the seed's 50 Hz: the longest automatic threshold).
 ASSUMED_RATE_HZ = 50
+#: Before the first frame of a connection the silence may last this long [s]: opening the port resets an
+#: ESP32 through DTR, and it boots for a few hundred ms before its first frame.
+BOOT_GRACE_S = 2.0
 
 
 def stall_threshold_s(encoder_stall_ms: float, rate_hz: float | None) -> float:
@@ -236,6 +239,8 @@ class EncoderService:
         if self.stalled_since_s is not None or silence is None:
             return
         threshold = self.stall_threshold_s()
+        if self.last_frame_mono_s is None:
+            threshold = max(threshold, BOOT_GRACE_S)
         if silence < threshold:
             return
         now = time.monotonic() if now_s is None else now_s
@@ -406,12 +411,15 @@ class EncoderService:
             reader = asyncio.create_task(self._read(), name="encoder reader")
             stall_watch = asyncio.create_task(self._watch_stall(), name="encoder stall watch")
             stopper = asyncio.create_task(stop.wait(), name="encoder stop")
-            done, _ = await asyncio.wait({reader, stall_watch, stopper}, return_when=asyncio.FIRST_COMPLETED)
-            for task in (reader, stall_watch, stopper):
-                task.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await task
-            self.drain()  # nothing decoded is lost at shutdown
+            done: set[asyncio.Task[object]] = set()
+            try:
+                done, _ = await asyncio.wait({reader, stall_watch, stopper}, return_when=asyncio.FIRST_COMPLETED)
+            finally:  # cancelled too: the reader and the stall watch never outlive the port
+                for task in (reader, stall_watch, stopper):
+                    task.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await task
+                self.drain()  # nothing decoded is lost at shutdown
             for task in (reader, stall_watch):
                 if task in done and task.exception() is not None:
                     raise task.exception()  # type: ignore[misc]

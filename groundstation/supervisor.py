@@ -81,10 +81,15 @@ class Supervisor:
             except Exception:
                 log.exception("answering the death of task %s failed", name)
 
-    async def stop(self, timeout_s: float = 10.0) -> None:
-        """Cancel every task still running and wait for them; every failure found is logged."""
+    async def stop(self, timeout_s: float = 10.0, grace_s: float = 1.0) -> None:
+        """Give every task still running ``grace_s`` to end by itself (each watches the stop event and
+        cleans up: the encoder path drains and closes its port), cancel the rest and wait for them; every
+        failure found is logged."""
         self.stopping = True
         running = [t for t in self.tasks.values() if not t.done()]
+        if running and grace_s > 0.0:
+            await asyncio.wait(running, timeout=grace_s)
+        running = [t for t in running if not t.done()]
         for task in running:
             task.cancel()
         if running:

@@ -461,3 +461,41 @@ def test_a_bad_fault_step_is_named(table: str, message: str) -> None:
 
     with pytest.raises(ConfigError, match=message):
         parse(DEFAULT_HIL_SCENARIO + f"\n[[faults]]\n{table}\n", "test")
+
+
+def test_the_recorder_keeps_rows_while_the_store_is_locked_and_writes_them_in_order_later(tmp_path: Path) -> None:
+    """A real lock: another connection holds the database's write lock (another process writing, or a
+    backup). Rows wait in memory with their own times, the reaction keeps its event's id; a row that can
+    never be written is dropped and counted, not retried forever."""
+    import sqlite3
+
+    from groundstation.io.store import Store
+    from groundstation.recorder import Recorder
+
+    store = Store(tmp_path / "gs.sqlite", busy_timeout_s=0.01)
+    flight = store.start_flight("f1", "tombo1")
+    failures: list[str] = []
+    rec = Recorder(store, flight, on_failure=failures.append)
+    other = sqlite3.connect(tmp_path / "gs.sqlite", isolation_level=None)
+    other.execute("BEGIN IMMEDIATE")  # the write lock, held
+    t_before = time.time()
+    ref = rec.add_event(CollisionEvent(t_s=5.0, propeller=2, ratio=0.7, rpm=(1.0, 2.0, 3.0, 4.0)), [0, 0, 1], [], {})
+    rec.add_reaction(ref, "hover", [[0.5, 0.5, 1.0]], False, "")
+    rec.add_incident("encoder", "stalled", "no encoder frames for 60 ms")
+    assert rec.failing is not None and "locked" in rec.failing and rec.pending == 3 and ref.id is None
+    assert len(failures) == 1  # the on_store_failure action runs once per failure, not per row
+    assert not rec.flush()
+    time.sleep(0.05)
+    other.execute("COMMIT")
+    other.close()
+    assert rec.flush() and rec.failing is None and ref.id is not None
+    events = store.events(flight)
+    assert [e["t_s"] for e in events] == [5.0]
+    assert store.reactions(flight)[0]["event"] == ref.id
+    wall = store.db.execute("SELECT wall_s FROM events").fetchone()[0]
+    assert t_before <= wall < t_before + 0.04  # when it happened, not when it was written
+    kinds = [i["kind"] for i in store.link_incidents(flight)]
+    assert kinds == ["stalled", "restored"]
+    store.close()
+    rec.add_incident("service", "late", "after the store closed")  # ProgrammingError: never writable
+    assert rec.lost == 1 and rec.pending == 0

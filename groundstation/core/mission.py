@@ -326,6 +326,8 @@ class MissionSequencer:
     def command_failed(self, command: Command, error: str, v: VehicleView) -> Output:
         """A command was refused or timed out (safety commands already retried by the shell)."""
         self.waiting = False
+        if self.state == "taken_over":  # refused because the vehicle is someone else's now: nothing failed
+            return Output()
         if self.state == "takeoff" and command.name in ("arm", "takeoff"):
             return self._retry_takeoff(v, f"{command.name} failed: {error}")
         self.state = "failed"

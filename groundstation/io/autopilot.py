@@ -128,6 +128,8 @@ class AutopilotBridge:
         self.on_task_died: Callable[[str, BaseException], None] | None = None
         #: PX4's newest STATUSTEXT: (monotonic receipt s, text); its failsafes announce themselves there
         self.last_status_text: tuple[float, str] | None = None
+        #: the vehicle was taken over (``release``): a command still under way must not take it back
+        self.released = False
         self._closing = False
 
     async def connect(self, timeout_s: float = 20.0, require_healthy: bool = True) -> None:
@@ -227,8 +229,14 @@ class AutopilotBridge:
 
     def release(self) -> None:
         """The vehicle is someone else's now (the pilot's, PX4's failsafe, another ground station's): stop
-        the keep-alive setpoints without any command of our own (a mode switch would fight theirs)."""
+        the keep-alive setpoints without any command of our own (a mode switch would fight theirs). A
+        command still awaiting its acknowledgement stops there (``_still_ours``)."""
+        self.released = True
         self.offboard_active = False
+
+    def _still_ours(self, call: str) -> None:
+        if self.released:
+            raise AutopilotCommandError(call, "the vehicle was taken over meanwhile: not going on")
 
     async def close(self) -> None:
         self._closing = True
@@ -426,6 +434,7 @@ class AutopilotBridge:
 
     async def takeoff(self, altitude_m: float) -> None:
         await self._call(f"set takeoff altitude {altitude_m} m", self.action.set_takeoff_altitude(altitude_m))
+        self._still_ours("takeoff")
         await self._call("takeoff", self.action.takeoff())
 
     async def land(self) -> None:
@@ -452,6 +461,7 @@ class AutopilotBridge:
             Setpoint(np.asarray(here, dtype=float), self.telemetry.yaw_enu if yaw_enu is None else yaw_enu)
         )
         await self._call("start offboard", asyncio.to_thread(self.offboard.start))
+        self._still_ours("start offboard")  # taken over while PX4 acknowledged: no stream, no setpoints
         self.offboard_active = True
         if self._stream is None or self._stream.done():
             self._stream = asyncio.create_task(self._stream_setpoints(), name="setpoint keep-alive")

@@ -32,9 +32,15 @@ class RawLogWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fresh = not self.path.exists() or self.path.stat().st_size == 0
         self._fh: BinaryIO = open(self.path, "ab", buffering=0)  # noqa: SIM115 - closed in close()
+        #: a header a full disk kept out at the start goes in with the first record that fits
+        self._magic = b""
         if fresh:
-            self._fh.write(MAGIC)
-        self._good_end = self.path.stat().st_size
+            try:
+                if self._fh.write(MAGIC) != len(MAGIC):
+                    raise OSError(errno.ENOSPC, "short write")
+            except OSError:
+                self._magic = MAGIC
+        self._good_end = 0 if self._magic else self.path.stat().st_size
         self.bytes_written = 0
         self.failing: str | None = None
         self.failed_since_s: float | None = None  # wall clock
@@ -44,9 +50,9 @@ class RawLogWriter:
 
     def write(self, t_rx_ns: int, data: bytes) -> bool:
         """Append one chunk; False (and counted) when it could not be written."""
-        record = RECORD.pack(t_rx_ns, len(data)) + data
+        record = self._magic + RECORD.pack(t_rx_ns, len(data)) + data
         try:
-            if self.failing is not None:
+            if self.failing is not None or self._magic:
                 self._fh.truncate(self._good_end)  # drop a record a full disk cut short
             written = self._fh.write(record)
             if written != len(record):
@@ -60,6 +66,7 @@ class RawLogWriter:
             self.bytes_lost += len(data)
             return False
         self._good_end += len(record)
+        self._magic = b""
         self.bytes_written += len(data)
         if self.failing is not None:
             self.failing = None

@@ -135,14 +135,16 @@ class Store:
         position_enu: list[float] | None = None,
         speeds: list[list[float]] | None = None,
         stages_ms: dict[str, float | None] | None = None,
+        wall_s: float | None = None,
     ) -> int:
+        """``wall_s``: when it happened (default now; a row written late keeps its own time)."""
         cur = self.db.execute(
             "INSERT INTO events (flight, t_s, wall_s, propeller, ratio, detector, confidence, position_json,"
             " event_json, speeds_json, stages_json) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             (
                 flight,
                 event.t_s,
-                time.time(),
+                time.time() if wall_s is None else wall_s,
                 event.propeller,
                 event.ratio,
                 event.detector,
@@ -169,12 +171,27 @@ class Store:
         return json.loads(row[0]) if row and row[0] else None
 
     def add_reaction(
-        self, flight: int, event_id: int | None, kind: str, waypoints: list[list[float]], hold: bool, reason: str
+        self,
+        flight: int,
+        event_id: int | None,
+        kind: str,
+        waypoints: list[list[float]],
+        hold: bool,
+        reason: str,
+        wall_s: float | None = None,
     ) -> int:
         cur = self.db.execute(
             "INSERT INTO reactions (flight, event, wall_s, kind, waypoints_json, hold, reason)"
             " VALUES (?, ?, ?, ?, ?, ?, ?)",
-            (flight, event_id, time.time(), kind, json.dumps(waypoints), int(hold), reason),
+            (
+                flight,
+                event_id,
+                time.time() if wall_s is None else wall_s,
+                kind,
+                json.dumps(waypoints),
+                int(hold),
+                reason,
+            ),
         )
         return int(cur.lastrowid)  # type: ignore[arg-type]
 
@@ -186,10 +203,10 @@ class Store:
             (flight, t_s, propeller, *xyz, confidence, hits),
         )
 
-    def add_link_incident(self, flight: int, link: str, kind: str, detail: str) -> None:
+    def add_link_incident(self, flight: int, link: str, kind: str, detail: str, wall_s: float | None = None) -> None:
         self.db.execute(
             "INSERT INTO link_incidents (flight, wall_s, link, kind, detail) VALUES (?, ?, ?, ?, ?)",
-            (flight, time.time(), link, kind, detail),
+            (flight, time.time() if wall_s is None else wall_s, link, kind, detail),
         )
 
     def events(self, flight: int | None = None, since_id: int = 0, limit: int = 100) -> list[dict[str, Any]]:
