@@ -109,7 +109,7 @@ docs-sim: $(STAMP)
 	$(PY) -m groundstation.lab.docs stamp docs-sim
 
 # docs/faults: every fault injected into the default HIL session (needs root: the disk faults mount a tmpfs).
-FAULT_TRIALS ?= 3
+FAULT_TRIALS ?= 5
 docs-faults: $(STAMP) kernels
 	mkdir -p docs/faults
 	echo '$$ tombo-gs bench faults --trials $(FAULT_TRIALS)' > docs/faults/summary.txt

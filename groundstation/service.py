@@ -241,7 +241,7 @@ class EncoderService:
         threshold = self.stall_threshold_s()
         if self.last_frame_mono_s is None:
             threshold = max(threshold, BOOT_GRACE_S)
-        if silence < threshold:
+        if silence < threshold or self.link.unread_bytes() > 0:  # bytes waiting: this loop is late, not the board
             return
         now = time.monotonic() if now_s is None else now_s
         self.stalled_since_s = now - silence
@@ -252,17 +252,16 @@ class EncoderService:
         self._handle_link(LinkEvent("stalled", detail, time.time_ns()))
 
     def _resumed(self, now_s: float) -> None:
-        """Frames again after a stall: the same recovery as a replug (speed windows restarted, the
-        board's clock taken anew, its hello asked for)."""
+        """Frames again after a stall: the board's hello asked for and its settings checked again, as
+        after a replug. The speed windows go on: the frames say themselves whether the board rebooted
+        (its clock starts again: a time reversal) or lost frames (a gap), and the speed estimator
+        restarts on either; a board that only paused loses nothing."""
         assert self.stalled_since_s is not None
         silent = now_s - self.stalled_since_s
         self.stalled_since_s = None
-        self.pipeline.reset_stream()
-        self._clock_pair = None
         self._board_asked = False
         self._index_asked = False
-        log.info("board on %s sends again after %.0f ms: speed windows restarted", self.link.url, silent * 1e3,
-                 extra={"url": self.link.url})  # fmt: skip
+        log.info("board on %s sends again after %.0f ms", self.link.url, silent * 1e3, extra={"url": self.link.url})
         self._handle_link(LinkEvent("resumed", f"frames again after {silent * 1e3:.0f} ms of silence", time.time_ns()))
         self.send(HelloRequest())
 

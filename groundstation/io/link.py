@@ -189,6 +189,17 @@ class SerialLink:
         if self.raw_log is not None:
             self.raw_log.close()
 
+    def unread_bytes(self) -> int:
+        """Bytes the OS holds for us that this process has not read yet (0 when unknown or closed)."""
+        with self._port_lock:
+            port = self._port
+            if port is None:
+                return 0
+            try:
+                return int(port.in_waiting)
+            except (serial.SerialException, OSError, AttributeError, NotImplementedError, TypeError):
+                return 0
+
     def write(self, data: bytes) -> bool:
         """Send bytes to the board (commands); False when it is not connected."""
         with self._port_lock:
