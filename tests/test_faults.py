@@ -130,12 +130,14 @@ async def flying(tmp_path: Path):  # type: ignore[no-untyped-def]
         yield client, hil, emu
 
 
-async def assert_hands_off(client, hil, emu, t0: float, new_mode: str, px4_modes: tuple[str, ...] = ()) -> None:  # type: ignore[no-untyped-def]
+async def assert_hands_off(  # type: ignore[no-untyped-def]
+    client, hil, emu, t0: float, new_mode: str, px4_modes: tuple[str, ...] = (), within_s: float = 1.0
+) -> None:
     """The station let go at once and keeps off: no offboard, no arm, the mission ended and says so.
     ``new_mode`` as MAVSDK names it; ``px4_modes`` the emulated PX4's own names it may be in by the end."""
     assert await until(lambda: hil.commander.hands_off is not None, 2.0)
     assert hil.takeovers and hil.takeovers[0][2] == new_mode
-    assert hil.takeovers[0][0] - t0 < 1.0
+    assert hil.takeovers[0][0] - t0 < within_s
     progress = (await client.get("/mission")).json()
     assert progress["state"] == "taken_over" and progress["flying"] is False and progress["hands_off"]
     await asyncio.sleep(2.5)  # longer than PX4's offboard-loss time: nothing of ours comes back
@@ -191,6 +193,19 @@ async def test_px4s_low_battery_failsafe_returns_and_the_station_lets_it(flying)
     assert await until(lambda: emu.core.mode in ("RTL", "LAND"), 2.0)  # over home: Return lands at once
     await assert_hands_off(client, hil, emu, t0, "RETURN_TO_LAUNCH", ("RTL", "LAND"))
     assert "Low battery" in hil.takeovers[0][3], hil.takeovers  # PX4's STATUSTEXT says who acted
+
+
+async def test_an_uplink_that_dies_is_px4s_failsafe_and_the_station_keeps_off_when_it_returns(flying) -> None:  # type: ignore[no-untyped-def]
+    """Nothing the station sends arrives for 3 s (its telemetry still does): PX4's offboard loss takes the
+    vehicle to Hold after COM_OF_LOSS_T; the station sees a mode it did not command and lets go, and when
+    the uplink returns it sends no offboard switch and no arm."""
+    client, hil, emu = flying
+    t0 = time.monotonic()
+    emu.mute_uplink(3.0)
+    assert await until(lambda: emu.core.mode == "HOLD", 3.0)
+    await assert_hands_off(client, hil, emu, t0, "HOLD", within_s=2.0)  # PX4 waits COM_OF_LOSS_T (1 s)
+    await asyncio.sleep(max(0.0, t0 + 3.5 - time.monotonic()))  # the uplink is back
+    assert offboard_or_arm_after(emu, t0) == [] and emu.core.mode == "HOLD"
 
 
 def test_the_battery_failsafe_follows_com_low_bat_act() -> None:
