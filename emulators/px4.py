@@ -779,7 +779,9 @@ class PX4Core:
         self.flight.step()
         s = self.flight.state
         if self.mode == "TAKEOFF" and -s.p[2] >= self._takeoff_alt - 0.1:
-            self._hold()  # PX4 switches to Hold when the takeoff altitude is reached
+            # PX4 switches to Hold when the takeoff altitude is near and loiters at the takeoff's waypoint
+            # (holding where it was then stopped 0.1 m short: 1.39 m of an asked 1.5 m)
+            self.set_mode("HOLD")
         if self.mode == "RTL" and np.linalg.norm(s.p[:2]) < 0.3 and np.linalg.norm(s.v) < 0.3:
             self._start_land()
         if self.mode == "OFFBOARD" and self.t_s - self.offboard.t_s > self.params["COM_OF_LOSS_T"].value:

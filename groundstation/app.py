@@ -19,7 +19,15 @@ from groundstation import logs
 from groundstation.config import Config
 from groundstation.core.mission import Step, as_steps
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner
-from groundstation.flight import HILService, check_mission_fence, open_bus_with_view, serve_api, stop_api
+from groundstation.flight import (
+    HILService,
+    ServedApi,
+    bind_api,
+    check_mission_fence,
+    open_bus_with_view,
+    serve_api,
+    stop_api,
+)
 from groundstation.io.autopilot import AutopilotBridge
 from groundstation.io.store import Store
 from groundstation.service import Sink, install_signal_handlers
@@ -84,7 +92,8 @@ async def fly_session(plan: SessionPlan, on_service: Callable[[HILService], None
     store: Store | None = None
     bridge: AutopilotBridge | None = None
     bus: Any = None
-    api: tuple[object, asyncio.Task[None]] | None = None
+    api: ServedApi | None = None
+    api_sock = bind_api(cfg)  # first: a taken port ends the command before the vehicle is touched
     hil: HILService | None = None
     try:
         store = Store(plan.store_path, busy_timeout_s=STORE_BUSY_TIMEOUT_S)
@@ -102,7 +111,7 @@ async def fly_session(plan: SessionPlan, on_service: Callable[[HILService], None
         )
         if on_service is not None:
             on_service(hil)
-        api = await serve_api(hil)
+        api = await serve_api(hil, api_sock)
         # Everything opened so far lives as long as the session: out of the collector's reach, a full
         # collection no longer walks it, and one that lands on the reaction path stays short.
         gc.freeze()
@@ -115,6 +124,7 @@ async def fly_session(plan: SessionPlan, on_service: Callable[[HILService], None
         if bridge is not None:
             await shutdown_action(cfg, bridge, None if hil is None else hil.commander.hands_off)
         await stop_api(api)
+        api_sock.close()
         if bus is not None:
             bus.close()
         if bridge is not None:

@@ -241,7 +241,7 @@ async def _preflight(cfg: config.Config, args: argparse.Namespace) -> int:
             if f.ok:
                 log.info("ok: %s", f.line)
         for f in failed:
-            print(f.line, flush=True)
+            print(f"FAIL: {f.line}", flush=True)
         if failed:
             hint = "" if args.fix else f"; `tombo-gs preflight --mavlink {cfg.mavlink} --fix` sets the parameters"
             log.error("preflight: %d of %d checks failed%s", len(failed), len(findings), hint)
@@ -257,8 +257,9 @@ def _api_call(api: str, method: str, path: str, token: str = "", body: dict[str,
     import urllib.error
     import urllib.request
 
+    api = api_url(api)
     data = None if body is None else json.dumps(body).encode()
-    req = urllib.request.Request(f"{api.rstrip('/')}{path}", data=data, method=method)
+    req = urllib.request.Request(f"{api}{path}", data=data, method=method)
     req.add_header("Content-Type", "application/json")
     if token:
         req.add_header("Authorization", f"Bearer {token}")
@@ -280,14 +281,36 @@ def _api_call(api: str, method: str, path: str, token: str = "", body: dict[str,
         raise ConfigError(f"{method} {path}: HTTP {exc.code}: {detail}{fix}") from None
     except (urllib.error.URLError, OSError) as exc:
         reason = getattr(exc, "reason", exc)
-        raise UnavailableError(f"no service at {api} ({reason}): is `tombo-gs run` up, with --api-port?") from None
+        raise UnavailableError(
+            f"no service at {api} ({reason}): is `tombo-gs run` or `sim --keep-running` up? "
+            "A service started with --api-port P answers at --api http://127.0.0.1:P"
+        ) from None
+
+
+def api_url(api: str) -> str:
+    """``--api`` as typed (``localhost:8001``, ``8001``, ``http://host:8001/``) as a base URL."""
+    api = api.strip().rstrip("/")
+    if api.isdigit():
+        api = f"127.0.0.1:{api}"
+    return api if "://" in api else f"http://{api}"
+
+
+def _api_port(api: str) -> int | None:
+    from urllib.parse import urlsplit
+
+    try:
+        return urlsplit(api_url(api)).port
+    except ValueError:
+        return None
 
 
 def cmd_command(args: argparse.Namespace) -> int:
     cfg = _build_config(args)
     token = args.token or cfg.token
     if not token:  # a service started without one wrote its token here (mode 600)
-        path = cfg.token_file()
+        from groundstation.io.tokenfile import token_path_for
+
+        path = token_path_for(cfg.token_file(), _api_port(args.api))
         token = path.read_text().strip() if path.exists() else ""
     body: dict[str, object] = {}
     if args.altitude_m is not None:
@@ -315,10 +338,22 @@ def cmd_mission(args: argparse.Namespace) -> int:
     print(f"mission {progress['state']}" + (f", step {progress['step']}" if progress.get("step") else ""))
     for i, row in enumerate(progress["steps"], start=1):
         mark = ">" if progress.get("step") == i else " "
-        print(f"{mark} {i:>2}  {row}")
+        print(f"{mark} {i:>2}  {_step_line(row)}")
     if progress.get("failure"):
         print(f"failure: {progress['failure']}")
+    if progress.get("hands_off"):
+        print(f"hands off: {progress['hands_off']}")
+    nxt = progress.get("next")
+    if isinstance(nxt, dict):
+        print(f"now: {nxt['says']}")
+        print(f"can: {', '.join(nxt['can']) or 'nothing yet'}  (tombo-gs command NAME)")
     return 0
+
+
+def _step_line(row: dict[str, object]) -> str:
+    """A mission step as its mission-file keys read (``goto  position = [0.5, 5.0, 1.0]``), not a dict."""
+    rest = "  ".join(f"{k} = {json.dumps(v)}" for k, v in row.items() if k != "do")
+    return f"{row.get('do', '?'):<8}{rest}"
 
 
 def cmd_config_show(args: argparse.Namespace) -> int:
@@ -357,36 +392,48 @@ def cmd_board(args: argparse.Namespace) -> int:
         else:
             print(f"pong from {args.url} in {board.ping():.1f} ms")
             return 0
-    info = {"url": args.url, **asdict(hello), "counts_per_rev": 4 * hello.ppr}
+    from groundstation.core.protocol import HELLO_FLAG_INDEX
+
+    index_wired = bool(hello.flags & HELLO_FLAG_INDEX)
+    info = {"url": args.url, **asdict(hello), "counts_per_rev": 4 * hello.ppr, "index_wired": index_wired}
     if getattr(args, "json", False):
         print(json.dumps(info))
     else:
+        index = (
+            "index channels wired (blade angles and bearings)"
+            if index_wired
+            else "no index channels (no blade angle: the reaction falls back to the hub rule)"
+        )
         print(
             f"{args.url}: tombo firmware {hello.fw_major}.{hello.fw_minor}, {hello.n_rotors} rotors, "
-            f"{hello.rate_hz} Hz, {hello.ppr} PPR ({4 * hello.ppr} counts/rev, x4 decoding)"
+            f"{hello.rate_hz} Hz, {hello.ppr} PPR ({4 * hello.ppr} counts/rev, x4 decoding), {index}"
         )
     return 0
 
 
+#: Exit status of a command whose stdout reader went away (``| head``), as a shell gives SIGPIPE's.
+CLOSED_PIPE_EXIT = 141
+
+
 def cmd_monitor(args: argparse.Namespace) -> int:
-    from groundstation.io.sinks import JsonLinesSink, TableSink
+    from groundstation.io.sinks import ConsoleSink, JsonLinesSink, TableSink
 
     cfg = _build_config(args, serial=args.url, baud=args.baud, raw_log=args.raw_log)
-    table = None
+    stop = asyncio.Event()  # set by Ctrl-C, --duration, or a closed stdout
+    sink: JsonLinesSink | ConsoleSink | TableSink
+    holder: dict[str, object] = {}
     if args.json:
-        sinks = [JsonLinesSink()]
+        sink = JsonLinesSink(on_closed=stop.set)
+    elif not sys.stdout.isatty():  # the live table redraws a terminal; into a pipe or file go lines
+        sink = ConsoleSink(on_closed=stop.set)
     else:
-        holder: dict[str, object] = {}
-        table = TableSink(lambda: holder["service"].pipeline.decoder.stats)  # type: ignore[attr-defined]
-        sinks = [table]
+        sink = TableSink(lambda: holder["service"].pipeline.decoder.stats, on_closed=stop.set)  # type: ignore[attr-defined]
 
     async def go() -> None:
         from groundstation.service import EncoderService, install_signal_handlers
 
-        service = EncoderService(cfg, sinks)
-        if table is not None:
-            holder["service"] = service
-        stop = asyncio.Event()
+        service = EncoderService(cfg, [sink])
+        holder["service"] = service
         install_signal_handlers(stop)
         if args.duration is not None:
             asyncio.get_running_loop().call_later(args.duration, stop.set)
@@ -396,9 +443,9 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     try:
         asyncio.run(go())
     finally:
-        if table is not None:
-            table.close()
-    return 0
+        if isinstance(sink, TableSink):
+            sink.close()
+    return CLOSED_PIPE_EXIT if sink.closed else 0
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -407,6 +454,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from groundstation.io.rawlog import read_raw_log
     from groundstation.io.sinks import event_json
 
+    ignored = [flag for flag, given in (("--board-rate", args.board_rate), ("--board-ppr", args.board_ppr)) if given]
+    if ignored:
+        raise ConfigError(
+            f"{', '.join(ignored)}: replay reads a recorded log and sets no board; the log's own hello gives "
+            "its rate and PPR (--ppr for a log without one)"
+        )
     cfg = _build_config(args)
     path = Path(args.log)
     if not path.exists():
@@ -495,7 +548,8 @@ def cmd_emulate_encoder(args: argparse.Namespace) -> int:
         if link is None and unplug is not None:
             link = str(Path(tempfile.mkdtemp(prefix="tombo-enc-")) / "board")
         port = PtyPort(link)
-    server = EncoderBoardServer(sim, port, faults=faults, duration_s=profile.duration_s, speed=args.speed)
+    # Until stopped unless --duration: the profile's script plays once, then its last speeds hold.
+    server = EncoderBoardServer(sim, port, faults=faults, duration_s=args.duration, speed=args.speed)
     server.start()
     print(json.dumps({"encoder_board": server.path, "rate_hz": args.rate, "ppr": args.ppr, "profile": profile.name}))
     sys.stdout.flush()
@@ -573,8 +627,14 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
         print(DEFAULT_SCENARIO if args.no_autopilot else DEFAULT_HIL_SCENARIO, end="")
         return 0
+    quiet = {"log_level": "WARNING"} if args.quiet and args.log_level is None else {}  # "summary only"
     cfg = _build_config(
-        args, api_host=args.api_host, api_port=args.api_port, **_flight_overrides(args), **_bus_overrides(args, "rrd")
+        args,
+        api_host=args.api_host,
+        api_port=args.api_port,
+        **_flight_overrides(args),
+        **_bus_overrides(args, "rrd"),
+        **quiet,
     )
     logs.set_context(flight_id=_flight_id())
     encoder_only = is_profile_scenario(args.scenario) or args.profile is not None
@@ -633,13 +693,22 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
-    from groundstation.io.viewer import FlightView, open_recording, subscribe
+    from groundstation.io.viewer import FlightView, has_display, open_recording, subscribe
 
     cfg = _build_config(args)
     if args.connect and (args.viewer or args.save):
         raise ConfigError("--connect streams to a viewer elsewhere: --viewer and --save do not apply with it")
     if args.save and (args.viewer or "native") != "rrd":
         raise ConfigError("--save is the file of --viewer rrd: add --viewer rrd, or drop --save")
+    if (args.viewer or "native") == "native" and not args.connect and not has_display():
+        fix = (
+            "the native viewer needs one: --viewer web serves a browser viewer on --web-port "
+            "(over ssh: ssh -L PORT:localhost:PORT), --viewer rrd records to a file"
+        )
+        if args.viewer == "native":
+            raise ConfigError(f"no display here (DISPLAY and WAYLAND_DISPLAY are unset): {fix}")
+        log.warning("no display here (DISPLAY and WAYLAND_DISPLAY unset): serving the web viewer instead (%s)", fix)
+        args.viewer = "web"
     args.viewer = args.viewer or "native"
     args.save = args.save or "view.rrd"
     vehicle = "*" if args.all else (args.vehicle or cfg.vehicle_id)
@@ -1033,7 +1102,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("command", help="an operator's command to a running service (REST): takeoff, goto, kill, ...")
     _add_common(p)
     p.add_argument("name", choices=list(API_COMMANDS), help="the command")
-    p.add_argument("--api", default="http://127.0.0.1:8000", help="the service's REST API (default localhost:8000)")
+    p.add_argument(
+        "--api",
+        default="http://127.0.0.1:8000",
+        help="the service's REST API: URL, host:port or port (default http://127.0.0.1:8000)",
+    )
     p.add_argument("--token", help="bearer token (default: TOMBO_GS_TOKEN, the config's, or runs/<vehicle>/api-token)")
     p.add_argument("--altitude-m", type=float, help="takeoff: altitude in metres (default 1.0)")
     p.add_argument("--position", metavar="X,Y,Z", help="goto: the target in metres")
@@ -1043,7 +1116,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("mission", help="the running service's mission: its steps and which one flies")
     _add_common(p)
-    p.add_argument("--api", default="http://127.0.0.1:8000", help="the service's REST API (default localhost:8000)")
+    p.add_argument(
+        "--api",
+        default="http://127.0.0.1:8000",
+        help="the service's REST API: URL, host:port or port (default http://127.0.0.1:8000)",
+    )
     p.add_argument("--json", action="store_true", help="one JSON object")
     p.set_defaults(func=cmd_mission)
 
@@ -1090,7 +1167,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: built-in hover, bar strike, flight)")
     p.add_argument("--duration", type=float, help="flight length in seconds")
     p.add_argument("--rate", type=int, help="encoder frame rate in Hz")
-    p.add_argument("--quiet", action="store_true", help="summary only")
+    p.add_argument("--quiet", action="store_true", help="summary only (and warnings, unless --log-level)")
     p.add_argument("--profile", help="encoder-only session with a scripted rpm profile (collision, seed-hover, ...)")
     p.add_argument("--check", action="store_true", help="exit 1 unless every collision was detected on its propeller")
     p.add_argument(
@@ -1135,7 +1212,9 @@ def build_parser() -> argparse.ArgumentParser:
     who = p.add_mutually_exclusive_group()
     who.add_argument("--vehicle", metavar="ID", help="the vehicle to show (default: the --vehicle-id, tombo1)")
     who.add_argument("--all", action="store_true", help="every vehicle on the bus")
-    p.add_argument("--viewer", choices=["native", "web", "rrd"], help="how (default native)")
+    p.add_argument(
+        "--viewer", choices=["native", "web", "rrd"], help="how (default native; web where there is no display)"
+    )
     p.add_argument("--save", metavar="FILE", help="recording file for --viewer rrd (default view.rrd)")
     p.add_argument("--web-port", type=int, default=9090, help="web viewer port (default 9090)")
     p.add_argument(
@@ -1167,7 +1246,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--rate", type=int, default=50, help="frame rate in Hz (default 50, up to 5000)")
     e.add_argument("--ppr", type=int, default=2048, help="AMT10E3 PPR (DIP setting, 48..2048; default 2048)")
     e.add_argument("--profile", default="collision", help="hover | collision | seed-hover | arming (default collision)")
-    e.add_argument("--duration", type=float, help="seconds to run (default: the profile's length)")
+    e.add_argument(
+        "--duration",
+        type=float,
+        help="seconds to run (default: until stopped; the profile's script plays once, then its last speeds hold)",
+    )
     e.add_argument("--tcp", type=int, metavar="PORT", help="serve on socket://127.0.0.1:PORT instead of a pty")
     e.add_argument("--link", metavar="PATH", help="stable symlink to the pty that survives unplug/replug")
     e.add_argument("--drop", type=float, default=0.0, help="probability of dropping each frame")
@@ -1429,6 +1512,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # stdout's reader quit (`| head`): what it wanted it has; end quietly
+        from groundstation.io.sinks import quiet_closed_stdout
+
+        quiet_closed_stdout()
+        return CLOSED_PIPE_EXIT
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ import contextlib
 import logging
 import math
 import os
+import socket
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -28,7 +29,7 @@ import numpy as np
 
 from groundstation.config import Config
 from groundstation.core.detector import CollisionEvent
-from groundstation.core.errors import ConfigError, GroundStationError
+from groundstation.core.errors import ConfigError, GroundStationError, UnavailableError
 from groundstation.core.mission import (
     Command,
     Goto,
@@ -40,6 +41,7 @@ from groundstation.core.mission import (
     fence_violations,
     step_table,
 )
+from groundstation.core.operator import DESCENDING_MODES, OperatorView, next_steps, refusal
 from groundstation.core.pipeline import FrameResult, ObstacleBearing
 from groundstation.core.preflight import Finding, Limits, judge, settling
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, Plan, ReactionPlanner
@@ -47,7 +49,8 @@ from groundstation.io.autopilot import AutopilotBridge, AutopilotCommandError
 from groundstation.io.bus import Bus, BusSink, NullBus
 from groundstation.io.link import LinkEvent
 from groundstation.io.store import Store
-from groundstation.io.viewer import RecordingBus
+from groundstation.io.tokenfile import TokenFile
+from groundstation.io.viewer import RecordingBus, has_display
 from groundstation.recorder import Recorder, Ref
 from groundstation.service import EncoderService, Sink, StageStamps
 from groundstation.supervisor import Supervisor
@@ -173,6 +176,12 @@ class Commander:
     async def _send(self, cmd: Command) -> None:
         b = self.bridge
         if cmd.name == "arm":
+            tel = b.telemetry
+            if not tel.armed and tel.landed == "ON_GROUND" and tel.flight_mode in DESCENDING_MODES:
+                # a landing leaves PX4 in Land or Return, from which it does not arm (COMMAND_DENIED)
+                log.info("PX4 does not arm in %s: holding first", tel.flight_mode)
+                self.expect(MODES_AFTER["hold"])
+                await b.hold()
             await b.arm()
         elif cmd.name == "disarm":
             await b.disarm()
@@ -552,7 +561,20 @@ class HILService:
             "reached": len(seq.reached),
             "failure": self.failure,
             "hands_off": self.commander.hands_off,
+            "next": next_steps(self.operator_view()).as_dict(),
         }
+
+    def operator_view(self) -> OperatorView:
+        tel = self.bridge.telemetry
+        return OperatorView(
+            connected=self.bridge.system is not None and tel.flight_mode != "UNKNOWN",
+            armed=tel.armed,
+            landed=tel.landed,
+            mode=tel.flight_mode,
+            mission_state=self.sequencer.state,
+            mission_flying=self.sequencer.flying,
+            hands_off=self.commander.hands_off,
+        )
 
     async def abort(self, reason: str = "abort") -> None:
         out = self.sequencer.abort(reason)
@@ -959,22 +981,27 @@ class ServiceAdapter:
     def mission_progress(self) -> dict[str, Any]:
         return self.hil.mission_progress()
 
-    async def command(self, name: str, args: dict[str, Any] | None = None) -> None:
+    async def command(self, name: str, args: dict[str, Any] | None = None) -> str | None:
         """An operator's command; ``args`` carries takeoff's ``altitude_m`` and goto's ``position_enu``
-        (validated by the API). Anything that takes the vehicle over stops the mission first."""
+        (validated by the API). Refused before it is sent when ``core.operator`` says it cannot go now
+        (with what to send first); anything that takes the vehicle over stops the mission first.
+        Returns what the command did beyond its name (a paused mission), for the operator."""
         h = self.hil
         args = args or {}
+        view = h.operator_view()
+        if (why := refusal(name, view)) is not None:
+            raise CommandRefused(why)
+        paused = h.sequencer.flying and name in ("hold", "land", "rtl", "kill")
         if name == "start":
+            resumes = None if view.on_ground else h.sequencer.resumes_at()
             h.start_mission()
+            return f"mission resumed at step {resumes}" if resumes else "mission started at step 1"
         elif name == "abort":
             await h.abort("REST abort")
+            return "mission aborted: the vehicle holds; start flies it again from the step it stopped in"
         elif name == "takeoff":
-            if h.sequencer.flying:
-                raise CommandRefused(f"a mission is flying ({h.sequencer.state}): abort it before a takeoff")
             await h.commander.run(Command("takeoff", float(args.get("altitude_m") or 1.0)))
         elif name == "goto":
-            if h.bridge.telemetry.landed == "ON_GROUND" or not h.bridge.telemetry.armed:
-                raise CommandRefused("the vehicle is on the ground: take off first")
             if h.sequencer.flying:
                 out = h.sequencer.abort("REST goto")
                 log.warning("%s", out.notices[0])
@@ -992,6 +1019,12 @@ class ServiceAdapter:
             finally:
                 if name == "kill":
                     h.incident("operator", "kill", "motors off on the operator's command")
+            at = h.sequencer.resumes_at()
+            if paused and at is not None:
+                if name == "hold":
+                    return f"mission paused at step {at}: start resumes it there"
+                return f"mission stopped at step {at} ({name}): a start in the air resumes it there, on the ground at 1"
+        return None
 
 
 def _embedded_server_class():  # type: ignore[no-untyped-def]
@@ -1015,49 +1048,85 @@ def embedded_server(config):  # type: ignore[no-untyped-def]
     return _embedded_server_class()(config)
 
 
-async def serve_api(hil: HILService, geofence=None) -> tuple[object, asyncio.Task[None]] | None:  # type: ignore[no-untyped-def]
-    """Start the REST API on cfg.api_host:api_port inside this loop; None (logged) if the port is taken."""
-    import socket
+#: How long the REST server may take from its socket to serving (then the start fails, with the reason).
+API_START_TIMEOUT_S = 10.0
 
+
+def bind_api(cfg: Config) -> socket.socket:
+    """The REST API's listening socket, bound as uvicorn binds (SO_REUSEADDR: a closed connection's
+    TIME-WAIT after a restart is no reason to refuse). Bound before anything else opens, so a port
+    that another program really holds ends the command before the vehicle is touched."""
+    try:
+        family, kind, proto, _, address = socket.getaddrinfo(cfg.api_host, cfg.api_port, type=socket.SOCK_STREAM)[0]
+    except socket.gaierror as exc:
+        raise ConfigError(f"api_host {cfg.api_host!r} is not an address of this machine ({exc.strerror})") from None
+    sock = socket.socket(family, kind, proto)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind(address)
+    except OSError as exc:
+        sock.close()
+        raise UnavailableError(
+            f"the REST API cannot listen on {cfg.api_host}:{cfg.api_port}: {exc.strerror} — another program "
+            f"listens there (`ss -ltnp 'sport = :{cfg.api_port}'` names it): stop it, or pass --api-port"
+        ) from None
+    sock.set_inheritable(True)
+    return sock
+
+
+@dataclass
+class ServedApi:
+    """What ``serve_api`` started, for ``stop_api``."""
+
+    server: Any
+    task: asyncio.Task[None]
+    token_file: TokenFile | None
+
+
+async def serve_api(hil: HILService, sock: socket.socket, geofence=None) -> ServedApi:  # type: ignore[no-untyped-def]
+    """Serve the REST API on ``sock`` (from ``bind_api``) inside this loop; the token file is written
+    once it serves, so no file names a token that nothing answers to."""
     import uvicorn
 
     from groundstation.io.api import create_app, make_token
 
     cfg = hil.cfg
     token = cfg.token or make_token()
-    if not cfg.token:
-        # never in the log: in a file only this user can read, where `tombo-gs command` looks for it
-        path = cfg.token_file()
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.unlink(missing_ok=True)
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-        with os.fdopen(fd, "w") as f:
-            f.write(token + "\n")
-        log.warning("no TOMBO_GS_TOKEN set: this run's REST token is in %s (mode 600)", path)
     protect_reads = cfg.api_host not in ("127.0.0.1", "localhost", "::1")
     if protect_reads:
         log.warning("REST API bound to %s: reads need the token too", cfg.api_host)
-    try:
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-            probe.bind((cfg.api_host, cfg.api_port))
-    except OSError as exc:
-        log.error("REST API not started: %s:%d is taken (%s) — pass --api-port", cfg.api_host, cfg.api_port, exc)
-        return None
     fence = geofence or hil.planner.geofence
     app = create_app(ServiceAdapter(hil), token, fence, protect_reads, Config.endpoints(cfg.api_cors_origins))
     server = embedded_server(uvicorn.Config(app, host=cfg.api_host, port=cfg.api_port, log_level="warning"))
-    task = asyncio.get_running_loop().create_task(server.serve())
-    log.info("REST API on http://%s:%d (docs at /docs)", cfg.api_host, cfg.api_port)
-    return server, task
+    task = asyncio.get_running_loop().create_task(server.serve(sockets=[sock]))
+    deadline = time.monotonic() + API_START_TIMEOUT_S
+    while not server.started:
+        if task.done() or time.monotonic() > deadline:
+            server.should_exit = True
+            reason = "it ended" if task.done() else f"not serving after {API_START_TIMEOUT_S:.0f} s"
+            with contextlib.suppress(BaseException):
+                await asyncio.wait_for(task, 2.0)
+            raise UnavailableError(f"the REST API on {cfg.api_host}:{cfg.api_port} did not start ({reason})")
+        await asyncio.sleep(0.01)
+    url = f"http://{cfg.api_host}:{cfg.api_port}"
+    token_file = None
+    if not cfg.token:  # never in the log: in a file only this user can read, where `command` looks for it
+        token_file = TokenFile(cfg.token_file(), token, cfg.api_port, url)
+        token_file.claim()
+    log.info("REST API on %s (docs at /docs)", url)
+    return ServedApi(server, task, token_file)
 
 
-async def stop_api(api: tuple[object, asyncio.Task[None]] | None) -> None:
-    """Stop what ``serve_api`` started (nothing if it could not start)."""
+async def stop_api(api: ServedApi | None) -> None:
+    """Stop what ``serve_api`` started (nothing if it did not start)."""
     if api is None:
         return
-    server, task = api
-    server.should_exit = True  # type: ignore[attr-defined]
-    await task
+    api.server.should_exit = True
+    try:
+        await api.task
+    finally:
+        if api.token_file is not None:
+            api.token_file.release()
 
 
 def open_bus(cfg: Config) -> Bus | NullBus:
@@ -1121,7 +1190,7 @@ class ViewedBus:
             except subprocess.TimeoutExpired:
                 log.error("the view process did not stop in 30 s; killed (its recording may be cut short)")
                 self.proc.kill()
-        if self.proc.returncode not in (0, None):
+        if self.proc.returncode not in (0, None, 130, -signal.SIGINT):  # not the end our SIGINT asked for
             log.error("the view process ended with %s: see %s", self.proc.returncode, self.log_path)
 
 
@@ -1143,7 +1212,15 @@ def _start_view_process(cfg: Config, bus: Bus, rrd_path: Path | None) -> ViewedB
         cmd += ["--save", str(rrd_path)]
     with log_path.open("wb") as out:
         # An observer: below the service's priority, so drawing never takes a core the reactions need.
-        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, preexec_fn=lambda: os.nice(VIEW_NICE))
+        # Its own session: a terminal's Ctrl-C reaches the service alone, which stops the view itself
+        # (SIGINT, then its recording is flushed) instead of both racing to end it.
+        proc = subprocess.Popen(
+            cmd,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            preexec_fn=lambda: os.nice(VIEW_NICE),
+            start_new_session=True,
+        )
     deadline = time.monotonic() + VIEW_START_TIMEOUT_S
     while time.monotonic() < deadline and proc.poll() is None:
         if b"viewing tombo/" in log_path.read_bytes():
@@ -1164,6 +1241,12 @@ def open_bus_with_view(cfg: Config, rrd_path: Path | None) -> Bus | NullBus | Re
     bus = open_bus(cfg)
     if cfg.viewer == "none":
         return bus
+    if cfg.viewer == "native" and not has_display():
+        log.warning(
+            "no display here (DISPLAY and WAYLAND_DISPLAY unset): the web viewer instead of the native one "
+            "(--viewer web serves it on port 9090; --viewer rrd records a file)"
+        )
+        cfg = cfg.replace(viewer="web")
     if isinstance(bus, Bus):
         viewed = _start_view_process(cfg, bus, rrd_path)
         if viewed is not None:

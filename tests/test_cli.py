@@ -89,7 +89,7 @@ def test_monitor_json_prints_frames_and_the_seeds_detections_then_replay_agrees(
 ) -> None:
     # The profile is 9 s (strikes at 3, 5 and 7 s) at twice real time; the monitor outlasts it, so however
     # late it starts on a loaded machine (up to ~1.4 s) it sees the first two strikes.
-    board, path = start_board(tombo_gs, "--profile", "seed-hover", "--rate", "50", "--speed", "2")
+    board, path = start_board(tombo_gs, "--profile", "seed-hover", "--rate", "50", "--speed", "2", "--duration", "9")
     raw = tmp_path / "frames.tomboraw"
     try:
         mon = subprocess.run(
@@ -482,6 +482,7 @@ def test_monitor_sets_the_board_rate_on_connect(tombo_gs: list[str]) -> None:
         (["view", "--connect", "--viewer", "web"], "--viewer and --save do not apply"),
         (["view", "--save", "x.rrd"], "add --viewer rrd"),
         (["view", "--connect", "http://laptop:9876"], "rerun+http://HOST:9876/proxy"),
+        (["replay", "x.tomboraw", "--board-rate", "1000"], "replay reads a recorded log and sets no board"),
     ],
 )
 def test_flags_that_would_be_ignored_are_refused_with_the_reason(

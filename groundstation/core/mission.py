@@ -269,6 +269,8 @@ class MissionSequencer:
         self._yaw_enu: float | None = None
         #: a refused takeoff's next try: (when, why), sent by ``tick`` once the time has come
         self._retry_at: tuple[float, str] | None = None
+        #: the step (index) an abort or a takeover stopped, where the next start in the air resumes
+        self._paused_at: int | None = None
 
     # --- queries --------------------------------------------------------------------------
 
@@ -282,11 +284,24 @@ class MissionSequencer:
 
     # --- inputs ---------------------------------------------------------------------------
 
+    def resumes_at(self) -> int | None:
+        """The step (1-based) a start in the air flies first after an abort or a takeover; None: the
+        first step."""
+        return None if self._paused_at is None else self._paused_at + 1
+
     def start(self, v: VehicleView) -> Output:
+        """Fly the mission: from the step an abort or a takeover stopped if the vehicle is still in the
+        air (a hold pauses, a start resumes), else from its first step."""
         if self.flying:
             raise RuntimeError(f"a mission is already flying (step {self.index + 1}/{len(self.steps)}, {self.state})")
-        self.index = -1
-        self.reached = []
+        first = self._paused_at if self._paused_at is not None and not v.on_ground else 0
+        self._paused_at = None
+        self.index = first - 1
+        if first == 0:
+            self.reached = []
+        # Offboard is what the vehicle flies now, not what it flew when the last mission ended: a takeoff
+        # or a Hold in between left PX4 in another mode, and the new goto's setpoints went nowhere.
+        self.offboard = self.offboard and v.flight_mode == "OFFBOARD"
         return self._advance(v)
 
     def replace_steps(self, steps: Sequence[Step]) -> None:
@@ -295,10 +310,16 @@ class MissionSequencer:
         self.steps = list(steps)
         self.index = -1
         self.state = "idle"
+        self._paused_at = None
+
+    def _pause(self) -> None:
+        if self.flying and 0 <= self.index < len(self.steps):
+            self._paused_at = self.index
 
     def abort(self, reason: str = "abort") -> Output:
-        """Stop whatever flies and hold where the vehicle is; no later step runs."""
+        """Stop whatever flies and hold where the vehicle is; no later step runs until a start."""
         was = self.state
+        self._pause()
         self.state = "aborted"
         self.waypoints, self.goal = [], None
         self.offboard = False
@@ -309,6 +330,7 @@ class MissionSequencer:
     def hand_over(self, reason: str) -> Output:
         """The vehicle is someone else's now: stop, with no command (a Hold would fight the pilot)."""
         was = self.state
+        self._pause()
         self.state = "taken_over"
         self.waypoints, self.goal = [], None
         self.offboard = False

@@ -54,7 +54,7 @@ class Controlled(Protocol):
 
     def mission_progress(self) -> dict[str, Any]: ...
 
-    async def command(self, name: str, args: dict[str, Any] | None = None) -> None: ...
+    async def command(self, name: str, args: dict[str, Any] | None = None) -> str | None: ...
 
 
 class MissionBody(BaseModel):
@@ -108,6 +108,8 @@ MAX_JSON_DEPTH = 32
 MUTATING_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 #: Reads that stay open when ``protect_reads`` (a service bound beyond localhost): liveness and the docs
 OPEN_PATHS = frozenset({"/health", "/docs", "/openapi.json", "/docs/oauth2-redirect"})
+#: Path prefixes that stay open too: the docs page's own script, style and icon
+OPEN_PREFIXES = ("/docs-assets/",)
 _STRINGS = re.compile(rb'"(?:\\.|[^"\\])*"')
 
 
@@ -147,7 +149,9 @@ class Guard:
             return
         method, path = scope["method"], scope["path"]
         headers = dict(scope.get("headers") or [])
-        needs_token = method in MUTATING_METHODS or (self.protect_reads and path not in OPEN_PATHS)
+        needs_token = method in MUTATING_METHODS or (
+            self.protect_reads and path not in OPEN_PATHS and not path.startswith(OPEN_PREFIXES)
+        )
         if needs_token and not authorized(headers, self.token):
             await _reply(send, 401, "missing or wrong bearer token", {"www-authenticate": "Bearer"})
             return
@@ -268,13 +272,51 @@ class MissionAccepted(BaseModel):
     waypoints: list[list[float]]
 
 
+class NextSteps(BaseModel):
+    state: str
+    says: str
+    can: list[str]
+
+
 class MissionProgress(_Open):
     steps: list[dict[str, Any]]
+    #: what the vehicle can be asked now (``core.operator``)
+    next: NextSteps | None = None
 
 
 class CommandResult(_Open):
     ok: bool
     command: str
+
+
+#: Where the Swagger UI's own files are served (the swagger-ui-bundle package ships them).
+DOCS_ASSETS = "/docs-assets"
+
+
+def _offline_docs(app: Any) -> None:
+    """``/docs`` from the Swagger UI files installed with the package: FastAPI's default page loads
+    them from a CDN, and many flight arenas have no internet (the page stayed blank there)."""
+    import swagger_ui_bundle
+    from fastapi.openapi.docs import get_swagger_ui_html, get_swagger_ui_oauth2_redirect_html
+    from fastapi.staticfiles import StaticFiles
+
+    app.mount(DOCS_ASSETS, StaticFiles(directory=swagger_ui_bundle.swagger_ui_path), name="docs-assets")
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> Any:
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url,
+            title=f"{app.title} — REST API",
+            oauth2_redirect_url="/docs/oauth2-redirect",
+            swagger_js_url=f"{DOCS_ASSETS}/swagger-ui-bundle.js",
+            swagger_css_url=f"{DOCS_ASSETS}/swagger-ui.css",
+            swagger_favicon_url=f"{DOCS_ASSETS}/favicon-32x32.png",
+            swagger_ui_parameters={"validatorUrl": None},  # no badge from validator.swagger.io
+        )
+
+    @app.get("/docs/oauth2-redirect", include_in_schema=False)
+    async def oauth2_redirect() -> Any:
+        return get_swagger_ui_oauth2_redirect_html()
 
 
 def create_app(
@@ -288,7 +330,14 @@ def create_app(
     the token on reads too, for a service bound beyond localhost. ``cors_origins``: the web origins a
     browser dashboard may call it from (none by default: no CORS header is ever sent)."""
     fence = geofence or Geofence()
-    app = FastAPI(title="tombo-gs", version="0.1.0", description="Tombo ground station REST control")
+    app = FastAPI(
+        title="tombo-gs",
+        version="0.1.0",
+        description="Tombo ground station REST control",
+        docs_url=None,  # served below from the package's own Swagger UI files
+        redoc_url=None,  # ReDoc comes only from a CDN: nothing a flight arena without internet can load
+    )
+    _offline_docs(app)
 
     async def require_token(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]) -> None:
         # The Guard has checked it already; this dependency puts the scheme into the OpenAPI document.
@@ -443,10 +492,10 @@ def create_app(
                 raise invalid("body", "position", msg=f"outside the geofence {fence.lower}..{fence.upper}")
             args["position_enu"] = p
         try:
-            await service.command(name, args)
-        except Exception as exc:  # the vehicle refused: say why
+            says = await service.command(name, args)
+        except Exception as exc:  # refused (by the state machine or the vehicle): say why
             raise HTTPException(status_code=409, detail=f"{name}: {exc}") from None
-        return {"ok": True, "command": name, **args}
+        return {"ok": True, "command": name, **args, **({"says": says} if says else {})}
 
     @app.exception_handler(Exception)
     async def unexpected(request: Request, exc: Exception) -> JSONResponse:  # never a bare 500 page

@@ -93,6 +93,30 @@ class Telemetry:
         }
 
 
+_MAVSDK_LOG = logging.getLogger("tombo.mavsdk")
+_mavsdk_logs_routed = False
+
+
+def route_mavsdk_logs() -> None:
+    """MAVSDK's own lines into our logs (stderr, our format, our level): it printed them in colour on
+    stdout, which a ``sim --quiet`` or a JSON reader gets instead of the summary alone."""
+    global _mavsdk_logs_routed
+    if _mavsdk_logs_routed:
+        return
+    try:
+        from mavsdk.logging import LogLevel, log_subscribe
+    except ImportError:  # an older MAVSDK: its lines stay where it puts them
+        return
+    levels = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO, LogLevel.WARN: logging.WARNING}
+
+    def forward(level: LogLevel, message: str, _file: str | None, _line: int) -> bool:
+        _MAVSDK_LOG.log(levels.get(level, logging.ERROR), "%s", message)
+        return True  # handled: not printed again
+
+    log_subscribe(forward)
+    _mavsdk_logs_routed = True
+
+
 class AutopilotBridge:
     def __init__(self, url: str = "udpin://0.0.0.0:14540", setpoint_hz: float = 20.0, forward: str = "") -> None:
         self.url = url
@@ -140,6 +164,7 @@ class AutopilotBridge:
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
         from mavsdk.plugins.offboard import Offboard
 
+        route_mavsdk_logs()
         log.info("connecting to the autopilot at %s", self.url)
         self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         forwarding = ForwardingOption.ON if self.forward else ForwardingOption.OFF

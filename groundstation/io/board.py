@@ -12,6 +12,9 @@ from collections.abc import Callable
 
 from groundstation.core.errors import ConfigError, LinkTimeoutError
 from groundstation.core.protocol import (
+    AMT10E3_PPR,
+    RATE_MAX_HZ,
+    RATE_MIN_HZ,
     DecodeError,
     Frame,
     FrameDecoder,
@@ -82,7 +85,7 @@ class Board:
         assert isinstance(frame.body, Hello)
         return frame.body
 
-    def _command(self, body: SetRate | SetPpr, name: str) -> Hello:
+    def _command(self, body: SetRate | SetPpr, name: str, accepts: str = "") -> Hello:
         self._send(body)
         frame = self._wait(
             lambda f: isinstance(f.body, Status) and f.body.code in (StatusCode.ACK, StatusCode.NACK),
@@ -90,17 +93,24 @@ class Board:
         )
         assert isinstance(frame.body, Status)
         if frame.body.code == StatusCode.NACK:
-            raise ConfigError(f"the board refused {name}: {nack_reason(frame.body)}")
+            why = nack_reason(frame.body)
+            raise ConfigError(f"the board refused {name}: {why}{'' if 'baud' in why else accepts}")
         return self.hello()
 
     def set_rate(self, rate_hz: int) -> Hello:
-        hello = self._command(SetRate(rate_hz), f"SET_RATE {rate_hz} Hz")
+        hello = self._command(
+            SetRate(rate_hz),
+            f"SET_RATE {rate_hz} Hz",
+            f" (the firmware takes {RATE_MIN_HZ}..{RATE_MAX_HZ} Hz, up to what {self.baud} baud carries)",
+        )
         if hello.rate_hz != rate_hz:
             raise ConfigError(f"the board acknowledged {rate_hz} Hz but reports {hello.rate_hz} Hz")
         return hello
 
     def set_ppr(self, ppr: int) -> Hello:
-        hello = self._command(SetPpr(ppr), f"SET_PPR {ppr}")
+        hello = self._command(
+            SetPpr(ppr), f"SET_PPR {ppr}", f" (the AMT10E3's DIP settings: {', '.join(map(str, AMT10E3_PPR))})"
+        )
         if hello.ppr != ppr:
             raise ConfigError(f"the board acknowledged {ppr} PPR but reports {hello.ppr}")
         return hello

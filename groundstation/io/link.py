@@ -267,6 +267,17 @@ class SerialLink:
                 return True
         return False
 
+    def _open_failure(self, error: str) -> str:
+        """A device that was open and is gone went away (unplugged, reset, its emulator stopped): not
+        the "is it plugged in?" of a port that never opened."""
+        path = self.url if "://" not in self.url else None
+        if self.stats.connects and path is not None and not os.path.exists(path):
+            return (
+                f"the port {path} went away after {self.stats.connects} connection(s): the board was unplugged "
+                "or reset, or its emulator stopped — waiting for it to come back"
+            )
+        return error
+
     async def _supervise(self, first: serial.SerialBase | None) -> None:
         backoff = self.backoff_min_s
         port = first
@@ -277,10 +288,11 @@ class SerialLink:
                     port = await asyncio.to_thread(open_port, self.url, self.baudrate)
                 except UnavailableError as exc:
                     self.stats.open_failures += 1
-                    self.stats.last_error = str(exc)
+                    why = self._open_failure(str(exc))
+                    self.stats.last_error = why
                     if self.stats.open_failures == 1 or self.stats.open_failures % 20 == 0:
-                        log.warning("%s (retrying every %.2f s at most)", exc, self.backoff_max_s)
-                    self._queue.put_nowait(LinkEvent("open_failed", str(exc), time.time_ns()))
+                        log.warning("%s (retrying every %.2f s at most)", why, self.backoff_max_s)
+                    self._queue.put_nowait(LinkEvent("open_failed", why, time.time_ns()))
                     if await self._wait_to_retry(backoff):
                         return
                     backoff = min(backoff * 2.0, self.backoff_max_s)

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -221,6 +223,14 @@ class FlightView:
             f"world/{vehicle}/collisions/{prop}",
             rr.Points3D([[float(v) for v in x_c]], colors=[PROPELLER_RGB[prop - 1]], radii=0.04, labels=[f"P{prop}"]),
         )
+
+
+def has_display() -> bool:
+    """Whether a native viewer's window can open: macOS and Windows always, elsewhere an X or Wayland
+    display (without one, Rerun's viewer waits ~20 s and ends in a winit error)."""
+    if sys.platform in ("darwin", "win32"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 def open_recording(

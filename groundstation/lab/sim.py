@@ -133,8 +133,8 @@ class SimSummary:
         lines = [
             "",
             f"=== tombo-gs sim summary: {self.profile}, {self.duration_s:.1f} s emulated in {self.wall_s:.1f} s ===",
-            f"encoder frames: sent {self.frames_sent}, received {self.frames_received}, lost {self.frames_lost}, "
-            f"bad {self.bad_frames}"
+            f"encoder frames: sent {self.frames_sent} by the board, received {self.frames_received} by the station, "
+            f"lost {self.frames_lost} (gaps in the board's sequence numbers), bad {self.bad_frames}"
             + (
                 f" ({self.frames_sent - self.frames_received - self.frames_lost} sent before the port was opened)"
                 if self.frames_sent > self.frames_received + self.frames_lost
@@ -355,7 +355,14 @@ class HILSummary:
         lines = [
             "",
             f"=== tombo-gs sim summary: {self.scenario} ({self.wall_s:.1f} s) ===",
-            f"encoder frames: sent {self.frames_sent}, received {self.frames_received}, lost {self.frames_lost}",
+            f"encoder frames: sent {self.frames_sent} by the board, received {self.frames_received} by the station, "
+            f"lost {self.frames_lost} (gaps in the board's sequence numbers)"
+            + (
+                f"; the other {self.frames_sent - self.frames_received - self.frames_lost} were sent before the "
+                "station opened the port or after it closed it"
+                if self.frames_sent > self.frames_received + self.frames_lost
+                else ""
+            ),
             f"real-time factor: {self.rtf_min:.2f} min, {self.rtf_mean:.2f} mean"
             + ("" if self.rtf_min >= 0.95 else "  (the host could not keep up: the emulated flight slowed down)"),
             f"collisions: {len(self.collisions)}",
