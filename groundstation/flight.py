@@ -86,6 +86,8 @@ MODES_AFTER: dict[str, frozenset[str]] = {
 #: [s]: PX4's Takeoff -> Hold heartbeat can reach MAVSDK after the offboard start the station sent when
 #: it saw the takeoff altitude in the position stream (both happen at the same height).
 MODES_GRACE_S = 1.0
+#: How long an acknowledged arm counts as armed before telemetry reports it [s] (PX4's heartbeat is 1 Hz).
+TELEMETRY_LAG_S = 2.0
 #: Commands the station does not send while the vehicle is someone else's (the pilot's, PX4's, another
 #: ground station's), until an operator's ``start`` hands it back.
 TAKES_THE_VEHICLE = frozenset({"arm", "takeoff", "start_offboard"})
@@ -125,6 +127,8 @@ class Commander:
         self._previous_modes: tuple[frozenset[str], float] = (frozenset(), 0.0)
         #: why the vehicle is not this station's to command (a takeover), until an operator's start
         self.hands_off: str | None = None
+        #: monotonic time of each command's last acknowledgement (telemetry says "armed" a heartbeat later)
+        self.acked_s: dict[str, float] = {}
 
     async def run(self, cmd: Command) -> None:
         if self.hands_off is not None and cmd.name in TAKES_THE_VEHICLE:
@@ -140,6 +144,7 @@ class Commander:
             for attempt in range(1, tries + 1):
                 try:
                     await self._send(cmd)
+                    self.acked_s[cmd.name] = time.monotonic()
                     self._grace_from_now()
                     if attempt > 1:
                         self.incident("autopilot", "command_retried", f"{cmd.name} acknowledged on try {attempt}")
@@ -249,6 +254,8 @@ class HILService:
         #: each failsafe command sent: (monotonic s it was handed to the commander, action, reason)
         self.failsafes: list[tuple[float, str, str]] = []
         self.link_recoveries = 0
+        #: the watchdog holds MAVLink silent (set at the silence, cleared once it handled the return)
+        self.mavlink_silent = False
         self.reactions: list[ReactionRecord] = []
         self.latencies_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         #: 20 ms window speeds [t_s, rpm x4] of the last second, for the stored window around a detection
@@ -566,9 +573,14 @@ class HILService:
 
     def operator_view(self) -> OperatorView:
         tel = self.bridge.telemetry
+        acked = self.commander.acked_s
+        arm_s, disarm_s = acked.get("arm", -math.inf), acked.get("disarm", -math.inf)
+        # an arm PX4 acknowledged counts before the heartbeat that reports it (a takeoff sent right after
+        # the arm was refused as "disarmed")
+        just_armed = arm_s > disarm_s and time.monotonic() - arm_s < TELEMETRY_LAG_S
         return OperatorView(
-            connected=self.bridge.system is not None and tel.flight_mode != "UNKNOWN",
-            armed=tel.armed,
+            connected=self.bridge.system is not None,
+            armed=tel.armed or just_armed,
             landed=tel.landed,
             mode=tel.flight_mode,
             mission_state=self.sequencer.state,
@@ -640,6 +652,12 @@ class HILService:
         flying = self.sequencer.flying or self.bridge.offboard_active
         if ours or not flying or self.commander.hands_off is not None:
             log.info("flight mode %s -> %s", old, new)
+            return
+        if self.mavlink_silent:
+            # Heard with the first telemetry after a silence, before the watchdog saw the link return:
+            # PX4's own offboard-loss failsafe while the station could not talk to it, which the watchdog's
+            # Hold on the return answers (it raced that Hold, and one heartbeat in twenty won).
+            log.warning("flight mode %s -> %s during a MAVLink silence: PX4's link failsafe", old, new)
             return
         who = self._who_changed_mode(new)
         now = time.monotonic()
@@ -722,6 +740,7 @@ class HILService:
             if lost_at is None and math.isfinite(age) and age > silence_s:
                 lost_at = loop.time() - age
                 landing = False
+                self.mavlink_silent = True
                 log.warning("MAVLink silent for %.2f s: recording, will command Hold when it returns", age)
                 self.records.add_incident("mavlink", "silence", f"no telemetry for {age:.2f} s")
                 self.bus.publish("health", {"ok": False, "link": "mavlink silent"})
@@ -733,6 +752,7 @@ class HILService:
                 down = loop.time() - lost_at
                 self.link_recoveries += 1
                 lost_at = None
+                self.mavlink_silent = False
                 hands_off = self.commander.hands_off is not None
                 if landing or down < OFFBOARD_LOSS_S or not self.bridge.offboard_active or hands_off:
                     # A short gap (PX4 still flew our setpoints), a landing under way, PX4 in a mode of its

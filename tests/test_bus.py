@@ -128,6 +128,7 @@ def test_two_vehicles_in_one_sim_publish_under_their_own_keys(tombo_gs, tmp_path
     try:
         out = subprocess.run(
             [*tombo_gs, "sim", "--profile", "collision", "--duration", "6", "--vehicles", "2", "--quiet",
+             "--log-level", "INFO",
              "--zenoh-listen", endpoint],
             capture_output=True, text=True, timeout=60, cwd=tmp_path,
         )  # fmt: skip

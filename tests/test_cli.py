@@ -152,7 +152,19 @@ def test_replay_of_a_missing_log_is_a_clear_error(tombo_gs: list[str], tmp_path:
 
 def test_sim_with_an_rpm_profile_runs_the_encoder_session(tombo_gs: list[str], tmp_path: Path) -> None:
     out = subprocess.run(
-        [*tombo_gs, "sim", "--profile", "collision", "--duration", "7", "--quiet", "--check", "--no-bus"],
+        [
+            *tombo_gs,
+            "sim",
+            "--profile",
+            "collision",
+            "--duration",
+            "7",
+            "--quiet",
+            "--log-level",
+            "INFO",
+            "--check",
+            "--no-bus",
+        ],
         capture_output=True,
         text=True,
         timeout=60,
@@ -171,7 +183,7 @@ def test_sim_flies_the_default_scenario_and_detects_the_physical_collisions(
 ) -> None:
     """The default scenario: the emulated drone's own rotors, struck by bars, drive the encoder board on a pty."""
     out = subprocess.run(
-        [*tombo_gs, "sim", "--no-autopilot", "--quiet", "--check", "--no-bus"],
+        [*tombo_gs, "sim", "--no-autopilot", "--quiet", "--log-level", "INFO", "--check", "--no-bus"],
         capture_output=True,
         text=True,
         timeout=90,
@@ -212,7 +224,8 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
     assert listener.stdout is not None and listener.stdout.readline().strip() == "ready"
     try:
         out = subprocess.run(
-            [*tombo_gs, "sim", "--quiet", "--check", "--zenoh-listen", zenoh_ep, "--api-port", str(free_tcp_port())],
+            [*tombo_gs, "sim", "--quiet",
+             "--log-level", "INFO", "--check", "--zenoh-listen", zenoh_ep, "--api-port", str(free_tcp_port())],
             capture_output=True, text=True, timeout=150, cwd=tmp_path,
         )  # fmt: skip
     finally:
@@ -290,7 +303,8 @@ def test_sim_with_an_old_board_keeps_the_hub_rule_and_still_reacts(tombo_gs: lis
     """A board without index channels (firmware before INDEX frames, or encoders without the index wire):
     never asked for them, no bearing, every reaction from the hub rule, as before."""
     out = subprocess.run(
-        [*tombo_gs, "sim", "--quiet", "--no-index", "--no-bus", "--viewer", "none", "--api-port", str(free_tcp_port())],
+        [*tombo_gs, "sim", "--quiet",
+         "--log-level", "INFO", "--no-index", "--no-bus", "--viewer", "none", "--api-port", str(free_tcp_port())],
         capture_output=True, text=True, timeout=150, cwd=tmp_path,
     )  # fmt: skip
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
@@ -381,7 +395,7 @@ def test_sim_keep_running_stays_up_after_the_mission_until_interrupted(tombo_gs:
     )
     port = free_tcp_port()
     proc = subprocess.Popen(
-        [*tombo_gs, "sim", "--scenario", str(scenario), "--keep-running", "--quiet", "--no-bus",
+        [*tombo_gs, "sim", "--scenario", str(scenario), "--keep-running", "--quiet", "--log-level", "INFO", "--no-bus",
          "--viewer", "none", "--api-port", str(port)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
     )  # fmt: skip
@@ -505,7 +519,8 @@ def test_view_connect_streams_the_bus_to_a_rerun_viewer_elsewhere(tombo_gs: list
     viewer = subprocess.Popen([str(rerun), "--port", str(port), "--save", str(rrd)], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
     sim = subprocess.Popen(
-        [*tombo_gs, "sim", "--profile", "collision", "--duration", "12", "--zenoh-listen", zenoh, "--quiet"],
+        [*tombo_gs, "sim", "--profile", "collision", "--duration", "12", "--zenoh-listen", zenoh, "--quiet",
+         "--log-level", "INFO"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     try:
@@ -531,7 +546,7 @@ def _sim_until_offboard(tombo_gs: list[str], tmp_path: Path) -> tuple[subprocess
     """A default HIL sim in its own process group, read until the vehicle flies offboard; returns the
     sim, the emulated vehicle's pid (from the sim's log) and the log lines read so far."""
     proc = subprocess.Popen(
-        [*tombo_gs, "sim", "--quiet", "--no-bus", "--api-port", "0"],
+        [*tombo_gs, "sim", "--quiet", "--log-level", "INFO", "--no-bus", "--api-port", "0"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path, start_new_session=True,
     )  # fmt: skip
     assert proc.stderr is not None

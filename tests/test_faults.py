@@ -447,7 +447,8 @@ def test_a_scenarios_fault_step_freezes_the_board_in_a_sim_and_the_service_holds
     )
     env = {**os.environ, "TOMBO_GS_ON_ENCODER_LOSS": "hold"}
     out = subprocess.run(
-        [*tombo_gs, "sim", "--quiet", "--check", "--scenario", str(scenario), "--api-port", "0", "--no-bus",
+        [*tombo_gs, "sim", "--quiet",
+         "--log-level", "INFO", "--check", "--scenario", str(scenario), "--api-port", "0", "--no-bus",
          "--viewer", "none"],
         capture_output=True, text=True, timeout=120, cwd=tmp_path, env=env,
     )  # fmt: skip

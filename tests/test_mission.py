@@ -272,3 +272,33 @@ def test_a_service_restarted_in_flight_skips_the_takeoff_and_goes_on_from_where_
     # On the ground the takeoff is flown as ever.
     fresh = MissionSequencer([Takeoff(1.0), Hover(5.0)], ReactionPlanner())
     assert [c.name for c in fresh.start(view(0.0, mode="HOLD", ground=True)).commands] == ["arm", "takeoff"]
+
+
+def test_a_start_after_a_hold_in_the_air_resumes_the_step_it_stopped() -> None:
+    seq = airborne([Hover(5.0), Goto((0.0, 2.0, 1.0)), Hover(1.0)])
+    seq.tick(view(8.0, z=1.0))  # the hover's 5 s are up: the goto flies
+    assert seq.state == "goto" and seq.resumes_at() is None
+    seq.abort("REST hold")
+    assert seq.resumes_at() == 3
+    out = seq.start(view(9.0, y=0.7, z=1.0, mode="HOLD"))
+    assert seq.state == "goto" and seq.index == 2
+    assert [c.name for c in out.commands] == ["start_offboard"]  # Hold is not offboard: switch back to it
+    assert out.setpoint is not None and list(out.setpoint.position_enu) == [0.0, 2.0, 1.0]
+
+
+def test_a_start_on_the_ground_after_an_abort_flies_from_the_first_step() -> None:
+    seq = airborne([Hover(5.0)])
+    seq.abort("REST land")
+    out = seq.start(view(20.0, mode="LAND", ground=True))
+    assert seq.state == "takeoff" and [c.name for c in out.commands] == ["arm", "takeoff"]
+
+
+def test_a_new_mission_after_one_that_ended_in_offboard_switches_offboard_again() -> None:
+    """goto, then a takeoff in the air (PX4: Takeoff -> Hold), then start: the sequencer last flew
+    offboard, but the vehicle is in Hold now, so the start must ask for offboard again."""
+    seq = airborne([Goto((0.0, 0.5, 1.0))])
+    seq.tick(view(3.0, y=0.5, z=1.0))
+    assert seq.state == "done" and seq.offboard
+    seq.replace_steps([Goto((0.0, 0.0, 1.2))])
+    out = seq.start(view(10.0, y=0.5, z=1.4, mode="HOLD"))
+    assert [c.name for c in out.commands] == ["start_offboard"]

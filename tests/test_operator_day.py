@@ -305,9 +305,18 @@ def test_commands_after_a_landing_follow_the_state_machine_back_into_the_air(
         assert started.returncode == 0 and "mission started" in json.loads(started.stdout)["says"]
         assert _until(lambda: _get(port, "/status")["vehicle"]["mode"] == "OFFBOARD", 10), _get(port, "/status")
 
-        # hold pauses and says so; start resumes
-        held = json.loads(_command(tombo_gs, tmp_path, "hold", *api).stdout)
-        assert "paused" in held.get("says", "") or _get(port, "/mission")["state"] == "done"
+        # hold pauses the mission and says so; start resumes it at the step it paused
+        assert _command(tombo_gs, tmp_path, "goto", "--position", "0,-1.5,1.2", *api).returncode == 0
+        held = _command(tombo_gs, tmp_path, "hold", *api)
+        assert (
+            held.returncode == 0
+            and json.loads(held.stdout)["says"] == "mission paused at step 1: start resumes it there"
+        )
+        resumed = _command(tombo_gs, tmp_path, "start", *api)
+        assert json.loads(resumed.stdout)["says"] == "mission resumed at step 1", resumed.stdout
+        assert _until(lambda: _get(port, "/status")["vehicle"]["mode"] == "OFFBOARD", 10)
+        assert _until(lambda: _get(port, "/mission")["state"] == "done", 30)
+        assert _get(port, "/status")["vehicle"]["position"][1] == pytest.approx(-1.5, abs=0.2)
     finally:
         _stop(proc)
 

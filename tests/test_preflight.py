@@ -43,7 +43,7 @@ def test_a_minute_of_offboard_loss_fails_preflight_and_is_named(tombo_gs: list[s
         drone.stdout.close()  # type: ignore[union-attr]
     assert out.returncode == 1, out.stderr[-2000:]
     lines = out.stdout.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("COM_OF_LOSS_T is 60 s"), out.stdout
+    assert len(lines) == 1 and lines[0].startswith("FAIL: COM_OF_LOSS_T is 60 s"), out.stdout
     assert "set COM_OF_LOSS_T 1" in lines[0]
     assert "Traceback" not in out.stderr
 

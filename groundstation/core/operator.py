@@ -114,5 +114,5 @@ def refusal(command: str, v: OperatorView) -> str | None:
     if command == "disarm" and not v.on_ground and v.armed:
         return "the vehicle is in the air: land first (kill stops the motors in the air)"
     if command == "start" and v.mission_flying:
-        return f"the mission is flying already ({v.mission_state})"
+        return f"a mission is already flying ({v.mission_state}): hold or abort it first"
     return None

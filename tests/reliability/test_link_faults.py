@@ -45,7 +45,8 @@ def test_a_flight_with_the_board_replugged_every_second_reconnects_each_time_wit
     scenario = tmp_path / "replugs.toml"
     scenario.write_text(SCENARIO)
     out = subprocess.run(
-        [*tombo_gs, "sim", "--scenario", str(scenario), "--quiet", "--no-bus", "--api-port", "0", "--viewer", "none",
+        [*tombo_gs, "sim", "--scenario", str(scenario), "--quiet",
+         "--log-level", "INFO", "--no-bus", "--api-port", "0", "--viewer", "none",
          "--replug-every", "0.5", "--replug-down", "0.2"],
         capture_output=True, text=True, timeout=180, cwd=tmp_path,
     )  # fmt: skip
