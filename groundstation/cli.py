@@ -276,6 +276,8 @@ def _api_call(api: str, method: str, path: str, token: str = "", body: dict[str,
         fix = (
             " — pass --token or set TOMBO_GS_TOKEN (the service names its token file at start)"
             if exc.code == 401
+            else " (tombo-gs command kill --confirm-kill)"
+            if "confirm" in str(detail)
             else ""
         )
         raise ConfigError(f"{method} {path}: HTTP {exc.code}: {detail}{fix}") from None

@@ -1043,7 +1043,9 @@ class ServiceAdapter:
             if paused and at is not None:
                 if name == "hold":
                     return f"mission paused at step {at}: start resumes it there"
-                return f"mission stopped at step {at} ({name}): a start in the air resumes it there, on the ground at 1"
+                return (
+                    f"mission stopped at step {at} ({name}): a start in the air resumes it there, on the ground step 1"
+                )
         return None
 
 

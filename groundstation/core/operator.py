@@ -78,8 +78,8 @@ def next_steps(v: OperatorView) -> NextSteps:
     if v.mission_flying:
         return NextSteps(
             "flying_mission",
-            f"flying the mission ({v.mission_state}): hold pauses it (start flies it again from its first step), "
-            "goto replaces it with one point, land and rtl end it",
+            f"flying the mission ({v.mission_state}): hold pauses it (start resumes it), goto replaces it with one "
+            "point, land and rtl end it",
             ("hold", "goto", "land", "rtl", "abort", "kill"),
         )
     if v.mode in DESCENDING_MODES or v.landed == "LANDING":

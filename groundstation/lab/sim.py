@@ -29,6 +29,7 @@ from groundstation.config import Config
 from groundstation.core.detector import CollisionEvent
 from groundstation.core.errors import ConfigError, StartupError
 from groundstation.io.sinks import ConsoleSink
+from groundstation.io.viewer import has_display
 from groundstation.lab.scoring import MATCH_WINDOW_S, match_detections, repeat_contacts  # noqa: F401
 from groundstation.service import EncoderService, install_signal_handlers
 
@@ -399,7 +400,8 @@ class HILSummary:
         if self.emulator_log:
             lines.append(f"emulated vehicle's log: {self.emulator_log}")
         if self.recording:
-            lines.append(f"Rerun recording: {self.recording}   (view it: rerun {self.recording})")
+            how = "rerun" if has_display() else "rerun --web-viewer"  # no window without a display
+            lines.append(f"Rerun recording: {self.recording}   (view it: {how} {self.recording})")
         lines.append(f"result: {'ok' if self.ok else 'MISMATCH (' + self.why_not() + ')'}")
         return "\n".join(lines)
 
