@@ -62,3 +62,43 @@ def test_the_sources_are_what_the_target_imports_not_every_file_beside_it(tmp_pa
     prop = tmp_path / "emulators" / "physics" / "propeller.py"
     prop.write_text(prop.read_text() + "\n# a change to the propeller model\n")
     assert [line for line in stale(tmp_path) if "step_response" in line]
+
+
+def _copy_pages(dest: Path) -> None:
+    from groundstation.lab.docs import blocks
+
+    for path in {"Makefile", *(b.page for b in blocks()), *(f for b in blocks() for f in b.files)}:
+        out = dest / path
+        out.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / path, out)
+
+
+def test_every_block_in_the_pages_is_its_generated_files_and_a_hand_edit_is_named(tmp_path: Path) -> None:
+    from groundstation.lab.docs import blocks, drifted_blocks
+
+    found = {(b.page, b.name): b for b in blocks()}
+    assert ("README.md", "sim") in found and ("docs/benchmarks.md", "faults") in found
+    assert found[("docs/benchmarks.md", "latency")].files[-1] == "docs/latency/ours_1000hz_4vehicles.txt"  # a \\-line
+    assert found[("README.md", "sim")].target == "docs-sim"
+    _copy_pages(tmp_path)
+    assert drifted_blocks(tmp_path) == []
+    page = tmp_path / "docs" / "benchmarks.md"
+    page.write_text(page.read_text().replace("faults: 50/50 answered", "faults: 51/50 answered", 1))
+    assert page.read_text() != (ROOT / "docs" / "benchmarks.md").read_text(), "the figure the test edits is gone"
+    assert drifted_blocks(tmp_path) == [
+        "docs/benchmarks.md: block faults is not what docs/faults/summary.txt say (edited by hand, or not "
+        "refreshed); run make docs-faults"
+    ]
+
+
+def test_a_generated_file_newer_than_its_block_and_a_lost_block_are_named(tmp_path: Path) -> None:
+    from groundstation.lab.docs import drifted_blocks
+
+    _copy_pages(tmp_path)
+    summary = tmp_path / "docs" / "sim" / "summary.txt"
+    summary.write_text(summary.read_text() + "one more line\n")
+    readme = tmp_path / "README.md"
+    readme.write_text(readme.read_text().replace("<!-- sim-repeat:begin -->", "", 1))
+    lines = drifted_blocks(tmp_path)
+    assert any(line.startswith("README.md: block sim is not what docs/sim/summary.txt say") for line in lines)
+    assert any(line.startswith("README.md: no <!-- sim-repeat:begin -->") for line in lines), lines

@@ -8,6 +8,11 @@ and a hash of those sources in ``docs/generated.json``; ``check`` (``make docs-c
 ``make test``) recomputes the hashes and names every file whose sources changed since, with the command
 that regenerates it. It reads files only: no bench runs.
 
+The pages' generated blocks (``<!-- NAME:begin -->`` ... ``<!-- NAME:end -->``, filled by
+``lab.bench.readme_block`` from a target's files) are checked too: each must be exactly what its files
+give, so a hand edit inside a block, or a page not refreshed after its files were, is named. Which
+block comes from which files is read from the Makefile's ``readme_block`` calls, the one list of them.
+
 usage: python -m groundstation.lab.docs stamp TARGET | check
 """
 
@@ -209,16 +214,70 @@ def stale(root: Path = ROOT) -> list[str]:
     return out
 
 
+@dataclass(frozen=True)
+class Block:
+    page: str  # the page the block is in, e.g. README.md
+    name: str  # <!-- NAME:begin -->
+    files: tuple[str, ...]  # the generated files it shows, in order
+    target: str  # the make target that fills it
+
+
+_RECIPE_TARGET = re.compile(r"^([A-Za-z0-9_.-]+):")
+_BLOCK_CALL = re.compile(r"groundstation\.lab\.bench\.readme_block\s+(?:--doc\s+(\S+)\s+)?(\S+)((?:[ \t]+[^\s;&|]+)+)")
+
+
+def blocks(root: Path = ROOT) -> list[Block]:
+    """Every generated block, from the Makefile's ``readme_block`` calls (continuation lines joined)."""
+    makefile = root / "Makefile"
+    if not makefile.exists():
+        return []
+    target = ""
+    out = []
+    for line in makefile.read_text().replace("\\\n", " ").splitlines():
+        if m := _RECIPE_TARGET.match(line):
+            target = m.group(1)
+        elif m := _BLOCK_CALL.search(line):
+            out.append(Block(m.group(1) or "README.md", m.group(2), tuple(m.group(3).split()), target))
+    return out
+
+
+def drifted_blocks(root: Path = ROOT) -> list[str]:
+    """One line per block that is not what its generated files give (files that are missing are named
+    by ``stale``)."""
+    from groundstation.lab.bench.readme_block import replace_block
+
+    out = []
+    for b in blocks(root):
+        page, files = root / b.page, [root / f for f in b.files]
+        if not page.exists() or not all(f.exists() for f in files):
+            continue
+        text = page.read_text()
+        try:
+            wanted = replace_block(text, b.name, files)
+        except SystemExit:
+            out.append(f"{b.page}: no <!-- {b.name}:begin --> ... <!-- {b.name}:end --> block; run make {b.target}")
+            continue
+        if wanted != text:
+            out.append(
+                f"{b.page}: block {b.name} is not what {', '.join(b.files)} say (edited by hand, or not refreshed); "
+                f"run make {b.target}"
+            )
+    return out
+
+
 def main(argv: list[str]) -> int:
     if argv[:1] == ["stamp"] and len(argv) == 2 and argv[1] in GENERATED:
         stamp(argv[1])
         return 0
     if argv == ["check"]:
-        lines = stale()
+        lines = stale() + drifted_blocks()
         for line in lines:
             print(f"docs-check: {line}", file=sys.stderr)
         if not lines:
-            print(f"docs-check: {len(GENERATED)} generated targets match today's code")
+            print(
+                f"docs-check: {len(GENERATED)} generated targets match today's code, "
+                f"and {len(blocks())} blocks in the pages match their files"
+            )
         return 1 if lines else 0
     print(__doc__, file=sys.stderr)
     return 2
