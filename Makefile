@@ -55,9 +55,8 @@ format: $(STAMP)
 	$(VENV)/bin/ruff format groundstation emulators tests
 	$(VENV)/bin/ruff check --fix groundstation emulators tests
 
-# MAVProxy is heavy (OpenCV, VTK): not a test dependency. This installs it and runs its check.
+# The MAVProxy flight alone (MAVProxy comes with the dev extra; `make test` runs this test too).
 mavproxy-check: $(STAMP)
-	$(PY) -m pip install --quiet MAVProxy
 	$(PY) -m pytest -q tests/test_px4.py -k mavproxy
 
 bench-link: $(STAMP)
