@@ -320,7 +320,7 @@ def test_mavsdk_decodes_the_emulated_esc_telemetry(tmp_path: Path) -> None:
 MAVPROXY = shutil.which("mavproxy.py") or shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
 
 
-@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed: it comes with the dev extra (pip install -e .[dev])")
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed: the dev extra brings it")
 def test_mavproxy_connects_shows_the_mode_and_arms(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """MAVProxy at its prompt: arm, change mode, disarm. Its prompt shows the PX4 mode it decodes.
 
