@@ -220,6 +220,8 @@ def serve(
         truth = {
             "collisions": [[t, p] for t, p in collisions(flight)],
             "obstacle_strikes": [[t, k] for t, k in obstacle_strikes],
+            # every strike before the episodes are merged: (flight time, propeller 1..4)
+            "strikes": sorted([t, i + 1] for i, prop in enumerate(flight.vehicle.props) for t in prop.impact_times),
             "final_position_enu": [float(v) for v in ned_to_enu(flight.state.p)],
             "crashed": bool(any(getattr(p, "broken", False) for p in flight.vehicle.props)),
             "frames_written": board.stats.frames_written,

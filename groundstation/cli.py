@@ -453,7 +453,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from groundstation.core.detector import make_detector
     from groundstation.core.pipeline import EncoderPipeline
-    from groundstation.io.rawlog import read_raw_log
+    from groundstation.io.rawlog import CommandRecord, RestartRecord, in_live_order, read_raw_records
     from groundstation.io.sinks import event_json
 
     ignored = [flag for flag, given in (("--board-rate", args.board_rate), ("--board-ppr", args.board_ppr)) if given]
@@ -468,9 +468,19 @@ def cmd_replay(args: argparse.Namespace) -> int:
         raise ConfigError(f"raw frame log {path} not found")
     pipe = EncoderPipeline(make_detector(cfg.detector, **cfg.detector_params), cfg.window_ms / 1000.0, cfg.ppr)
     events = []
+    feed_commands = getattr(pipe.detector, "autopilot_sample", None)
+    commands = 0
     try:
-        for _, data in read_raw_log(path):
-            for result in pipe.feed(data):
+        for record in in_live_order(read_raw_records(path)):
+            if isinstance(record, CommandRecord):
+                commands += 1
+                if feed_commands is not None:
+                    feed_commands(record.t_board_s, list(record.command_pct))
+                continue
+            if isinstance(record, RestartRecord):
+                pipe.reset_stream()
+                continue
+            for result in pipe.feed(record[1]):
                 if result.event is not None:
                     events.append(result.event)
                     if args.json:
@@ -481,11 +491,19 @@ def cmd_replay(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     dec = pipe.decoder.stats
-    summary = {"frames": dec.frames, "detections": len(events), "frames_lost": dec.frames_lost, "errors": dec.errors}
+    summary = {
+        "frames": dec.frames,
+        "detections": len(events),
+        "frames_lost": dec.frames_lost,
+        "errors": dec.errors,
+        "motor_commands": commands,
+    }
+    used = "fed to the detector" if feed_commands is not None else f"not read by the {cfg.detector} detector"
     print(
         json.dumps({"summary": summary})
         if args.json
-        else f"{dec.frames} frames, {len(events)} detections, {dec.frames_lost} lost, {dec.errors} bad frames"
+        else f"{dec.frames} frames, {len(events)} detections, {dec.frames_lost} lost, {dec.errors} bad frames, "
+        f"{commands} motor-command samples" + (f" ({used})" if commands else "")
     )
     return 0
 

@@ -1074,6 +1074,10 @@ def embedded_server(config):  # type: ignore[no-untyped-def]
 API_START_TIMEOUT_S = 10.0
 
 
+#: the REST socket's listen backlog (uvicorn's default)
+API_BACKLOG = 2048
+
+
 def bind_api(cfg: Config) -> socket.socket:
     """The REST API's listening socket, bound as uvicorn binds (SO_REUSEADDR: a closed connection's
     TIME-WAIT after a restart is no reason to refuse). Bound before anything else opens, so a port
@@ -1086,6 +1090,9 @@ def bind_api(cfg: Config) -> socket.socket:
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     try:
         sock.bind(address)
+        # Listening at once claims the port: two services bound but not yet listening could otherwise
+        # both pass here, and the later one's server would end without a word of why.
+        sock.listen(API_BACKLOG)
     except OSError as exc:
         sock.close()
         raise UnavailableError(
@@ -1126,8 +1133,10 @@ async def serve_api(hil: HILService, sock: socket.socket, geofence=None) -> Serv
         if task.done() or time.monotonic() > deadline:
             server.should_exit = True
             reason = "it ended" if task.done() else f"not serving after {API_START_TIMEOUT_S:.0f} s"
-            with contextlib.suppress(BaseException):
+            try:
                 await asyncio.wait_for(task, 2.0)
+            except Exception as exc:  # uvicorn's own failure: the reason below, the detail in the log
+                log.warning("the REST server ended with %r", exc)
             raise UnavailableError(f"the REST API on {cfg.api_host}:{cfg.api_port} did not start ({reason})")
         await asyncio.sleep(0.01)
     url = f"http://{cfg.api_host}:{cfg.api_port}"

@@ -171,6 +171,8 @@ class EncoderService:
         self._drain_scheduled = False
         #: (board time s, monotonic time s) of the newest counts frame: puts autopilot data on the board's clock
         self._clock_pair: tuple[float, float] | None = None
+        #: receive time (ns since the epoch) of the last chunk handled: where a command goes in the raw log
+        self._last_chunk_ns = 0
 
     def send(self, body: HelloRequest | SetRate | SetPpr | IndexEnable) -> bool:
         self._seq = (self._seq + 1) & 0xFFFF
@@ -184,10 +186,15 @@ class EncoderService:
         if feed is None or self._clock_pair is None:
             return
         board_s, mono_s = self._clock_pair
-        feed(board_s + (t_rx_mono_s - mono_s), command_pct)
+        t_board_s = board_s + (t_rx_mono_s - mono_s)
+        feed(t_board_s, command_pct)
+        raw = self.link.raw_log
+        if raw is not None:  # after the detector has it: replay feeds it back at the same place
+            raw.write_commands(time.time_ns(), self._last_chunk_ns, t_board_s, command_pct)
 
     def _handle_chunk(self, chunk: Chunk) -> None:
         t0 = time.perf_counter_ns()
+        self._last_chunk_ns = chunk.t_rx_ns
         frames = self.pipeline.decoder.feed(chunk.data)
         decoded_ns = time.monotonic_ns()
         self.stats.chunks += 1
@@ -400,6 +407,8 @@ class EncoderService:
                 self.stats.reconnects += 1
                 self.pipeline.reset_stream()
                 self._clock_pair = None  # the board may have rebooted: its clock starts again
+                if self.link.raw_log is not None:
+                    self.link.raw_log.write_restart(time.time_ns(), self._last_chunk_ns)
                 log.info("link back: speed windows restarted", extra={"url": self.link.url})
             self.send(HelloRequest())  # learn the board's PPR and rate
         for sink in self.sinks:

@@ -224,7 +224,7 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
     assert listener.stdout is not None and listener.stdout.readline().strip() == "ready"
     try:
         out = subprocess.run(
-            [*tombo_gs, "sim", "--quiet",
+            [*tombo_gs, "sim", "--quiet", "--detector", "ours",
              "--log-level", "INFO", "--check", "--zenoh-listen", zenoh_ep, "--api-port", str(free_tcp_port())],
             capture_output=True, text=True, timeout=150, cwd=tmp_path,
         )  # fmt: skip
@@ -259,23 +259,37 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
     con = sqlite3.connect(flight / "groundstation.sqlite")
     assert con.execute("SELECT COUNT(*) FROM events").fetchone()[0] == detections
     assert con.execute("SELECT COUNT(*) FROM reactions").fetchone()[0] == reactions
-    stored = [(round(t, 4), p) for t, p in con.execute("SELECT t_s, propeller FROM events ORDER BY id")]
+    stored = [
+        (round(t, 6), p, round(json.loads(e)["ratio"], 4))
+        for t, p, e in con.execute("SELECT t_s, propeller, event_json FROM events ORDER BY id")
+    ]
     # Each event keeps the rotor speeds around it: 20 ms windows from before the detection to after it.
     for t_s, speeds_json in con.execute("SELECT t_s, speeds_json FROM events"):
         times = [row[0] for row in json.loads(speeds_json)]
         assert min(times) < t_s - 0.3 and max(times) > t_s + 0.3 and len(json.loads(speeds_json)[0]) == 5
 
-    # The flight's raw frame log, replayed offline, gives the same detections at the same board times.
-    replay = subprocess.run(
-        [*tombo_gs, "replay", str(flight / "frames.tomboraw"), "--json"], capture_output=True, text=True, timeout=60
-    )
-    assert replay.returncode == 0, replay.stderr[-2000:]
-    replayed = [
-        (round(e["t_s"], 4), e["propeller"])
-        for e in map(json.loads, replay.stdout.splitlines())
-        if e.get("event") == "collision"
-    ]
-    assert replayed == stored
+    # The flight's raw frame log, replayed offline, gives the same detections at the same board times
+    # (same frame, same rotor, same ratio): the log holds the motor commands where the detector got them.
+    def replayed(log: Path) -> tuple[list[tuple[float, int, float]], dict[str, int]]:
+        replay = subprocess.run(
+            [*tombo_gs, "replay", str(log), "--json", "--detector", "ours"], capture_output=True, text=True, timeout=60
+        )
+        assert replay.returncode == 0, replay.stderr[-2000:]
+        lines = [json.loads(line) for line in replay.stdout.splitlines()]
+        events = [(round(e["t_s"], 6), e["propeller"], e["ratio"]) for e in lines if e.get("event") == "collision"]
+        return events, lines[-1]["summary"]
+
+    events, summary = replayed(flight / "frames.tomboraw")
+    assert events == stored and summary["motor_commands"] > 500, (events, stored, summary)
+    # The same bytes without the commands decide otherwise: the commands are what makes it reproduce.
+    from groundstation.io.rawlog import RawLogWriter, read_raw_log
+
+    stripped = RawLogWriter(tmp_path / "bytes-only.tomboraw")
+    for t_ns, data in read_raw_log(flight / "frames.tomboraw"):
+        stripped.write(t_ns, data)
+    stripped.close()
+    events_without, summary_without = replayed(tmp_path / "bytes-only.tomboraw")
+    assert summary_without["motor_commands"] == 0 and events_without != stored
 
     # The bus, seen from another process: every detection and reaction, and state at >= 50 Hz on the
     # flight clock (board time) and in arrival time.

@@ -1,9 +1,14 @@
-"""Raw frame log: the exact bytes read from the board, each chunk with its receive time.
+"""Raw frame log: the exact bytes read from the board, each chunk with its receive time, and the
+autopilot's motor commands as the detector was fed them, so that ``replay`` decides as the flight did.
 
-Format: the magic line ``TOMBORAW1\\n``, then records of ``<q I`` (receive time
-in ns since the epoch, length) followed by that many bytes. Append-only, so a
-crash loses at most the chunk being written; ``replay`` feeds the bytes through
-the same decoder as the live link.
+Format 2 (written today): the magic line ``TOMBORAW2\\n``, then records of ``<q B I`` (receive time in
+ns since the epoch, kind, length) followed by that many bytes. Kind 0 is a chunk from the board; kind 1
+is one motor-command sample: ``<q d B`` (receive time of the last board chunk handled before it, the
+board-clock time the detector was given, the number of motors) and that many float64 throttle %;
+kind 2 is a restart of the speed windows after a reconnect: ``<q`` (the last chunk handled before it).
+Format 1 (``TOMBORAW1\\n``, ``<q I`` records of board bytes only) still reads. Append-only, so a
+crash loses at most the record being written; ``replay`` feeds the bytes through the same decoder as
+the live link and the commands to the detector where the live service fed them.
 """
 
 from __future__ import annotations
@@ -11,13 +16,43 @@ from __future__ import annotations
 import contextlib
 import errno
 import struct
+import threading
 import time
-from collections.abc import Iterator
+from collections import deque
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
-MAGIC = b"TOMBORAW1\n"
-RECORD = struct.Struct("<qI")
+from groundstation.core.errors import ConfigError
+
+MAGIC = b"TOMBORAW2\n"
+MAGIC_V1 = b"TOMBORAW1\n"
+RECORD = struct.Struct("<qBI")
+RECORD_V1 = struct.Struct("<qI")
+COMMANDS_HEAD = struct.Struct("<qdB")
+KIND_CHUNK = 0
+KIND_COMMANDS = 1
+KIND_RESTART = 2
+AFTER = struct.Struct("<q")
+
+
+@dataclass(frozen=True, slots=True)
+class CommandRecord:
+    """One motor-command sample as the live detector got it."""
+
+    t_rx_ns: int  # receive time, ns since the epoch
+    after_chunk_ns: int  # receive time of the last board chunk handled before it (0: none yet)
+    t_board_s: float  # the board-clock time the detector was given
+    command_pct: tuple[float, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class RestartRecord:
+    """The live service restarted its speed windows here (the board reconnected)."""
+
+    t_rx_ns: int
+    after_chunk_ns: int
 
 
 class RawLogWriter:
@@ -31,7 +66,17 @@ class RawLogWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fresh = not self.path.exists() or self.path.stat().st_size == 0
+        if not fresh:
+            with open(self.path, "rb") as fh:
+                head = fh.read(len(MAGIC))
+            if head != MAGIC:  # appending format-2 records to another file would corrupt it
+                raise ConfigError(
+                    f"raw log {self.path} exists and is not a format-2 Tombo raw log ({head[:10]!r}): "
+                    "appending would corrupt it — give a new --raw-log path"
+                )
         self._fh: BinaryIO = open(self.path, "ab", buffering=0)  # noqa: SIM115 - closed in close()
+        #: the link's reader thread writes chunks while the event loop writes commands
+        self._lock = threading.Lock()
         #: a header a full disk kept out at the start goes in with the first record that fits
         self._magic = b""
         if fresh:
@@ -50,7 +95,24 @@ class RawLogWriter:
 
     def write(self, t_rx_ns: int, data: bytes) -> bool:
         """Append one chunk; False (and counted) when it could not be written."""
-        record = self._magic + RECORD.pack(t_rx_ns, len(data)) + data
+        with self._lock:
+            return self._append(t_rx_ns, KIND_CHUNK, data)
+
+    def write_commands(self, t_rx_ns: int, after_chunk_ns: int, t_board_s: float, command_pct: Sequence[float]) -> bool:
+        """Append one motor-command sample as the detector was fed it."""
+        body = COMMANDS_HEAD.pack(after_chunk_ns, t_board_s, len(command_pct)) + struct.pack(
+            f"<{len(command_pct)}d", *command_pct
+        )
+        with self._lock:
+            return self._append(t_rx_ns, KIND_COMMANDS, body)
+
+    def write_restart(self, t_rx_ns: int, after_chunk_ns: int) -> bool:
+        """Append the point where the service restarted its speed windows (a reconnect)."""
+        with self._lock:
+            return self._append(t_rx_ns, KIND_RESTART, AFTER.pack(after_chunk_ns))
+
+    def _append(self, t_rx_ns: int, kind: int, data: bytes) -> bool:
+        record = self._magic + RECORD.pack(t_rx_ns, kind, len(data)) + data
         try:
             if self.failing is not None or self._magic:
                 self._fh.truncate(self._good_end)  # drop a record a full disk cut short
@@ -79,17 +141,69 @@ class RawLogWriter:
         self._fh.close()
 
 
-def read_raw_log(path: str | Path) -> Iterator[tuple[int, bytes]]:
-    """Yield (t_rx_ns, bytes); a record cut short by a crash ends the log cleanly."""
+def read_raw_records(path: str | Path) -> Iterator[tuple[int, bytes] | CommandRecord | RestartRecord]:
+    """Yield each board chunk as (t_rx_ns, bytes), each command sample as a ``CommandRecord`` and each
+    restart as a ``RestartRecord``, in the file's order; a record cut short by a crash ends the log
+    cleanly, an unknown kind is skipped."""
     with open(path, "rb") as fh:
-        if fh.read(len(MAGIC)) != MAGIC:
+        magic = fh.read(len(MAGIC))
+        if magic not in (MAGIC, MAGIC_V1):
             raise ValueError(f"{path} is not a Tombo raw frame log (missing {MAGIC!r} header)")
+        head_format = RECORD if magic == MAGIC else RECORD_V1
         while True:
-            head = fh.read(RECORD.size)
-            if len(head) < RECORD.size:
+            head = fh.read(head_format.size)
+            if len(head) < head_format.size:
                 return
-            t_ns, n = RECORD.unpack(head)
+            if magic == MAGIC:
+                t_ns, kind, n = RECORD.unpack(head)
+            else:
+                (t_ns, n), kind = RECORD_V1.unpack(head), KIND_CHUNK
             data = fh.read(n)
             if len(data) < n:
                 return
-            yield t_ns, data
+            if kind == KIND_CHUNK:
+                yield t_ns, data
+            elif kind == KIND_COMMANDS and n >= COMMANDS_HEAD.size:
+                after, t_board, count = COMMANDS_HEAD.unpack_from(data)
+                if n == COMMANDS_HEAD.size + 8 * count:
+                    values = struct.unpack_from(f"<{count}d", data, COMMANDS_HEAD.size)
+                    yield CommandRecord(t_ns, after, t_board, values)
+            elif kind == KIND_RESTART and n == AFTER.size:
+                yield RestartRecord(t_ns, AFTER.unpack(data)[0])
+
+
+Record = tuple[int, bytes] | CommandRecord | RestartRecord
+
+#: how many records ``in_live_order`` holds back: a reader thread writes a chunk a few chunks ahead of
+#: the event loop that handles it (and writes the commands)
+LOOKAHEAD_RECORDS = 256
+
+
+def in_live_order(records: Iterable[Record], lookahead: int = LOOKAHEAD_RECORDS) -> Iterator[Record]:
+    """The records in the order the live service handled them: each command or restart right after the
+    last chunk handled before it (and after any placed there before it), which the file may hold a few
+    chunks later when the board was read on a thread."""
+    held: deque[Record] = deque()
+    for record in records:
+        if isinstance(record, tuple):
+            held.append(record)
+        else:
+            at = 0
+            for i in range(len(held) - 1, -1, -1):
+                item = held[i]
+                if isinstance(item, tuple) and item[0] <= record.after_chunk_ns:
+                    at = i + 1
+                    break
+            while at < len(held) and not isinstance(held[at], tuple):
+                at += 1
+            held.insert(at, record)
+        while len(held) > lookahead:
+            yield held.popleft()
+    yield from held
+
+
+def read_raw_log(path: str | Path) -> Iterator[tuple[int, bytes]]:
+    """Yield (t_rx_ns, bytes) of the board's chunks alone."""
+    for record in read_raw_records(path):
+        if isinstance(record, tuple):
+            yield record

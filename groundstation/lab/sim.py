@@ -30,7 +30,7 @@ from groundstation.core.detector import CollisionEvent
 from groundstation.core.errors import ConfigError, StartupError
 from groundstation.io.sinks import ConsoleSink
 from groundstation.io.viewer import has_display
-from groundstation.lab.scoring import MATCH_WINDOW_S, match_detections, repeat_contacts  # noqa: F401
+from groundstation.lab.scoring import MATCH_WINDOW_S, match_detections, repeat_contacts, score_detections  # noqa: F401
 from groundstation.service import EncoderService, install_signal_handlers
 
 #: The emulated HIL arena (ENU corners), larger than the default fence (the seed's 5.7 x 4 m room): the
@@ -118,6 +118,8 @@ class SimSummary:
     matched: list[tuple[float, int, float]] = field(default_factory=list)  # impact t, propeller, latency
     missed: list[tuple[float, int]] = field(default_factory=list)
     false_detections: list[CollisionEvent] = field(default_factory=list)
+    #: detections of a second rotor struck within a collision counted for the first
+    secondary: list[CollisionEvent] = field(default_factory=list)
     frames_sent: int = 0
     frames_received: int = 0
     frames_lost: int = 0
@@ -150,8 +152,10 @@ class SimSummary:
             )
         for t, prop in self.missed:
             lines.append(f"  impact t={t:7.3f} s on propeller {prop}: MISSED")
+        for e in self.secondary:
+            lines.append(f"  detection t={e.t_s:7.3f} s on propeller {e.propeller}: struck too, within that collision")
         for e in self.false_detections:
-            lines.append(f"  detection t={e.t_s:7.3f} s on propeller {e.propeller} matches no impact")
+            lines.append(f"  detection t={e.t_s:7.3f} s on propeller {e.propeller} matches no strike of that rotor")
         lines.append("reactions sent: none (no PX4 link in this session; drop --no-autopilot for the full loop)")
         if self.crashed:
             lines.append("vehicle: CRASHED (a propeller broke)")
@@ -220,10 +224,14 @@ async def _stream_board_to_service(
     )
 
 
-def _with_impacts(summary: SimSummary, name: str, impacts: list[tuple[float, int]]) -> SimSummary:
+def _with_impacts(
+    summary: SimSummary, name: str, impacts: list[tuple[float, int]], strikes: list[tuple[float, int]] | None = None
+) -> SimSummary:
     summary.profile = name
     summary.impacts = impacts
-    summary.matched, summary.missed, summary.false_detections = match_detections(impacts, summary.detections)
+    scored = score_detections(impacts, summary.detections, strikes or [])
+    summary.matched, summary.missed, summary.false_detections = scored.matched, scored.missed, scored.false_alarms
+    summary.secondary = scored.secondary
     return summary
 
 
@@ -297,7 +305,8 @@ async def run_flight_sim(
     finally:
         bus.close()
     boot_s = sim.boot_t_us / 1e6
-    summary = _with_impacts(summary, sc.name, [(t + boot_s, prop) for t, prop in collisions(flight)])
+    strikes = [(t + boot_s, i + 1) for i, p in enumerate(flight.vehicle.props) for t in p.impact_times]
+    summary = _with_impacts(summary, sc.name, [(t + boot_s, prop) for t, prop in collisions(flight)], strikes)
     summary.crashed = bool(flight.state.in_contact and any(getattr(p, "broken", False) for p in flight.vehicle.props))
     return summary
 
@@ -329,8 +338,12 @@ class HILSummary:
     emulator_log: str = ""
     #: per unplug of the board: seconds from the device coming back to the link reconnected (None: never)
     replug_recoveries: list[float | None] = field(default_factory=list)
-    #: detections that match no impact (each may have flown a real detour)
+    #: detections that match no strike of their rotor (each may have flown a real detour)
     false_alarms: list[CollisionEvent] = field(default_factory=list)
+    #: impacts seen in the match window only on another rotor (also in ``missed``)
+    wrong_rotor: list[tuple[float, int, CollisionEvent]] = field(default_factory=list)
+    #: detections of a second rotor struck within a collision counted for the first
+    secondary: list[CollisionEvent] = field(default_factory=list)
     #: the station's hands-off moments: (old mode, new mode, who asked)
     takeovers: list[tuple[str, str, str]] = field(default_factory=list)
 
@@ -370,11 +383,17 @@ class HILSummary:
         ]
         for t, prop, lat in self.matched:
             lines.append(f"  t={t:7.3f} s propeller {prop}: detected on propeller {prop} after {lat * 1e3:5.1f} ms")
+        wrong = {t: e for t, _, e in self.wrong_rotor}
         for t, prop in self.missed:
-            lines.append(f"  t={t:7.3f} s propeller {prop}: MISSED")
+            on = f" (detected on propeller {wrong[t].propeller}: the wrong rotor)" if t in wrong else ""
+            lines.append(f"  t={t:7.3f} s propeller {prop}: MISSED{on}")
         lines.append(f"detections: {len(self.detections)}")
+        for e in self.secondary:
+            lines.append(
+                f"  t={e.t_s:7.3f} s propeller {e.propeller}: struck too, within the collision of another rotor"
+            )
         for e in self.false_alarms:
-            lines.append(f"  t={e.t_s:7.3f} s propeller {e.propeller}: FALSE ALARM (matches no impact)")
+            lines.append(f"  t={e.t_s:7.3f} s propeller {e.propeller}: FALSE ALARM (matches no strike of that rotor)")
         if self.replug_recoveries:
             done = [r for r in self.replug_recoveries if r is not None]
             lines.append(
@@ -647,7 +666,9 @@ async def run_hil_sim(
         raise StartupError(f"the emulated vehicle ended without its record of the flight; its log: {vehicle.log_path}")
     boot = vehicle.ready["boot_t_us"] / 1e6
     impacts = [(t + boot, int(p)) for t, p in truth["collisions"]]
-    matched, missed, false_alarms = match_detections(impacts, hil.encoder.stats.events)
+    strikes = [(t + boot, int(p)) for t, p in truth.get("strikes", [])]
+    scored = score_detections(impacts, hil.encoder.stats.events, strikes)
+    matched = scored.matched
     obstacle_strikes = [(float(t), int(k)) for t, k in truth["obstacle_strikes"]]
     repeats = repeat_contacts(obstacle_strikes, [t - boot for t, _, _ in matched])
     goal = next((step["position"] for step in reversed(sc.mission) if step["do"] == "goto"), None)
@@ -679,8 +700,10 @@ async def run_hil_sim(
         recording=str(rrd_path) if cfg.viewer == "rrd" and rrd_path.exists() else None,
         crashed=bool(truth["crashed"]),
         matched=matched,
-        missed=missed,
-        false_alarms=list(false_alarms),
+        missed=scored.missed,
+        false_alarms=scored.false_alarms,
+        wrong_rotor=scored.wrong_rotor,
+        secondary=scored.secondary,
         takeovers=[(old, new, who) for _, old, new, who in hil.takeovers],
         repeat_contacts=repeats,
         rtf_min=float(clock["rtf_min"]),

@@ -11,10 +11,11 @@ board samples them afterwards at each rate, with the AMT10E3's quantisation):
 * ``clean``: no obstacle, flown hard: arming and takeoff from the ground, 1.5 m steps, a 1.5 m/s
   circle, a fast climb and descent, landing. Every detection here is a false positive.
 
-Scores: an impact (one contact episode, ``emulators.scenario.collisions``) is detected when a
-detection on the right propeller follows it within 150 ms; localisation is that share among impacts
-with any detection in the window; latency is impact to detection; false positives are detections
-matching no impact, per flight hour over all flights.
+Scores, through ``lab.scoring.score_detections``: an impact (one contact episode,
+``emulators.scenario.collisions``) is detected when a detection on the right propeller follows it
+within 150 ms; localisation is that share among impacts with any detection in the window; latency is
+impact to detection; false positives are detections matching no strike of their rotor (a detection on
+the wrong rotor is one, and its impact is missed), per flight hour over all flights.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from emulators.scenario import collisions
 from groundstation.core.detector import OURS_PARAMS, make_detector
 from groundstation.core.frames import PROPELLERS
 from groundstation.core.pipeline import EncoderPipeline
-from groundstation.lab.scoring import MATCH_WINDOW_S
+from groundstation.lab.scoring import MATCH_WINDOW_S, score_detections
 
 KINDS = ("hover", "pass", "clean")
 
@@ -271,28 +272,12 @@ def score(
     # An impact in the last match window of the recording has no window to be found in: not scored (a hover
     # flight's bar swinging back in its last 20 ms counted as a miss at 50 Hz, where no frame follows it).
     impacts = [(t + boot, p) for t, p in flight.impacts if t <= flight.duration_s - MATCH_WINDOW_S]
+    scored = score_detections(impacts, events, [(t + boot, p) for t, p in flight.strikes])
     s = Score(impacts=len(impacts), flight_s=flight.duration_s)
-    unused = list(events)
-    seen = localised = 0
-    for t, prop in impacts:
-        in_window = [e for e in unused if t <= e.t_s <= t + MATCH_WINDOW_S]
-        if in_window:
-            seen += 1
-        hit = next((e for e in in_window if e.propeller == prop), None)
-        if hit is not None:
-            localised += 1
-            unused.remove(hit)
-            s.detected += 1
-            s.latencies_s.append(hit.t_s - t)
-        elif in_window:
-            unused.remove(in_window[0])  # seen at the right time on the wrong rotor: not a false alarm
-    s.localised_of_seen = (localised, seen)
-    # A detection on a rotor that really was struck just before it (a second rotor meeting the obstacle
-    # within one contact episode) is not a false alarm, though only the episode counts for recall.
-    struck = [(t + boot, p) for t, p in flight.strikes]
-    s.false_positives = sum(
-        not any(p == e.propeller and t <= e.t_s <= t + MATCH_WINDOW_S for t, p in struck) for e in unused
-    )
+    s.detected = len(scored.matched)
+    s.latencies_s = [lat for _, _, lat in scored.matched]
+    s.localised_of_seen = (len(scored.matched), len(scored.matched) + len(scored.wrong_rotor))
+    s.false_positives = len(scored.false_alarms)
     return s
 
 

@@ -55,7 +55,7 @@ from groundstation.core.pipeline import EncoderPipeline, ObstacleBearing
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner
 from groundstation.flight import TICK_S
 from groundstation.lab.bench.detection import AutopilotLink, hover_bar, vehicle
-from groundstation.lab.scoring import MATCH_WINDOW_S, match_detections, repeat_contacts
+from groundstation.lab.scoring import match_detections, repeat_contacts
 from groundstation.lab.sim import arena_planner
 
 ACCEPT_RADIUS_M = WAYPOINT_ACCEPTANCE_M  # the HIL service's [m]
@@ -249,9 +249,9 @@ class _Rig:
         impact_s, prop = episodes[0] if episodes else (None, None)
         detected, latency_ms = False, None
         if first_event is not None and impact_s is not None:
-            t_event = first_event.t_s - self.t_boot
-            detected = first_event.propeller == prop and impact_s <= t_event <= impact_s + MATCH_WINDOW_S
-            latency_ms = round((t_event - impact_s) * 1e3, 2) if detected else None
+            matched, _, _ = match_detections([(impact_s + self.t_boot, prop)], [first_event])
+            detected = bool(matched)
+            latency_ms = round(matched[0][2] * 1e3, 2) if matched else None
         return ReactionResult(
             kind=kind,
             seed=self.seed,
