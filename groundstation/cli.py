@@ -15,6 +15,10 @@ import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from groundstation.lab.bench.detection import Score, Variant
 
 from groundstation import __version__, config, logs
 from groundstation.core.errors import ConfigError, GroundStationError, UnavailableError
@@ -871,32 +875,89 @@ def cmd_bench_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_vehicle_variant(p: argparse.ArgumentParser) -> None:
+    """The flags that make the emulated vehicle and its command link another vehicle's."""
+    g = p.add_argument_group("vehicle variant (defaults: the emulated S5 and its companion link)")
+    g.add_argument("--link-delay-ms", type=float, help="how late the motor commands arrive (default 8)")
+    g.add_argument("--link-jitter-ms", type=float, help="+- this much, uniform (default 4)")
+    g.add_argument("--link-rate-hz", type=float, help="how often PX4 sends them (default 100)")
+    g.add_argument("--rotor-inertia-scale", type=float, default=1.0, help="motor rotor + propeller inertia, x")
+    g.add_argument("--motor-kv-scale", type=float, default=1.0, help="the motors' KV, x")
+    g.add_argument("--esc", choices=("dshot", "pwm"), default="dshot", help="the ESCs' protocol (default dshot)")
+
+
+def _vehicle_variant(args: argparse.Namespace) -> Variant:
+    """The ``Variant`` the single-variant flags describe (the default one when none is given)."""
+    from groundstation.lab.bench.detection import AutopilotLink, Variant
+
+    base = AutopilotLink()
+    link = AutopilotLink(
+        rate_hz=args.link_rate_hz if args.link_rate_hz is not None else base.rate_hz,
+        delay_s=args.link_delay_ms / 1e3 if args.link_delay_ms is not None else base.delay_s,
+        jitter_s=args.link_jitter_ms / 1e3 if args.link_jitter_ms is not None else base.jitter_s,
+    )
+    if not (link.rate_hz > 0.0 and link.delay_s >= 0.0 and 0.0 <= link.jitter_s <= link.delay_s):
+        raise ConfigError("--link-rate-hz must be positive and 0 <= --link-jitter-ms <= --link-delay-ms")
+    if not (args.rotor_inertia_scale > 0.0 and args.motor_kv_scale > 0.0):
+        raise ConfigError("--rotor-inertia-scale and --motor-kv-scale must be positive")
+    variant = Variant("custom", link, args.rotor_inertia_scale, args.motor_kv_scale, args.esc)
+    default = Variant()
+    return default if variant == Variant("custom", default.link, 1.0, 1.0, default.esc) else variant
+
+
 def cmd_bench_detector(args: argparse.Namespace) -> int:
-    from groundstation.lab.bench.detection import as_rows, evaluate, render
+    from groundstation.lab.bench.detection import as_rows, evaluate, parse_variants, render, render_variants
 
     _build_config(args)
     import time as _time
 
     if args.flights < 1 or (args.clean_flights is not None and args.clean_flights < 0):
         raise ConfigError("--flights must be at least 1 and --clean-flights at least 0")
+    variant = _vehicle_variant(args)
+    variants = None
+    if args.variants is not None:
+        if variant.name != "default":
+            raise ConfigError("--variants names whole vehicles: give it alone, or the single-variant flags alone")
+        try:
+            variants = parse_variants(args.variants)
+        except ValueError as exc:
+            raise ConfigError(f"--variants: {exc}") from None
     t0 = _time.perf_counter()
 
     def progress(done: int, total: int) -> None:
         if not args.quiet and (done == total or done % max(1, total // 20) == 0):
             print(f"  {done}/{total} flights scored, {_time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
 
-    results = evaluate(
-        args.flights,
-        first_seed=args.first_seed,
-        arena_air=args.arena_air,
-        clean_flights=args.clean_flights,
-        realistic=not args.ideal_encoders,
-        workers=args.workers,
-        progress=progress,
-    )
+    def one(v: Variant) -> dict[tuple[str, int], Score]:
+        return evaluate(
+            args.flights,
+            first_seed=args.first_seed,
+            arena_air=args.arena_air,
+            clean_flights=args.clean_flights,
+            realistic=not args.ideal_encoders,
+            workers=args.workers,
+            progress=progress,
+            variant=v,
+        )
+
+    if variants is not None:
+        table = []
+        for v in variants:
+            if not args.quiet:
+                print(f"variant {v.name}: {v.describe()}", file=sys.stderr, flush=True)
+            table.append((v, one(v)))
+        wall = _time.perf_counter() - t0
+        print(render_variants(table, args.flights, wall, args.clean_flights, realistic=not args.ideal_encoders))
+        if args.json:
+            print(json.dumps([{"variant": v.name, **row} for v, res in table for row in as_rows(res)]))
+        return 0
+    results = one(variant)
     print(
-        render(results, args.flights, _time.perf_counter() - t0, args.clean_flights, realistic=not args.ideal_encoders)
-    )
+        render(
+            results, args.flights, _time.perf_counter() - t0, args.clean_flights, realistic=not args.ideal_encoders,
+            variant=variant,
+        )
+    )  # fmt: skip
     if not args.ideal_encoders:
         from groundstation.lab.bench.detection import speed_noise
 
@@ -1389,6 +1450,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument("--workers", type=int, help="worker processes (default: one per core)")
     b.add_argument("--quiet", action="store_true", help="no progress lines")
+    _add_vehicle_variant(b)
+    b.add_argument(
+        "--variants",
+        metavar="LIST",
+        help="score named vehicle variants, one table row per variant and detector: 'all' or a comma list of "
+        "default, radio, slow-rotor, fast-rotor, pwm, combined (the single-variant flags then are refused)",
+    )
     b.set_defaults(func=cmd_bench_detector)
     b = bsub.add_parser("reaction", help="collisions, detector and planner in the loop: did the reaction get there?")
     _add_common(b)

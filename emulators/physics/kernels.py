@@ -393,15 +393,16 @@ def free_rotor(pp, dt, voltage, y):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def rotor_drive(dt, throttle, sag, v_batt, curve, k_f, pp4, free, y4, v_motor):  # type: ignore[no-untyped-def]
+def rotor_drive(dt, throttle, sag, v_batt, curve, k_f, pp4, esc_pp4, free, y4, v_motor):  # type: ignore[no-untyped-def]
     """Chapter-4.1 rotors, first half of a physics step (vehicle.py's Vehicle._step_bldc says why): each
     ESC's voltage for its throttle, and the free-running rotors (``free`` nonzero) stepped. ``curve``: the
-    thrust curve's low a, b, high a, b and its split (percent)."""
+    thrust curve's low a, b, high a, b and its split (percent). ``esc_pp4``: the rotors the ESCs were
+    set up for (``pp4`` itself, unless the vehicle's rotors differ from the nominal ones)."""
     for n in range(4):
         x = min(100.0, max(0.0, throttle[n]))
         t_nom = (curve[0] * x + curve[1]) * x if x < curve[4] else (curve[2] * x + curve[3]) * x
         w_target = math.sqrt(t_nom / k_f)
-        v_motor[n] = min(voltage_for_speed(pp4[n], w_target) * sag, v_batt)
+        v_motor[n] = min(voltage_for_speed(esc_pp4[n], w_target) * sag, v_batt)
         if free[n] != 0.0:
             free_rotor(pp4[n], dt, v_motor[n], y4[n])
 

@@ -8,7 +8,7 @@ encoders (section 4.2.1), whose arm length l_a is what the reactions of 4.3 use.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -189,6 +189,12 @@ class VehicleConfig:
     k_f_wander: float = 0.0
     k_f_wander_tau_s: float = 1.0
     noise_seed: int = 0
+    #: A vehicle other than the seed's (the detector's held-out variants): the rotor's inertia (motor rotor
+    #: and propeller together) and the motor's KV, as multiples of Tables 4.1-4.2. The ESCs still map a
+    #: command as for the nominal rotor, so the command-to-speed map and the lag change as on a real
+    #: vehicle with other motors. The first-order rotor model scales its time constant by the inertia.
+    rotor_inertia_scale: float = 1.0
+    motor_kv_scale: float = 1.0
 
     @property
     def prop(self) -> PropellerType:
@@ -306,6 +312,26 @@ BENCH_ENCODER_WINDOW_S = 0.004
 MOTOR = MotorParams()
 TOMBO_LINKS = TomboLinks()
 CONTACT = ContactParams()
+
+
+def scaled_rotor(
+    motor: MotorParams, links: TomboLinks, inertia_scale: float = 1.0, kv_scale: float = 1.0
+) -> tuple[MotorParams, TomboLinks]:
+    """A motor and propeller whose inertia about the shaft is ``inertia_scale`` times theirs (every mass
+    and inertia scaled, the geometry, the joint's spring and the wings' drag kept) and whose KV is
+    ``kv_scale`` times the motor's (torque and back-EMF constants divided by it)."""
+    if not (inertia_scale > 0.0 and kv_scale > 0.0):
+        raise ValueError(f"rotor inertia scale {inertia_scale} and KV scale {kv_scale} must be positive")
+    if inertia_scale == 1.0 and kv_scale == 1.0:
+        return motor, links
+    m = replace(motor, j_r=motor.j_r * inertia_scale, k_t=motor.k_t / kv_scale, k_b=motor.k_b / kv_scale)
+    lk = replace(
+        links, m_hub=links.m_hub * inertia_scale, j1=links.j1 * inertia_scale, m2=links.m2 * inertia_scale,
+        j2=links.j2 * inertia_scale,
+    )  # fmt: skip
+    return m, lk
+
+
 #: A rigid APC 9x3.8 blade breaks above this contact force. Chosen between two seed facts, midway: it broke
 #: outright on a bare obstacle in flight (section 4.3.2.2), where our rod strike (tests/test_world.py) peaks
 #: at 379 N; and it survived the foam-wrapped carbon bar of section 3.4.3 in every trial, where ours peak at

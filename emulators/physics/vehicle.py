@@ -18,7 +18,7 @@ import numpy as np
 
 from emulators.physics import kernels
 from emulators.physics.kernels import body_step, simple_rotors
-from emulators.physics.params import G, VehicleConfig
+from emulators.physics.params import MOTOR, TOMBO_LINKS, G, VehicleConfig, scaled_rotor
 from emulators.physics.propeller import RigidPropeller, TomboPropeller
 from emulators.physics.world import DiscHit
 from groundstation.core.frames import SPIN, rotor_positions_frd
@@ -107,7 +107,8 @@ class Vehicle:
         self.props: list[TomboPropeller] = []
         if self.config.rotor_model == "bldc":
             cls = RigidPropeller if self.config.propeller == "rigid" else TomboPropeller
-            self.props = [cls() for _ in range(4)]
+            motor, links = scaled_rotor(MOTOR, TOMBO_LINKS, self.config.rotor_inertia_scale, self.config.motor_kv_scale)
+            self.props = [cls(motor, links) for _ in range(4)]
             for prop_model in self.props:
                 prop_model.current_limit_a = self.config.airframe.esc_current_limit_a
         self.disc_hits: list[DiscHit | None] = [None] * 4
@@ -118,6 +119,12 @@ class Vehicle:
         for i, prop_model in enumerate(self.props):
             self._pp4[i], self._y4[i] = prop_model._pp, prop_model._y
             prop_model._pp, prop_model._y = self._pp4[i], self._y4[i]
+        # The ESCs map a command to a voltage for the nominal rotor (what PX4's thrust curve was tuned on): a
+        # heavier, lighter or faster rotor answers that voltage its own way.
+        self._esc_pp4 = self._pp4
+        if self.props and (self.config.rotor_inertia_scale != 1.0 or self.config.motor_kv_scale != 1.0):
+            cls = type(self.props[0])
+            self._esc_pp4 = np.array([cls()._pp for _ in range(4)])
         self._free = np.zeros(4)
         self._v_motor = np.zeros(4)
         self._spin_arr = np.array(SPIN_F, dtype=float)
@@ -139,7 +146,16 @@ class Vehicle:
         c = self.thrust_curve
         self._curve = np.array([*c.low, *c.high, c.split_pct])
         self._rotor_params = np.array(
-            [*c.low, *c.high, c.split_pct, self.k_f_nominal, af.motor_tau_s, self.w_hover, ROTOR_INERTIA_KGM2, *SPIN_F]
+            [
+                *c.low,
+                *c.high,
+                c.split_pct,
+                self.k_f_nominal,
+                af.motor_tau_s * self.config.rotor_inertia_scale,
+                self.w_hover,
+                ROTOR_INERTIA_KGM2 * self.config.rotor_inertia_scale,
+                *SPIN_F,
+            ]
         )
         self._rx = tuple(float(x) for x in self.rotor_pos[:, 0])
         self._ry = tuple(float(y) for y in self.rotor_pos[:, 1])
@@ -244,7 +260,7 @@ class Vehicle:
         self._pp4[:, kernels.PP_VBATT] = v_batt
         v_motor = self._v_motor
         kernels.rotor_drive(
-            dt, throttle, sag, v_batt, self._curve, self.k_f_nominal, self._pp4, free, self._y4, v_motor
+            dt, throttle, sag, v_batt, self._curve, self.k_f_nominal, self._pp4, self._esc_pp4, free, self._y4, v_motor
         )  # fmt: skip
         for i, prop in enumerate(self.props):
             if free[i] != 0.0:

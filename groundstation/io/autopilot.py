@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from groundstation.core.errors import LinkTimeoutError, UnavailableError
+from groundstation.core.esc import DSHOT, EscOutputs
 from groundstation.core.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
 from groundstation.core.mission import Setpoint
 from groundstation.core.preflight import PARAMS as PREFLIGHT_PARAMS
@@ -35,13 +36,6 @@ MOTOR_COMMAND_HZ = 100.0
 #: How long ``connect`` waits for the landed state after the first position [s]: PX4 streams
 #: EXTENDED_SYS_STATE at 1-5 Hz, depending on the MAVLink instance's mode.
 LANDED_STATE_WAIT_S = 3.0
-#: DShot outputs as PX4 reports them (actuator_outputs for a DShot ESC: 0 stopped, 1..1999 throttle).
-DSHOT_MIN, DSHOT_MAX = 1.0, 1999.0
-
-
-def dshot_to_pct(values: list[float] | tuple[float, ...]) -> list[float]:
-    """PX4's DShot output values as throttle %, 0 for a stopped motor (disarmed)."""
-    return [0.0 if v < DSHOT_MIN else min(100.0, (v - DSHOT_MIN) / (DSHOT_MAX - DSHOT_MIN) * 100.0) for v in values]
 
 
 @dataclass
@@ -143,6 +137,8 @@ class AutopilotBridge:
         #: called on the event loop with (monotonic receipt time in s, four motor commands in %) for each
         #: ACTUATOR_OUTPUT_STATUS: the detector's command model (``EncoderService.autopilot_commands``)
         self.on_motor_commands: Callable[[float, list[float]], None] | None = None
+        #: how the motor outputs read as throttle: DShot unless the config or the vehicle says PWM
+        self.esc: EscOutputs = DSHOT
         self.motor_commands_rx = 0
         self.motor_commands_error: str | None = None
         self.esc = EscTelemetry()
@@ -341,7 +337,7 @@ class AutopilotBridge:
             t_rx = time.monotonic()
             self.motor_commands_rx += 1
             if self.on_motor_commands is not None and len(out.actuator) >= 4:
-                self.on_motor_commands(t_rx, dshot_to_pct(out.actuator[:4]))
+                self.on_motor_commands(t_rx, self.esc.to_pct(out.actuator[:4]))
 
     async def _watch_esc(self) -> None:
         """ESC_STATUS (rpm, voltage, current per ESC) through MAVSDK's MavlinkDirect on this connection:

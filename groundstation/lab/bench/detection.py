@@ -38,6 +38,7 @@ from emulators.physics.params import S5_AIRFRAME, S5_GAINS, VehicleConfig, arena
 from emulators.physics.world import Bar, World
 from emulators.scenario import collisions
 from groundstation.core.detector import OURS_PARAMS, make_detector
+from groundstation.core.esc import DSHOT, EscOutputs, esc_outputs
 from groundstation.core.frames import PROPELLERS
 from groundstation.core.pipeline import EncoderPipeline
 from groundstation.lab.scoring import MATCH_WINDOW_S, score_detections
@@ -45,9 +46,12 @@ from groundstation.lab.scoring import MATCH_WINDOW_S, score_detections
 KINDS = ("hover", "pass", "clean")
 
 
-def vehicle(arena_air: bool = False, seed: int = 0) -> VehicleConfig:
+def vehicle(
+    arena_air: bool = False, seed: int = 0, rotor_inertia_scale: float = 1.0, motor_kv_scale: float = 1.0
+) -> VehicleConfig:
     """The chapter-4 S5 drone with the hand-made Tombo set (hover ~4400 rpm, like the seed's flights);
-    ``arena_air`` adds the chapter-3 arena's slow air and the set's thrust wander (``params.ARENA_AIR_*``)."""
+    ``arena_air`` adds the chapter-3 arena's slow air and the set's thrust wander (``params.ARENA_AIR_*``);
+    the scales make it another vehicle's rotors (``VehicleConfig.rotor_inertia_scale``)."""
     base = uncertain_tombo(True)
     noise = arena_noise("tombo", seed) if arena_air else {}
     return VehicleConfig(
@@ -57,6 +61,8 @@ def vehicle(arena_air: bool = False, seed: int = 0) -> VehicleConfig:
             "airframe": S5_AIRFRAME,
             "gains": S5_GAINS,
             "propeller": "tombo",
+            "rotor_inertia_scale": rotor_inertia_scale,
+            "motor_kv_scale": motor_kv_scale,
             **noise,
         }
     )
@@ -116,10 +122,12 @@ def _record(f: Flight, seconds: float, t: list[float], a: list[np.ndarray], u: l
         u.append(f.throttle.copy())
 
 
-def fly(kind: str, seed: int, arena_air: bool = False) -> RecordedFlight:
+def fly(kind: str, seed: int, arena_air: bool = False, variant: Variant | None = None) -> RecordedFlight:
     rng = np.random.default_rng(1000 * KINDS.index(kind) + seed)
     world = World()
-    f = Flight(vehicle(arena_air, seed=1000 * KINDS.index(kind) + seed), world=world)
+    v = variant or Variant()
+    config = vehicle(arena_air, 1000 * KINDS.index(kind) + seed, v.rotor_inertia_scale, v.motor_kv_scale)
+    f = Flight(config, world=world)
     t: list[float] = [0.0]
     a: list[np.ndarray] = [f.state.rotor_angle.copy()]
     u: list[np.ndarray] = [f.throttle.copy()]
@@ -182,8 +190,11 @@ class AutopilotLink:
         """How old each of the next ``n`` commands is when it arrives [s]."""
         return self.delay_s + rng.uniform(-self.jitter_s, self.jitter_s, size=n)
 
-    def receipts(self, flight: RecordedFlight, offset_s: float, seed: int) -> list[tuple[float, np.ndarray]]:
-        """(time of receipt on the board's clock, the four commands) in order of receipt."""
+    def receipts(
+        self, flight: RecordedFlight, offset_s: float, seed: int, esc: EscOutputs = DSHOT
+    ) -> list[tuple[float, np.ndarray]]:
+        """(time of receipt on the board's clock, the four commands) in order of receipt, each command as
+        the station reads it: PX4's output value for ``esc`` (whole steps) back to throttle %."""
         if flight.commands_pct is None:
             return []
         rng = np.random.default_rng(seed + 31)
@@ -191,7 +202,56 @@ class AutopilotLink:
         idx = np.clip(np.searchsorted(flight.t_s, times, side="right") - 1, 0, len(flight.t_s) - 1)
         rx = times + offset_s + self.late_s(rng, len(times))
         order = np.argsort(rx, kind="stable")
-        return [(float(rx[k]), flight.commands_pct[idx[k]]) for k in order]
+        return [(float(rx[k]), np.array(esc.to_pct(esc.from_pct(flight.commands_pct[idx[k]])))) for k in order]
+
+    def describe(self) -> str:
+        return f"{self.rate_hz:.0f} Hz, {self.delay_s * 1e3:.0f} +- {self.jitter_s * 1e3:.0f} ms late"
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A vehicle and a command link other than the emulator's defaults, to test a detector on vehicles it
+    was not tuned on: the command link, the rotors' inertia and KV (``VehicleConfig``), the ESC protocol
+    the motor outputs come in."""
+
+    name: str = "default"
+    link: AutopilotLink = AutopilotLink()
+    rotor_inertia_scale: float = 1.0
+    motor_kv_scale: float = 1.0
+    esc: str = "dshot"
+
+    def describe(self) -> str:
+        parts = [f"commands at {self.link.describe()}"]
+        if self.rotor_inertia_scale != 1.0:
+            parts.append(f"rotor inertia x{self.rotor_inertia_scale:g}")
+        if self.motor_kv_scale != 1.0:
+            parts.append(f"motor KV x{self.motor_kv_scale:g}")
+        parts.append(f"{self.esc} ESCs")
+        return ", ".join(parts)
+
+
+#: The named variants of ``bench detector --variants``: none of them was used to choose a parameter.
+RADIO_LINK = AutopilotLink(rate_hz=50.0, delay_s=0.035, jitter_s=0.010)
+VARIANTS: dict[str, Variant] = {
+    v.name: v
+    for v in (
+        Variant("default"),
+        Variant("radio", link=RADIO_LINK),  # a telemetry radio: outputs at 50 Hz, 35 +- 10 ms late
+        Variant("slow-rotor", rotor_inertia_scale=2.5),
+        Variant("fast-rotor", rotor_inertia_scale=0.5),
+        Variant("pwm", esc="pwm"),
+        Variant("combined", link=RADIO_LINK, rotor_inertia_scale=2.5, motor_kv_scale=0.8, esc="pwm"),
+    )
+}
+
+
+def parse_variants(text: str) -> list[Variant]:
+    """``all`` or a comma-separated list of ``VARIANTS`` names; the error lists them."""
+    names = list(VARIANTS) if text.strip() == "all" else [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in VARIANTS]
+    if unknown or not names:
+        raise ValueError(f"unknown variant(s) {unknown or [text]}; known: all, {', '.join(VARIANTS)}")
+    return [VARIANTS[n] for n in names]
 
 
 #: The table's rows: (row name, detector, fed the autopilot's commands).
@@ -248,6 +308,7 @@ def score(
     *,
     autopilot: AutopilotLink | None = None,
     imperfections: EncoderImperfections | None = None,
+    esc: EscOutputs = DSHOT,
 ) -> Score:
     """Sample the recorded rotors as the board would at ``rate_hz`` and run one detector over them,
     fed the autopilot's commands as they arrive when ``autopilot`` is given."""
@@ -255,7 +316,7 @@ def score(
     det = make_detector(detector, **(params or {}))
     pipe = EncoderPipeline(det)
     boot = board.boot_t_us / 1e6
-    receipts = autopilot.receipts(flight, boot, flight.seed) if autopilot is not None else []
+    receipts = autopilot.receipts(flight, boot, flight.seed, esc) if autopilot is not None else []
     feed = getattr(det, "autopilot_sample", None)
     events = []
     n = int(flight.duration_s * rate_hz)
@@ -281,14 +342,16 @@ def score(
     return s
 
 
-def _one_flight(job: tuple[str, int, bool, tuple[int, ...], dict[str, dict[str, float]], bool]) -> list[Score]:
+def _one_flight(
+    job: tuple[str, int, bool, tuple[int, ...], dict[str, dict[str, float]], bool, Variant],
+) -> list[Score]:
     """One flight flown and scored for every row and rate (a worker's unit: flights are independent)."""
-    kind, seed, arena_air, rates, params, realistic = job
-    rec = fly(kind, seed, arena_air)
+    kind, seed, arena_air, rates, params, realistic, variant = job
+    rec = fly(kind, seed, arena_air, variant)
     imperfect = EncoderImperfections.realistic() if realistic else None
-    link = AutopilotLink()
+    esc = esc_outputs(variant.esc)
     return [
-        score(rec, det, rate, params.get(det), autopilot=link if ap else None, imperfections=imperfect)
+        score(rec, det, rate, params.get(det), autopilot=variant.link if ap else None, imperfections=imperfect, esc=esc)
         for _, det, ap in ROWS
         for rate in rates
     ]
@@ -305,13 +368,14 @@ def evaluate(
     realistic: bool = True,
     workers: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    variant: Variant | None = None,
 ) -> dict[tuple[str, int], Score]:
     """``flights`` of each kind (``clean_flights`` collision-free ones, default as many), on ``workers``
-    processes (default one per core)."""
+    processes (default one per core), of the default vehicle and link or ``variant``."""
     params = params or {}
     n_clean = flights if clean_flights is None else clean_flights
     jobs = [
-        (kind, first_seed + seed, arena_air, rates, params, realistic)
+        (kind, first_seed + seed, arena_air, rates, params, realistic, variant or Variant())
         for kind in KINDS
         for seed in range(n_clean if kind == "clean" else flights)
     ]
@@ -399,20 +463,37 @@ def poisson_interval(count: int, confidence: float = 0.95) -> tuple[float, float
 
 def render(
     results: dict[tuple[str, int], Score], flights: int, wall_s: float, clean_flights: int | None = None,
-    realistic: bool = True,
+    realistic: bool = True, variant: Variant | None = None,
 ) -> str:  # fmt: skip
     first = next(iter(results.values()))
     hours = first.flight_s / 3600.0
     clean = flights if clean_flights is None else clean_flights
     encoders = "realistic encoders (EncoderImperfections.realistic)" if realistic else "ideal encoders"
+    v = variant or Variant()
+    vehicle_text = (
+        f"ours fed the motor commands at {v.link.describe()}"
+        if v == Variant()
+        else f"vehicle variant {v.name}: {v.describe()}"
+    )
     lines = [
         f"Detector evaluation: {flights} flights each of hover strikes and bar passes, {clean} collision-free "
         f"hard flights ({hours:.2f} h of flight, {first.impacts} impacts), {encoders}; "
-        f"ours fed the motor commands at {AutopilotLink().rate_hz:.0f} Hz, {AutopilotLink().delay_s * 1e3:.0f} "
-        f"+- {AutopilotLink().jitter_s * 1e3:.0f} ms late; {wall_s:.0f} s",
-        f"{'detector':<10}{'rate':>6}{'recall':>8}{'precision':>10}{'F1':>7}{'localised':>11}"
-        f"{'FP/h':>8}{'latency p50':>13}{'p99 [ms]':>10}   false alarms (FP/h 95 % interval)",
+        f"{vehicle_text}; {wall_s:.0f} s",
+        HEADER,
     ]
+    lines += rows(results)
+    return "\n".join(lines)
+
+
+HEADER = (
+    f"{'detector':<10}{'rate':>6}{'recall':>8}{'precision':>10}{'F1':>7}{'localised':>11}"
+    f"{'FP/h':>8}{'latency p50':>13}{'p99 [ms]':>10}   false alarms (FP/h 95 % interval)"
+)
+
+
+def rows(results: dict[tuple[str, int], Score], prefix: str = "") -> list[str]:
+    """One line per detector and rate, under ``HEADER`` (``prefix``: a column before it)."""
+    lines = []
     for (det, rate), s in results.items():
         loc, seen = s.localised_of_seen
         lo, hi = poisson_interval(s.false_positives)
@@ -422,6 +503,27 @@ def render(
             f"{s.fp_per_hour:8.1f}{s.latency_ms(50):13.1f}{s.latency_ms(99):10.1f}"
             f"   {s.false_positives} ({lo * per_h:.1f} - {hi * per_h:.1f})"
         )
+    return [prefix + line for line in lines]
+
+
+def render_variants(
+    results: list[tuple[Variant, dict[tuple[str, int], Score]]], flights: int, wall_s: float,
+    clean_flights: int | None = None, realistic: bool = True,
+) -> str:  # fmt: skip
+    """One table for every variant: the same rows per variant, the variant's name first."""
+    first = next(iter(results[0][1].values()))
+    clean = flights if clean_flights is None else clean_flights
+    encoders = "realistic encoders" if realistic else "ideal encoders"
+    width = max(len(v.name) for v, _ in results) + 2
+    lines = [
+        f"Detector evaluation by vehicle variant: {flights} flights each of hover strikes and bar passes, {clean} "
+        f"collision-free hard flights per variant ({first.flight_s / 3600.0:.2f} h of flight each), {encoders}; "
+        f"the same detector configuration for every variant; {wall_s:.0f} s",
+    ]
+    lines += [f"  {v.name}: {v.describe()}" for v, _ in results]
+    lines.append(f"{'variant':<{width}}" + HEADER)
+    for v, res in results:
+        lines += rows(res, f"{v.name:<{width}}")
     return "\n".join(lines)
 
 
