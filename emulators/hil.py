@@ -26,6 +26,7 @@ import signal
 import sys
 import threading
 import time
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -153,6 +154,27 @@ class Replugs:
             _emit("replug", {"phase": "up", "t_s": round(t_s, 4), "wall": time.time()})
 
 
+@dataclass(frozen=True)
+class VehicleVariant:
+    """Another vehicle than the scenario's and another link than UDP on one machine: the rotors' inertia
+    and KV, the ESCs' protocol, and how late (and how often) what PX4 sends arrives."""
+
+    rotor_inertia_scale: float = 1.0
+    motor_kv_scale: float = 1.0
+    esc: str = "dshot"
+    link_delay_s: float = 0.0
+    link_jitter_s: float = 0.0
+    max_output_hz: float = 0.0  # 0: the motor outputs at the rate the station asks
+
+    def args(self) -> list[str]:
+        """The flags of ``python -m emulators.hil`` that make this variant."""
+        return [
+            "--rotor-inertia-scale", str(self.rotor_inertia_scale), "--motor-kv-scale", str(self.motor_kv_scale),
+            "--esc", self.esc, "--link-delay-ms", str(self.link_delay_s * 1e3),
+            "--link-jitter-ms", str(self.link_jitter_s * 1e3), "--link-rate-hz", str(self.max_output_hz),
+        ]  # fmt: skip
+
+
 def serve(
     scenario: str | None,
     udp_port: int,
@@ -161,11 +183,20 @@ def serve(
     replug: tuple[float, float, float] = (0.0, 0.3, 3.0),
     truth_file: str | None = None,
     index_wired: bool = True,
+    variant: VehicleVariant | None = None,
 ) -> int:
     sc = load(scenario, hil=True)
+    v = variant or VehicleVariant()
+    sc.vehicle = replace(sc.vehicle, rotor_inertia_scale=v.rotor_inertia_scale, motor_kv_scale=v.motor_kv_scale)
     flight = sc.make_flight()
-    emu = PX4Emulator(flight=flight, target_port=udp_port)
+    emu = PX4Emulator(
+        flight=flight, target_port=udp_port, link_delay_s=v.link_delay_s, link_jitter_s=v.link_jitter_s,
+        jitter_seed=sc.seed,
+    )  # fmt: skip
+    emu.core.max_output_hz = v.max_output_hz
     params = px4_params()
+    if v.esc == "pwm":
+        params["DSHOT_CONFIG"].value = 0  # what selects PWM ESCs on PX4 (--px4-param may still set it)
     # The scenario's speed limit is the vehicle's: PX4's MPC_XY_VEL_MAX (loading the parameters below
     # applies it to the controller). Before, the default 2 m/s replaced the scenario's 0.5 m/s, and the
     # HIL flights met the heavy bar four times faster than the lock-step ones. --px4-param still wins.
@@ -253,6 +284,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--replug-after", type=float, default=3.0, metavar="S", help="the first at S s (default 3)")
     parser.add_argument("--truth", metavar="FILE", help="also write the record of the flight here at the end")
     parser.add_argument("--no-index", action="store_true", help="a board without encoder index channels")
+    parser.add_argument("--rotor-inertia-scale", type=float, default=1.0, help="motor rotor + propeller inertia, x")
+    parser.add_argument("--motor-kv-scale", type=float, default=1.0, help="the motors' KV, x")
+    parser.add_argument("--esc", choices=("dshot", "pwm"), default="dshot", help="the ESCs' protocol")
+    parser.add_argument("--link-delay-ms", type=float, default=0.0, help="what PX4 sends arrives this much later")
+    parser.add_argument("--link-jitter-ms", type=float, default=0.0, help="+- this much (uniform, in order)")
+    parser.add_argument("--link-rate-hz", type=float, default=0.0, help="motor outputs at most this often (0: any)")
     parser.add_argument("--log-level", default="INFO")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -264,7 +301,11 @@ def main(argv: list[str] | None = None) -> int:
         (args.replug_every, args.replug_down, args.replug_after),
         args.truth,
         index_wired=not args.no_index,
-    )
+        variant=VehicleVariant(
+            args.rotor_inertia_scale, args.motor_kv_scale, args.esc, args.link_delay_ms / 1e3,
+            args.link_jitter_ms / 1e3, args.link_rate_hz,
+        ),
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

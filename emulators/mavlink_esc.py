@@ -22,7 +22,8 @@ from pymavlink.generator.mavcrc import x25crc
 
 MAVLINK_MSG_ID_ESC_INFO = 290
 MAVLINK_MSG_ID_ESC_STATUS = 291
-ESC_CONNECTION_TYPE_DSHOT = 5  # MAVLink's ESC_CONNECTION_TYPE
+ESC_CONNECTION_TYPE_PPM = 0  # MAVLink's ESC_CONNECTION_TYPE: PWM (PPM) ESCs
+ESC_CONNECTION_TYPE_DSHOT = 5
 TEMPERATURE_UNKNOWN = 32767  # INT16_MAX: "not supplied by the ESC"
 
 #: (type, name, array length or 0) in common.xml's declaration order

@@ -34,6 +34,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from emulators.mavlink_esc import (
     ESC_CONNECTION_TYPE_DSHOT,
+    ESC_CONNECTION_TYPE_PPM,
     MAVLINK_MSG_ID_ESC_INFO,
     MAVLINK_MSG_ID_ESC_STATUS,
     TEMPERATURE_UNKNOWN,
@@ -43,6 +44,8 @@ from emulators.mavlink_esc import (
 from emulators.physics.flight import Flight, Setpoint
 from emulators.physics.kernels import compile_all, expm_so3
 from emulators.physics.params import VehicleConfig
+from groundstation.core.esc import ESC_PARAMS, EscOutputs
+from groundstation.core.esc import choose as choose_esc
 from groundstation.core.frames import euler_from_rot, quat_from_rot, rot_from_quat
 from groundstation.core.preflight import PARAMS as PREFLIGHT_PARAMS
 from groundstation.core.preflight import offboard_loss_action
@@ -129,6 +132,9 @@ PX4_DEFAULTS: dict[str, tuple[float, bool]] = {  # name: (value, is INT32)
     "NAV_ACC_RAD": (10.0, False),
     "SYS_AUTOSTART": (4001, True),
     "TOMBO_L1_EN": (1, True),  # ours: the chapter-3 L1 augmentation on/off
+    # the ESC outputs (PX4's DShot driver and the PWM outputs' ranges): DShot600 unless --esc pwm
+    "DSHOT_CONFIG": (600, True),
+    **{f"PWM_MAIN_{k}{n}": (v, True) for n in range(1, 5) for k, v in (("MIN", 1000), ("MAX", 2000), ("DIS", 900))},
 }
 #: The Tombo arena airframe, as a lab sets it once with `tombo-gs preflight --fix` (README, "Beside a
 #: real drone"), and what `tombo-gs emulate drone` serves unless told --px4-defaults: Hold when the
@@ -212,6 +218,10 @@ HOME_ALT_M = 488.0
 EARTH_R = 6_378_137.0
 
 
+#: The motor outputs' messages (what ``max_output_hz`` limits).
+OUTPUT_MESSAGES = (mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW)
+
+
 @dataclass
 class PX4Core:
     """PX4's behaviour on a simulated clock: ``handle(msg)`` and ``tick()`` return messages to send."""
@@ -241,6 +251,8 @@ class PX4Core:
     battery_warning: int = 0
     #: fault injection: charge taken off the state of charge at once (0..1)
     battery_drained: float = 0.0
+    #: the highest rate PX4 streams the motor outputs at on this link (0: as asked), e.g. 50 on a radio
+    max_output_hz: float = 0.0
     _takeoff_alt: float = 0.0
     _heartbeat_now: bool = False
     _esc_packets: int = 0  # ESC_INFO's counter of telemetry packets
@@ -393,7 +405,9 @@ class PX4Core:
         if msg_id == MAVLINK_MSG_ID_ESC_INFO:
             self._esc_packets = (self._esc_packets + 1) & 0xFFFF
             return EscInfo(
-                0, int(self.t_s * 1e6), self._esc_packets, 4, ESC_CONNECTION_TYPE_DSHOT, 0b1111, [0] * 4, [0] * 4,
+                0, int(self.t_s * 1e6), self._esc_packets, 4,
+                ESC_CONNECTION_TYPE_DSHOT if self.esc_outputs().protocol == "dshot" else ESC_CONNECTION_TYPE_PPM,
+                0b1111, [0] * 4, [0] * 4,
                 [TEMPERATURE_UNKNOWN] * 4,
             )  # fmt: skip
         if msg_id == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
@@ -460,12 +474,15 @@ class PX4Core:
         else:
             self.status_text(f"Low battery level! ({remaining:.0%})")
 
+    def esc_outputs(self) -> EscOutputs:
+        """The ESC protocol and range the parameters set (DSHOT_CONFIG 0: PWM, PWM_MAIN_*1's range)."""
+        return choose_esc("auto", {name: self.params[name].value for name in ESC_PARAMS})[0]
+
     def motor_outputs(self) -> list[int]:
-        """The four motor outputs as PX4 reports them for DShot ESCs (actuator_outputs): 0 disarmed, else
-        the throttle mapped onto DShot's throttle range 1..1999 (PX4 sends DShot values 48..2047 for it)."""
-        if not self.armed:
-            return [0, 0, 0, 0]
-        return [min(1999, max(1, 1 + round(float(x) / 100.0 * 1998.0))) for x in self.flight.throttle]
+        """The four motor outputs as PX4 reports them (actuator_outputs): for DShot ESCs 0 disarmed, else
+        the throttle on DShot's range 1..1999 (PX4 sends DShot values 48..2047 for it); for PWM ESCs the
+        pulse in µs, PWM_MAIN_DIS when disarmed."""
+        return self.esc_outputs().from_pct([float(x) for x in self.flight.throttle], armed=self.armed)
 
     def global_position(self) -> tuple[float, float, float]:
         p = self.flight.state.p
@@ -631,6 +648,8 @@ class PX4Core:
                     return
                 stream = self.streams[msg_id] = Stream(msg_id, 0.0)
             stream.hz = stream.default_hz if interval == 0 else (0.0 if interval < 0 else 1e6 / interval)
+            if msg_id in OUTPUT_MESSAGES and self.max_output_hz > 0.0:
+                stream.hz = min(stream.hz, self.max_output_hz)  # what the link's bandwidth lets PX4 send
             stream.next_t = self.t_s
             self._ack(cmd, accepted)
         elif cmd in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
@@ -835,12 +854,17 @@ class PX4Emulator:
         speed: float = 1.0,
         flight: Flight | None = None,
         link_delay_s: float = 0.0,
+        link_jitter_s: float = 0.0,
+        jitter_seed: int = 0,
     ) -> None:
         """``link_delay_s``: what the vehicle sends leaves that much flight time later (a companion link's
-        serial and radio delay; UDP on one machine has none). Commands in are not delayed."""
+        serial and radio delay; UDP on one machine has none), +- ``link_jitter_s`` (uniform, in order: a
+        radio delivers in sequence). Commands in are not delayed."""
         self.core = PX4Core(flight or Flight(config or VehicleConfig()))
         self.speed = speed
         self.link_delay_s = link_delay_s
+        self.link_jitter_s = min(link_jitter_s, link_delay_s)
+        self._jitter = np.random.default_rng(jitter_seed)
         self._delayed: collections.deque[tuple[float, list[Any]]] = collections.deque()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", bind_port))
@@ -892,7 +916,12 @@ class PX4Emulator:
 
     def _send(self, msgs: list[Any]) -> None:
         if self.link_delay_s > 0.0 and msgs:
-            self._delayed.append((self.core.t_s + self.link_delay_s, msgs))
+            due = self.core.t_s + self.link_delay_s
+            if self.link_jitter_s > 0.0:
+                due += float(self._jitter.uniform(-self.link_jitter_s, self.link_jitter_s))
+                if self._delayed:
+                    due = max(due, self._delayed[-1][0])
+            self._delayed.append((due, msgs))
             return
         self._transmit(msgs)
 

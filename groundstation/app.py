@@ -103,6 +103,7 @@ async def fly_session(plan: SessionPlan, on_service: Callable[[HILService], None
             logs.set_context(flight_id=flight_id)
         bridge = AutopilotBridge(plan.mavlink_url, forward=cfg.forward)
         await bridge.connect(timeout_s=plan.connect_timeout_s)
+        await bridge.read_esc_outputs(cfg.esc_protocol)  # before the first motor command reaches the detector
         # Opening Zenoh and Rerun takes seconds: not on the loop, where it starved the MAVLink telemetry
         # (a 2.3 s block read as "MAVLink silent" at every start).
         bus = await asyncio.to_thread(open_bus_with_view, cfg, plan.rrd_path)

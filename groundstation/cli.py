@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from emulators.hil import VehicleVariant
     from groundstation.lab.bench.detection import Score, Variant
 
 from groundstation import __version__, config, logs
@@ -75,12 +76,18 @@ def _add_flight(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--no-preflight", action="store_true", help="fly without judging PX4's failsafe parameters first (not advised)"
     )
+    p.add_argument(
+        "--esc-protocol",
+        choices=["auto", "dshot", "pwm"],
+        help="how PX4's motor outputs read as throttle (default auto: from DSHOT_CONFIG and PWM_MAIN_*)",
+    )
 
 
 def _flight_overrides(args: argparse.Namespace) -> dict[str, object]:
     return {
         "forward": getattr(args, "forward", None),
         "preflight": False if getattr(args, "no_preflight", False) else None,
+        "esc_protocol": getattr(args, "esc_protocol", None),
     }
 
 
@@ -594,13 +601,22 @@ def cmd_emulate_drone(args: argparse.Namespace) -> int:
     _build_config(args)
     if args.props not in ("tombo", "rigid"):
         raise ConfigError(f"--props {args.props!r}: choose tombo or rigid")
-    config = VehicleConfig(propeller=args.props, l1=args.l1 == "on")
+    if not (args.rotor_inertia_scale > 0.0 and args.motor_kv_scale > 0.0):
+        raise ConfigError("--rotor-inertia-scale and --motor-kv-scale must be positive")
+    config = VehicleConfig(
+        propeller=args.props,
+        l1=args.l1 == "on",
+        rotor_inertia_scale=args.rotor_inertia_scale,
+        motor_kv_scale=args.motor_kv_scale,
+    )
     if not 0.0 <= args.link_delay_ms <= 1000.0:
         raise ConfigError(f"--link-delay-ms {args.link_delay_ms}: choose 0..1000 ms")
     emu = PX4Emulator(
         config, target_port=args.udp, bind_port=args.bind_port, speed=args.speed, link_delay_s=args.link_delay_ms / 1e3
     )
     params = px4_params({} if args.px4_defaults else None)
+    if args.esc == "pwm":
+        params["DSHOT_CONFIG"].value = 0  # what selects PWM on PX4; --px4-param may still set it
     try:
         set_params(params, args.px4_param or [])
     except ValueError as exc:
@@ -666,7 +682,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
         flag
         for flag, given in (("--forward", args.forward), ("--no-preflight", args.no_preflight),
                             ("--keep-running", args.keep_running), ("--replug-every", args.replug_every),
-                            ("--no-index", args.no_index))
+                            ("--no-index", args.no_index), ("--esc", args.esc != "dshot"),
+                            ("--link-delay-ms", args.link_delay_ms), ("--link-jitter-ms", args.link_jitter_ms),
+                            ("--link-rate-hz", args.link_rate_hz),
+                            ("--rotor-inertia-scale", args.rotor_inertia_scale != 1.0),
+                            ("--motor-kv-scale", args.motor_kv_scale != 1.0))
         if given
     ]  # fmt: skip
     if (encoder_only or args.no_autopilot) and no_link:
@@ -710,6 +730,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
                 replug_every_s=args.replug_every,
                 replug_down_s=args.replug_down,
                 index_wired=not args.no_index,
+                variant=_sim_variant(args),
             )
         )
     print(summary.render())
@@ -903,6 +924,30 @@ def _vehicle_variant(args: argparse.Namespace) -> Variant:
     variant = Variant("custom", link, args.rotor_inertia_scale, args.motor_kv_scale, args.esc)
     default = Variant()
     return default if variant == Variant("custom", default.link, 1.0, 1.0, default.esc) else variant
+
+
+def _add_sim_variant(p: argparse.ArgumentParser) -> None:
+    """The flags that make the emulated vehicle of a HIL session another vehicle, on another link."""
+    g = p.add_argument_group("vehicle variant (defaults: the scenario's vehicle, UDP on this machine)")
+    g.add_argument("--link-delay-ms", type=float, default=0.0, help="what PX4 sends arrives this much later")
+    g.add_argument("--link-jitter-ms", type=float, default=0.0, help="+- this much, uniform, in order")
+    g.add_argument("--link-rate-hz", type=float, default=0.0, help="PX4 sends its motor outputs at most this often")
+    g.add_argument("--rotor-inertia-scale", type=float, default=1.0, help="motor rotor + propeller inertia, x")
+    g.add_argument("--motor-kv-scale", type=float, default=1.0, help="the motors' KV, x")
+    g.add_argument("--esc", choices=("dshot", "pwm"), default="dshot", help="the ESCs' protocol (DSHOT_CONFIG)")
+
+
+def _sim_variant(args: argparse.Namespace) -> VehicleVariant:
+    from emulators.hil import VehicleVariant
+
+    if not (args.rotor_inertia_scale > 0.0 and args.motor_kv_scale > 0.0):
+        raise ConfigError("--rotor-inertia-scale and --motor-kv-scale must be positive")
+    if not (0.0 <= args.link_jitter_ms <= args.link_delay_ms <= 1000.0 and args.link_rate_hz >= 0.0):
+        raise ConfigError("choose 0 <= --link-jitter-ms <= --link-delay-ms <= 1000 and --link-rate-hz >= 0")
+    return VehicleVariant(
+        args.rotor_inertia_scale, args.motor_kv_scale, args.esc, args.link_delay_ms / 1e3, args.link_jitter_ms / 1e3,
+        args.link_rate_hz,
+    )  # fmt: skip
 
 
 def cmd_bench_detector(args: argparse.Namespace) -> int:
@@ -1245,6 +1290,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="emulated hardware-in-the-loop session, end to end")
     _add_common(p)
     _add_pipeline(p)
+    _add_sim_variant(p)
     p.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: built-in hover, bar strike, flight)")
     p.add_argument("--duration", type=float, help="flight length in seconds")
     p.add_argument("--rate", type=int, help="encoder frame rate in Hz")
@@ -1389,6 +1435,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="what the vehicle sends leaves this much later (a companion link; default 0, like UDP on one machine)",
     )
+    e.add_argument("--esc", choices=("dshot", "pwm"), default="dshot", help="the ESCs' protocol (DSHOT_CONFIG)")
+    e.add_argument("--rotor-inertia-scale", type=float, default=1.0, help="motor rotor + propeller inertia, x")
+    e.add_argument("--motor-kv-scale", type=float, default=1.0, help="the motors' KV, x")
     e.set_defaults(func=cmd_emulate_drone)
 
     p = sub.add_parser("bench", help="benchmarks that print figures")

@@ -69,6 +69,9 @@ class Config:
     #: MAVLink forwarding while the station flies (QGroundControl, MAVProxy), a MAVSDK URL such as
     #: udpout://127.0.0.1:14550 (empty: none)
     forward: str = ""
+    #: how PX4's motor outputs (the detector's commands) read as throttle: auto (from the vehicle's
+    #: DSHOT_CONFIG and PWM_MAIN_* parameters), dshot, pwm
+    esc_protocol: str = "auto"
     #: what the vehicle is told when the service is stopped (SIGINT/SIGTERM) while flying: hold, land, none
     on_shutdown: str = "hold"
     #: MAVLink silence [s]: telemetry older than this is recorded as a link incident; a silence longer than
@@ -215,6 +218,8 @@ def load_with_origins(
         raise ConfigError(f"on_store_failure must be continue, hold or land, got {cfg.on_store_failure!r}")
     if not 0.0 <= cfg.encoder_stall_ms <= 60_000.0:
         raise ConfigError(f"encoder_stall_ms must be 0 (automatic) .. 60000 ms, got {cfg.encoder_stall_ms!r}")
+    if cfg.esc_protocol not in ("auto", "dshot", "pwm"):
+        raise ConfigError(f"esc_protocol must be auto, dshot or pwm, got {cfg.esc_protocol!r}")
     if cfg.on_shutdown not in ("hold", "land", "none"):
         raise ConfigError(f"on_shutdown must be hold, land or none, got {cfg.on_shutdown!r}")
     if cfg.viewer not in ("none", "rrd", "native", "web"):

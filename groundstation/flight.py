@@ -923,6 +923,7 @@ class ServiceAdapter:
             "detector": h.encoder.pipeline.detector.name,
             "detector_status": getattr(h.encoder.pipeline.detector, "status", {"autopilot": "not used"}),
             "esc": h.bridge.esc.as_dict(),
+            "esc_outputs": {"protocol": h.bridge.esc_outputs.protocol, "why": h.bridge.esc_outputs_reason},
             "detections": len(h.encoder.stats.events),
             "latency": {"last_stages_ms": last, "detected_to_handed": h.latency_summary()},
             "command_failures": h.commander.failures,

@@ -9,7 +9,7 @@ read a disarmed PWM motor's 900 µs as a spinning one.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 
@@ -56,3 +56,39 @@ def esc_outputs(protocol: str) -> EscOutputs:
         return ESC_PROTOCOLS[protocol]
     except KeyError:
         raise ValueError(f"unknown ESC protocol {protocol!r}; known: {', '.join(ESC_PROTOCOLS)}") from None
+
+
+#: What ``--esc-protocol`` accepts: ``auto`` reads the vehicle's parameters.
+ESC_SETTINGS = ("auto", "dshot", "pwm")
+#: The parameters ``choose`` reads: DShot on or off (PX4's DShot driver: 0 off, else the bit rate) and
+#: the first motor output's PWM range (PWM_MAIN_MINx/MAXx/DISx, µs).
+ESC_PARAMS = ("DSHOT_CONFIG", "PWM_MAIN_MIN1", "PWM_MAIN_MAX1", "PWM_MAIN_DIS1")
+
+
+def choose(setting: str, params: Mapping[str, float | None]) -> tuple[EscOutputs, str]:
+    """The outputs to read the motor commands with, and why: the setting if it names a protocol, else
+    the vehicle's DSHOT_CONFIG (unread: DShot assumed, with the fix in the reason). A PWM range comes
+    from the PWM_MAIN_* parameters read, PX4's defaults where one is missing or unset (-1)."""
+    if setting not in ESC_SETTINGS:
+        raise ValueError(f"esc_protocol {setting!r}: choose one of {', '.join(ESC_SETTINGS)}")
+
+    def pwm(why: str) -> tuple[EscOutputs, str]:
+        lo, hi, dis = (params.get(f"PWM_MAIN_{k}1") for k in ("MIN", "MAX", "DIS"))
+        use = EscOutputs(
+            "pwm",
+            PWM.minimum if lo is None or lo < 0 else float(lo),
+            PWM.maximum if hi is None or hi < 0 else float(hi),
+            PWM.disarmed if dis is None or dis < 0 else float(dis),
+        )
+        return use, f"{why}: PWM {use.minimum:.0f}-{use.maximum:.0f} us, disarmed {use.disarmed:.0f}"
+
+    if setting == "dshot":
+        return DSHOT, "esc_protocol dshot"
+    if setting == "pwm":
+        return pwm("esc_protocol pwm")
+    dshot = params.get("DSHOT_CONFIG")
+    if dshot is None:
+        return DSHOT, "DSHOT_CONFIG not read: DShot assumed (pass --esc-protocol pwm for PWM ESCs)"
+    if dshot > 0:
+        return DSHOT, f"DSHOT_CONFIG {dshot:.0f}: DShot"
+    return pwm("DSHOT_CONFIG 0")

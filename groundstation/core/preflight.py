@@ -15,6 +15,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from groundstation.core.esc import ESC_PARAMS
+
 #: Parameters preflight reads, with their MAVLink type (True: INT32, False: REAL32) and PX4's default
 #: (v1.14+: commander_params.yaml, rtl_params.yaml, multicopter position control).
 PARAMS: dict[str, tuple[bool, float]] = {
@@ -107,7 +109,7 @@ def fmt_value(name: str, value: float) -> str:
 
 def is_int_param(name: str) -> bool:
     """INT32 on the wire (the param plugin has a getter and setter per type); REAL32 otherwise."""
-    return PARAMS.get(name, (False, 0))[0]
+    return name in ESC_PARAMS or PARAMS.get(name, (False, 0))[0]
 
 
 def judge(facts: VehicleFacts, limits: Limits) -> list[Finding]:

@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from groundstation.core.errors import LinkTimeoutError, UnavailableError
-from groundstation.core.esc import DSHOT, EscOutputs
+from groundstation.core.esc import DSHOT, ESC_PARAMS, EscOutputs
+from groundstation.core.esc import choose as choose_esc
 from groundstation.core.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
 from groundstation.core.mission import Setpoint
 from groundstation.core.preflight import PARAMS as PREFLIGHT_PARAMS
@@ -137,8 +138,9 @@ class AutopilotBridge:
         #: called on the event loop with (monotonic receipt time in s, four motor commands in %) for each
         #: ACTUATOR_OUTPUT_STATUS: the detector's command model (``EncoderService.autopilot_commands``)
         self.on_motor_commands: Callable[[float, list[float]], None] | None = None
-        #: how the motor outputs read as throttle: DShot unless the config or the vehicle says PWM
-        self.esc: EscOutputs = DSHOT
+        #: how the motor outputs read as throttle (``read_esc_outputs``): DShot unless told or read otherwise
+        self.esc_outputs: EscOutputs = DSHOT
+        self.esc_outputs_reason = "not read yet: DShot assumed"
         self.motor_commands_rx = 0
         self.motor_commands_error: str | None = None
         self.esc = EscTelemetry()
@@ -337,7 +339,7 @@ class AutopilotBridge:
             t_rx = time.monotonic()
             self.motor_commands_rx += 1
             if self.on_motor_commands is not None and len(out.actuator) >= 4:
-                self.on_motor_commands(t_rx, self.esc.to_pct(out.actuator[:4]))
+                self.on_motor_commands(t_rx, self.esc_outputs.to_pct(out.actuator[:4]))
 
     async def _watch_esc(self) -> None:
         """ESC_STATUS (rpm, voltage, current per ESC) through MAVSDK's MavlinkDirect on this connection:
@@ -385,6 +387,15 @@ class AutopilotBridge:
         except Exception as exc:  # ParamError (no such parameter, wrong type) or a timeout: reported as unread
             log.info("parameter %s not read: %s", name, getattr(exc, "_result", exc) or type(exc).__name__)
             return None
+
+    async def read_esc_outputs(self, setting: str = "auto") -> EscOutputs:
+        """Choose how the motor outputs read as throttle (``core.esc.choose``), reading the vehicle's ESC
+        parameters unless ``setting`` names the protocol; logged, and kept for the status."""
+        names = ESC_PARAMS if setting == "auto" else ESC_PARAMS[1:] if setting == "pwm" else ()
+        params = {name: await self.read_param(name) for name in names}
+        self.esc_outputs, self.esc_outputs_reason = choose_esc(setting, params)
+        log.info("motor outputs read as %s (%s)", self.esc_outputs.protocol, self.esc_outputs_reason)
+        return self.esc_outputs
 
     async def set_param(self, name: str, value: float, timeout_s: float = 3.0) -> None:
         plugin = self._params_plugin()

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from emulators.encoder_board import BoardSim, EncoderBoardServer, FaultPlan, ProfileAngles, PtyPort, make_profile
+from emulators.hil import VehicleVariant
 from groundstation.config import Config
 from groundstation.core.detector import CollisionEvent
 from groundstation.core.errors import ConfigError, StartupError
@@ -456,9 +457,12 @@ class VehicleProcess:
         replug_down_s: float = 0.3,
         index_wired: bool = True,
         px4_params: list[str] | None = None,
+        variant: VehicleVariant | None = None,
     ) -> None:
         self.truth_path = log_path.with_name("truth.json")
         self.args = ["--udp", str(mav_port), "--link", str(link), "--truth", str(self.truth_path)]
+        if variant is not None:
+            self.args += variant.args()
         for assignment in px4_params or []:
             self.args += ["--px4-param", assignment]
         #: each fault the vehicle injected, as it said (kind, flight t_s, monotonic s)
@@ -579,6 +583,7 @@ async def run_hil_sim(
     px4_params: list[str] | None = None,
     raw_log_dir: Path | None = None,
     during: Callable[[VehicleProcess, Any], Awaitable[None]] | None = None,
+    variant: VehicleVariant | None = None,
 ) -> HILSummary:
     """The full service against the emulated vehicle in its own process (PX4 on UDP for MAVSDK, the
     encoder board on a pty): the service sees exactly what it would see beside hardware. ``during``
@@ -608,6 +613,7 @@ async def run_hil_sim(
             replug_down_s,
             index_wired,
             px4_params,
+            variant,
         )
         link_times = _LinkTimes()
         await vehicle.start()
