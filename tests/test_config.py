@@ -52,6 +52,7 @@ CHOICES: dict[str, tuple[object, object, object]] = {
     "detector": ("ours", "seed", "ours"),
     "on_encoder_loss": ("hold", "land", "continue"),
     "on_shutdown": ("land", "none", "hold"),
+    "esc_protocol": ("pwm", "dshot", "pwm"),
     "on_store_failure": ("hold", "land", "continue"),
     "viewer": ("rrd", "web", "native"),
     "log_level": ("DEBUG", "WARNING", "ERROR"),
