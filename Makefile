@@ -141,10 +141,11 @@ docs-campaign: $(STAMP)
 
 # docs/detector: the detector evaluation on unseen flights (2.4 h of flight: 300 collision-free hard flights, 60
 # each of hover strikes and bar passes; realistic encoders, then the same flights with ideal ones), on the
-# tuning flights, and in the arena's air.
+# tuning flights, in the arena's air, and on the named vehicle variants.
 DETECTOR_RUNS := unseen:--flights=60=--clean-flights=300=--first-seed=100=--quiet \
 	unseen_ideal:--flights=60=--clean-flights=300=--first-seed=100=--ideal-encoders=--quiet \
-	tuning:--flights=20=--quiet unseen_air:--flights=20=--first-seed=100=--arena-air=--quiet
+	tuning:--flights=20=--quiet unseen_air:--flights=20=--first-seed=100=--arena-air=--quiet \
+	variants:--variants=all=--flights=10=--clean-flights=40=--first-seed=100=--quiet
 docs-detector: $(STAMP)
 	mkdir -p docs/detector
 	for run in $(DETECTOR_RUNS); do \
@@ -154,6 +155,7 @@ docs-detector: $(STAMP)
 	done
 	$(PY) -m groundstation.lab.bench.readme_block --doc docs/benchmarks.md detector docs/detector/unseen.txt docs/detector/unseen_ideal.txt docs/detector/tuning.txt
 	$(PY) -m groundstation.lab.bench.readme_block --doc docs/benchmarks.md detector-air docs/detector/unseen_air.txt
+	$(PY) -m groundstation.lab.bench.readme_block --doc docs/benchmarks.md detector-variants docs/detector/variants.txt
 	$(PY) -m groundstation.lab.docs stamp docs-detector
 
 # docs/fidelity.md: the seed's figures, fitted on a calibration split and predicted on the rest (the

@@ -1032,8 +1032,9 @@ def cmd_bench_reaction(args: argparse.Namespace) -> int:
         if kind not in ("hover", "pass"):
             raise ConfigError(f"unknown flight {kind!r} in --flights; known: hover, pass")
     map_rule = args.map_rule or cfg.map_rule
-    results, wall_s = timed_run(args.trials, detectors, args.rate_hz, args.workers, kinds, map_rule, args.bar)
-    print(table(results, wall_s))
+    variant = _vehicle_variant(args)
+    results, wall_s = timed_run(args.trials, detectors, args.rate_hz, args.workers, kinds, map_rule, args.bar, variant)
+    print(table(results, wall_s, variant))
     if args.csv:
         Path(args.csv).parent.mkdir(parents=True, exist_ok=True)
         write_csv(results, args.csv)
@@ -1509,6 +1510,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_bench_detector)
     b = bsub.add_parser("reaction", help="collisions, detector and planner in the loop: did the reaction get there?")
     _add_common(b)
+    _add_vehicle_variant(b)
     b.add_argument("--trials", type=int, default=30, help="trials per flight kind and detector (default 30)")
     b.add_argument(
         "--flights", default="hover,pass", help="hover (strike in hover, hover reaction), pass (flight past a bar)"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 from pathlib import Path
 
@@ -189,3 +190,30 @@ def test_box_plots_leave_out_trials_that_missed_the_bar_or_crashed() -> None:
     rows = [row(0, 1.3, 0.2), row(1, None, 0.0), row(2, 1.4, 0.9, crashed=True), row(3, 1.2, 0.25)]
     assert plot_samples(rows, "foam", "tombo-off", "max_deviation_m") == [0.2, 0.25]
     assert plot_samples(rows, "foam", "tombo-off", "recovery_s") == []
+
+
+def test_detector_evaluation_by_variant_prints_a_row_per_variant_and_detector(tombo_gs: list[str]) -> None:
+    """Named vehicle variants, one table: the variant's name first, the same header and rows; a radio link
+    is a link the commands are late on, and the refused combinations say what to give."""
+    out = subprocess.run(
+        [*tombo_gs, "bench", "detector", "--variants", "default,radio", "--flights", "1", "--clean-flights", "0",
+         "--quiet", "--json"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    rows = json.loads(out.stdout.strip().splitlines()[-1])
+    assert {(r["variant"], r["detector"], r["rate_hz"]) for r in rows} == {
+        (v, d, r) for v in ("default", "radio") for d in ("seed", "ours", "ours-noap") for r in (50, 1000)
+    }
+    assert "radio: commands at 50 Hz, 35 +- 10 ms late" in out.stdout
+    assert re.search(r"^variant\s+detector\s+rate\s+recall", out.stdout, re.M)
+    assert re.search(r"^radio\s+ours-noap\s+1000", out.stdout, re.M)
+    # Without the commands the detector never sees the link: the speeds-only rows match across variants.
+    noap = {r["variant"]: r for r in rows if r["detector"] == "ours-noap" and r["rate_hz"] == 1000}
+    assert noap["default"]["recall"] == noap["radio"]["recall"]
+    bad = subprocess.run(
+        [*tombo_gs, "bench", "detector", "--variants", "radio", "--esc", "pwm"], capture_output=True, text=True
+    )
+    assert bad.returncode == 2 and "give it alone" in bad.stderr
+    unknown = subprocess.run([*tombo_gs, "bench", "detector", "--variants", "warp"], capture_output=True, text=True)
+    assert unknown.returncode == 2 and "known: all, default, radio" in unknown.stderr

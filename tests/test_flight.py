@@ -186,3 +186,29 @@ def test_the_s5_rotor_answers_like_its_yaw_loop_assumes_and_the_yaw_loop_is_half
     bandwidth = S5_GAINS.k_omega[2] / S5_AIRFRAME.inertia_kgm2[2]
     assert bandwidth == pytest.approx(0.5 / S5_ROTOR_TAU_S)
     assert S5_GAINS.k_r[2] == pytest.approx(PX4_MC_YAW_P * S5_GAINS.k_omega[2])
+
+
+def test_a_heavier_rotor_answers_its_command_later_and_a_weaker_motor_turns_slower() -> None:
+    """The held-out vehicles of ``bench detector --variants``: the ESC maps a command as for the nominal
+    rotor, so 2.5 times the inertia is ~2.5 times the lag, and 0.8 times the KV a slower rotor at the
+    same command."""
+    from emulators.physics.params import VehicleConfig
+    from emulators.physics.vehicle import Vehicle
+
+    def step(**scales: float) -> tuple[float, float]:
+        v = Vehicle(VehicleConfig(rotor_model="bldc", **scales))
+        dt, w = 0.0025, []
+        for k in range(int(1.5 / dt)):
+            v.step(dt, [40.0 if k * dt < 1.0 else 50.0] * 4)
+            w.append(v.state.rotor_w[0])
+        w0, w1 = w[int(0.99 / dt)], w[-1]
+        rise = next(k for k in range(int(1.0 / dt), len(w)) if w[k] - w0 >= 0.632 * (w1 - w0))
+        return (rise - int(1.0 / dt)) * dt, w0
+
+    tau, w40 = step()
+    tau_heavy, w40_heavy = step(rotor_inertia_scale=2.5)
+    tau_light, _ = step(rotor_inertia_scale=0.5)
+    _, w40_weak = step(motor_kv_scale=0.8)
+    assert 2.0 < tau_heavy / tau < 3.0 and 0.4 < tau_light / tau < 0.6, (tau, tau_heavy, tau_light)
+    assert abs(w40_heavy / w40 - 1.0) < 0.01  # inertia changes the lag, not the steady speed
+    assert w40_weak < 0.99 * w40

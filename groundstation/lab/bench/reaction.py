@@ -41,6 +41,7 @@ from emulators.physics.world import BAR_KINDS, HEAVY_BAR, World
 from emulators.scenario import MissionRunner, collisions
 from groundstation.config import Config
 from groundstation.core.detector import DETECTORS, CollisionEvent, make_detector
+from groundstation.core.esc import esc_outputs
 from groundstation.core.frames import (
     PROPELLERS,
     enu_to_ned,
@@ -54,7 +55,7 @@ from groundstation.core.mission import Goto, Hover
 from groundstation.core.pipeline import EncoderPipeline, ObstacleBearing
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner
 from groundstation.flight import TICK_S
-from groundstation.lab.bench.detection import AutopilotLink, hover_bar, vehicle
+from groundstation.lab.bench.detection import AutopilotLink, Variant, hover_bar, vehicle
 from groundstation.lab.scoring import match_detections, repeat_contacts
 from groundstation.lab.sim import arena_planner
 
@@ -92,10 +93,13 @@ class _Rig:
         map_rule: str = "hub",
         bar: str = "",
         offset_m: float | None = None,
+        variant: Variant | None = None,
     ) -> None:
         if map_rule not in MAP_RULES:
             raise ValueError(f"map_rule must be one of {MAP_RULES}, got {map_rule!r}")
-        self.f = Flight(vehicle(), world=world)
+        v = variant or Variant()
+        self.f = Flight(vehicle(False, 0, v.rotor_inertia_scale, v.motor_kv_scale), world=world)
+        self.esc = esc_outputs(v.esc)
         self.seed, self.rate_hz = seed, rate_hz
         self.detector = detector
         self.map_rule = map_rule
@@ -112,8 +116,9 @@ class _Rig:
         self._speeds_before: deque[tuple[float, np.ndarray]] = deque(maxlen=int(0.1 / self.f.ts) + 1)
         self._speeds_after: list[tuple[float, np.ndarray]] = []
         #: A detector that reads the autopilot's motor commands gets them as the service's bridge does
-        #: (the detector bench's link: 100 Hz, 8 +- 4 ms late): (receipt on the board's clock, commands).
-        self.link = AutopilotLink()
+        #: (the detector bench's link: 100 Hz, 8 +- 4 ms late, or the variant's): (receipt on the board's
+        #: clock, commands as whole output steps of the ESC protocol).
+        self.link = v.link
         self._link_rng = np.random.default_rng(seed + 31)
         #: commands in flight on the link, a heap by arrival: (arrival on the board's clock, sent count, commands)
         self._commands_due: list[tuple[float, int, np.ndarray]] = []
@@ -185,7 +190,8 @@ class _Rig:
         while self.feed_commands is not None and self.next_command <= f.t_s:
             late = float(link.late_s(self._link_rng, 1)[0])
             self._sent += 1  # ties arrive in the order sent
-            heapq.heappush(self._commands_due, (self.next_command + self.t_boot + late, self._sent, f.throttle.copy()))
+            commands = self.esc.to_pct(self.esc.from_pct(f.throttle))
+            heapq.heappush(self._commands_due, (self.next_command + self.t_boot + late, self._sent, commands))
             self.next_command += 1.0 / link.rate_hz
         events = []
         while self.next_sample <= f.t_s:
@@ -325,14 +331,15 @@ def run_reaction_trial(
     kind: str = "hover",
     map_rule: str = "hub",
     bar: str = HEAVY_BAR.name,
+    variant: Variant | None = None,
 ) -> ReactionResult:
     """``map_rule`` and ``bar`` apply to the pass flights; the hover reaction backs off along the struck arm
     either way, and its bar is the detector bench's."""
     if kind == "pass":
-        return run_pass_trial(seed, detector, rate_hz, link_delay_s, map_rule=map_rule, bar=bar)
+        return run_pass_trial(seed, detector, rate_hz, link_delay_s, map_rule=map_rule, bar=bar, variant=variant)
     rng = np.random.default_rng(1000 + seed)  # the detector bench's hover flights use 0..999
     world = World()
-    rig = _Rig(world, seed, detector, rate_hz)
+    rig = _Rig(world, seed, detector, rate_hz, variant=variant)
     f = rig.f
     f.arm()
     f.setpoint = Setpoint(p=np.array([0.0, 0.0, -1.0]))
@@ -375,6 +382,7 @@ def run_pass_trial(
     speed_mps: float | None = None,
     map_rule: str = "hub",
     bar: str = HEAVY_BAR.name,
+    variant: Variant | None = None,
 ) -> ReactionResult:
     """The HIL scenario's second half in lock-step: from hover at [0.5, 0, 1] (ENU) to [0.5, 5, 1] past the
     heavy hanging bar the front-left rotor sweeps, flown by the service's mission sequencer (its goto,
@@ -388,7 +396,7 @@ def run_pass_trial(
     rng = np.random.default_rng(5000 + seed)
     world = World()
     offset = rng.uniform(0.22, 0.28) if offset_m is None else offset_m  # bar axis left of the path
-    rig = _Rig(world, seed, detector, rate_hz, map_rule, bar, offset)
+    rig = _Rig(world, seed, detector, rate_hz, map_rule, bar, offset, variant)
     f = rig.f
     start, goal = np.array([0.5, 0.0, 1.0]), np.array([0.5, 5.0, 1.0])
     f.arm()
@@ -434,9 +442,9 @@ def run_pass_trial(
     return rig.result("pass", first_event, reached_at, len(repeats), crashed, detour)
 
 
-def _trial(job: tuple[str, int, str, int, str, str]) -> ReactionResult:
-    kind, seed, det, rate_hz, map_rule, bar = job
-    return run_reaction_trial(seed, det, rate_hz, kind=kind, map_rule=map_rule, bar=bar)
+def _trial(job: tuple[str, int, str, int, str, str, Variant | None]) -> ReactionResult:
+    kind, seed, det, rate_hz, map_rule, bar, variant = job
+    return run_reaction_trial(seed, det, rate_hz, kind=kind, map_rule=map_rule, bar=bar, variant=variant)
 
 
 def run(  # type: ignore[no-untyped-def]
@@ -447,6 +455,7 @@ def run(  # type: ignore[no-untyped-def]
     kinds: tuple[str, ...] = ("hover", "pass"),
     map_rule: str = "bearing",
     bar: str = HEAVY_BAR.name,
+    variant: Variant | None = None,
 ):
     """``map_rule``: what the pass flights' collision map does with a strike; the service's default
     (``Config.map_rule``) unless told otherwise, so that the bench flies what a session flies. ``bar``:
@@ -455,24 +464,27 @@ def run(  # type: ignore[no-untyped-def]
         raise ValueError(f"map_rule must be one of {MAP_RULES}, got {map_rule!r}")
     if bar not in BAR_KINDS:
         raise ValueError(f"bar must be one of {sorted(BAR_KINDS)}, got {bar!r}")
-    jobs = [(kind, seed, det, rate_hz, map_rule, bar) for kind in kinds for det in detectors for seed in range(trials)]
+    jobs = [
+        (kind, seed, det, rate_hz, map_rule, bar, variant)
+        for kind in kinds
+        for det in detectors
+        for seed in range(trials)
+    ]
     with ProcessPoolExecutor(workers) as pool:
         return list(pool.map(_trial, jobs, chunksize=2))
 
 
-def table(results: list[ReactionResult], wall_s: float | None = None) -> str:
+def table(results: list[ReactionResult], wall_s: float | None = None, variant: Variant | None = None) -> str:
     head = f"Reaction outcome, {results[0].rate_hz} Hz encoders" if results else "Reaction outcome"
     head += f", {len(results)} trials in {wall_s:.0f} s" if wall_s is not None else ""
     rules = sorted({r.map_rule for r in results if r.kind == "pass"})
     head += f"; pass flights map a strike by the {' and '.join(rules)} rule" if rules else ""
     bars = sorted({r.bar for r in results if r.kind == "pass"})
     head += f" and meet the {' and '.join(bars)} bar" if bars else ""
-    if any(r.detector == "ours" for r in results):
-        link = AutopilotLink()
-        head += (
-            f"; ours is fed the motor commands at {link.rate_hz:.0f} Hz, {link.delay_s * 1e3:.0f} +- "
-            f"{link.jitter_s * 1e3:.0f} ms late"
-        )
+    if variant is not None and variant != Variant():
+        head += f"; vehicle variant: {variant.describe()}"
+    elif any(r.detector == "ours" for r in results):
+        head += f"; ours is fed the motor commands at {AutopilotLink().describe()}"
     lines = [
         head,
         f"{'flight':<6} {'detector':<9} {'struck':>6} {'detected':>9} {'latency p50':>12} {'reached':>8} "
@@ -540,7 +552,8 @@ def timed_run(
     kinds: tuple[str, ...],
     map_rule: str = "bearing",
     bar: str = HEAVY_BAR.name,
+    variant: Variant | None = None,
 ) -> tuple[list[ReactionResult], float]:
     t0 = time.perf_counter()
-    res = run(trials, detectors, rate_hz, workers, kinds, map_rule, bar)
+    res = run(trials, detectors, rate_hz, workers, kinds, map_rule, bar, variant)
     return res, time.perf_counter() - t0
