@@ -15,7 +15,7 @@ import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from emulators.hil import VehicleVariant
@@ -951,7 +951,14 @@ def _sim_variant(args: argparse.Namespace) -> VehicleVariant:
 
 
 def cmd_bench_detector(args: argparse.Namespace) -> int:
-    from groundstation.lab.bench.detection import as_rows, evaluate, parse_variants, render, render_variants
+    from groundstation.lab.bench.detection import (
+        as_rows,
+        evaluate,
+        identify_vehicle,
+        parse_variants,
+        render,
+        render_variants,
+    )
 
     _build_config(args)
     import time as _time
@@ -973,7 +980,11 @@ def cmd_bench_detector(args: argparse.Namespace) -> int:
         if not args.quiet and (done == total or done % max(1, total // 20) == 0):
             print(f"  {done}/{total} flights scored, {_time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
 
+    identified: dict[str, Any] = {}
+
     def one(v: Variant) -> dict[tuple[str, int], Score]:
+        if not args.no_identify:
+            identified[v.name] = identify_vehicle(v, args.arena_air, not args.ideal_encoders)
         return evaluate(
             args.flights,
             first_seed=args.first_seed,
@@ -983,6 +994,7 @@ def cmd_bench_detector(args: argparse.Namespace) -> int:
             workers=args.workers,
             progress=progress,
             variant=v,
+            identified=identified.get(v.name),
         )
 
     if variants is not None:
@@ -992,7 +1004,12 @@ def cmd_bench_detector(args: argparse.Namespace) -> int:
                 print(f"variant {v.name}: {v.describe()}", file=sys.stderr, flush=True)
             table.append((v, one(v)))
         wall = _time.perf_counter() - t0
-        print(render_variants(table, args.flights, wall, args.clean_flights, realistic=not args.ideal_encoders))
+        print(
+            render_variants(
+                table, args.flights, wall, args.clean_flights, realistic=not args.ideal_encoders,
+                identified=None if args.no_identify else identified,
+            )
+        )  # fmt: skip
         if args.json:
             print(json.dumps([{"variant": v.name, **row} for v, res in table for row in as_rows(res)]))
         return 0
@@ -1000,7 +1017,7 @@ def cmd_bench_detector(args: argparse.Namespace) -> int:
     print(
         render(
             results, args.flights, _time.perf_counter() - t0, args.clean_flights, realistic=not args.ideal_encoders,
-            variant=variant,
+            variant=variant, identified=identified.get(variant.name), identify=not args.no_identify,
         )
     )  # fmt: skip
     if not args.ideal_encoders:
@@ -1501,6 +1518,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--workers", type=int, help="worker processes (default: one per core)")
     b.add_argument("--quiet", action="store_true", help="no progress lines")
     _add_vehicle_variant(b)
+    b.add_argument(
+        "--no-identify",
+        action="store_true",
+        help="ours keeps its configured command model instead of the one identified on the vehicle's first flights",
+    )
     b.add_argument(
         "--variants",
         metavar="LIST",

@@ -40,6 +40,7 @@ from emulators.scenario import collisions
 from groundstation.core.detector import OURS_PARAMS, make_detector
 from groundstation.core.esc import DSHOT, EscOutputs, esc_outputs
 from groundstation.core.frames import PROPELLERS
+from groundstation.core.identify import MotorFit, fit_motor
 from groundstation.core.pipeline import EncoderPipeline
 from groundstation.lab.scoring import MATCH_WINDOW_S, score_detections
 
@@ -342,6 +343,88 @@ def score(
     return s
 
 
+#: Clean flights the station identifies each vehicle on before it is scored (``identify_vehicle``): seeds
+#: no threshold was tuned on and no score is taken from.
+IDENTIFY_SEEDS = (900, 901)
+
+
+@dataclass(frozen=True)
+class Identified:
+    """What the station learned of a vehicle on its first flights, and what the detector takes from it."""
+
+    fit: MotorFit
+    command_period_s: float  # the median interval of the commands received
+
+    @property
+    def link_delay_s(self) -> float:
+        """The link's delay: the fitted delay less the hold's mean lag (half a command period; the fitted
+        delay counts it, and the detector, which holds each command too, wants it counted)."""
+        return self.fit.delay_s - 0.5 * self.command_period_s
+
+    def detector_params(self) -> dict[str, float]:
+        if not self.fit.converged:
+            return {}
+        return {
+            "motor_tau_s": self.fit.tau_s,
+            "command_exponent": min(1.0, max(0.1, self.fit.exponent)),
+            "autopilot_delay_s": self.fit.delay_s,
+        }
+
+
+def identify_vehicle(
+    variant: Variant | None = None, arena_air: bool = False, realistic: bool = True, rate_hz: int = 1000
+) -> Identified | None:
+    """Fly the ``IDENTIFY_SEEDS`` clean flights (takeoff, steps, a circle, landing) and fit the command
+    model to the fast speeds the pipeline measures against the commands as the link delivers them
+    (``core.identify.fit_motor``), as the station does on a new vehicle's first flights."""
+    v = variant or Variant()
+    esc = esc_outputs(v.esc)
+    times, speeds, t_cmd, cmds, gaps = [], [], [], [], []
+    offset = 0.0
+    for seed in IDENTIFY_SEEDS:
+        rec = fly("clean", seed, arena_air, v)
+        board = BoardSim(
+            rec, rate_hz=rate_hz, ppr=2048, seed=seed,
+            imperfections=EncoderImperfections.realistic() if realistic else None,
+        )  # fmt: skip
+        recorder = _SpeedRecorder()
+        pipe = EncoderPipeline(recorder)  # type: ignore[arg-type]
+        for frame in board.sample_many(np.arange(int(rec.duration_s * rate_hz)) / rate_hz):
+            pipe.process(frame)
+        boot = board.boot_t_us / 1e6
+        times.append(np.array([x[0] for x in recorder.samples]) - boot + offset)
+        speeds.append(np.array([x[1] for x in recorder.samples]))
+        rx = v.link.receipts(rec, 0.0, seed, esc)
+        t_cmd.append(np.array([x[0] for x in rx]) + offset)
+        cmds.append(np.array([x[1] for x in rx]))
+        gaps.append((offset + rec.duration_s, offset + rec.duration_s + 100.0))
+        offset += rec.duration_s + 100.0
+    tc = np.concatenate(t_cmd)
+    fit = fit_motor(np.concatenate(times), np.concatenate(speeds), tc, np.concatenate(cmds), exclude=gaps)
+    if fit is None:
+        return None
+    return Identified(fit, float(np.median(np.diff(t_cmd[0]))))
+
+
+def true_motor_lag_s(variant: Variant | None = None, step_pct: tuple[float, float] = (42.0, 46.0)) -> float:
+    """The emulated motor's lag about hover, measured as the bench's truth: the 63 % rise time of one
+    rotor's speed after a small command step (the physics' own answer, not a parameter of it)."""
+    from emulators.physics.vehicle import Vehicle
+
+    v = variant or Variant()
+    config = vehicle(False, 0, v.rotor_inertia_scale, v.motor_kv_scale)
+    motor = Vehicle(config)
+    dt, before_s = 0.00025, 1.5
+    w = []
+    for k in range(int((before_s + 1.0) / dt)):
+        motor.step(dt, [step_pct[0] if k * dt < before_s else step_pct[1]] * 4)
+        w.append(motor.state.rotor_w[0])
+    k0 = int(before_s / dt)
+    w0, w1 = w[k0 - 1], w[-1]
+    rise = next(k for k in range(k0, len(w)) if (w[k] - w0) >= 0.632 * (w1 - w0))
+    return (rise - k0 + 1) * dt
+
+
 def _one_flight(
     job: tuple[str, int, bool, tuple[int, ...], dict[str, dict[str, float]], bool, Variant],
 ) -> list[Score]:
@@ -369,10 +452,14 @@ def evaluate(
     workers: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     variant: Variant | None = None,
+    identified: Identified | None = None,
 ) -> dict[tuple[str, int], Score]:
     """``flights`` of each kind (``clean_flights`` collision-free ones, default as many), on ``workers``
-    processes (default one per core), of the default vehicle and link or ``variant``."""
-    params = params or {}
+    processes (default one per core), of the default vehicle and link or ``variant``; ``identified``: the
+    command model ``ours`` takes (its parameters, unless ``params`` sets them)."""
+    params = dict(params or {})
+    if identified is not None:
+        params["ours"] = {**identified.detector_params(), **params.get("ours", {})}
     n_clean = flights if clean_flights is None else clean_flights
     jobs = [
         (kind, first_seed + seed, arena_air, rates, params, realistic, variant or Variant())
@@ -463,7 +550,8 @@ def poisson_interval(count: int, confidence: float = 0.95) -> tuple[float, float
 
 def render(
     results: dict[tuple[str, int], Score], flights: int, wall_s: float, clean_flights: int | None = None,
-    realistic: bool = True, variant: Variant | None = None,
+    realistic: bool = True, variant: Variant | None = None, identified: Identified | None = None,
+    identify: bool = False,
 ) -> str:  # fmt: skip
     first = next(iter(results.values()))
     hours = first.flight_s / 3600.0
@@ -479,8 +567,11 @@ def render(
         f"Detector evaluation: {flights} flights each of hover strikes and bar passes, {clean} collision-free "
         f"hard flights ({hours:.2f} h of flight, {first.impacts} impacts), {encoders}; "
         f"{vehicle_text}; {wall_s:.0f} s",
-        HEADER,
     ]
+    if identify:
+        lines.append("ours reads the commands through the command model the station identified on the vehicle:")
+        lines.append(identification_line(v, identified))
+    lines.append(HEADER)
     lines += rows(results)
     return "\n".join(lines)
 
@@ -506,9 +597,35 @@ def rows(results: dict[tuple[str, int], Score], prefix: str = "") -> list[str]:
     return [prefix + line for line in lines]
 
 
+#: What the identification must reach against the truth (issue targets): the lag within 20 %, the
+#: link's delay within 5 ms.
+LAG_TOLERANCE = 0.2
+DELAY_TOLERANCE_S = 0.005
+
+
+def identification_line(variant: Variant, identified: Identified | None) -> str:
+    """The identified command model against the emulated vehicle's truth, one line."""
+    if identified is None:
+        return f"  {variant.name}: not identified (too little data on the identification flights)"
+    fit = identified.fit
+    true_lag, true_delay = true_motor_lag_s(variant), variant.link.delay_s
+    lag_err = fit.tau_s / true_lag - 1.0
+    delay_err = identified.link_delay_s - true_delay
+    ok = abs(lag_err) <= LAG_TOLERANCE and abs(delay_err) <= DELAY_TOLERANCE_S and fit.converged
+    return (
+        f"  {variant.name}: identified on {len(IDENTIFY_SEEDS)} clean flights: motor lag {fit.tau_s * 1e3:.0f} ms "
+        f"(true {true_lag * 1e3:.0f} ms, {lag_err:+.0%}), link delay {identified.link_delay_s * 1e3:.1f} ms (true "
+        f"{true_delay * 1e3:.1f} ms, {delay_err * 1e3:+.1f}), exponent {fit.exponent:.2f}, R2 {fit.r2:.2f}"
+        + ("" if fit.converged else " NOT CONVERGED: ours kept its configured model")
+        + ("" if ok else f"  MISS (targets: lag within {LAG_TOLERANCE:.0%}, delay within "
+           f"{DELAY_TOLERANCE_S * 1e3:.0f} ms)")
+    )  # fmt: skip
+
+
 def render_variants(
     results: list[tuple[Variant, dict[tuple[str, int], Score]]], flights: int, wall_s: float,
     clean_flights: int | None = None, realistic: bool = True,
+    identified: dict[str, Identified | None] | None = None,
 ) -> str:  # fmt: skip
     """One table for every variant: the same rows per variant, the variant's name first."""
     first = next(iter(results[0][1].values()))
@@ -521,6 +638,9 @@ def render_variants(
         f"the same detector configuration for every variant; {wall_s:.0f} s",
     ]
     lines += [f"  {v.name}: {v.describe()}" for v, _ in results]
+    if identified is not None:
+        lines.append("ours reads the commands through the command model the station identified on each vehicle:")
+        lines += [identification_line(v, identified.get(v.name)) for v, _ in results]
     lines.append(f"{'variant':<{width}}" + HEADER)
     for v, res in results:
         lines += rows(res, f"{v.name:<{width}}")

@@ -1,0 +1,147 @@
+"""The vehicle's motors and command link identified from the station's own data: how the rotors' speeds
+follow the autopilot's motor commands (the exponent of the steady map, the motors' lag) and how late
+the commands arrive, for the detector's command model (``detector.CommandModel``).
+
+The model is the detector's: a command ``u`` asks for a steady speed ``~ u^exponent``; the rotor follows
+it through a first-order lag ``tau_s``; a command received at ``t_rx`` was sent at ``t_rx - delay_s``.
+It is fitted where the detector uses it, on relative speed changes over a short horizon (20 ms): the
+level of the speed (battery sag, the propellers' thrust wander) drops out, what a manoeuvre does to
+each rotor stays. For each candidate lag the commands' log is passed through the lag once, for each
+candidate delay it is read that much later, and the exponent is the least-squares slope of the
+measured log-speed changes on the predicted ones; the pair that explains most wins. Strikes are
+kept out by the caller (``exclude``), and so are rotors at their ESC's floor or ceiling.
+
+Hovering alone excites too little to tell lag from delay (its R^2 stays near 0 on the emulated S5):
+the fit needs manoeuvres, a takeoff, steps, turns; ``MotorFit.converged`` says whether it has them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+#: The search grid: link delays 0..120 ms, motor lags 10..400 ms (log-spaced).
+DELAYS_S = tuple(float(d) for d in np.arange(0.0, 0.1201, 0.0025))
+TAUS_S = tuple(float(t) for t in np.geomspace(0.01, 0.4, 25))
+#: A fit counts once it explains this share of the speed changes over this many samples (chosen: hover
+#: alone stays below 0.1, flights with manoeuvres give 0.5-0.9 on the emulated vehicles).
+MIN_R2 = 0.4
+MIN_SAMPLES = 400
+#: Rotors below this speed (taking off, landing) and commands outside these bounds (ESC at a limit) are
+#: left out: their speed does not follow the map.
+MIN_RPM = 1500.0
+COMMAND_RANGE_PCT = (5.0, 95.0)
+#: Only changes below this (relative, over the horizon) are fitted: a bigger one, a hard manoeuvre's,
+#: may run into the ESC's current limit, where the rotor follows slower than its lag (chosen).
+SMALL_SIGNAL = 0.03
+
+
+@dataclass(frozen=True, slots=True)
+class MotorFit:
+    """The identified command model, with how well it explains the data."""
+
+    delay_s: float  # how much older a command is than its receipt (link, PX4's send cycle)
+    tau_s: float  # the motors' first-order lag
+    exponent: float  # steady speed ~ command^exponent
+    r2: float  # share of the variance of the speed changes the fit explains
+    samples: int  # speed changes used (times rotors)
+
+    @property
+    def converged(self) -> bool:
+        return self.r2 >= MIN_R2 and self.samples >= MIN_SAMPLES and 0.05 <= self.exponent <= 1.0
+
+    def as_dict(self) -> dict[str, float | int | bool]:
+        return {
+            "delay_ms": round(self.delay_s * 1e3, 1),
+            "tau_ms": round(self.tau_s * 1e3, 1),
+            "exponent": round(self.exponent, 3),
+            "r2": round(self.r2, 3),
+            "samples": self.samples,
+            "converged": self.converged,
+        }
+
+
+def _lagged_at_knots(t_cmd: np.ndarray, x: np.ndarray, tau_s: float) -> np.ndarray:
+    """The lag's state at each command's time, just before it applies (the previous command held since)."""
+    y = np.empty_like(x)
+    y[0] = x[0]
+    decay = np.exp(-np.diff(t_cmd) / tau_s)
+    for k in range(1, len(t_cmd)):
+        y[k] = x[k - 1] + (y[k - 1] - x[k - 1]) * decay[k - 1]
+    return y
+
+
+def _lagged(t_cmd: np.ndarray, x: np.ndarray, y: np.ndarray, tau_s: float, t: np.ndarray) -> np.ndarray:
+    k = np.clip(np.searchsorted(t_cmd, t, side="right") - 1, 0, len(t_cmd) - 1)
+    a = np.exp(-np.maximum(t - t_cmd[k], 0.0) / tau_s)[:, None]
+    return x[k] + (y[k] - x[k]) * a
+
+
+def fit_motor(
+    t_s: Sequence[float] | np.ndarray,
+    rpm: Sequence[Sequence[float]] | np.ndarray,
+    t_rx_s: Sequence[float] | np.ndarray,
+    command_pct: Sequence[Sequence[float]] | np.ndarray,
+    *,
+    horizon_s: float = 0.02,
+    step_s: float = 0.005,
+    exclude: Sequence[tuple[float, float]] = (),
+    delays_s: Sequence[float] = DELAYS_S,
+    taus_s: Sequence[float] = TAUS_S,
+) -> MotorFit | None:
+    """Fit the command model to speeds (``t_s``, ``rpm``: n x 4, one clock) and the commands as received
+    (``t_rx_s`` ascending on the same clock, ``command_pct``: m x 4), every ``step_s``, leaving out the
+    spans in ``exclude`` (start, end: strikes and their recovery). None when there is too little data."""
+    t = np.asarray(t_s, dtype=float)
+    w = np.asarray(rpm, dtype=float)
+    tc = np.asarray(t_rx_s, dtype=float)
+    u = np.asarray(command_pct, dtype=float)
+    if len(t) < 2 or len(tc) < 2 or w.ndim != 2 or u.ndim != 2:
+        return None
+    grid = np.arange(t[0] + horizon_s, t[-1], step_s)
+    keep = np.ones(len(grid), dtype=bool)
+    for lo, hi in exclude:
+        keep &= (grid < lo) | (grid > hi)
+    grid = grid[keep & (grid - horizon_s >= tc[0])]
+    if len(grid) < 2:
+        return None
+    now = np.stack([np.interp(grid, t, w[:, i]) for i in range(w.shape[1])], axis=1)
+    then = np.stack([np.interp(grid - horizon_s, t, w[:, i]) for i in range(w.shape[1])], axis=1)
+    lo_pct, hi_pct = COMMAND_RANGE_PCT
+    k = np.clip(np.searchsorted(tc, grid, side="right") - 1, 0, len(tc) - 1)
+    usable = (now > MIN_RPM) & (then > MIN_RPM) & (u[k] > lo_pct) & (u[k] < hi_pct)
+    measured = np.log(np.maximum(now, 1.0)) - np.log(np.maximum(then, 1.0))
+    usable &= np.abs(measured) < SMALL_SIGNAL  # a large change may meet the ESC's current limit
+    if usable.sum() < 2:
+        return None
+    measured = np.where(usable, measured, 0.0)
+    log_u = np.log(np.clip(u, lo_pct, 100.0))
+
+    def search(taus: Sequence[float], delays: Sequence[float]) -> tuple[float, float, float, float] | None:
+        best: tuple[float, float, float, float] | None = None  # (sse, delay, tau, exponent)
+        for tau in taus:
+            y = _lagged_at_knots(tc, log_u, tau)
+            for delay in delays:
+                z = _lagged(tc, log_u, y, tau, grid + delay) - _lagged(tc, log_u, y, tau, grid + delay - horizon_s)
+                z = np.where(usable, z, 0.0)
+                zz = float((z * z).sum())
+                if zz <= 0.0:
+                    continue
+                e = float((z * measured).sum()) / zz
+                sse = total - e * e * zz
+                if best is None or sse < best[0]:
+                    best = (sse, delay, tau, e)
+        return best
+
+    total = float((measured * measured).sum())
+    coarse = search(taus_s, delays_s)
+    if coarse is None or total <= 0.0:
+        return None
+    # ... then finer about the best pair: 0.5 ms and 3 % steps across the coarse grid's spacing.
+    _, d0, tau0, _ = coarse
+    taus = [tau0 * f for f in np.arange(0.88, 1.121, 0.03)]
+    fine = search(taus, [d for d in np.arange(d0 - 2.5e-3, d0 + 2.51e-3, 5e-4) if d >= 0.0])
+    sse, delay, tau, e = min(coarse, fine or coarse)
+    return MotorFit(float(delay), float(tau), e, 1.0 - sse / total, int(usable.sum()))
