@@ -462,9 +462,9 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from groundstation.core.detector import make_detector
+    from groundstation.core.detector import COMMAND_MODEL_PARAMS, make_detector
     from groundstation.core.pipeline import EncoderPipeline
-    from groundstation.io.rawlog import CommandRecord, RestartRecord, in_live_order, read_raw_records
+    from groundstation.io.rawlog import CommandRecord, ModelRecord, RestartRecord, in_live_order, read_raw_records
     from groundstation.io.sinks import event_json
 
     ignored = [flag for flag, given in (("--board-rate", args.board_rate), ("--board-ppr", args.board_ppr)) if given]
@@ -481,6 +481,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     events = []
     feed_commands = getattr(pipe.detector, "autopilot_sample", None)
     commands = 0
+    # --param motor_tau_s=... (any of the command model's) replays with that model instead of the flight's
+    given_model = bool(set(cfg.detector_params) & set(COMMAND_MODEL_PARAMS))
     try:
         for record in in_live_order(read_raw_records(path)):
             if isinstance(record, CommandRecord):
@@ -490,6 +492,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 continue
             if isinstance(record, RestartRecord):
                 pipe.reset_stream()
+                continue
+            if isinstance(record, ModelRecord):
+                set_model = getattr(pipe.detector, "set_model", None)
+                model = record.model
+                if set_model is not None and not given_model:  # the model the flight's detector had from here
+                    set_model(str(model.get("source")), str(model.get("reason")), **dict(model.get("params", {})))
                 continue
             for result in pipe.feed(record[1]):
                 if result.event is not None:

@@ -922,6 +922,7 @@ class ServiceAdapter:
             "decoder": h.encoder.pipeline.decoder.stats.as_dict(),
             "detector": h.encoder.pipeline.detector.name,
             "detector_status": getattr(h.encoder.pipeline.detector, "status", {"autopilot": "not used"}),
+            "motor_identification": None if h.encoder.identified is None else h.encoder.identified.as_dict(),
             "esc": h.bridge.esc.as_dict(),
             "esc_outputs": {"protocol": h.bridge.esc_outputs.protocol, "why": h.bridge.esc_outputs_reason},
             "detections": len(h.encoder.stats.events),

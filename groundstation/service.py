@@ -14,16 +14,19 @@ import asyncio
 import contextlib
 import logging
 import math
+import multiprocessing
 import os
 import signal
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Protocol
 
 from groundstation.config import Config
-from groundstation.core.detector import CollisionEvent, make_detector
+from groundstation.core.detector import COMMAND_MODEL_PARAMS, CollisionEvent, RotorResidualDetector, make_detector
+from groundstation.core.identify import MotorFit, fit_snapshot
 from groundstation.core.pipeline import EncoderPipeline, FrameResult, ObstacleBearing
 from groundstation.core.protocol import (
     HELLO_FLAG_INDEX,
@@ -43,6 +46,12 @@ from groundstation.io.link import Chunk, LinkEvent, SerialLink
 from groundstation.io.rawlog import RawLogWriter
 
 log = logging.getLogger("tombo.service")
+
+#: How often the command model is fitted until it converges, then how often it is tracked [s], and how
+#: long one fit may take (chosen: a fit of 30 s of data takes about a second of one core).
+IDENTIFY_EVERY_S = 3.0
+IDENTIFY_TRACK_EVERY_S = 20.0
+IDENTIFY_TIMEOUT_S = 30.0
 
 
 class Sink(Protocol):
@@ -147,6 +156,15 @@ class EncoderService:
         )
         raw_log = RawLogWriter(cfg.raw_log) if cfg.raw_log else None
         self.link = SerialLink(cfg.serial, cfg.baud, raw_log=raw_log, on_chunk=self._handle_chunk)
+        detector = self.pipeline.detector
+        #: the command model identified in flight (``core.identify``), newest first fit that came back
+        self.identified: MotorFit | None = None
+        self.identify_every_s = IDENTIFY_EVERY_S
+        if isinstance(detector, RotorResidualDetector) and not set(cfg.detector_params) & set(COMMAND_MODEL_PARAMS):
+            # The defaults are the emulated vehicle's motors and link: a real one is identified first.
+            detector.distrust_model("not identified yet: the motors are fitted once commands and manoeuvres come in")
+        if raw_log is not None and isinstance(detector, RotorResidualDetector):
+            raw_log.write_model(time.time_ns(), 0, detector.model())
         self.sinks = list(sinks) or [NullSink()]
         self.stats = ServiceStats()
         self.keep_timings = keep_timings
@@ -414,16 +432,64 @@ class EncoderService:
         for sink in self.sinks:
             sink.on_link(event)
 
+    async def _identify(self) -> None:
+        """Fit the command model to the detector's recent speeds and commands every ``identify_every_s``
+        (in a worker process: a fit is a second of numpy, never on this loop) and hand a converged one to
+        the detector; each change goes into the raw log where it took effect, for replay."""
+        detector = self.pipeline.detector
+        if not isinstance(detector, RotorResidualDetector):
+            return
+        pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+        seen = 0
+        try:
+            while True:
+                await asyncio.sleep(self.identify_every_s)
+                try:
+                    seen = await self._identify_once(detector, pool, seen)
+                except Exception:  # not the flight path: the detector keeps its model, the log says why
+                    log.exception("motor identification failed: the detector keeps its model")
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
+
+    async def _identify_once(self, detector: RotorResidualDetector, pool: ProcessPoolExecutor, seen: int) -> int:
+        """One fit, if new commands came in since ``seen`` of them; the count of them now."""
+        data = detector.motor_data
+        if data.commands_added == seen:
+            return seen  # no autopilot, or it went quiet: nothing new to fit
+        seen = data.commands_added
+        snapshot = data.snapshot()
+        if snapshot is None:
+            return seen
+        loop = asyncio.get_running_loop()
+        fit = await asyncio.wait_for(loop.run_in_executor(pool, fit_snapshot, snapshot), IDENTIFY_TIMEOUT_S)
+        if fit is None:
+            return seen
+        self.identified = fit
+        if detector.apply_fit(fit):
+            if self.link.raw_log is not None:
+                self.link.raw_log.write_model(time.time_ns(), self._last_chunk_ns, detector.model())
+            log.log(
+                logging.DEBUG if self._identified_logged else logging.INFO,
+                "motors identified: lag %.0f ms, commands %.1f ms late, exponent %.2f (R2 %.2f)",
+                fit.tau_s * 1e3, fit.delay_s * 1e3, fit.exponent, fit.r2,
+            )  # fmt: skip
+            self._identified_logged = True
+            self.identify_every_s = IDENTIFY_TRACK_EVERY_S  # then tracked slowly
+        return seen
+
+    _identified_logged = False
+
     async def run(self, stop: asyncio.Event) -> ServiceStats:
         async with self.link:
             reader = asyncio.create_task(self._read(), name="encoder reader")
             stall_watch = asyncio.create_task(self._watch_stall(), name="encoder stall watch")
             stopper = asyncio.create_task(stop.wait(), name="encoder stop")
+            identify = asyncio.create_task(self._identify(), name="motor identification")
             done: set[asyncio.Task[object]] = set()
             try:
                 done, _ = await asyncio.wait({reader, stall_watch, stopper}, return_when=asyncio.FIRST_COMPLETED)
             finally:  # cancelled too: the reader and the stall watch never outlive the port
-                for task in (reader, stall_watch, stopper):
+                for task in (reader, stall_watch, stopper, identify):
                     task.cancel()
                     with contextlib.suppress(asyncio.CancelledError):
                         await task

@@ -544,9 +544,19 @@ async def test_status_shows_the_autopilots_motor_commands_reaching_the_detector_
     tmp_path: Path,
 ) -> None:
     """The bridge asks PX4 for its motor outputs (SET_MESSAGE_INTERVAL through MAVSDK) and reads ESC_STATUS
-    through MavlinkDirect on the same connection; the commands reach the detector on the board's clock."""
+    through MavlinkDirect on the same connection; the commands reach the detector on the board's clock.
+
+    This board plays a hover profile, not the emulated vehicle's rotors: its speeds follow no command, so
+    the station could never identify a command model from them (tests/test_cli.py's sim does, on the
+    vehicle's own rotors). The operator gives one here, and the detector uses it."""
     mission = [{"do": "takeoff", "altitude_m": 1.0}, {"do": "hover", "seconds": 30.0}]
-    async with served(tmp_path, mission, speed=1.0, run_service=True, detector="ours") as (client, hil, emu, _b):
+    model = {"motor_tau_s": 0.04, "command_exponent": 0.45, "autopilot_delay_s": 0.008}
+    async with served(tmp_path, mission, speed=1.0, run_service=True, detector="ours", detector_params=model) as (
+        client,
+        hil,
+        emu,
+        _b,
+    ):
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline and hil.step != "hover":
             await asyncio.sleep(0.05)
@@ -559,6 +569,7 @@ async def _motor_commands_and_esc_telemetry_in_status(client, hil, emu) -> None:
     await asyncio.sleep(2.0)
     after, flight_t1 = (await client.get("/status")).json(), emu.core.t_s
     assert after["detector"] == "ours" and after["detector_status"]["autopilot"] == "commands"
+    assert after["detector_status"]["command_model"] == "configured"
     got = after["detector_status"]["command_samples"] - before["detector_status"]["command_samples"]
     # asked for 100 Hz of the vehicle's time (on a loaded machine the emulator slows down, and so does it)
     assert 60 <= got / (flight_t1 - flight_t0) <= 140, (got, flight_t1 - flight_t0)

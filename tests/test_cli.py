@@ -247,6 +247,8 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
     # flight (the bar on the +y leg) answered with a trajectory reaction that got past it.
     # The emulated board has index channels: the service asked for them and timed the hover strike's blade.
     assert "obstacle of propeller 3 at" in out.stdout + out.stderr
+    # ours identified the emulated motors and their link from the flight's own speeds and commands.
+    assert re.search(r"command model: identified in flight \(R2 0\.\d+ on \d+ samples\): lag \d+ ms", out.stdout)
     struck = re.findall(r"t=\s*[\d.]+ s propeller \d: detected on propeller \d", out.stdout)
     assert struck and "MISSED" not in out.stdout, out.stdout  # a strike matched on another rotor is MISSED
     assert len(struck) >= 2 and "trajectory reaction to propeller" in out.stdout, out.stdout

@@ -343,3 +343,35 @@ def test_a_command_older_than_the_newest_is_ignored() -> None:
     det.autopilot_sample(0.99, [0.0] * 4)  # overtaken on the link
     assert det.status["command_samples"] == 1
     assert det.commands.filtered(2.0, det.motor_tau_s) == pytest.approx([40.0**0.45] * 4)
+
+
+def _strike(rows: list[list[float]], rotor: int, at: int, depth: float = 0.2, length: int = 60) -> None:
+    """A strike on ``rotor`` at sample ``at`` (1 kHz): 20 % lost within 8 ms, recovered over ``length``."""
+    for k in range(length):
+        share = min(1.0, k / 8.0) * (1.0 - max(0.0, k - 8) / (length - 8))
+        rows[at + k][rotor - 1] *= 1.0 - depth * share
+
+
+def test_on_a_slow_link_the_rotors_rebalancing_after_a_strike_wait_for_their_commands() -> None:
+    """Commands at 50 Hz, 40 ms late (a telemetry radio). The controller answers a strike on rotor 3 by
+    slowing its diagonal, rotor 4, at once; its commands come 40 ms later. On speeds alone the diagonal's
+    drop reads as a second strike; with the late commands it waits for them, and they explain it. A real
+    second strike in that window, on rotor 1, is still reported, once its moment's commands have come."""
+    dt, late_s = 0.001, 0.040
+    commands = [[HOVER_PCT] * 4] * 1000 + [[HOVER_PCT, HOVER_PCT, HOVER_PCT, 12.0]] * 150 + [[HOVER_PCT] * 4] * 850
+    rows = motor_response(commands, dt, tau_s=0.03)
+    _strike(rows, 3, 995)
+    _strike(rows, 1, 1300)
+    det = RotorResidualDetector(autopilot_delay_s=late_s)
+    fired = []
+    for k, row in enumerate(rows):
+        if k % 20 == 0 and k * dt >= late_s:  # 50 Hz, each received 40 ms after it was issued
+            det.autopilot_sample(k * dt, commands[k - round(late_s / dt)])
+        if (e := det.update(k * dt, row)) is not None:
+            fired.append((round(e.t_s, 3), e.propeller))
+    assert [p for _, p in fired] == [3, 1], fired
+    assert fired[0][0] <= 1.005  # the first strike: no commands were on their way, no wait
+    assert 1.300 < fired[1][0] <= 1.300 + det.max_defer_s  # the second waited for its commands, at most that long
+    # The diagonal's drop would have passed every check had its commands not been awaited: it waited, and
+    # they explained it.
+    assert det.deferred_fired == 1 and det.deferred_dropped >= 1, (det.deferred_fired, det.deferred_dropped)

@@ -68,3 +68,25 @@ def test_speeds_that_do_not_follow_the_commands_do_not_converge() -> None:
     unrelated = 4400.0 * (1.0 + rng.normal(0.0, 0.005, size=w.shape))
     fit = fit_motor(t, unrelated, t_rx, u)
     assert fit is None or not fit.converged
+
+
+def test_the_detectors_buffer_hands_the_fit_what_came_in_oldest_first_across_its_wrap() -> None:
+    from groundstation.core.identify import MotorData, fit_snapshot
+
+    t, w, t_rx, u = rotors(0.06, 0.01, 0.45, seconds=40.0)
+    data = MotorData(window_s=20.0)
+    j = 0
+    for k in range(len(t)):
+        while j < len(t_rx) and t_rx[j] <= t[k]:
+            data.add_commands(t_rx[j], u[j])
+            j += 1
+        data.add_speeds(t[k], w[k])
+    snap = data.snapshot()
+    assert snap is not None
+    ts, _, tcs, _, _ = snap
+    assert np.all(np.diff(ts) > 0) and np.all(np.diff(tcs) > 0)
+    assert ts[-1] == pytest.approx(t[-1], abs=0.006) and ts[0] == pytest.approx(t[-1] - 20.0, abs=0.02)
+    fit = fit_snapshot(snap)
+    assert fit is not None and fit.converged and fit.tau_s == pytest.approx(0.06, rel=0.2)
+    data.add_speeds(1.0, w[0])  # the board's clock started again: the old flight is dropped
+    assert data.snapshot() is None

@@ -80,3 +80,24 @@ def test_a_command_written_chunks_late_goes_back_after_the_chunk_it_followed() -
     # Two commands after the same chunk keep their own order.
     again = CommandRecord(37, 10, 0.02, (3.0,) * 4)
     assert list(in_live_order([(10, b"a"), (20, b"b"), late, again])) == [(10, b"a"), late, again, (20, b"b")]
+
+
+def test_the_detectors_model_changes_read_back_where_they_happened(tmp_path: Path) -> None:
+    path = tmp_path / "frames.tomboraw"
+    w = RawLogWriter(path)
+    start = {"source": "identifying", "reason": "not identified yet", "params": {"motor_tau_s": 0.04}}
+    fitted = {"source": "identified", "reason": "R2 0.91", "params": {"motor_tau_s": 0.056}}
+    w.write_model(1, 0, start)
+    w.write(10, b"a")
+    w.write(20, b"b")
+    w.write_model(25, 10, fitted)  # fitted after chunk 10 was handled, written after chunk 20 arrived
+    w.close()
+    w.write(30, b"late")  # after close: dropped, not an error (a command arriving as the session ends)
+    records = list(in_live_order(read_raw_records(path)))
+    assert [type(r).__name__ if not isinstance(r, tuple) else r[1] for r in records] == [
+        "ModelRecord",
+        b"a",
+        "ModelRecord",
+        b"b",
+    ]
+    assert records[0].model == start and records[2].model == fitted  # type: ignore[union-attr]

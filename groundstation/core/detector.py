@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar, Protocol
 
 from groundstation.core.frames import PROPELLERS
+from groundstation.core.identify import MotorData, MotorFit
 
 
 @dataclass(frozen=True, slots=True)
@@ -173,7 +174,14 @@ OURS_PARAMS: dict[str, Param] = {
     "command_ceiling_pct": Param(95.0, "%", 50.0, 100.0, "a command above this saturates the ESC"),
     "autopilot_delay_s": Param(0.008, "s", 0.0, 0.2, "how much older a command is than its receipt (link)"),
     "autopilot_stale_s": Param(0.3, "s", 0.02, 5.0, "commands older than this: speeds alone decide"),
+    "uncovered_share": Param(
+        1.0, "1", 0.0, 5.0, "threshold added per recent command-driven change, times the share still in flight"
+    ),
+    "max_defer_s": Param(0.12, "s", 0.0, 0.5, "longest a detection waits for the commands of its moment"),
 }
+
+#: The parameters of ``ours``' command model: what the station identifies in flight unless they are given.
+COMMAND_MODEL_PARAMS = ("motor_tau_s", "command_exponent", "autopilot_delay_s")
 
 #: PX4 quad-X: 1 front-right <-> 2 rear-left, 3 front-left <-> 4 rear-right (indices 0..3).
 DIAGONAL = (1, 0, 3, 2)
@@ -218,6 +226,17 @@ class RotorResidualDetector(_Configurable):
     chosen on tuning flights, seeds 0-59 of strikes and 0-99 of clean flights, for no false alarm there
     and a 1 kHz latency p99 under 3 ms). Without fresh commands (none yet, or older than
     ``autopilot_stale_s``) it decides on the speeds alone, as before, and ``status`` says which.
+
+    The command model (``COMMAND_MODEL_PARAMS``: lag, exponent, link delay) defaults to the emulated
+    vehicle's; the service distrusts it (``distrust_model``: speeds alone) until ``apply_fit`` hands it
+    one identified on this vehicle (``core.identify``), unless the operator gave it. On a slow link the
+    commands of the last tens of ms are still on their way, and a drop they may yet explain waits for
+    them: the threshold grows by ``uncovered_share`` times the recent command-driven change times the
+    share of it the motor has followed in the uncovered span, and for ``reaction_window_s`` after a
+    detection (the controller rebalancing, section 4.2.5.3) no rotor is judged before the commands of
+    its moment have come. A drop that passes only without that allowance waits (``max_defer_s`` at most)
+    and is decided again with them, reported when decided: on a slow link, latency is what buys the
+    false alarms down (``bench detector --variants`` shows the cost per link).
     """
 
     PARAMS = OURS_PARAMS
@@ -242,6 +261,8 @@ class RotorResidualDetector(_Configurable):
         command_ceiling_pct: float = 95.0,
         autopilot_delay_s: float = 0.008,
         autopilot_stale_s: float = 0.3,
+        uncovered_share: float = 1.0,
+        max_defer_s: float = 0.12,
     ) -> None:
         self.n_min_rpm = self.drop_threshold = self.horizon_s = self.rotor_holdoff_s = 0.0
         self.own_drop_share = self.reaction_window_s = self.pattern_share = self.speed_window_s = 0.0
@@ -249,6 +270,7 @@ class RotorResidualDetector(_Configurable):
         self.drop_threshold_commands = 0.0
         self.motor_tau_s = self.command_exponent = self.command_floor_pct = self.command_ceiling_pct = 0.0
         self.autopilot_delay_s = self.autopilot_stale_s = 0.0
+        self.uncovered_share = self.max_defer_s = 0.0
         self._set(
             {
                 "n_min_rpm": n_min_rpm,
@@ -268,6 +290,8 @@ class RotorResidualDetector(_Configurable):
                 "command_ceiling_pct": command_ceiling_pct,
                 "autopilot_delay_s": autopilot_delay_s,
                 "autopilot_stale_s": autopilot_stale_s,
+                "uncovered_share": uncovered_share,
+                "max_defer_s": max_defer_s,
             }
         )
         self.reset()
@@ -277,13 +301,61 @@ class RotorResidualDetector(_Configurable):
         self._last_fire: list[float] = [-math.inf] * 4
         self.commands = CommandModel()
         self._saturated_t: list[float] = [-math.inf] * 4  # newest command at the floor or the ceiling
+        #: the recent size of the command-driven yaw-mode change (a decaying peak): what the commands not yet
+        #: received may still do to the speeds
+        self._command_peak = 0.0
+        self._peak_t = -math.inf
+        #: a detection waiting for the commands of its moment: (t_s, t_ref, reference, current, measured)
+        self._deferred: tuple[float, float, tuple[float, ...], tuple[float, ...], list[float]] | None = None
+        self.deferred_fired = 0  # deferred detections the late commands did not explain
+        self.deferred_dropped = 0  # ... and those they did
+        #: the speeds and commands the station identifies the vehicle from (``core.identify``)
+        self.motor_data = MotorData()
 
     def forget_samples(self) -> None:
         self._history.clear()
 
+    #: Where the command model comes from: "configured" (its parameters, as given), "identified" (fitted in
+    #: flight, ``apply_fit``), or "identifying" (not yet, or the fit is poor: speeds alone decide).
+    model_source = "configured"
+    model_reason = "the configured parameters"
+
+    def distrust_model(self, reason: str) -> None:
+        """Decide on the speeds alone until ``apply_fit`` gives a model fitted on this vehicle."""
+        self.model_source, self.model_reason = "identifying", reason
+
+    def apply_fit(self, fit: MotorFit) -> bool:
+        """Take an identified command model if it converged (True); a poor one leaves things as they are."""
+        if not fit.converged:
+            if self.model_source == "identifying":
+                self.model_reason = f"fit not good enough yet (R2 {fit.r2:.2f}, {fit.samples} samples)"
+            return False
+        self.set_model(
+            "identified",
+            f"R2 {fit.r2:.2f} on {fit.samples} samples",
+            motor_tau_s=min(0.5, max(0.005, fit.tau_s)),
+            command_exponent=min(1.0, max(0.1, fit.exponent)),
+            autopilot_delay_s=min(0.2, max(0.0, fit.delay_s)),
+        )
+        return True
+
+    def set_model(self, source: str, reason: str, **params: float) -> None:
+        """The command model and where it came from, at once (``replay`` sets what the flight had)."""
+        self.reconfigure(**params)
+        self.model_source, self.model_reason = source, reason
+
+    def model(self) -> dict[str, object]:
+        """The command model as ``set_model`` takes it back: source, reason, parameters."""
+        return {
+            "source": self.model_source,
+            "reason": self.model_reason,
+            "params": {k: getattr(self, k) for k in COMMAND_MODEL_PARAMS},
+        }
+
     def autopilot_sample(self, t_rx_s: float, command_pct: Sequence[float]) -> None:
         """The autopilot's four motor commands (% throttle), received at ``t_rx_s`` on the detector's
         clock. The command explains the speed change it causes, so a drop it explains is a manoeuvre."""
+        self.motor_data.add_commands(t_rx_s, command_pct)
         t_s = t_rx_s - self.autopilot_delay_s
         proxy = [max(float(c), self.command_floor_pct, 0.1) ** self.command_exponent for c in command_pct]
         if self.commands.add(t_s, proxy, self.motor_tau_s):
@@ -298,15 +370,26 @@ class RotorResidualDetector(_Configurable):
         without an autopilot link, and after one stopped)."""
         t_s = self._history[-1][0] if self._history else None
         fresh = t_s is not None and self._commands_fresh(t_s)
-        return {"autopilot": "commands" if fresh else "speeds only", "command_samples": self.commands.samples}
+        return {
+            "autopilot": "commands" if fresh else "speeds only",
+            "command_samples": self.commands.samples,
+            "command_model": self.model_source,
+            "command_model_why": self.model_reason,
+            "motor_tau_s": self.motor_tau_s,
+            "command_exponent": self.command_exponent,
+            "autopilot_delay_s": self.autopilot_delay_s,
+        }
 
     def _commands_fresh(self, t_s: float) -> bool:
         cm = self.commands
-        return bool(cm.samples) and t_s - cm.newest_t_s <= self.autopilot_stale_s
+        return self.model_source != "identifying" and bool(cm.samples) and t_s - cm.newest_t_s <= self.autopilot_stale_s
 
     #: How wrong a predicted change may be, as a share of it: the link's jitter and the motor model's
     #: lag misplace a fast command change by a few ms of a 20 ms horizon (chosen on tuning flights 0-39).
     PREDICTION_ERROR_SHARE = 0.3
+
+    #: the decaying peak's time constant [s]: how long a manoeuvre's size is remembered (chosen)
+    COMMAND_PEAK_TAU_S = 1.0
 
     def _explained(self, t_s: float, t_ref: float, rel: list[float]) -> tuple[list[float], float | None]:
         """Each rotor's relative change less what its command explains (the residual of a manoeuvre is
@@ -322,6 +405,39 @@ class RotorResidualDetector(_Configurable):
         uncertainty = self.PREDICTION_ERROR_SHARE * sum(abs(p) for p in predicted)
         return [(1.0 + rel[i]) / (1.0 + predicted[i]) - 1.0 for i in range(4)], uncertainty
 
+    def _track_commands(self, t_s: float, t_ref: float) -> float:
+        """Update the recent peak of the command-driven yaw-mode change and return what the commands not yet
+        received (sent after the newest one, up to ``t_s``) may still add to the residual: that peak times
+        the share of a command change the motor has followed in the uncovered span."""
+        cm = self.commands
+        now, then = cm.filtered(min(t_s, cm.newest_t_s), self.motor_tau_s), cm.filtered(t_ref, self.motor_tau_s)
+        if now is not None and then is not None:
+            yaw = abs(sum(_SPIN[i] * (now[i] / then[i] - 1.0) for i in range(4)))
+            decay = math.exp(-(t_s - self._peak_t) / self.COMMAND_PEAK_TAU_S) if self._peak_t > -math.inf else 0.0
+            self._command_peak = max(yaw, self._command_peak * decay)
+            self._peak_t = t_s
+        uncovered = max(0.0, t_s - cm.newest_t_s)
+        return self.uncovered_share * self._command_peak * (1.0 - math.exp(-uncovered / self.motor_tau_s))
+
+    def _replay_deferred(self, t_s: float) -> CollisionEvent | None:
+        """A deferred detection once the commands of its moment have come (or it waited ``max_defer_s``):
+        decided again with them, reported at ``t_s`` (now: the latency is what it waited)."""
+        pending = self._deferred
+        if pending is None:
+            return None
+        t_then, t_ref, reference, current, measured = pending
+        covered = self.commands.newest_t_s >= t_then
+        if not covered and t_s - t_then < self.max_defer_s:
+            return None
+        self._deferred = None
+        rel, uncertainty = self._explained(t_then, t_ref, measured)
+        event = self._decide(t_then, reference, current, measured, rel, uncertainty, 0.0, report_t_s=t_s)
+        if event is None:
+            self.deferred_dropped += 1
+        else:
+            self.deferred_fired += 1
+        return event
+
     def _reference(self, t_s: float) -> tuple[float, tuple[float, ...]] | None:
         # Newest sample at least horizon_s old; older ones are no longer needed.
         hist = self._history
@@ -335,6 +451,10 @@ class RotorResidualDetector(_Configurable):
         current = tuple(float(v) for v in rpm)
         found = self._reference(t_s)
         self._history.append((t_s, current))
+        self.motor_data.add_speeds(t_s, current)
+        replayed = self._replay_deferred(t_s)
+        if replayed is not None:
+            return replayed
         if found is None:
             return None
         t_ref, reference = found
@@ -343,12 +463,39 @@ class RotorResidualDetector(_Configurable):
             return None
         measured = [c / r - 1.0 for c, r in zip(current, reference, strict=True)]
         rel, uncertainty = self._explained(t_s, t_ref, measured)
+        # The commands sent since the newest one received are not known yet: on a slow link they may well
+        # explain a drop. One that would pass only if they do not waits for them (``max_defer_s`` at most).
+        in_flight = self._track_commands(t_s, t_ref) if uncertainty is not None else 0.0
+        rebalancing = uncertainty is not None and t_s - max(self._last_fire) < self.reaction_window_s
+        if rebalancing and self.commands.newest_t_s < t_s:
+            in_flight = math.inf  # the controller answers a strike with commands still on their way: wait
+        event = self._decide(t_s, reference, current, measured, rel, uncertainty, in_flight)
+        waits = event is None and in_flight > 0.0 and self._deferred is None
+        if waits and self._decide(t_s, reference, current, measured, rel, uncertainty, 0.0, dry_run=True):
+            self._deferred = (t_s, t_ref, reference, current, measured)
+        return event
+
+    def _decide(
+        self,
+        t_s: float,
+        reference: tuple[float, ...],
+        current: tuple[float, ...],
+        measured: list[float],
+        rel: list[float],
+        uncertainty: float | None,
+        in_flight: float,
+        *,
+        report_t_s: float | None = None,
+        dry_run: bool = False,
+    ) -> CollisionEvent | None:
+        """Every check on one moment's residuals; the event (at ``report_t_s``, default ``t_s``) if they all
+        pass. ``dry_run``: only whether they would, nothing recorded."""
         with_commands = uncertainty is not None
         threshold = self.drop_threshold_commands if with_commands else self.drop_threshold
         # Yaw-mode component x 4 = the drop of one rotor of the pair its sign names.
         yaw_mode = rel[0] * _SPIN[0] + rel[1] * _SPIN[1] + rel[2] * _SPIN[2] + rel[3] * _SPIN[3]
         drop = abs(yaw_mode)
-        if drop < threshold + (uncertainty or 0.0):
+        if drop < threshold + (uncertainty or 0.0) + in_flight:
             return None
         pair = [i for i in range(4) if _SPIN[i] * yaw_mode < 0.0]  # rotors whose slowing explains it
         hit = min(pair, key=rel.__getitem__)
@@ -380,16 +527,20 @@ class RotorResidualDetector(_Configurable):
             need = 0.0
         if -rel[hit] < max(need, self.own_drop_share * drop):
             return None  # not braked enough itself: the others speeding up, or the controller's doing
+        if dry_run:
+            return CollisionEvent(t_s=t_s, propeller=hit + 1, ratio=1.0 + rel[hit], rpm=current, detector=self.name)
         self._last_fire[hit] = t_s
+        self._deferred = None  # a detection now answers a waiting one too
+        self.motor_data.exclude(t_s - 0.1, t_s + 1.0)  # a strike and its recovery follow no command
         excess = drop / threshold
         confidence = max(0.0, min(1.0, 1.0 - math.exp(-(excess - 0.5) * 1.5)))
         return CollisionEvent(
-            t_s=t_s,
+            t_s=t_s if report_t_s is None else report_t_s,
             propeller=hit + 1,
             ratio=1.0 + rel[hit],
             rpm=current,
             ratios=tuple(1.0 + r for r in rel),
-            mean_rpm=mean,
+            mean_rpm=sum(current) / len(current),
             detector=self.name,
             confidence=confidence,
             thresholds=self.config(),

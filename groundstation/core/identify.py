@@ -145,3 +145,89 @@ def fit_motor(
     fine = search(taus, [d for d in np.arange(d0 - 2.5e-3, d0 + 2.51e-3, 5e-4) if d >= 0.0])
     sse, delay, tau, e = min(coarse, fine or coarse)
     return MotorFit(float(delay), float(tau), e, 1.0 - sse / total, int(usable.sum()))
+
+
+class _Ring:
+    """A fixed-size ring of (time, four values) rows in numpy arrays: a row in costs no allocation, a copy
+    out is one slice, so the hot path can feed it and the loop can hand it to a worker at once."""
+
+    def __init__(self, capacity: int, width: int = 4) -> None:
+        self.t = np.zeros(capacity)
+        self.v = np.zeros((capacity, width))
+        self.n = 0  # rows ever added
+        self.capacity = capacity
+
+    def add(self, t_s: float, values: Sequence[float]) -> None:
+        k = self.n % self.capacity
+        self.t[k] = t_s
+        self.v[k] = values
+        self.n += 1
+
+    @property
+    def last_t(self) -> float:
+        return float(self.t[(self.n - 1) % self.capacity]) if self.n else -np.inf
+
+    def rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """Oldest first."""
+        if self.n <= self.capacity:
+            return self.t[: self.n].copy(), self.v[: self.n].copy()
+        k = self.n % self.capacity
+        return np.concatenate([self.t[k:], self.t[:k]]), np.concatenate([self.v[k:], self.v[:k]])
+
+    def clear(self) -> None:
+        self.n = 0
+
+
+class MotorData:
+    """The last ``window_s`` of fast speeds (one sample per ``step_s``) and of the commands as received,
+    kept by the detector as they come, for ``fit_motor`` off the hot path (``snapshot``); spans around
+    detections are kept out of the fit (``exclude``)."""
+
+    #: commands kept: ``window_s`` at up to 200 Hz
+    COMMAND_RATE_HZ = 200.0
+
+    def __init__(self, window_s: float = 30.0, step_s: float = 0.005) -> None:
+        self.window_s, self.step_s = window_s, step_s
+        self._speeds = _Ring(int(window_s / step_s) + 1)
+        self._commands = _Ring(int(window_s * self.COMMAND_RATE_HZ) + 1)
+        self._excluded: list[tuple[float, float]] = []
+        self.commands_added = 0
+
+    def add_speeds(self, t_s: float, rpm: Sequence[float]) -> None:
+        last = self._speeds.last_t
+        if t_s - last < self.step_s - 1e-9:
+            if t_s < last:  # the board restarted its clock: what came before is another flight
+                self.clear()
+            else:
+                return
+        self._speeds.add(t_s, rpm)
+
+    def add_commands(self, t_rx_s: float, command_pct: Sequence[float]) -> None:
+        if t_rx_s <= self._commands.last_t:
+            return  # reordered by the link: the detector keeps the newest too
+        self._commands.add(t_rx_s, command_pct)
+        self.commands_added += 1
+
+    def exclude(self, start_s: float, end_s: float) -> None:
+        self._excluded = [e for e in self._excluded if e[1] > end_s - 2.0 * self.window_s] + [(start_s, end_s)]
+
+    def clear(self) -> None:
+        self._speeds.clear()
+        self._commands.clear()
+        self._excluded = []
+
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[tuple[float, float]]] | None:
+        """(t_s, rpm, t_rx_s, command_pct, exclude) as ``fit_motor`` takes them; None without both."""
+        if self._speeds.n < 2 or self._commands.n < 2:
+            return None
+        t, w = self._speeds.rows()
+        tc, u = self._commands.rows()
+        return t, w, tc, u, list(self._excluded)
+
+
+def fit_snapshot(
+    snapshot: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[tuple[float, float]]],
+) -> MotorFit | None:
+    """``fit_motor`` on a ``MotorData.snapshot`` (one picklable call for a worker process)."""
+    t, w, tc, u, exclude = snapshot
+    return fit_motor(t, w, tc, u, exclude=exclude)

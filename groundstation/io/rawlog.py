@@ -5,7 +5,9 @@ Format 2 (written today): the magic line ``TOMBORAW2\\n``, then records of ``<q 
 ns since the epoch, kind, length) followed by that many bytes. Kind 0 is a chunk from the board; kind 1
 is one motor-command sample: ``<q d B`` (receive time of the last board chunk handled before it, the
 board-clock time the detector was given, the number of motors) and that many float64 throttle %;
-kind 2 is a restart of the speed windows after a reconnect: ``<q`` (the last chunk handled before it).
+kind 2 is a restart of the speed windows after a reconnect: ``<q`` (the last chunk handled before it);
+kind 3 is the detector's command model as it changed (at the start, when identified in flight):
+``<q`` (the last chunk handled before it) and a UTF-8 JSON object.
 Format 1 (``TOMBORAW1\\n``, ``<q I`` records of board bytes only) still reads. Append-only, so a
 crash loses at most the record being written; ``replay`` feeds the bytes through the same decoder as
 the live link and the commands to the detector where the live service fed them.
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import json
 import struct
 import threading
 import time
@@ -22,7 +25,7 @@ from collections import deque
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 from groundstation.core.errors import ConfigError
 
@@ -34,6 +37,7 @@ COMMANDS_HEAD = struct.Struct("<qdB")
 KIND_CHUNK = 0
 KIND_COMMANDS = 1
 KIND_RESTART = 2
+KIND_MODEL = 3
 AFTER = struct.Struct("<q")
 
 
@@ -48,11 +52,23 @@ class CommandRecord:
 
 
 @dataclass(frozen=True, slots=True)
+class ModelRecord:
+    """The detector's command model changed here (``RotorResidualDetector.model()``)."""
+
+    t_rx_ns: int
+    after_chunk_ns: int
+    model: dict[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
 class RestartRecord:
     """The live service restarted its speed windows here (the board reconnected)."""
 
     t_rx_ns: int
     after_chunk_ns: int
+
+
+Record = tuple[int, bytes] | CommandRecord | RestartRecord | ModelRecord
 
 
 class RawLogWriter:
@@ -111,7 +127,14 @@ class RawLogWriter:
         with self._lock:
             return self._append(t_rx_ns, KIND_RESTART, AFTER.pack(after_chunk_ns))
 
+    def write_model(self, t_rx_ns: int, after_chunk_ns: int, model: dict[str, Any]) -> bool:
+        """Append the detector's command model where it changed."""
+        with self._lock:
+            return self._append(t_rx_ns, KIND_MODEL, AFTER.pack(after_chunk_ns) + json.dumps(model).encode())
+
     def _append(self, t_rx_ns: int, kind: int, data: bytes) -> bool:
+        if self._fh.closed:
+            return False  # the session is closing: a command or a chunk after the log's end has no place in it
         record = self._magic + RECORD.pack(t_rx_ns, kind, len(data)) + data
         try:
             if self.failing is not None or self._magic:
@@ -136,12 +159,15 @@ class RawLogWriter:
         return True
 
     def close(self) -> None:
-        with contextlib.suppress(OSError):  # a full disk at close loses nothing more than it already has
-            self._fh.truncate(self._good_end)
-        self._fh.close()
+        with self._lock:
+            if self._fh.closed:
+                return
+            with contextlib.suppress(OSError):  # a full disk at close loses nothing more than it already has
+                self._fh.truncate(self._good_end)
+            self._fh.close()
 
 
-def read_raw_records(path: str | Path) -> Iterator[tuple[int, bytes] | CommandRecord | RestartRecord]:
+def read_raw_records(path: str | Path) -> Iterator[Record]:
     """Yield each board chunk as (t_rx_ns, bytes), each command sample as a ``CommandRecord`` and each
     restart as a ``RestartRecord``, in the file's order; a record cut short by a crash ends the log
     cleanly, an unknown kind is skipped."""
@@ -170,9 +196,14 @@ def read_raw_records(path: str | Path) -> Iterator[tuple[int, bytes] | CommandRe
                     yield CommandRecord(t_ns, after, t_board, values)
             elif kind == KIND_RESTART and n == AFTER.size:
                 yield RestartRecord(t_ns, AFTER.unpack(data)[0])
+            elif kind == KIND_MODEL and n > AFTER.size:
+                try:
+                    model = json.loads(data[AFTER.size :].decode())
+                except (UnicodeDecodeError, ValueError):
+                    continue  # a record the log cannot read is skipped, as an unknown kind
+                if isinstance(model, dict):
+                    yield ModelRecord(t_ns, AFTER.unpack_from(data)[0], model)
 
-
-Record = tuple[int, bytes] | CommandRecord | RestartRecord
 
 #: how many records ``in_live_order`` holds back: a reader thread writes a chunk a few chunks ahead of
 #: the event loop that handles it (and writes the commands)

@@ -312,6 +312,25 @@ async def run_flight_sim(
     return summary
 
 
+def _command_model_line(detector: Any, identified: Any) -> str:
+    """The detector's command model in one line (empty for a detector that reads no commands)."""
+    model = getattr(detector, "model", None)
+    if model is None:
+        return ""
+    m = model()
+    p = m["params"]
+    figures = (
+        f"lag {p['motor_tau_s'] * 1e3:.0f} ms, commands {p['autopilot_delay_s'] * 1e3:.1f} ms late, "
+        f"exponent {p['command_exponent']:.2f}"
+    )
+    if m["source"] == "identified":
+        return f"identified in flight ({m['reason']}): {figures}"
+    if m["source"] == "identifying":
+        last = "" if identified is None else f"; last fit R2 {identified.r2:.2f}"
+        return f"not identified ({m['reason']}{last}): the detector decided on the speeds alone"
+    return f"configured: {figures}"
+
+
 @dataclass
 class HILSummary:
     scenario: str
@@ -347,6 +366,8 @@ class HILSummary:
     secondary: list[CollisionEvent] = field(default_factory=list)
     #: the station's hands-off moments: (old mode, new mode, who asked)
     takeovers: list[tuple[str, str, str]] = field(default_factory=list)
+    #: what the detector read the motor commands through at the end (``ours`` only): source and figures
+    command_model: str = ""
 
     @property
     def target_reached(self) -> bool:
@@ -401,6 +422,8 @@ class HILSummary:
                 f"encoder board unplugged {len(self.replug_recoveries)} times: reconnected {len(done)}, "
                 + (f"worst {max(done) * 1e3:.0f} ms after the device came back" if done else "never")
             )
+        if self.command_model:
+            lines.append(f"command model: {self.command_model}")
         lines.append(f"reactions sent: {len(self.reactions)}")
         lines += [f"  {r}" for r in self.reactions]
         lines.append(f"repeat contacts with a known obstacle: {len(self.repeat_contacts)}")
@@ -711,6 +734,7 @@ async def run_hil_sim(
         wrong_rotor=scored.wrong_rotor,
         secondary=scored.secondary,
         takeovers=[(old, new, who) for _, old, new, who in hil.takeovers],
+        command_model=_command_model_line(hil.encoder.pipeline.detector, hil.encoder.identified),
         repeat_contacts=repeats,
         rtf_min=float(clock["rtf_min"]),
         rtf_mean=float(clock["rtf_mean"]),
