@@ -30,9 +30,12 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from pymavlink.dialects.v20.common import MAV_PARAM_TYPE_INT32 as INT32
+
 from emulators.encoder_board import PhysicsClockedBoard, PtyPort
 from emulators.px4 import PX4Emulator, px4_params, set_params
 from emulators.scenario import FAULT_KINDS, FaultSpec, collisions, load, release_bars
+from emulators.ulog import ULogWriter
 from groundstation.core.frames import ned_to_enu
 
 log = logging.getLogger("tombo.emulator.vehicle")
@@ -184,6 +187,7 @@ def serve(
     truth_file: str | None = None,
     index_wired: bool = True,
     variant: VehicleVariant | None = None,
+    ulog_file: str | None = None,
 ) -> int:
     sc = load(scenario, hil=True)
     v = variant or VehicleVariant()
@@ -227,6 +231,20 @@ def serve(
         board.on_physics_step(core.t_s)
 
     emu.hooks.append(world_events)
+    ulog = None
+    if ulog_file:  # what PX4 would log of its motor outputs, at its logger's default 100 Hz
+        core = emu.core
+        ulog = ULogWriter(
+            ulog_file, int(core.t_s * 1e6), {name: (p.value, p.kind == INT32) for name, p in core.params.items()}
+        )
+        next_log = [0.0]
+
+        def log_outputs(core: Any) -> None:
+            if core.t_s >= next_log[0]:
+                next_log[0] = core.t_s + 0.01
+                ulog.actuator_outputs(int(core.t_s * 1e6), core.motor_outputs())
+
+        emu.hooks.append(log_outputs)
     emu.clock_listeners.append(lambda t_s, rtf: _emit("clock", {"t_s": round(t_s, 3), "rtf": round(rtf, 3)}))
     signal.signal(signal.SIGTERM, lambda *_: emu.stop_soon())
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -248,6 +266,8 @@ def serve(
     finally:
         board.stop()
         emu.sock.close()
+        if ulog is not None:
+            ulog.close()
         truth = {
             "collisions": [[t, p] for t, p in collisions(flight)],
             "obstacle_strikes": [[t, k] for t, k in obstacle_strikes],
@@ -290,6 +310,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--link-delay-ms", type=float, default=0.0, help="what PX4 sends arrives this much later")
     parser.add_argument("--link-jitter-ms", type=float, default=0.0, help="+- this much (uniform, in order)")
     parser.add_argument("--link-rate-hz", type=float, default=0.0, help="motor outputs at most this often (0: any)")
+    parser.add_argument("--ulog", metavar="FILE", help="write PX4's log of its motor outputs here (ULog)")
     parser.add_argument("--log-level", default="INFO")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -305,6 +326,7 @@ def main(argv: list[str] | None = None) -> int:
             args.rotor_inertia_scale, args.motor_kv_scale, args.esc, args.link_delay_ms / 1e3,
             args.link_jitter_ms / 1e3, args.link_rate_hz,
         ),
+        ulog_file=args.ulog,
     )  # fmt: skip
 
 

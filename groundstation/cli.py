@@ -461,11 +461,64 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     return CLOSED_PIPE_EXIT if sink.closed else 0
 
 
+def _print_event(e: Any, as_json: bool) -> None:
+    from groundstation.io.sinks import event_json
+
+    if as_json:
+        print(json.dumps(event_json(e)))
+    else:
+        print(f"t={e.t_s:.3f} s  collision on propeller {e.propeller}  ratio {e.ratio:.3f}")
+
+
+def _ulog_commands(args: argparse.Namespace, cfg: config.Config, path: Path, pipe: Any) -> list[Any]:
+    """The motor commands of a PX4 log (``--ulog``) on the raw log's board clock: read as the log's ESC
+    parameters say (or --esc-protocol), aligned on the rotors' spin-up and then on how the speeds follow
+    them (``core.identify.align_commands``), with the command model fitted on the way handed to the
+    detector. (board time, commands %) in order."""
+    import numpy as np
+
+    from groundstation.core.detector import OURS_PARAMS
+    from groundstation.core.esc import choose
+    from groundstation.core.identify import SpeedLog, align_commands
+    from groundstation.core.pipeline import EncoderPipeline
+    from groundstation.io.rawlog import CommandRecord, read_raw_records
+    from groundstation.io.ulog import read_actuator_outputs
+
+    logged = read_actuator_outputs(args.ulog)
+    esc, why = choose(cfg.esc_protocol, logged.params)
+    pct = np.array([esc.to_pct(row) for row in logged.outputs])
+    speeds = SpeedLog(OURS_PARAMS["speed_window_s"].default)
+    first = EncoderPipeline(speeds, cfg.window_ms / 1000.0, cfg.ppr)  # type: ignore[arg-type]
+    for record in read_raw_records(path):
+        if isinstance(record, CommandRecord):
+            raise ConfigError(
+                f"{path} holds the motor commands the station received: replay it without --ulog (the PX4 log is "
+                "for flights whose commands were not recorded)"
+            )
+        if isinstance(record, tuple):
+            first.feed(record[1])
+    if len(speeds.t_s) < 2:
+        raise ConfigError(f"{path}: no rotor speeds to align the PX4 log's commands on")
+    try:
+        offset, fit = align_commands(np.array(speeds.t_s), np.array(speeds.rpm), logged.t_s, pct)
+    except ValueError as exc:
+        raise ConfigError(f"--ulog {args.ulog}: {exc}") from None
+    set_model = getattr(pipe.detector, "set_model", None)
+    if set_model is not None and fit is not None and fit.converged:
+        set_model(
+            "identified", f"from the PX4 log, R2 {fit.r2:.2f}", motor_tau_s=min(0.5, max(0.005, fit.tau_s)),
+            command_exponent=min(1.0, max(0.1, fit.exponent)), autopilot_delay_s=0.0,
+        )  # fmt: skip
+    fit_text = "no fit" if fit is None else f"fit R2 {fit.r2:.2f}"
+    log.info("PX4 log %s: motor outputs read as %s (%s), %+.3f s onto the board's clock (%s)",
+             args.ulog, esc.protocol, why, offset, fit_text)  # fmt: skip
+    return [(float(t + offset), [float(v) for v in row]) for t, row in zip(logged.t_s, pct, strict=True)]
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from groundstation.core.detector import COMMAND_MODEL_PARAMS, make_detector
     from groundstation.core.pipeline import EncoderPipeline
     from groundstation.io.rawlog import CommandRecord, ModelRecord, RestartRecord, in_live_order, read_raw_records
-    from groundstation.io.sinks import event_json
 
     ignored = [flag for flag, given in (("--board-rate", args.board_rate), ("--board-ppr", args.board_ppr)) if given]
     if ignored:
@@ -473,11 +526,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
             f"{', '.join(ignored)}: replay reads a recorded log and sets no board; the log's own hello gives "
             "its rate and PPR (--ppr for a log without one)"
         )
-    cfg = _build_config(args)
+    cfg = _build_config(args, esc_protocol=args.esc_protocol)
     path = Path(args.log)
     if not path.exists():
         raise ConfigError(f"raw frame log {path} not found")
     pipe = EncoderPipeline(make_detector(cfg.detector, **cfg.detector_params), cfg.window_ms / 1000.0, cfg.ppr)
+    logged = _ulog_commands(args, cfg, path, pipe) if args.ulog else None
     events = []
     feed_commands = getattr(pipe.detector, "autopilot_sample", None)
     commands = 0
@@ -485,6 +539,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
     given_model = bool(set(cfg.detector_params) & set(COMMAND_MODEL_PARAMS))
     try:
         for record in in_live_order(read_raw_records(path)):
+            if logged is not None:  # a PX4 log's commands instead: fed as the frames reach their time
+                if isinstance(record, tuple):
+                    for result in pipe.feed(record[1]):
+                        while feed_commands is not None and logged and logged[0][0] <= result.frame.t_us / 1e6:
+                            commands += 1
+                            feed_commands(*logged.pop(0))
+                        if result.event is not None:
+                            events.append(result.event)
+                            _print_event(result.event, args.json)
+                continue
             if isinstance(record, CommandRecord):
                 commands += 1
                 if feed_commands is not None:
@@ -502,11 +566,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             for result in pipe.feed(record[1]):
                 if result.event is not None:
                     events.append(result.event)
-                    if args.json:
-                        print(json.dumps(event_json(result.event)))
-                    else:
-                        e = result.event
-                        print(f"t={e.t_s:.3f} s  collision on propeller {e.propeller}  ratio {e.ratio:.3f}")
+                    _print_event(result.event, args.json)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     dec = pipe.decoder.stats
@@ -1311,6 +1371,17 @@ def build_parser() -> argparse.ArgumentParser:
     _add_pipeline(p)
     p.add_argument("log", help="raw frame log written by run/monitor/sim (--raw-log)")
     p.add_argument("--json", action="store_true", help="JSON lines instead of text")
+    p.add_argument(
+        "--ulog",
+        metavar="FILE",
+        help="PX4's log of the same flight (.ulg): its logged motor outputs feed the detector, aligned on time, for "
+        "a flight whose commands the station did not record",
+    )
+    p.add_argument(
+        "--esc-protocol",
+        choices=["auto", "dshot", "pwm"],
+        help="how the PX4 log's motor outputs read as throttle (default auto: from its DSHOT_CONFIG and PWM_MAIN_*)",
+    )
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("sim", help="emulated hardware-in-the-loop session, end to end")

@@ -272,10 +272,11 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
 
     # The flight's raw frame log, replayed offline, gives the same detections at the same board times
     # (same frame, same rotor, same ratio): the log holds the motor commands where the detector got them.
-    def replayed(log: Path) -> tuple[list[tuple[float, int, float]], dict[str, int]]:
+    def replayed(log: Path, *more: str) -> tuple[list[tuple[float, int, float]], dict[str, int]]:
         replay = subprocess.run(
-            [*tombo_gs, "replay", str(log), "--json", "--detector", "ours"], capture_output=True, text=True, timeout=60
-        )
+            [*tombo_gs, "replay", str(log), "--json", "--detector", "ours", *more],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
         assert replay.returncode == 0, replay.stderr[-2000:]
         lines = [json.loads(line) for line in replay.stdout.splitlines()]
         events = [(round(e["t_s"], 6), e["propeller"], e["ratio"]) for e in lines if e.get("event") == "collision"]
@@ -292,6 +293,17 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
     stripped.close()
     events_without, summary_without = replayed(tmp_path / "bytes-only.tomboraw")
     assert summary_without["motor_commands"] == 0 and events_without != stored
+    # Those bytes with PX4's own log of the flight (the emulated PX4 writes one, as PX4's logger does): its
+    # motor outputs, aligned on the board's clock, give the same strikes on the same rotors within 20 ms.
+    events_ulog, summary_ulog = replayed(tmp_path / "bytes-only.tomboraw", "--ulog", str(flight / "px4.ulg"))
+    assert summary_ulog["motor_commands"] > 500
+    assert [p for _, p, _ in events_ulog] == [p for _, p, _ in stored], (events_ulog, stored)
+    assert all(abs(a[0] - b[0]) <= 0.02 for a, b in zip(events_ulog, stored, strict=True)), (events_ulog, stored)
+    both = subprocess.run(
+        [*tombo_gs, "replay", str(flight / "frames.tomboraw"), "--ulog", str(flight / "px4.ulg")],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert both.returncode == 2 and "replay it without --ulog" in both.stderr
 
     # The bus, seen from another process: every detection and reaction, and state at >= 50 Hz on the
     # flight clock (board time) and in arrival time.

@@ -231,3 +231,55 @@ def fit_snapshot(
     """``fit_motor`` on a ``MotorData.snapshot`` (one picklable call for a worker process)."""
     t, w, tc, u, exclude = snapshot
     return fit_motor(t, w, tc, u, exclude=exclude)
+
+
+#: How far the refinement of ``align_commands`` looks either side of the spin-up's offset [s].
+ALIGN_SEARCH_S = 0.3
+
+
+def align_commands(
+    t_s: np.ndarray, rpm: np.ndarray, t_cmd_s: np.ndarray, command_pct: np.ndarray
+) -> tuple[float, MotorFit | None]:
+    """The offset that puts commands logged on another clock (PX4's boot time in its ULog) onto the
+    speeds' clock: first where the rotors spin up against where the commands leave zero, then the delay
+    ``fit_motor`` finds within ``ALIGN_SEARCH_S`` of it. (offset, the fit on the aligned data); a log in
+    which the rotors never spin up, or the commands never start, is a ValueError."""
+    spinning = np.nonzero(np.mean(rpm, axis=1) > MIN_RPM)[0]
+    started = np.nonzero(np.max(command_pct, axis=1) > 0.0)[0]
+    if not len(spinning) or not len(started):
+        raise ValueError("the rotors never spin up, or the logged commands never leave zero: nothing to align on")
+    coarse = float(t_s[spinning[0]] - t_cmd_s[started[0]])
+    delays = tuple(float(d) for d in np.arange(-ALIGN_SEARCH_S, ALIGN_SEARCH_S + 1e-9, 0.0025))
+    fit = fit_motor(t_s, rpm, t_cmd_s + coarse, command_pct, delays_s=delays)
+    if fit is None:
+        return coarse, None
+    # The fit reads a command ``delay`` after it is stamped: its moment on the speeds' clock is that much later.
+    return coarse - fit.delay_s, MotorFit(0.0, fit.tau_s, fit.exponent, fit.r2, fit.samples)
+
+
+class SpeedLog:
+    """A detector that only keeps the fast speeds the pipeline hands ``ours`` (its speed window): what a
+    replay aligns a PX4 log's commands against."""
+
+    name = "speeds"
+
+    def __init__(self, speed_window_s: float) -> None:
+        self.speed_window_s = speed_window_s
+        self.t_s: list[float] = []
+        self.rpm: list[tuple[float, ...]] = []
+
+    def update(self, t_s: float, rpm: Sequence[float]) -> None:
+        self.t_s.append(t_s)
+        self.rpm.append(tuple(rpm))
+
+    def config(self) -> dict[str, float]:
+        return {}
+
+    def reconfigure(self, **values: float) -> None:
+        pass
+
+    def reset(self) -> None:
+        pass
+
+    def forget_samples(self) -> None:
+        pass

@@ -483,7 +483,10 @@ class VehicleProcess:
         variant: VehicleVariant | None = None,
     ) -> None:
         self.truth_path = log_path.with_name("truth.json")
+        #: the emulated PX4's own log of its motor outputs (``tombo-gs replay --ulog``)
+        self.ulog_path = log_path.with_name("px4.ulg")
         self.args = ["--udp", str(mav_port), "--link", str(link), "--truth", str(self.truth_path)]
+        self.args += ["--ulog", str(self.ulog_path)]
         if variant is not None:
             self.args += variant.args()
         for assignment in px4_params or []:
