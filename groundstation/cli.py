@@ -76,10 +76,14 @@ def _add_flight(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--no-preflight", action="store_true", help="fly without judging PX4's failsafe parameters first (not advised)"
     )
+    _add_esc_protocol(p, "PX4's motor outputs")
+
+
+def _add_esc_protocol(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument(
         "--esc-protocol",
         choices=["auto", "dshot", "pwm"],
-        help="how PX4's motor outputs read as throttle (default auto: from DSHOT_CONFIG and PWM_MAIN_*)",
+        help=f"how {what} read as throttle (default auto: from DSHOT_CONFIG and PWM_MAIN_*)",
     )
 
 
@@ -1377,11 +1381,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="PX4's log of the same flight (.ulg): its logged motor outputs feed the detector, aligned on time, for "
         "a flight whose commands the station did not record",
     )
-    p.add_argument(
-        "--esc-protocol",
-        choices=["auto", "dshot", "pwm"],
-        help="how the PX4 log's motor outputs read as throttle (default auto: from its DSHOT_CONFIG and PWM_MAIN_*)",
-    )
+    _add_esc_protocol(p, "the PX4 log's motor outputs")
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("sim", help="emulated hardware-in-the-loop session, end to end")
