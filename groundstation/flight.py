@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import math
 import os
@@ -247,6 +248,7 @@ class HILService:
         self.commander = Commander(bridge, self.incident)
         self.supervisor = Supervisor()
         bridge.on_motor_commands = self.encoder.autopilot_commands
+        self.encoder.on_model_change = self._on_command_model
         bridge.on_mode = self._on_mode
         bridge.on_task_died = self._on_bridge_task_died
         #: each takeover: (monotonic s, old mode, new mode, who asked)
@@ -303,6 +305,12 @@ class HILService:
         """Recorded after whatever answered it: kept in memory while the store fails, then on the bus."""
         self.records.add_incident(link, kind, detail)
         self.bus.publish("health", {"ok": False, "link": link, "kind": kind, "detail": detail})
+
+    def _on_command_model(self, model: dict[str, Any]) -> None:
+        """The detector took a command model identified in flight: kept with the flight (the store's
+        incidents, kind ``command_model``) and on the bus (``detector/model``)."""
+        self.records.add_incident("detector", "command_model", json.dumps(model))
+        self.bus.publish("detector/model", model)
 
     # --- the hot path -----------------------------------------------------------------------
 

@@ -157,8 +157,10 @@ class EncoderService:
         raw_log = RawLogWriter(cfg.raw_log) if cfg.raw_log else None
         self.link = SerialLink(cfg.serial, cfg.baud, raw_log=raw_log, on_chunk=self._handle_chunk)
         detector = self.pipeline.detector
-        #: the command model identified in flight (``core.identify``), newest first fit that came back
+        #: the command model identified in flight (``core.identify``): the newest fit that came back, and who
+        #: hears of each model the detector takes (the flight service records and publishes it)
         self.identified: MotorFit | None = None
+        self.on_model_change: Callable[[dict[str, object]], None] | None = None
         self.identify_every_s = IDENTIFY_EVERY_S
         if isinstance(detector, RotorResidualDetector) and not set(cfg.detector_params) & set(COMMAND_MODEL_PARAMS):
             # The defaults are the emulated vehicle's motors and link: a real one is identified first.
@@ -466,8 +468,11 @@ class EncoderService:
             return seen
         self.identified = fit
         if detector.apply_fit(fit):
+            model = detector.model()
             if self.link.raw_log is not None:
-                self.link.raw_log.write_model(time.time_ns(), self._last_chunk_ns, detector.model())
+                self.link.raw_log.write_model(time.time_ns(), self._last_chunk_ns, model)
+            if self.on_model_change is not None:
+                self.on_model_change({**model, "fit": fit.as_dict()})
             log.log(
                 logging.DEBUG if self._identified_logged else logging.INFO,
                 "motors identified: lag %.0f ms, commands %.1f ms late, exponent %.2f (R2 %.2f)",

@@ -27,6 +27,8 @@ SCHEMAS: dict[str, tuple[str, ...]] = {
     "reaction/setpoint": ("kind", "waypoints", "hold"),
     # detection -> setpoint handed to the transport, over the last detections: p50/p99/max and a histogram
     "detector/latency": ("stage", "n"),
+    # the command model the detector took (identified in flight): where from, its parameters, the fit
+    "detector/model": ("source", "params"),
     "state": ("position", "velocity", "attitude", "armed", "mode"),
     "link/stats": ("url", "connected", "bytes_rx"),
     "health": ("ok",),
