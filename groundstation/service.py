@@ -26,7 +26,7 @@ from typing import Protocol
 
 from groundstation.config import Config
 from groundstation.core.detector import COMMAND_MODEL_PARAMS, CollisionEvent, RotorResidualDetector, make_detector
-from groundstation.core.identify import MotorFit, fit_snapshot
+from groundstation.core.identify import MIN_SAMPLES, MotorFit, fit_snapshot
 from groundstation.core.pipeline import EncoderPipeline, FrameResult, ObstacleBearing
 from groundstation.core.protocol import (
     HELLO_FLAG_INDEX,
@@ -52,6 +52,9 @@ log = logging.getLogger("tombo.service")
 IDENTIFY_EVERY_S = 3.0
 IDENTIFY_TRACK_EVERY_S = 20.0
 IDENTIFY_TIMEOUT_S = 30.0
+#: the fit's worker runs this much nicer than the service; a fit this poor means the speeds follow no command
+IDENTIFY_NICE = 10
+UNRELATED_R2 = 0.1
 
 
 class Sink(Protocol):
@@ -441,7 +444,10 @@ class EncoderService:
         detector = self.pipeline.detector
         if not isinstance(detector, RotorResidualDetector):
             return
-        pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+        # niced: the fit takes what the hot path leaves of the other core
+        pool = ProcessPoolExecutor(
+            1, mp_context=multiprocessing.get_context("spawn"), initializer=os.nice, initargs=(IDENTIFY_NICE,)
+        )
         seen = 0
         try:
             while True:
@@ -467,7 +473,11 @@ class EncoderService:
         if fit is None:
             return seen
         self.identified = fit
-        if detector.apply_fit(fit):
+        if fit.r2 < UNRELATED_R2 and fit.samples >= MIN_SAMPLES:
+            # The speeds follow no command (a board that is not this vehicle's rotors, a bench profile): try
+            # again now and then, not every few seconds.
+            self.identify_every_s = IDENTIFY_TRACK_EVERY_S
+        if detector.model_source != "configured" and detector.apply_fit(fit):  # the operator's model stands
             model = detector.model()
             if self.link.raw_log is not None:
                 self.link.raw_log.write_model(time.time_ns(), self._last_chunk_ns, model)

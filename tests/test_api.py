@@ -569,7 +569,7 @@ async def _motor_commands_and_esc_telemetry_in_status(client, hil, emu) -> None:
     await asyncio.sleep(2.0)
     after, flight_t1 = (await client.get("/status")).json(), emu.core.t_s
     assert after["detector"] == "ours" and after["detector_status"]["autopilot"] == "commands"
-    assert after["detector_status"]["command_model"] == "configured"
+    assert after["detector_status"]["command_model"] == "configured", after["motor_identification"]
     got = after["detector_status"]["command_samples"] - before["detector_status"]["command_samples"]
     # asked for 100 Hz of the vehicle's time (on a loaded machine the emulator slows down, and so does it)
     assert 60 <= got / (flight_t1 - flight_t0) <= 140, (got, flight_t1 - flight_t0)

@@ -29,6 +29,10 @@ TAUS_S = tuple(float(t) for t in np.geomspace(0.01, 0.4, 25))
 #: alone stays below 0.1, flights with manoeuvres give 0.5-0.9 on the emulated vehicles).
 MIN_R2 = 0.4
 MIN_SAMPLES = 400
+#: A motor's steady speed goes about as the square root of its command (thrust ~ speed^2, ~ linear in the
+#: command); a fitted exponent outside this range is a spurious fit (speeds that follow something else,
+#: e.g. a bench profile ramping while the vehicle takes off), not a motor (chosen).
+EXPONENT_RANGE = (0.25, 1.0)
 #: Rotors below this speed (taking off, landing) and commands outside these bounds (ESC at a limit) are
 #: left out: their speed does not follow the map.
 MIN_RPM = 1500.0
@@ -50,7 +54,8 @@ class MotorFit:
 
     @property
     def converged(self) -> bool:
-        return self.r2 >= MIN_R2 and self.samples >= MIN_SAMPLES and 0.05 <= self.exponent <= 1.0
+        lo, hi = EXPONENT_RANGE
+        return self.r2 >= MIN_R2 and self.samples >= MIN_SAMPLES and lo <= self.exponent <= hi
 
     def as_dict(self) -> dict[str, float | int | bool]:
         return {
