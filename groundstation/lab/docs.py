@@ -91,6 +91,7 @@ GENERATED: dict[str, Generated] = {
                 "docs/detector/unseen_ideal.txt",
                 "docs/detector/tuning.txt",
                 "docs/detector/unseen_air.txt",
+                "docs/detector/variants.txt",
             ),
             ("groundstation/lab/bench/detection.py",),
         ),
