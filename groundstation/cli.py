@@ -536,6 +536,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         raise ConfigError(f"raw frame log {path} not found")
     pipe = EncoderPipeline(make_detector(cfg.detector, **cfg.detector_params), cfg.window_ms / 1000.0, cfg.ppr)
     logged = _ulog_commands(args, cfg, path, pipe) if args.ulog else None
+    next_logged = 0
     events = []
     feed_commands = getattr(pipe.detector, "autopilot_sample", None)
     commands = 0
@@ -544,11 +545,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
     try:
         for record in in_live_order(read_raw_records(path)):
             if logged is not None:  # a PX4 log's commands instead: fed as the frames reach their time
-                if isinstance(record, tuple):
+                if isinstance(record, RestartRecord):
+                    pipe.reset_stream()
+                elif isinstance(record, tuple):
                     for result in pipe.feed(record[1]):
-                        while feed_commands is not None and logged and logged[0][0] <= result.frame.t_us / 1e6:
+                        now = result.frame.t_us / 1e6
+                        while feed_commands is not None and next_logged < len(logged) and logged[next_logged][0] <= now:
                             commands += 1
-                            feed_commands(*logged.pop(0))
+                            feed_commands(*logged[next_logged])
+                            next_logged += 1
                         if result.event is not None:
                             events.append(result.event)
                             _print_event(result.event, args.json)

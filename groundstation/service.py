@@ -21,8 +21,11 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Protocol
+
+import numpy as np
 
 from groundstation.config import Config
 from groundstation.core.detector import COMMAND_MODEL_PARAMS, CollisionEvent, RotorResidualDetector, make_detector
@@ -55,6 +58,9 @@ IDENTIFY_TIMEOUT_S = 30.0
 #: the fit's worker runs this much nicer than the service; a fit this poor means the speeds follow no command
 IDENTIFY_NICE = 10
 UNRELATED_R2 = 0.1
+#: ... once the commands moved this much (std of a motor's %, over the fit's data): hovering alone excites
+#: too little to tell, and is no reason to wait
+MANOEUVRE_STD_PCT = 3.0
 
 
 class Sink(Protocol):
@@ -444,20 +450,28 @@ class EncoderService:
         detector = self.pipeline.detector
         if not isinstance(detector, RotorResidualDetector):
             return
-        # niced: the fit takes what the hot path leaves of the other core
-        pool = ProcessPoolExecutor(
-            1, mp_context=multiprocessing.get_context("spawn"), initializer=os.nice, initargs=(IDENTIFY_NICE,)
-        )
+        pool = self._fit_pool()
         seen = 0
         try:
             while True:
                 await asyncio.sleep(self.identify_every_s)
                 try:
                     seen = await self._identify_once(detector, pool, seen)
+                except BrokenProcessPool:  # the worker died (killed, out of memory): a new one next time
+                    log.warning("motor identification's worker died: starting another")
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    pool = self._fit_pool()
                 except Exception:  # not the flight path: the detector keeps its model, the log says why
                     log.exception("motor identification failed: the detector keeps its model")
         finally:
             pool.shutdown(wait=False, cancel_futures=True)
+
+    @staticmethod
+    def _fit_pool() -> ProcessPoolExecutor:
+        """One worker, niced: the fit takes what the hot path leaves of the other core."""
+        return ProcessPoolExecutor(
+            1, mp_context=multiprocessing.get_context("spawn"), initializer=os.nice, initargs=(IDENTIFY_NICE,)
+        )
 
     async def _identify_once(self, detector: RotorResidualDetector, pool: ProcessPoolExecutor, seen: int) -> int:
         """One fit, if new commands came in since ``seen`` of them; the count of them now."""
@@ -473,7 +487,8 @@ class EncoderService:
         if fit is None:
             return seen
         self.identified = fit
-        if fit.r2 < UNRELATED_R2 and fit.samples >= MIN_SAMPLES:
+        manoeuvred = float(np.max(np.std(snapshot[3], axis=0))) >= MANOEUVRE_STD_PCT
+        if fit.r2 < UNRELATED_R2 and fit.samples >= MIN_SAMPLES and manoeuvred:
             # The speeds follow no command (a board that is not this vehicle's rotors, a bench profile): try
             # again now and then, not every few seconds.
             self.identify_every_s = IDENTIFY_TRACK_EVERY_S

@@ -101,3 +101,12 @@ def test_the_detectors_model_changes_read_back_where_they_happened(tmp_path: Pat
         b"b",
     ]
     assert records[0].model == start and records[2].model == fitted  # type: ignore[union-attr]
+
+
+def test_a_command_written_before_its_chunk_waits_for_it_and_one_whose_chunk_was_lost_goes_before_the_next() -> None:
+    # The loop handled chunk 10 and wrote its command while the reader thread was still writing chunk 10.
+    early = CommandRecord(11, 10, 0.01, (1.0,) * 4)
+    assert list(in_live_order([(5, b"x"), early, (10, b"a"), (20, b"b")])) == [(5, b"x"), (10, b"a"), early, (20, b"b")]
+    # Chunk 15 never reached the disk (full): its command goes before the next chunk that did.
+    orphan = CommandRecord(16, 15, 0.02, (2.0,) * 4)
+    assert list(in_live_order([(10, b"a"), orphan, (20, b"b")])) == [(10, b"a"), orphan, (20, b"b")]

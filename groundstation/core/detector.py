@@ -57,6 +57,9 @@ class CollisionEvent:
     detector: str = "seed"
     confidence: float = 1.0
     thresholds: dict[str, float] = field(default_factory=dict)
+    #: a detection that waited for the motor commands of its moment: that moment (``t_s`` is when it was
+    #: decided); None for one decided at once
+    moment_t_s: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -305,8 +308,9 @@ class RotorResidualDetector(_Configurable):
         #: received may still do to the speeds
         self._command_peak = 0.0
         self._peak_t = -math.inf
-        #: a detection waiting for the commands of its moment: (t_s, t_ref, reference, current, measured)
-        self._deferred: tuple[float, float, tuple[float, ...], tuple[float, ...], list[float]] | None = None
+        #: detections waiting for the commands of their moment, oldest first: (t_s, t_ref, reference, current,
+        #: measured)
+        self._deferred: deque[tuple[float, float, tuple[float, ...], tuple[float, ...], list[float]]] = deque()
         self.deferred_fired = 0  # deferred detections the late commands did not explain
         self.deferred_dropped = 0  # ... and those they did
         #: the speeds and commands the station identifies the vehicle from (``core.identify``)
@@ -314,6 +318,7 @@ class RotorResidualDetector(_Configurable):
 
     def forget_samples(self) -> None:
         self._history.clear()
+        self._deferred.clear()  # their moments are on the other side of the gap
 
     #: Where the command model comes from: "configured" (its parameters, as given), "identified" (fitted in
     #: flight, ``apply_fit``), or "identifying" (not yet, or the fit is poor: speeds alone decide).
@@ -340,9 +345,24 @@ class RotorResidualDetector(_Configurable):
         return True
 
     def set_model(self, source: str, reason: str, **params: float) -> None:
-        """The command model and where it came from, at once (``replay`` sets what the flight had)."""
+        """The command model and where it came from, at once (``replay`` sets what the flight had). The
+        commands received so far are read again through the new model: knots made with the old exponent,
+        lag and delay would otherwise predict a step on every rotor where the models meet."""
+        changed = any(getattr(self, k) != v for k, v in params.items())
         self.reconfigure(**params)
         self.model_source, self.model_reason = source, reason
+        if changed:
+            self._rebuild_commands()
+
+    def _rebuild_commands(self) -> None:
+        samples = self.commands.samples
+        self.commands = CommandModel()
+        self._saturated_t = [-math.inf] * 4
+        self._command_peak, self._peak_t = 0.0, -math.inf
+        t_rx, pct = self.motor_data.recent_commands(CommandModel.KEEP_S)
+        for t, row in zip(t_rx, pct, strict=True):
+            self._add_command(float(t), [float(v) for v in row])
+        self.commands.samples = samples  # the status counts what came in, not what was read again
 
     def model(self) -> dict[str, object]:
         """The command model as ``set_model`` takes it back: source, reason, parameters."""
@@ -356,6 +376,9 @@ class RotorResidualDetector(_Configurable):
         """The autopilot's four motor commands (% throttle), received at ``t_rx_s`` on the detector's
         clock. The command explains the speed change it causes, so a drop it explains is a manoeuvre."""
         self.motor_data.add_commands(t_rx_s, command_pct)
+        self._add_command(t_rx_s, command_pct)
+
+    def _add_command(self, t_rx_s: float, command_pct: Sequence[float]) -> None:
         t_s = t_rx_s - self.autopilot_delay_s
         proxy = [max(float(c), self.command_floor_pct, 0.1) ** self.command_exponent for c in command_pct]
         if self.commands.add(t_s, proxy, self.motor_tau_s):
@@ -419,24 +442,26 @@ class RotorResidualDetector(_Configurable):
         uncovered = max(0.0, t_s - cm.newest_t_s)
         return self.uncovered_share * self._command_peak * (1.0 - math.exp(-uncovered / self.motor_tau_s))
 
+    #: at most this many moments wait at once (a strike's drop passes at every frame for tens of ms)
+    MAX_DEFERRED = 64
+
     def _replay_deferred(self, t_s: float) -> CollisionEvent | None:
-        """A deferred detection once the commands of its moment have come (or it waited ``max_defer_s``):
-        decided again with them, reported at ``t_s`` (now: the latency is what it waited)."""
+        """The deferred moments whose commands have come (or that waited ``max_defer_s``), oldest first:
+        each decided again with them; the first that passes is reported at ``t_s`` (now: the latency is
+        what it waited), and answers the others."""
         pending = self._deferred
-        if pending is None:
-            return None
-        t_then, t_ref, reference, current, measured = pending
-        covered = self.commands.newest_t_s >= t_then
-        if not covered and t_s - t_then < self.max_defer_s:
-            return None
-        self._deferred = None
-        rel, uncertainty = self._explained(t_then, t_ref, measured)
-        event = self._decide(t_then, reference, current, measured, rel, uncertainty, 0.0, report_t_s=t_s)
-        if event is None:
+        while pending:
+            t_then, t_ref, reference, current, measured = pending[0]
+            if self.commands.newest_t_s < t_then and t_s - t_then < self.max_defer_s:
+                return None
+            pending.popleft()
+            rel, uncertainty = self._explained(t_then, t_ref, measured)
+            event = self._decide(t_then, reference, current, measured, rel, uncertainty, 0.0, report_t_s=t_s)
+            if event is not None:
+                self.deferred_fired += 1
+                return event
             self.deferred_dropped += 1
-        else:
-            self.deferred_fired += 1
-        return event
+        return None
 
     def _reference(self, t_s: float) -> tuple[float, tuple[float, ...]] | None:
         # Newest sample at least horizon_s old; older ones are no longer needed.
@@ -470,9 +495,9 @@ class RotorResidualDetector(_Configurable):
         if rebalancing and self.commands.newest_t_s < t_s:
             in_flight = math.inf  # the controller answers a strike with commands still on their way: wait
         event = self._decide(t_s, reference, current, measured, rel, uncertainty, in_flight)
-        waits = event is None and in_flight > 0.0 and self._deferred is None
+        waits = event is None and in_flight > 0.0 and len(self._deferred) < self.MAX_DEFERRED
         if waits and self._decide(t_s, reference, current, measured, rel, uncertainty, 0.0, dry_run=True):
-            self._deferred = (t_s, t_ref, reference, current, measured)
+            self._deferred.append((t_s, t_ref, reference, current, measured))
         return event
 
     def _decide(
@@ -511,7 +536,8 @@ class RotorResidualDetector(_Configurable):
         if drop < self.pattern_share * -rel[hit] or drop < self.mode_share * 2.0 * norm:
             return None  # (mode_share: of all four rotors' change, one rotor alone gives 0.5)
         if with_commands and (
-            measured[hit] > -0.5 * threshold or t_s - self._saturated_t[hit] < self.horizon_s + 2.0 * self.motor_tau_s
+            measured[hit] > -0.5 * threshold
+            or 0.0 <= t_s - self._saturated_t[hit] < self.horizon_s + 2.0 * self.motor_tau_s
         ):
             return None  # not slowing, or its ESC at a limit: no prediction and no control of its speed
         if t_s - self._last_fire[hit] < self.rotor_holdoff_s:
@@ -530,11 +556,12 @@ class RotorResidualDetector(_Configurable):
         if dry_run:
             return CollisionEvent(t_s=t_s, propeller=hit + 1, ratio=1.0 + rel[hit], rpm=current, detector=self.name)
         self._last_fire[hit] = t_s
-        self._deferred = None  # a detection now answers a waiting one too
+        self._deferred.clear()  # a detection now answers the waiting moments too
         self.motor_data.exclude(t_s - 0.1, t_s + 1.0)  # a strike and its recovery follow no command
         excess = drop / threshold
         confidence = max(0.0, min(1.0, 1.0 - math.exp(-(excess - 0.5) * 1.5)))
         return CollisionEvent(
+            moment_t_s=None if report_t_s is None else t_s,
             t_s=t_s if report_t_s is None else report_t_s,
             propeller=hit + 1,
             ratio=1.0 + rel[hit],

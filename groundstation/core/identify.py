@@ -147,7 +147,8 @@ def fit_motor(
     # ... then finer about the best pair: 0.5 ms and 3 % steps across the coarse grid's spacing.
     _, d0, tau0, _ = coarse
     taus = [tau0 * f for f in np.arange(0.88, 1.121, 0.03)]
-    fine = search(taus, [d for d in np.arange(d0 - 2.5e-3, d0 + 2.51e-3, 5e-4) if d >= 0.0])
+    lowest = min(delays_s)  # a grid of delays only (a link) stays non-negative; one of offsets (alignment) not
+    fine = search(taus, [d for d in np.arange(d0 - 2.5e-3, d0 + 2.51e-3, 5e-4) if d >= min(lowest, 0.0)])
     sse, delay, tau, e = min(coarse, fine or coarse)
     return MotorFit(float(delay), float(tau), e, 1.0 - sse / total, int(usable.sum()))
 
@@ -212,6 +213,12 @@ class MotorData:
             return  # reordered by the link: the detector keeps the newest too
         self._commands.add(t_rx_s, command_pct)
         self.commands_added += 1
+
+    def recent_commands(self, seconds: float) -> tuple[np.ndarray, np.ndarray]:
+        """The commands received in the last ``seconds`` before the newest, oldest first."""
+        tc, u = self._commands.rows()
+        keep = tc >= (tc[-1] - seconds if len(tc) else 0.0)
+        return tc[keep], u[keep]
 
     def exclude(self, start_s: float, end_s: float) -> None:
         self._excluded = [e for e in self._excluded if e[1] > end_s - 2.0 * self.window_s] + [(start_s, end_s)]

@@ -172,7 +172,8 @@ class EncoderPipeline:
         if len(times) < 2:
             return None
         frame_s = (times[-1] - times[0]) / (len(times) - 1)
-        start = ev.t_s - ONSET_BEFORE_DETECTION_S - (BASELINE_INTERVALS + 2) * frame_s
+        moment = ev.moment_t_s if ev.moment_t_s is not None else ev.t_s  # a deferred detection's own moment
+        start = moment - ONSET_BEFORE_DETECTION_S - (BASELINE_INTERVALS + 2) * frame_s
         rows = [(t, c[i], idx[i]) for t, c, idx in self._history if t >= start]
         if len(rows) < 2:
             return None
@@ -183,7 +184,7 @@ class EncoderPipeline:
         est = estimate_bearing(
             samples, self.speed.counts_per_revolution, prior_rad=(prop_angle_to_body(arm_body, prop.spin),)
         )
-        if est is None or not ev.t_s - ONSET_BEFORE_DETECTION_S <= est.onset.t_s <= ev.t_s:
+        if est is None or not moment - ONSET_BEFORE_DETECTION_S <= est.onset.t_s <= moment:
             return None
         return ObstacleBearing(
             propeller=ev.propeller,

@@ -211,26 +211,47 @@ LOOKAHEAD_RECORDS = 256
 
 
 def in_live_order(records: Iterable[Record], lookahead: int = LOOKAHEAD_RECORDS) -> Iterator[Record]:
-    """The records in the order the live service handled them: each command or restart right after the
-    last chunk handled before it (and after any placed there before it), which the file may hold a few
-    chunks later when the board was read on a thread."""
+    """The records in the order the live service handled them: each command, restart or model change
+    right after the last chunk handled before it (and after any placed there before it). The file may
+    hold it a few chunks later (the board read on a thread writes a chunk after handing it on), or before
+    its chunk (the loop handled the chunk and wrote the command while the thread was still writing): such
+    a record waits for its chunk, or goes before the first later one if its chunk never came (a full
+    disk). ``after`` 0: before any chunk of its session, where the file has it."""
     held: deque[Record] = deque()
-    for record in records:
-        if isinstance(record, tuple):
-            held.append(record)
-        else:
-            at = 0
+    waiting: list[Record] = []  # records whose chunk has not come yet
+    newest = -1  # receive time of the newest chunk read
+
+    def place(record: Record) -> None:
+        after = record.after_chunk_ns  # type: ignore[union-attr]
+        at = len(held) if after <= 0 else 0
+        if after > 0:
             for i in range(len(held) - 1, -1, -1):
                 item = held[i]
-                if isinstance(item, tuple) and item[0] <= record.after_chunk_ns:
+                if isinstance(item, tuple) and item[0] <= after:
                     at = i + 1
                     break
-            while at < len(held) and not isinstance(held[at], tuple):
-                at += 1
-            held.insert(at, record)
+        while at < len(held) and not isinstance(held[at], tuple):
+            at += 1
+        held.insert(at, record)
+
+    for record in records:
+        if isinstance(record, tuple):
+            for w in [w for w in waiting if w.after_chunk_ns < record[0]]:  # type: ignore[union-attr]
+                waiting.remove(w)
+                held.append(w)  # its chunk never came: before this later one
+            held.append(record)
+            newest = max(newest, record[0])
+            for w in [w for w in waiting if w.after_chunk_ns == record[0]]:  # type: ignore[union-attr]
+                waiting.remove(w)
+                held.append(w)
+        elif record.after_chunk_ns > newest and record.after_chunk_ns > 0:
+            waiting.append(record)
+        else:
+            place(record)
         while len(held) > lookahead:
             yield held.popleft()
     yield from held
+    yield from waiting
 
 
 def read_raw_log(path: str | Path) -> Iterator[tuple[int, bytes]]:
