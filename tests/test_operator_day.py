@@ -76,7 +76,9 @@ def _stop(proc: subprocess.Popen[str]) -> tuple[str, str]:
 def _end(board: subprocess.Popen[str]) -> None:
     if board.poll() is None:
         board.send_signal(signal.SIGINT)
-    board.wait(timeout=10)
+    # It exits in well under a second; 10 s once ran out with both cores taken by emulated flights and the
+    # motor identification's workers of other tests.
+    board.wait(timeout=30)
     if board.stdout is not None:
         board.stdout.close()
 
