@@ -268,6 +268,8 @@ def serve(
         emu.sock.close()
         if ulog is not None:
             ulog.close()
+            if ulog.failed:
+                log.warning("PX4's log %s stopped: %s (the flight went on)", ulog_file, ulog.failed)
         truth = {
             "collisions": [[t, p] for t, p in collisions(flight)],
             "obstacle_strikes": [[t, k] for t, k in obstacle_strikes],
