@@ -15,7 +15,8 @@ def test_what_the_emulated_px4_logs_reads_back_with_its_parameters(tmp_path: Pat
     w.close()
     logged = read_actuator_outputs(tmp_path / "px4.ulg")
     assert logged.params == {"DSHOT_CONFIG": 0.0, "MPC_XY_VEL_MAX": 2.0}
-    assert abs(logged.t_s[1] - logged.t_s[0] - 0.01) < 1e-9 and logged.outputs[49].tolist() == [1549.0, 1400.0, 1300.0, 1200.0]
+    assert abs(logged.t_s[1] - logged.t_s[0] - 0.01) < 1e-9
+    assert logged.outputs[49].tolist() == [1549.0, 1400.0, 1300.0, 1200.0]
 
 
 def test_a_full_disk_stops_the_log_and_says_why_without_raising() -> None:
