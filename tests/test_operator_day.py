@@ -76,9 +76,9 @@ def _stop(proc: subprocess.Popen[str]) -> tuple[str, str]:
 def _end(board: subprocess.Popen[str]) -> None:
     if board.poll() is None:
         board.send_signal(signal.SIGINT)
-    # It exits in well under a second; 10 s once ran out with both cores taken by emulated flights and the
-    # motor identification's workers of other tests.
-    board.wait(timeout=30)
+    # It exits in well under a second. (A suite started in the background by a non-interactive shell
+    # inherits SIGINT ignored: then this waits in vain, as it should tell.)
+    board.wait(timeout=10)
     if board.stdout is not None:
         board.stdout.close()
 
