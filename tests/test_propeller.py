@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from emulators.physics.params import MOTOR, TOMBO_LINKS, scaled_rotor
 from emulators.physics.propeller import (
     PlanarObstacle,
     PropellerLog,
@@ -209,3 +210,25 @@ def test_a_wing_folded_back_past_a_crushing_obstacle_slips_off_it() -> None:
     assert p._strike_point(0, p.links.link_length)[1] < 0.1
     assert p._contact_over(0, c, obs)
     assert p._contact_over(0, c, None)  # and a crushing obstacle that has left the disc holds nothing
+
+
+@pytest.mark.parametrize("inertia_scale", [0.5, 1.0, 2.5])
+def test_a_struck_rotor_of_any_inertia_recovers_with_its_angle_following_its_speed(inertia_scale: float) -> None:
+    """A lighter rotor keeps the joint's spring on less wing inertia, and its fastest pole moves out (x0.5:
+    ~7 400 1/s). At the nominal 0.5 ms recovery step RK4 then settled on a spurious fixed point: the hub's
+    speed stood at its pre-strike value while its angle crept at 3 % of it, and the emulated vehicle flew
+    on a rotor its encoder saw stopped. The step follows the poles now, and after the strike the encoder's
+    angle advances at the hub's speed and the speed comes back."""
+    motor, links = scaled_rotor(MOTOR, TOMBO_LINKS, inertia_scale, 1.0)
+    p = TomboPropeller(motor, links)
+    assert p.RECOVERY_DT * max(abs(np.linalg.eigvals(p.full_jacobian(300.0)))) <= 2.8  # RK4's real-axis limit
+    w0 = 470.0  # rad/s, ~4 500 rpm: hover
+    res = impact_experiment(w0, propeller=p, duration_s=1.0)
+    assert res.impacts >= 1
+    log = p.log
+    assert log is not None
+    t, angle, w = np.array(log.t), np.array(log.angle), np.array(log.w1)
+    late = t > t[-1] - 0.2
+    rate = np.diff(angle[late]) / np.diff(t[late])
+    assert np.allclose(rate, 0.5 * (w[late][1:] + w[late][:-1]), rtol=0.02)
+    assert w[-1] > 0.9 * w0

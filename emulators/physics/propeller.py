@@ -130,7 +130,11 @@ class TomboPropeller:
 
     RIGID_DT = 0.00025
     FULL_DT = 0.00005
-    RECOVERY_DT = 0.0005  # well inside RK4's stability limit here (fastest poles: 460 and 2100 1/s)
+    #: The coarse step of shape recovery, at most: ``__init__`` shortens it for a rotor whose fastest pole
+    #: needs it (``stable_step_s``); the nominal rotor's fastest pole is ~3 500 1/s, so it keeps this one.
+    RECOVERY_DT = 0.0005
+    #: |pole| x step kept by ``stable_step_s``: RK4's real-axis stability limit is 2.785.
+    RK4_POLE_STEP = 2.0
     STRIKE_TOLERANCE_M = 0.004
 
     def __init__(
@@ -148,6 +152,7 @@ class TomboPropeller:
         self._pp = np.empty(kernels.PROP_PARAMS_LEN)
         self._pp[kernels.PP_ILIM], self._pp[kernels.PP_VBATT] = math.inf, 16.8
         self._set_params()
+        self.RECOVERY_DT = min(type(self).RECOVERY_DT, self.stable_step_s())
         self._y = np.zeros(kernels.PROP_STATE_LEN)
         self._contact_rows = np.zeros((2, kernels.CONTACT_ROW_LEN))
         self.w2 = self.w3 = 0.0  # the wings' rates relative to the hub (the rest of the state is in _y)
@@ -382,6 +387,34 @@ class TomboPropeller:
                 self.log.theta3.append(self.th3)
                 self.log.force.append(self.contacts[0].force_n + self.contacts[1].force_n)
                 self.log.angle.append(self.angle_total)
+
+    def stable_step_s(self, speeds_rpm: tuple[float, ...] = (2000.0, 4500.0, 8000.0)) -> float:
+        """The longest RK4 step the full model stays stable at, free-running at ``speeds_rpm``. A lighter
+        rotor (``params.scaled_rotor``) keeps the joint's spring on less wing inertia: its fastest pole
+        moves out (x0.5 inertia: ~7 400 1/s), and at the nominal 0.5 ms step the recovery then settles on a
+        spurious fixed point, the hub's angle creeping at 3 % of its speed while its speed stands still."""
+        fastest = max(
+            float(np.max(np.abs(np.linalg.eigvals(self.full_jacobian(rpm * 2.0 * math.pi / 60.0)))))
+            for rpm in speeds_rpm
+        )
+        return self.RK4_POLE_STEP / fastest
+
+    def full_jacobian(self, w_rad_s: float) -> np.ndarray:
+        """The full model's Jacobian free-running at ``w_rad_s`` (wings at their drag deflection), by finite
+        differences of the compiled equations: its eigenvalues are the poles the integrator must follow."""
+        th = self.static_deflection(w_rad_s)
+        volts = kernels.voltage_for_speed(self._pp, w_rad_s)
+        amps = (volts - self.motor.k_b * w_rad_s) / self.motor.r_eff
+        y0 = np.array([amps, 0.0, w_rad_s, th, 0.0, th, 0.0])
+        f0 = np.zeros(7)
+        kernels._deriv_full(self._pp, y0, volts, 0.0, 0.0, 0.0, 0.0, f0)
+        jac = np.empty((7, 7))
+        for k in range(7):
+            y, fk = y0.copy(), np.zeros(7)
+            y[k] += 1e-6 * max(1.0, abs(y0[k]))
+            kernels._deriv_full(self._pp, y, volts, 0.0, 0.0, 0.0, 0.0, fk)
+            jac[:, k] = (fk - f0) / (y[k] - y0[k])
+        return jac
 
     def static_deflection(self, w1: float) -> float:
         """Wing angle at which the joint spring (stiffened by the centrifugal term) holds the wing's drag."""
