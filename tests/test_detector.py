@@ -356,7 +356,8 @@ def test_on_a_slow_link_the_rotors_rebalancing_after_a_strike_wait_for_their_com
     """Commands at 50 Hz, 40 ms late (a telemetry radio). The controller answers a strike on rotor 3 by
     slowing its diagonal, rotor 4, at once; its commands come 40 ms later. On speeds alone the diagonal's
     drop reads as a second strike; with the late commands it waits for them, and they explain it. A real
-    second strike in that window, on rotor 1, is still reported, once its moment's commands have come."""
+    second strike in that window, on rotor 1, is still reported, once its moment's commands have come:
+    its 20 % in 8 ms is no more than a motor with a 40 ms lag could brake by itself."""
     dt, late_s = 0.001, 0.040
     commands = [[HOVER_PCT] * 4] * 1000 + [[HOVER_PCT, HOVER_PCT, HOVER_PCT, 12.0]] * 150 + [[HOVER_PCT] * 4] * 850
     rows = motor_response(commands, dt, tau_s=0.03)
@@ -375,3 +376,32 @@ def test_on_a_slow_link_the_rotors_rebalancing_after_a_strike_wait_for_their_com
     # The diagonal's drop would have passed every check had its commands not been awaited: it waited, and
     # they explained it.
     assert det.deferred_fired == 1 and det.deferred_dropped >= 1, (det.deferred_fired, det.deferred_dropped)
+
+
+def test_a_heavy_rotor_struck_while_the_escs_are_at_their_limits_is_named_at_once_and_the_braking_is_not() -> None:
+    """A heavy rotor (lag 140 ms) in a manoeuvre hard enough to put rotor 1's ESC at its floor and rotor 2's
+    at its ceiling: the mixer clips them, the modes no longer separate a manoeuvre from a strike, and
+    rotor 1 brakes as fast as its motor can. Nothing is named on the model's word while an ESC is at a
+    limit; a strike on rotor 3 then (20 % in 8 ms, faster than any motor brakes itself) is named within
+    a few milliseconds all the same."""
+    dt, tau_s = 0.001, 0.14
+    hard = [0.0, 100.0, HOVER_PCT, HOVER_PCT]
+    commands = [[HOVER_PCT] * 4] * 1000 + [hard] * 400 + [[HOVER_PCT] * 4] * 600
+    rows = motor_response(commands, dt, tau_s=tau_s)
+    clean = [list(r) for r in rows]
+    _strike(rows, 3, 1200)
+
+    def fired_on(speeds: list[list[float]]) -> list[tuple[float, int]]:
+        det = RotorResidualDetector(motor_tau_s=tau_s)
+        out = []
+        for k, row in enumerate(speeds):
+            if k % 10 == 0 and k * dt >= det.autopilot_delay_s:
+                det.autopilot_sample(k * dt, commands[k - round(det.autopilot_delay_s / dt)])
+            if (e := det.update(k * dt, row)) is not None:
+                out.append((round(e.t_s, 3), e.propeller))
+        return out
+
+    assert fired_on(clean) == []
+    struck = fired_on(rows)
+    assert [p for _, p in struck] == [3], struck
+    assert 1.200 < struck[0][0] <= 1.210

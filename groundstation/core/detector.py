@@ -181,6 +181,12 @@ OURS_PARAMS: dict[str, Param] = {
         1.0, "1", 0.0, 5.0, "threshold added per recent command-driven change, times the share still in flight"
     ),
     "max_defer_s": Param(0.12, "s", 0.0, 0.5, "longest a detection waits for the commands of its moment"),
+    # Chosen: braking at 0 V is physically under 1/lag; on the identification flights (seeds 900-901) of
+    # every ``bench detector`` variant the fastest was 0.65-1.0 times it (a heavy rotor braking from its
+    # ESC's floor), and 1.25 leaves the identified lag's error (up to +-16 %) on top.
+    "brake_speedup": Param(
+        1.25, "1", 0.0, 10.0, "how much faster than its lag a motor may brake itself (0: no such check)"
+    ),
 }
 
 #: The parameters of ``ours``' command model: what the station identifies in flight unless they are given.
@@ -218,17 +224,18 @@ class RotorResidualDetector(_Configurable):
     threshold. Thresholds were chosen on emulated flights (``tombo-gs bench detector``, seeds 0-9) and
     checked on others (seeds 100-119); see docs/benchmarks.md.
 
-    With the autopilot's motor commands (``autopilot_sample``, PX4's actuator outputs as the bridge
-    receives them) each rotor's relative change is first divided by the change its own command explains
-    (``CommandModel``: the command's steady speed through the motor's lag), so a rotor the controller
-    slowed is not a rotor an obstacle slowed; the threshold grows by a share of the predicted changes
+    With the autopilot's motor commands (``autopilot_sample``, PX4's actuator outputs as the bridge receives
+    them) each rotor's relative change is first divided by the change its own command explains
+    (``CommandModel``: the command's steady speed through the motor's lag), so a rotor the controller slowed
+    is not a rotor an obstacle slowed; the threshold grows by a share of the predicted changes
     (``PREDICTION_ERROR_SHARE``: a fast command change is placed to a few ms only), the struck rotor must
-    itself be slowing, and a rotor commanded to its floor or ceiling is never named (its ESC is at a
-    limit). The encoders still trigger: commands that answer a strike arrive after it, so they cost no
-    latency, and they let the threshold come down (``drop_threshold_commands`` 3.5 % instead of 5 %:
-    chosen on tuning flights, seeds 0-59 of strikes and 0-99 of clean flights, for no false alarm there
-    and a 1 kHz latency p99 under 3 ms). Without fresh commands (none yet, or older than
-    ``autopilot_stale_s``) it decides on the speeds alone, as before, and ``status`` says which.
+    itself be slowing, and while any rotor is commanded to its floor or ceiling (its ESC at a limit, the
+    mixer clipping it and moving the others out of their modes) no rotor is named on the model's word. The
+    encoders still trigger: commands that answer a strike arrive after it, so they cost no latency, and they
+    let the threshold come down (``drop_threshold_commands`` 3.5 % instead of 5 %: chosen on tuning flights,
+    seeds 0-59 of strikes and 0-99 of clean flights, for no false alarm there and a 1 kHz latency p99 under
+    3 ms). Without fresh commands (none yet, or older than ``autopilot_stale_s``) it decides on the speeds
+    alone, as before, and ``status`` says which.
 
     The command model (``COMMAND_MODEL_PARAMS``: lag, exponent, link delay) defaults to the emulated
     vehicle's; the service distrusts it (``distrust_model``: speeds alone) until ``apply_fit`` hands it
@@ -240,6 +247,12 @@ class RotorResidualDetector(_Configurable):
     its moment have come. A drop that passes only without that allowance waits (``max_defer_s`` at most)
     and is decided again with them, reported when decided: on a slow link, latency is what buys the
     false alarms down (``bench detector --variants`` shows the cost per link).
+
+    One shape needs no commands to tell: a rotor that slows faster than its motor could brake it
+    (``_beyond_motor``: at most 1 - exp(-dt / lag) of its speed in dt with its ESC at 0 V, times
+    ``brake_speedup``) is struck. Such a drop is decided at once, past the allowance for commands on
+    their way, an ESC at a limit, the spread and the rebalancing's harder need: a second strike on a
+    heavy rotor still recovering from the first is seen, and on a slow link a hard strike does not wait.
     """
 
     PARAMS = OURS_PARAMS
@@ -266,6 +279,7 @@ class RotorResidualDetector(_Configurable):
         autopilot_stale_s: float = 0.3,
         uncovered_share: float = 1.0,
         max_defer_s: float = 0.12,
+        brake_speedup: float = 1.25,
     ) -> None:
         self.n_min_rpm = self.drop_threshold = self.horizon_s = self.rotor_holdoff_s = 0.0
         self.own_drop_share = self.reaction_window_s = self.pattern_share = self.speed_window_s = 0.0
@@ -273,7 +287,7 @@ class RotorResidualDetector(_Configurable):
         self.drop_threshold_commands = 0.0
         self.motor_tau_s = self.command_exponent = self.command_floor_pct = self.command_ceiling_pct = 0.0
         self.autopilot_delay_s = self.autopilot_stale_s = 0.0
-        self.uncovered_share = self.max_defer_s = 0.0
+        self.uncovered_share = self.max_defer_s = self.brake_speedup = 0.0
         self._set(
             {
                 "n_min_rpm": n_min_rpm,
@@ -295,6 +309,7 @@ class RotorResidualDetector(_Configurable):
                 "autopilot_stale_s": autopilot_stale_s,
                 "uncovered_share": uncovered_share,
                 "max_defer_s": max_defer_s,
+                "brake_speedup": brake_speedup,
             }
         )
         self.reset()
@@ -442,6 +457,33 @@ class RotorResidualDetector(_Configurable):
         uncovered = max(0.0, t_s - cm.newest_t_s)
         return self.uncovered_share * self._command_peak * (1.0 - math.exp(-uncovered / self.motor_tau_s))
 
+    #: the short look back of ``_beyond_motor`` [s]: a strike's first milliseconds, where its drop outruns
+    #: any motor most (chosen: a few speed windows at 1 kHz; at 50 Hz the frame before is the reference)
+    BEYOND_LOOKBACK_S = 0.005
+
+    def _beyond_motor(
+        self, t_ref: float, t_s: float, reference: tuple[float, ...], current: tuple[float, ...], rotor: int
+    ) -> bool:
+        """Whether a rotor's speed fell since ``t_ref`` (or in the last ``BEYOND_LOOKBACK_S``) by more than
+        its motor could make it. Braking with its ESC at 0 V (the back-EMF driving the current), a motor
+        slows at a relative rate of (K_t K_b / R + drag / w) / J, under the 1/lag of its small-signal
+        answer (K_t K_b / R + 2 drag / w) / J that the station identifies: in dt it loses at most
+        1 - exp(-dt / lag) of its speed (``brake_speedup`` times faster for an ESC that brakes harder). A
+        strike takes a quarter or more of a rotor's speed in milliseconds (section 4.1), so this tells
+        the two apart by shape, whatever the commands still on their way or the ESC's limits."""
+        if self.brake_speedup <= 0.0:
+            return False
+        rate = self.brake_speedup / self.motor_tau_s
+        now = current[rotor]
+        if now / reference[rotor] < math.exp(-rate * (t_s - t_ref)):
+            return True
+        if self._history[-1][0] != t_s:
+            return False  # a deferred moment, decided again later: its short look back is gone
+        for t_k, speeds in reversed(self._history):
+            if t_k <= t_s - self.BEYOND_LOOKBACK_S:
+                return t_k > t_ref and now / speeds[rotor] < math.exp(-rate * (t_s - t_k))
+        return False
+
     #: at most this many moments wait at once (a strike's drop passes at every frame for tens of ms)
     MAX_DEFERRED = 64
 
@@ -456,7 +498,7 @@ class RotorResidualDetector(_Configurable):
                 return None
             pending.popleft()
             rel, uncertainty = self._explained(t_then, t_ref, measured)
-            event = self._decide(t_then, reference, current, measured, rel, uncertainty, 0.0, report_t_s=t_s)
+            event = self._decide(t_then, t_ref, reference, current, measured, rel, uncertainty, 0.0, report_t_s=t_s)
             if event is not None:
                 self.deferred_fired += 1
                 return event
@@ -494,15 +536,16 @@ class RotorResidualDetector(_Configurable):
         rebalancing = uncertainty is not None and t_s - max(self._last_fire) < self.reaction_window_s
         if rebalancing and self.commands.newest_t_s < t_s:
             in_flight = math.inf  # the controller answers a strike with commands still on their way: wait
-        event = self._decide(t_s, reference, current, measured, rel, uncertainty, in_flight)
+        event = self._decide(t_s, t_ref, reference, current, measured, rel, uncertainty, in_flight)
         waits = event is None and in_flight > 0.0 and len(self._deferred) < self.MAX_DEFERRED
-        if waits and self._decide(t_s, reference, current, measured, rel, uncertainty, 0.0, dry_run=True):
+        if waits and self._decide(t_s, t_ref, reference, current, measured, rel, uncertainty, 0.0, dry_run=True):
             self._deferred.append((t_s, t_ref, reference, current, measured))
         return event
 
     def _decide(
         self,
         t_s: float,
+        t_ref: float,
         reference: tuple[float, ...],
         current: tuple[float, ...],
         measured: list[float],
@@ -520,32 +563,41 @@ class RotorResidualDetector(_Configurable):
         # Yaw-mode component x 4 = the drop of one rotor of the pair its sign names.
         yaw_mode = rel[0] * _SPIN[0] + rel[1] * _SPIN[1] + rel[2] * _SPIN[2] + rel[3] * _SPIN[3]
         drop = abs(yaw_mode)
-        if drop < threshold + (uncertainty or 0.0) + in_flight:
+        if drop < threshold:
             return None
         pair = [i for i in range(4) if _SPIN[i] * yaw_mode < 0.0]  # rotors whose slowing explains it
         hit = min(pair, key=rel.__getitem__)
+        # A rotor slowing faster than its motor could brake it is struck, whatever the commands still on
+        # their way or the ESC's limits: it is decided now, and the checks against manoeuvres below that
+        # only a motor's own slowing needs are not made.
+        beyond = with_commands and self._beyond_motor(t_ref, t_s, reference, current, hit)
+        if not beyond and drop < threshold + (uncertainty or 0.0) + in_flight:
+            return None
         # Single-rotor pattern: a braked rotor's own drop shows in full in the yaw-mode estimate; a roll or
         # pitch manoeuvre moves single rotors a lot and the yaw mode little (it leaks in only through the
         # nonlinearity of large commands), so its estimate is a small share of the rotor's change.
         # A rotor the controller already drives far from the others (a hard manoeuvre, a landing) is not
         # in the state a strike finds it in: hovering or cruising, near the mean.
         ref_mean = sum(reference) / 4.0
-        if abs(reference[hit] / ref_mean - 1.0) > self.max_spread:
+        if not beyond and abs(reference[hit] / ref_mean - 1.0) > self.max_spread:
             return None
         norm = math.sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2] + rel[3] * rel[3])
         if drop < self.pattern_share * -rel[hit] or drop < self.mode_share * 2.0 * norm:
             return None  # (mode_share: of all four rotors' change, one rotor alone gives 0.5)
-        if with_commands and (
-            measured[hit] > -0.5 * threshold
-            or 0.0 <= t_s - self._saturated_t[hit] < self.horizon_s + 2.0 * self.motor_tau_s
-        ):
-            return None  # not slowing, or its ESC at a limit: no prediction and no control of its speed
+        limit_span_s = self.horizon_s + 2.0 * self.motor_tau_s
+        esc_limited = any(0.0 <= t_s - t_sat < limit_span_s for t_sat in self._saturated_t)
+        if with_commands and not beyond and (measured[hit] > -0.5 * threshold or esc_limited):
+            # Not slowing, or an ESC at a limit: that rotor's speed neither follows its command nor the
+            # controller's, and the mixer, clipping it, moves the others out of their modes too.
+            return None
         if t_s - self._last_fire[hit] < self.rotor_holdoff_s:
             return None  # the rotor already being recovered explains the signature
         # After a detection the controller rebalances hard for a while: the diagonal rotor it slows
         # (section 4.2.5.3) must itself lose five times the threshold to count as struck, any other
         # rotor three times.
-        if t_s - self._last_fire[DIAGONAL[hit]] < self.reaction_window_s:
+        if beyond:
+            need = 0.0
+        elif t_s - self._last_fire[DIAGONAL[hit]] < self.reaction_window_s:
             need = 5.0 * threshold
         elif t_s - max(self._last_fire) < self.reaction_window_s:
             need = 3.0 * threshold
