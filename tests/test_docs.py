@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
@@ -83,7 +84,10 @@ def test_every_block_in_the_pages_is_its_generated_files_and_a_hand_edit_is_name
     _copy_pages(tmp_path)
     assert drifted_blocks(tmp_path) == []
     page = tmp_path / "docs" / "benchmarks.md"
-    page.write_text(page.read_text().replace("faults: 50/50 answered", "faults: 51/50 answered", 1))
+    text = page.read_text()
+    answered = re.search(r"faults: (\d+)/(\d+) answered", text)
+    assert answered is not None, "the figure the test edits is gone"
+    page.write_text(text.replace(answered[0], f"faults: {int(answered[1]) + 1}/{answered[2]} answered", 1))
     assert page.read_text() != (ROOT / "docs" / "benchmarks.md").read_text(), "the figure the test edits is gone"
     assert drifted_blocks(tmp_path) == [
         "docs/benchmarks.md: block faults is not what docs/faults/summary.txt say (edited by hand, or not "
