@@ -1,6 +1,6 @@
 """Configuration in layers, built once: defaults -> TOML file -> environment -> CLI flags.
 
-``cli.py`` builds one ``Config`` and passes it down; no other module reads the
+``groundstation.cli`` builds one ``Config`` and passes it down; no other module reads the
 environment. Environment variables are ``TOMBO_GS_<FIELD>`` (upper case), e.g.
 ``TOMBO_GS_SERIAL=/dev/ttyUSB0``.
 """

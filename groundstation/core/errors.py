@@ -1,6 +1,6 @@
 """One error tree, split by phase, so the CLI can turn any of them into one clear line.
 
-Library code raises these; only ``cli.py`` prints them and picks an exit status.
+Library code raises these; only ``groundstation.cli`` prints them and picks an exit status.
 Each message names the likely fix.
 """
 

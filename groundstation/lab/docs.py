@@ -160,6 +160,8 @@ def _closure(root: Path, entries: list[Path]) -> set[Path]:
                 found = _module_file(root, ".".join(parts[:k]))
                 if found is not None and found not in seen:
                     todo.append(found)
+                    if found.name == "__init__.py" and (found.parent / "__main__.py").is_file():  # ``-m pkg``
+                        todo.append(found.parent / "__main__.py")
     return seen
 
 

@@ -20,8 +20,10 @@ error in flight against the physics' record of where the bar met the blade.
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
+import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
@@ -29,8 +31,10 @@ import numpy as np
 
 from emulators.physics.propeller import PlanarObstacle, PropellerLog, TomboPropeller
 from emulators.physics.world import MATERIALS
+from groundstation.config import Config
 from groundstation.core import protocol
 from groundstation.core.bearing import TWO_PI, CountSample, angle_error_rad, estimate_bearing
+from groundstation.lab.bench.detector import detector_list
 
 RATES_HZ = (50, 250, 1000)
 RPM_RANGE = (3000.0, 5500.0)
@@ -197,3 +201,32 @@ def flights_table(results) -> str:  # type: ignore[no-untyped-def]
         "against the physics' impact it timed."
     )
     return "\n".join(lines)
+
+
+# --- tombo-gs bench bearing ---------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--impacts", type=int, default=300, help="emulated impacts per frame rate (default 300)")
+    p.add_argument("--rate-hz", type=int, default=None, help="one frame rate (default: 50, 250 and 1000)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument(
+        "--flights", type=int, default=0, help="also fly this many pass flights per rule: hub rule vs bearing (0: none)"
+    )
+    p.add_argument("--detectors", default="ours", help="detectors for the pass flights, comma-separated (ours)")
+
+
+def main(args: argparse.Namespace, cfg: Config) -> int:
+    rates = (args.rate_hz,) if args.rate_hz else RATES_HZ
+    t0 = time.perf_counter()
+    results = run(args.impacts, rates, workers=args.workers)
+    print(f"Obstacle bearing from the blade angle: {args.impacts} emulated impacts per rate, "
+          f"{time.perf_counter() - t0:.0f} s")  # fmt: skip
+    print(table(results))
+    if args.flights:
+        detectors = detector_list(args.detectors, "--detectors")
+        t0 = time.perf_counter()
+        flown = run_flights(args.flights, detectors, workers=args.workers)
+        print(f"({len(flown)} pass flights in {time.perf_counter() - t0:.0f} s)")
+        print(flights_table(flown))
+    return 0

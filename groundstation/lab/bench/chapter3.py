@@ -214,37 +214,3 @@ def _detect(f: Flight, t: list[float], angles: list[np.ndarray], seed: int) -> d
         out[f"{det}_detected"] = s.detected == 1
         out[f"{det}_latency_ms"] = round(s.latencies_s[0] * 1e3, 1) if s.latencies_s else None
     return out
-
-
-def table(trials: int = 30, workers: int | None = None) -> str:
-    """Both bars x four configurations x ``trials`` seeds, run as a campaign on local worker processes and
-    summarised as the campaign report is, means beside the seed's. The arena's air makes single trials
-    vary by seconds without L1 (as the seed's spread), so the means need tens of trials to settle."""
-    from groundstation.lab.bench.campaign import LocalExecutor, grid, run_spec
-    from groundstation.lab.bench.report import summarize
-
-    rows = list(LocalExecutor(workers).run(run_spec, grid(CONFIGS, ("foam", "carbon"), trials)))
-    summary = summarize(rows)
-    lines = [
-        f"Chapter 3 collision experiment, circle r = 1 m at 1 m/s through a free-hanging bar, {trials} trials each",
-        f"{'bar':<7} {'configuration':<10} {'recovery seed':>13} {'ours':>6} {'diff':>6} {'not rec.':>8} "
-        f"{'max dev seed':>13} {'ours':>6} {'crashed':>8}",
-    ]
-    for material in ("foam", "carbon"):
-        m = summary[material]
-        for cfg, c in m["configs"].items():
-            rec, dev = c["recovery_censored"]["restricted_mean"], c["max_deviation_m"]["mean"]
-            s_rec, s_dev = SEED[material][cfg]
-            lines.append(
-                f"{material:<7} {cfg:<10} {s_rec:13.2f} {rec:6.2f} {100 * (rec / s_rec - 1):+5.0f}% "
-                f"{c['not_recovered']:8d} {s_dev:13.3f} {dev:6.3f} {c['crashed']:8d}"
-            )
-        for metric, name in (("recovery_s", "recovery"), ("max_deviation_m", "max deviation")):
-            o = m["order"][metric]
-            verdict = "same as the seed" if o["same"] else f"NOT the seed's ({' < '.join(o['seed'])})"
-            lines.append(f"  {material} {name} ordering: {' < '.join(o['ours'])}: {verdict}")
-    lines.append(
-        f"ours: the restricted mean recovery (Kaplan-Meier, up to {CENSOR_AT_S:.0f} s); not rec.: struck and "
-        f"flying but not back in the band {AFTER_ONSET_S:.0f} s after the impact, censored there, not dropped"
-    )
-    return "\n".join(lines)

@@ -7,6 +7,7 @@ plots step responses.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import os
 import subprocess
@@ -22,6 +23,8 @@ import numpy as np
 from emulators.physics.control import Reference
 from emulators.physics.flight import Flight, Setpoint, circle_reference, lemniscate_reference
 from emulators.physics.params import VehicleConfig, arena_noise, uncertain_tombo
+from groundstation.config import Config
+from groundstation.core.errors import ConfigError
 
 #: Table 3.5: tracking RMSE [m] of the Tombo quadrotor, L1 off / on, collision-free.
 SEED_TABLE_3_5: dict[str, dict[str, tuple[float, float]]] = {
@@ -232,3 +235,30 @@ def collision_speed_bench() -> SpeedResult:
     result = SpeedResult(emulated_s=f.t_s, wall_s=time.perf_counter() - t0)
     result.note = f"rotor impacts {[p.impacts for p in f.vehicle.props]}"
     return result
+
+
+# --- tombo-gs bench drone -----------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--duration", type=float, default=60.0, help="emulated seconds (default 60)")
+    p.add_argument("--collisions", action="store_true", help="a 10 s flight through two bars with BLDC rotors")
+    p.add_argument(
+        "--against",
+        metavar="REV",
+        help="also run the same bench on git revision REV of this checkout (before a change), in one run",
+    )
+
+
+def main(args: argparse.Namespace, cfg: Config) -> int:
+    r = collision_speed_bench() if args.collisions else speed_bench(args.duration)
+    text = r.render()
+    if args.collisions:
+        text = text.replace("(takeoff, square, circle, land)", "with two bar collisions, chapter-4.1 rotors")
+    print(text)
+    if args.against:
+        try:
+            print(compare_with_revision(args.against, args.collisions, args.duration))
+        except RuntimeError as exc:
+            raise ConfigError(f"--against: {exc}") from None
+    return 0

@@ -24,6 +24,7 @@ process on the machine): the fault as it took effect, the command as PX4 took it
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import contextlib
 import json
@@ -43,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from groundstation.config import Config
+from groundstation.core.errors import ConfigError
 
 log = logging.getLogger("tombo.bench.faults")
 
@@ -375,3 +377,28 @@ async def run_bench(faults: list[str], trials: int, rate_hz: int, first_seed: in
             )
         del k
     return out
+
+
+# --- tombo-gs bench faults ----------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--trials", type=int, default=10, help="sessions per fault (default 10)")
+    p.add_argument("--rate-hz", type=int, default=1000, help="the encoder board's frame rate (default 1000)")
+    p.add_argument("--faults", metavar="LIST", help="comma-separated subset (default all; see the module's list)")
+    p.add_argument("--first-seed", type=int, default=1, help="seed of the first trial (the fault's moment)")
+    p.add_argument("--json", action="store_true", help="also print every trial as JSON")
+
+
+def main(args: argparse.Namespace, cfg: Config) -> int:
+    chosen = [f.strip() for f in args.faults.split(",") if f.strip()] if args.faults else list(FAULTS)
+    unknown = [f for f in chosen if f not in FAULTS]
+    if unknown:
+        raise ConfigError(f"--faults: unknown {unknown}; known: {', '.join(FAULTS)}")
+    if args.trials < 1 or not 50 <= args.rate_hz <= 2000:
+        raise ConfigError("--trials must be >= 1 and --rate-hz within 50..2000")
+    trials = asyncio.run(run_bench(chosen, args.trials, args.rate_hz, args.first_seed))
+    print(render(trials, args.rate_hz))
+    if args.json:
+        print(json.dumps([t.__dict__ for t in trials], default=str))
+    return 0 if all(t.answered for t in trials) else 1

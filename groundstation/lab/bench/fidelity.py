@@ -19,6 +19,7 @@ carbon bar with the parameters as they are in the code, and checks the orderings
 
 from __future__ import annotations
 
+import argparse
 import itertools
 import logging
 import math
@@ -35,6 +36,7 @@ import numpy as np
 from emulators.physics import params, provenance
 from emulators.physics.params import BENCH_ENCODER_WINDOW_S, ContactParams
 from emulators.physics.propeller import TomboPropeller, impact_experiment, window_speeds
+from groundstation.config import Config
 from groundstation.lab.bench.chapter3 import AFTER_ONSET_S, CENSOR_AT_S, CONFIGS, RECOVERY_DWELL_S, SEED, run_trial
 from groundstation.lab.bench.reaction import SEED_STRIKE, SEED_STRUCK_RPM
 from groundstation.lab.bench.validate_collision import SEQUENCES, TABLE_4_3
@@ -704,11 +706,21 @@ def markdown(sections: list[Section], quick: bool, wall_s: float, trials: int, o
     return "\n".join(lines)
 
 
-def main(out: str, quick: bool, trials: int | None, workers: int | None) -> int:
-    sections = run(Path(out), quick=quick, trials=trials, workers=workers)
+# --- tombo-gs bench fidelity --------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quick", action="store_true", help="reduced run (make test): no chapter-3 fit, orderings only")
+    p.add_argument("--out", default="docs/fidelity.md", help="the report (default docs/fidelity.md)")
+    p.add_argument("--trials", type=int, default=None, help="chapter-3 trials per configuration (30; quick 4)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (all cores; quick 1)")
+
+
+def main(args: argparse.Namespace, cfg: Config) -> int:
+    sections = run(Path(args.out), quick=args.quick, trials=args.trials, workers=args.workers)
     for s in sections:
         print(s.summary)
     for what, ok in orderings(sections):
         print(f"ordering {'holds' if ok else 'FAILS'}: {what}")
-    print(f"report: {out}")
+    print(f"report: {args.out}")
     return 0

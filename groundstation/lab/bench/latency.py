@@ -22,6 +22,7 @@ process (``python -m groundstation.lab.bench.latency --fleet``).
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import logging
@@ -45,6 +46,8 @@ from typing import Any
 import numpy as np
 
 from emulators.encoder_board import BoardSim, ProfileAngles, RpmProfile, ScriptedImpact
+from groundstation.config import Config
+from groundstation.core.errors import ConfigError
 from groundstation.core.protocol import encode_frame
 
 HOVER_RPM = 4600.0
@@ -711,6 +714,28 @@ def _fleet_main(argv: list[str]) -> int:
     with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C is how a fleet run is ended by hand
         asyncio.run(main())
     return 0
+
+
+# --- tombo-gs bench latency ---------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rate-hz", type=int, default=1000, help="encoder frame rate (default 1000)")
+    p.add_argument("--impacts", type=int, default=50, help="impacts per vehicle, 1.3 s apart (default 50)")
+    p.add_argument("--detector", choices=["seed", "ours"], default="ours", help="collision detector (default ours)")
+    p.add_argument("--vehicles", type=int, default=1, help="boards + drones into one service process (default 1)")
+    p.add_argument("--load", action="store_true", help="with the Zenoh bus, the Rerun view and a REST client at 50 Hz")
+    p.add_argument("--png", default=None, help="save the latency histograms here")
+
+
+def main(args: argparse.Namespace, cfg: Config) -> int:
+    if args.rate_hz < 1 or args.impacts < 1 or args.vehicles < 1:
+        raise ConfigError("--rate-hz, --impacts and --vehicles must be at least 1")
+    result = run(args.rate_hz, args.impacts, args.detector, args.vehicles, args.load)
+    if args.png:
+        print(f"histogram: {plot(result, args.png)}")
+    print(result.render())
+    return 0 if result.setpoints_matched else 1
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ Targets (foundation issue): 0 lost, p99 <= 100 µs, <= 10 % of a core at 1 kHz.
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import json
 import os
@@ -235,3 +236,22 @@ async def _start_api(service: EncoderService, duration_s: float):  # type: ignor
         text=True,
     )
     return (server, task), client
+
+
+# --- tombo-gs bench link ------------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--duration", type=float, default=60.0, help="seconds to stream (default 60)")
+    p.add_argument("--rate", type=int, default=1000, help="frame rate in Hz (default 1000)")
+    p.add_argument("--json", action="store_true", help="also print the figures as JSON")
+    p.add_argument("--bus", action="store_true", help="with the Zenoh bus publishing every window and detection")
+    p.add_argument("--api", action="store_true", help="with the REST API serving /status at 20 Hz and /stream")
+
+
+def main(args: argparse.Namespace, cfg: Config) -> int:
+    result = run_link_bench(cfg, duration_s=args.duration, rate_hz=args.rate, bus=args.bus, api=args.api)
+    print(result.render())
+    if args.json:
+        print(json.dumps(result.as_dict()))
+    return 0

@@ -26,12 +26,14 @@ propeller, whether and when the reaction got there, repeat contacts, and crashes
 
 from __future__ import annotations
 
+import argparse
 import heapq
 import math
 import time
 from collections import deque
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -41,6 +43,7 @@ from emulators.physics.world import BAR_KINDS, HEAVY_BAR, World
 from emulators.scenario import MissionRunner, collisions
 from groundstation.config import Config
 from groundstation.core.detector import DETECTORS, CollisionEvent, make_detector
+from groundstation.core.errors import ConfigError
 from groundstation.core.esc import esc_outputs
 from groundstation.core.frames import (
     PROPELLERS,
@@ -56,6 +59,7 @@ from groundstation.core.pipeline import EncoderPipeline, ObstacleBearing
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner
 from groundstation.flight import TICK_S
 from groundstation.lab.bench.detection import AutopilotLink, Variant, hover_bar, vehicle
+from groundstation.lab.bench.detector import add_variant_arguments, detector_list, variant_from_args
 from groundstation.lab.scoring import match_detections, repeat_contacts
 from groundstation.lab.sim import arena_planner
 
@@ -557,3 +561,49 @@ def timed_run(
     t0 = time.perf_counter()
     res = run(trials, detectors, rate_hz, workers, kinds, map_rule, bar, variant)
     return res, time.perf_counter() - t0
+
+
+# --- tombo-gs bench reaction --------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_variant_arguments(p)
+    p.add_argument("--trials", type=int, default=30, help="trials per flight kind and detector (default 30)")
+    p.add_argument(
+        "--flights", default="hover,pass", help="hover (strike in hover, hover reaction), pass (flight past a bar)"
+    )
+    p.add_argument("--detectors", default="seed,ours", help="comma-separated: seed,ours (default both)")
+    p.add_argument("--rate-hz", type=int, default=1000, help="encoder frame rate (default 1000)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
+    p.add_argument("--csv", default=None, help="also write every trial to this CSV file")
+    p.add_argument(
+        "--map-rule",
+        choices=("bearing", "hub"),
+        default=None,
+        help="what the pass flights' collision map does with a strike (default: the configuration's map_rule, "
+        "bearing): the blade's bearing, or the seed's struck-rotor hub with its fixed detour",
+    )
+    p.add_argument(
+        "--bar",
+        choices=("heavy", "foam", "carbon"),
+        default="heavy",
+        help="the bar the pass flights meet (default heavy: 2 kg, foam-padded, the scenario's); foam: section "
+        "3.4.2's 0.12 kg foam bar; carbon: section 3.4.3's",
+    )
+
+
+def main(args: argparse.Namespace, cfg: Config) -> int:
+    detectors = detector_list(args.detectors, "--detectors")
+    kinds = tuple(k.strip() for k in args.flights.split(",") if k.strip())
+    for kind in kinds:
+        if kind not in ("hover", "pass"):
+            raise ConfigError(f"unknown flight {kind!r} in --flights; known: hover, pass")
+    map_rule = args.map_rule or cfg.map_rule
+    variant = variant_from_args(args)
+    results, wall_s = timed_run(args.trials, detectors, args.rate_hz, args.workers, kinds, map_rule, args.bar, variant)
+    print(table(results, wall_s, variant))
+    if args.csv:
+        Path(args.csv).parent.mkdir(parents=True, exist_ok=True)
+        write_csv(results, args.csv)
+        print(f"trials: {args.csv}")
+    return 0

@@ -8,6 +8,7 @@ whether our ordering of the configurations is the seed's.
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 from dataclasses import dataclass
@@ -16,7 +17,10 @@ from typing import Any
 
 import numpy as np
 
+from groundstation.config import Config
 from groundstation.core.detector import DETECTORS
+from groundstation.core.errors import ConfigError
+from groundstation.lab.bench.campaign import LocalExecutor, grid, read_trials, run_spec
 from groundstation.lab.bench.chapter3 import AFTER_ONSET_S, CENSOR_AT_S, CONFIGS, SEED
 from groundstation.lab.survival import kaplan_meier
 
@@ -241,3 +245,50 @@ def write_report(out_dir: Path, rows: list[dict[str, Any]], wall_s: float | None
     path = out_dir / "report.md"
     path.write_text(markdown(summary, wall_s, command))
     return path
+
+
+def chapter3_table(trials: int = 30, workers: int | None = None) -> str:
+    """Both bars x four configurations x ``trials`` seeds, run as a campaign on local worker processes and
+    summarised as the campaign report is, means beside the seed's. The arena's air makes single trials
+    vary by seconds without L1 (as the seed's spread), so the means need tens of trials to settle."""
+    rows = list(LocalExecutor(workers).run(run_spec, grid(CONFIGS, ("foam", "carbon"), trials)))
+    summary = summarize(rows)
+    lines = [
+        f"Chapter 3 collision experiment, circle r = 1 m at 1 m/s through a free-hanging bar, {trials} trials each",
+        f"{'bar':<7} {'configuration':<10} {'recovery seed':>13} {'ours':>6} {'diff':>6} {'not rec.':>8} "
+        f"{'max dev seed':>13} {'ours':>6} {'crashed':>8}",
+    ]
+    for material in ("foam", "carbon"):
+        m = summary[material]
+        for cfg, c in m["configs"].items():
+            rec, dev = c["recovery_censored"]["restricted_mean"], c["max_deviation_m"]["mean"]
+            s_rec, s_dev = SEED[material][cfg]
+            lines.append(
+                f"{material:<7} {cfg:<10} {s_rec:13.2f} {rec:6.2f} {100 * (rec / s_rec - 1):+5.0f}% "
+                f"{c['not_recovered']:8d} {s_dev:13.3f} {dev:6.3f} {c['crashed']:8d}"
+            )
+        for metric, name in (("recovery_s", "recovery"), ("max_deviation_m", "max deviation")):
+            o = m["order"][metric]
+            verdict = "same as the seed" if o["same"] else f"NOT the seed's ({' < '.join(o['seed'])})"
+            lines.append(f"  {material} {name} ordering: {' < '.join(o['ours'])}: {verdict}")
+    lines.append(
+        f"ours: the restricted mean recovery (Kaplan-Meier, up to {CENSOR_AT_S:.0f} s); not rec.: struck and "
+        f"flying but not back in the band {AFTER_ONSET_S:.0f} s after the impact, censored there, not dropped"
+    )
+    return "\n".join(lines)
+
+
+# --- tombo-gs bench report ----------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("results", help="campaign folder (with trials.csv)")
+
+
+def main(args: argparse.Namespace, cfg: Config) -> int:
+    out = Path(args.results)
+    rows = read_trials(out / "trials.csv")
+    if not rows:
+        raise ConfigError(f"no trials in {out / 'trials.csv'}: run tombo-gs bench collision --out {out} first")
+    print(f"report: {write_report(out, rows, command=f'tombo-gs bench report {out}')} ({len(rows)} trials)")
+    return 0

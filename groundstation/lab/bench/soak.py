@@ -11,6 +11,7 @@ strangers' publications refused.
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import random
@@ -26,6 +27,7 @@ import urllib.request
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from groundstation.config import Config
 from groundstation.core.detector import RotorResidualDetector
 from groundstation.core.pipeline import EncoderPipeline
 from groundstation.core.protocol import Counts, Frame, cobs_encode, crc16, encode_frame, encode_payload
@@ -319,7 +321,16 @@ def run(minutes: float, serial_bytes: int = 10_000_000, kills_per_round: int = 2
     return table(totals, time.monotonic() - t0)
 
 
-def main(minutes: float, serial_bytes: int, kills: int) -> int:
-    text = run(minutes, serial_bytes, kills)
+# --- tombo-gs bench soak ------------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--minutes", type=float, default=10.0, help="rounds until this many minutes (default 10)")
+    p.add_argument("--serial-bytes", type=int, default=10_000_000, help="damaged bytes per round (default 1e7)")
+    p.add_argument("--kills", type=int, default=20, help="kill -9 of the service per round (default 20)")
+
+
+def main(args: argparse.Namespace, cfg: Config) -> int:
+    text = run(args.minutes, args.serial_bytes, args.kills)
     print(text)
     return 0 if "FAIL" not in text else 1
