@@ -19,17 +19,11 @@ from groundstation import logs
 from groundstation.config import Config
 from groundstation.core.mission import Step, as_steps
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner
-from groundstation.flight import (
-    HILService,
-    ServedApi,
-    bind_api,
-    check_mission_fence,
-    open_bus_with_view,
-    serve_api,
-    stop_api,
-)
+from groundstation.flight import FlightService, check_mission_fence
 from groundstation.io.autopilot import AutopilotBridge
 from groundstation.io.store import Store
+from groundstation.publishing import open_bus_with_view
+from groundstation.rest import ServedApi, bind_api, serve_api, stop_api
 from groundstation.service import Sink, install_signal_handlers
 
 log = logging.getLogger("tombo.app")
@@ -82,7 +76,7 @@ async def shutdown_action(cfg: Config, bridge: AutopilotBridge, hands_off: str |
     log.error("vehicle NOT told to %s: take it over with the RC transmitter", cfg.on_shutdown)
 
 
-async def fly_session(plan: SessionPlan, on_service: Callable[[HILService], None] | None = None) -> HILService:
+async def fly_session(plan: SessionPlan, on_service: Callable[[FlightService], None] | None = None) -> FlightService:
     """Open everything, fly, close everything. Returns the flight service (for the sim's summary); an
     error (no autopilot, a refused arm) propagates after the shutdown action and the closes ran."""
     cfg = plan.cfg
@@ -94,7 +88,7 @@ async def fly_session(plan: SessionPlan, on_service: Callable[[HILService], None
     bus: Any = None
     api: ServedApi | None = None
     api_sock = bind_api(cfg)  # first: a taken port ends the command before the vehicle is touched
-    hil: HILService | None = None
+    hil: FlightService | None = None
     try:
         store = Store(plan.store_path, busy_timeout_s=STORE_BUSY_TIMEOUT_S)
         unfinished = store.unfinished_flight(cfg.vehicle_id)
@@ -107,7 +101,7 @@ async def fly_session(plan: SessionPlan, on_service: Callable[[HILService], None
         # Opening Zenoh and Rerun takes seconds: not on the loop, where it starved the MAVLink telemetry
         # (a 2.3 s block read as "MAVLink silent" at every start).
         bus = await asyncio.to_thread(open_bus_with_view, cfg, plan.rrd_path)
-        hil = HILService(
+        hil = FlightService(
             cfg, bridge, plan.planner, store, plan.mission, list(plan.sinks), plan.acceptance_m, bus, flight_id
         )
         if on_service is not None:

@@ -1,6 +1,6 @@
 """The flight service: detections -> mission sequencer -> autopilot, with failsafes and the store.
 
-``HILService`` is what flies beside a real drone (``tombo-gs run --serial ... --mavlink ...``) and in
+``FlightService`` is what flies beside a real drone (``tombo-gs run --serial ... --mavlink ...``) and in
 ``tombo-gs sim`` against the emulators. The hot path is one synchronous call chain on the event loop:
 the detector's event -> ``MissionSequencer.on_collision`` (pure) -> ``AutopilotBridge.send_setpoint``
 (MAVLink handed to the transport). Only then is anything stored, published or logged: the encoder
@@ -17,23 +17,20 @@ import contextlib
 import json
 import logging
 import math
-import os
-import socket
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from groundstation.commander import SAFETY_RETRY_S, SAFETY_TRIES, Commander, CommandRefused, MissionError
 from groundstation.config import Config
 from groundstation.core.detector import CollisionEvent
-from groundstation.core.errors import ConfigError, GroundStationError, UnavailableError
+from groundstation.core.errors import ConfigError
 from groundstation.core.mission import (
     Command,
-    Goto,
     MissionSequencer,
     Output,
     Step,
@@ -42,7 +39,7 @@ from groundstation.core.mission import (
     fence_violations,
     step_table,
 )
-from groundstation.core.operator import DESCENDING_MODES, OperatorView, next_steps, refusal
+from groundstation.core.operator import OperatorView, next_steps
 from groundstation.core.pipeline import FrameResult, ObstacleBearing
 from groundstation.core.preflight import Finding, Limits, judge, settling
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, Plan, ReactionPlanner
@@ -50,58 +47,44 @@ from groundstation.io.autopilot import AutopilotBridge, AutopilotCommandError
 from groundstation.io.bus import Bus, BusSink, NullBus
 from groundstation.io.link import LinkEvent
 from groundstation.io.store import Store
-from groundstation.io.tokenfile import TokenFile
-from groundstation.io.viewer import RecordingBus, has_display
+from groundstation.io.viewer import RecordingBus
 from groundstation.recorder import Recorder, Ref
 from groundstation.service import EncoderService, Sink, StageStamps
 from groundstation.supervisor import Supervisor
 
 log = logging.getLogger("tombo.flight")
 
+
 #: How long after a detection the stored speed window reaches (section 4.3.2.2's sequences span ~0.2 s).
 SPEEDS_AFTER_S = 0.5
+
+
 #: The sequencer's tick: arrival checks and the circle's moving setpoint (reactions do not wait for it).
 TICK_S = 0.05
-#: Hold / Land: tries before the failure is raised as an incident, and the pause between them.
-SAFETY_TRIES = 3
-SAFETY_RETRY_S = 0.3
+
+
 #: /health calls the MAVLink link degraded when telemetry is older than this [s].
 MAVLINK_STALE_S = 1.5
+
+
 #: PX4's COM_OF_LOSS_T default [s]: after a silence this long the vehicle has left offboard.
 OFFBOARD_LOSS_S = 1.0
+
+
 #: Detection -> setpoint-handed latencies kept for the histogram on the bus and in /status.
 LATENCY_WINDOW = 1000
+
+
 #: How often the store watch writes records kept while the store failed, and looks at the raw log [s].
 STORE_WATCH_S = 0.5
-#: The flight modes (MAVSDK's names) each command of this station leads to, PX4's own next steps
-#: included (a takeover is a change to any other mode): Takeoff ends in Hold, Return in Land, and
-#: MAVSDK's offboard stop (before Hold, Land, Return) switches to Hold.
-MODES_AFTER: dict[str, frozenset[str]] = {
-    "takeoff": frozenset({"TAKEOFF", "HOLD", "READY"}),
-    "start_offboard": frozenset({"OFFBOARD"}),
-    "hold": frozenset({"HOLD", "READY"}),
-    "land": frozenset({"HOLD", "READY", "LAND"}),
-    "rtl": frozenset({"HOLD", "READY", "RETURN_TO_LAUNCH", "LAND"}),
-}
-#: After a new mode command, a change to a mode the one before led to still counts as ours for this long
-#: [s]: PX4's Takeoff -> Hold heartbeat can reach MAVSDK after the offboard start the station sent when
-#: it saw the takeoff altitude in the position stream (both happen at the same height).
-MODES_GRACE_S = 1.0
+
+
 #: How long an acknowledged arm counts as armed before telemetry reports it [s] (PX4's heartbeat is 1 Hz).
 TELEMETRY_LAG_S = 2.0
-#: Commands the station does not send while the vehicle is someone else's (the pilot's, PX4's, another
-#: ground station's), until an operator's ``start`` hands it back.
-TAKES_THE_VEHICLE = frozenset({"arm", "takeoff", "start_offboard"})
+
+
 #: Manual modes: a change to one of them comes from the RC transmitter's mode switch.
 RC_MODES = frozenset({"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE"})
-
-
-class MissionError(GroundStationError):
-    """The mission cannot go on (a refused arm, a takeoff that never got there)."""
-
-
-class CommandRefused(GroundStationError):
-    """A command that makes no sense in this state (a second start): the REST API answers 409."""
 
 
 @dataclass
@@ -113,100 +96,6 @@ class ReactionRecord:
     stages_ms: dict[str, float | None]
 
 
-class Commander:
-    """The one path of commands to the autopilot: one at a time, each awaited with a timeout, its result
-    logged and stored; Hold and Land retried ``SAFETY_TRIES`` times, then stored as an incident."""
-
-    def __init__(self, bridge: AutopilotBridge, incident: Callable[[str, str, str], None]) -> None:
-        self.bridge = bridge
-        self.incident = incident
-        self._lock = asyncio.Lock()
-        self.failures = 0
-        #: the modes this station's last mode command leads to (None: it has commanded none), and the ones
-        #: of the command before it, until a monotonic time (``MODES_GRACE_S``)
-        self.expected_modes: frozenset[str] | None = None
-        self._previous_modes: tuple[frozenset[str], float] = (frozenset(), 0.0)
-        #: why the vehicle is not this station's to command (a takeover), until an operator's start
-        self.hands_off: str | None = None
-        #: monotonic time of each command's last acknowledgement (telemetry says "armed" a heartbeat later)
-        self.acked_s: dict[str, float] = {}
-
-    async def run(self, cmd: Command) -> None:
-        if self.hands_off is not None and cmd.name in TAKES_THE_VEHICLE:
-            raise AutopilotCommandError(
-                cmd.name, f"not sent: {self.hands_off}; an operator's start (tombo-gs command start) hands it back"
-            )
-        async with self._lock:
-            if self.hands_off is not None and cmd.name in TAKES_THE_VEHICLE:
-                raise AutopilotCommandError(cmd.name, f"not sent: {self.hands_off}")
-            if cmd.name in MODES_AFTER:
-                self.expect(MODES_AFTER[cmd.name])
-            tries = SAFETY_TRIES if cmd.safety else 1
-            for attempt in range(1, tries + 1):
-                try:
-                    await self._send(cmd)
-                    self.acked_s[cmd.name] = time.monotonic()
-                    self._grace_from_now()
-                    if attempt > 1:
-                        self.incident("autopilot", "command_retried", f"{cmd.name} acknowledged on try {attempt}")
-                    return
-                except AutopilotCommandError as exc:
-                    self.failures += 1
-                    log.error("%s (try %d/%d)", exc, attempt, tries)
-                    if attempt == tries:
-                        self.incident("autopilot", "command_failed", f"{exc} after {tries} tries")
-                        raise
-                    await asyncio.sleep(SAFETY_RETRY_S)
-
-    def expect(self, modes: frozenset[str]) -> None:
-        if self.expected_modes is not None:
-            self._previous_modes = (self.expected_modes, time.monotonic() + MODES_GRACE_S)
-        self.expected_modes = modes
-
-    def _grace_from_now(self) -> None:
-        """The late reports of the command before count from its successor's acknowledgement (a loaded
-        host can take a second to acknowledge an offboard start)."""
-        previous, until = self._previous_modes
-        if previous and until > 0.0:
-            self._previous_modes = (previous, max(until, time.monotonic() + MODES_GRACE_S))
-
-    def ours(self, old: str, new: str) -> bool:
-        """Whether a change from ``old`` to ``new`` follows from this station's own commands: a mode its
-        last command leads to, or a late report of a step within the command before (Takeoff -> Hold
-        heard after the offboard start)."""
-        previous, until = self._previous_modes
-        return (self.expected_modes is not None and new in self.expected_modes) or (
-            old in previous and new in previous and time.monotonic() < until
-        )
-
-    async def _send(self, cmd: Command) -> None:
-        b = self.bridge
-        if cmd.name == "arm":
-            tel = b.telemetry
-            if not tel.armed and tel.landed == "ON_GROUND" and tel.flight_mode in DESCENDING_MODES:
-                # a landing leaves PX4 in Land or Return, from which it does not arm (COMMAND_DENIED)
-                log.info("PX4 does not arm in %s: holding first", tel.flight_mode)
-                self.expect(MODES_AFTER["hold"])
-                await b.hold()
-            await b.arm()
-        elif cmd.name == "disarm":
-            await b.disarm()
-        elif cmd.name == "takeoff":
-            await b.takeoff(cmd.altitude_m if cmd.altitude_m is not None else 1.0)
-        elif cmd.name == "start_offboard":
-            await b.start_offboard(b.target_enu, b.target_yaw_enu)
-        elif cmd.name == "hold":
-            await b.hold()
-        elif cmd.name == "land":
-            await b.land()
-        elif cmd.name == "rtl":
-            await b.rtl()
-        elif cmd.name == "kill":
-            await b.kill()
-        else:
-            raise AutopilotCommandError(cmd.name, "unknown command")
-
-
 def check_mission_fence(steps: Sequence[Step], planner: ReactionPlanner) -> None:
     """Refuse a mission (before anything is armed) whose steps leave the planner's geofence."""
     if violations := fence_violations(steps, planner.geofence):
@@ -216,7 +105,7 @@ def check_mission_fence(steps: Sequence[Step], planner: ReactionPlanner) -> None
         )
 
 
-class HILService:
+class FlightService:
     def __init__(
         self,
         cfg: Config,
@@ -332,7 +221,7 @@ class HILService:
         self._hand_over(out, "bearing detour")
         self._pending_bearings[id(bearing)] = ([float(x) for x in v.position_enu], out)
 
-    def _record_bearing(self, bearing: ObstacleBearing) -> None:
+    def record_bearing(self, bearing: ObstacleBearing) -> None:
         """After its setpoint left: the located obstacle and the detour planned from it, stored and published."""
         x_now, out = self._pending_bearings.pop(id(bearing), ([], Output()))
         for notice in out.notices:
@@ -413,9 +302,9 @@ class HILService:
         """A detection from outside the encoder path (tests, replays): the same hot path, then the tap."""
         now = time.monotonic_ns()
         self._on_detection(FrameResult(frame=None, event=event), StageStamps(now, now, now))  # type: ignore[arg-type]
-        self._record_detection(event)
+        self.record_detection(event)
 
-    def _record_detection(self, event: CollisionEvent) -> None:
+    def record_detection(self, event: CollisionEvent) -> None:
         """After the setpoint left: store the event with its stage times, the reaction, the map; publish."""
         x_c, out, stamps = self._pending.pop(id(event), (None, Output(), None))
         stages = stamps.as_ms() if stamps is not None else {}
@@ -442,6 +331,32 @@ class HILService:
             [np.round(w, 3).tolist() for w in plan.waypoints],
             (stages.get("handed") or math.nan) - (stages.get("detected") or 0.0),
         )
+
+    def status(self) -> dict[str, Any]:
+        """What /status and the bus's status query answer."""
+        h = self
+        last = next((r.stages_ms for r in reversed(h.reactions) if r.stages_ms), None)  # a detection's, not a bearing's
+        return {
+            "vehicle_id": h.cfg.vehicle_id,
+            "flight": h.flight,
+            "step": h.step,
+            "waypoints": [[float(v) for v in w] for w in h.sequencer.waypoints],
+            "vehicle": h.bridge.telemetry.as_dict(),
+            # JSON has no infinity: before the first telemetry the age is null
+            "telemetry_age_s": age if math.isfinite(age := h.bridge.telemetry_age_s()) else None,
+            "encoder_link": h.encoder.link.stats.as_dict(),
+            "decoder": h.encoder.pipeline.decoder.stats.as_dict(),
+            "detector": h.encoder.pipeline.detector.name,
+            "detector_status": getattr(h.encoder.pipeline.detector, "status", {"autopilot": "not used"}),
+            "motor_identification": None if h.encoder.identified is None else h.encoder.identified.as_dict(),
+            "esc": h.bridge.esc.as_dict(),
+            "esc_outputs": {"protocol": h.bridge.esc_outputs.protocol, "why": h.bridge.esc_outputs_reason},
+            "detections": len(h.encoder.stats.events),
+            "latency": {"last_stages_ms": last, "detected_to_handed": h.latency_summary()},
+            "command_failures": h.commander.failures,
+            "hands_off": h.commander.hands_off,
+            "store": h.records.as_dict(),
+        }
 
     def latency_summary(self) -> dict[str, Any]:
         """Detected -> handed over the last LATENCY_WINDOW detections (computed once per detection: the
@@ -564,6 +479,11 @@ class HILService:
         self.commander.expect(frozenset({self.bridge.telemetry.flight_mode}))
         self._mission_task = asyncio.get_running_loop().create_task(self.fly_mission(preflight_first), name="mission")
         return self._mission_task
+
+    async def mission_ended(self) -> None:
+        """Until the mission's task (if one was started) has ended, however it ended."""
+        if self._mission_task is not None:
+            await asyncio.gather(self._mission_task, return_exceptions=True)
 
     def mission_progress(self) -> dict[str, Any]:
         """The mission as the sequencer holds it: every step, which one flies, what is reached."""
@@ -814,7 +734,7 @@ class HILService:
         sup.start("mavlink watchdog", self._watch_autopilot_link(stop), self._task_died("hold"))
         sup.start("store watch", self._watch_store(stop), self._task_died(self.cfg.on_store_failure))
         stopper = asyncio.get_running_loop().create_task(stop.wait(), name="stop")
-        self.bus.serve_status(lambda: ServiceAdapter(self).status())
+        self.bus.serve_status(self.status)
         mission = self.start_mission() if self.sequencer.steps else None
         try:
             pending = {encoder, stopper} | ({mission} if mission is not None else set())
@@ -889,416 +809,21 @@ async def preflight(bridge: AutopilotBridge, cfg: Config, settle_s: float = PREF
 class _EventTap:
     """The first sink: the recent speeds, each detection's record (after its setpoint left), link loss."""
 
-    def __init__(self, hil: HILService) -> None:
-        self.hil = hil
+    def __init__(self, service: FlightService) -> None:
+        self.service = service
 
     def on_frame(self, result: FrameResult) -> None:
         sp = result.speed
         if sp is not None and sp.block_rpm is not None and sp.block_t_s is not None:
-            self.hil.recent_speeds.append((round(sp.block_t_s, 4), *(round(v, 1) for v in sp.block_rpm)))
+            self.service.recent_speeds.append((round(sp.block_t_s, 4), *(round(v, 1) for v in sp.block_rpm)))
         if result.bearing is not None:
-            self.hil._record_bearing(result.bearing)
+            self.service.record_bearing(result.bearing)
 
     def on_event(self, event: CollisionEvent) -> None:
-        self.hil._record_detection(event)
+        self.service.record_detection(event)
 
     def on_link(self, event: LinkEvent) -> None:
         """The board's return; its loss is recorded by the failsafe the hot hand-off started, after its
         command."""
         if event.kind == "resumed":
-            self.hil.incident("encoder", event.kind, event.detail)
-
-
-class ServiceAdapter:
-    """The running HILService as the REST API sees it (``groundstation.io.api.Controlled``)."""
-
-    def __init__(self, hil: HILService) -> None:
-        self.hil = hil
-
-    def status(self) -> dict[str, Any]:
-        h = self.hil
-        last = next((r.stages_ms for r in reversed(h.reactions) if r.stages_ms), None)  # a detection's, not a bearing's
-        return {
-            "vehicle_id": h.cfg.vehicle_id,
-            "flight": h.flight,
-            "step": h.step,
-            "waypoints": [[float(v) for v in w] for w in h.sequencer.waypoints],
-            "vehicle": h.bridge.telemetry.as_dict(),
-            # JSON has no infinity: before the first telemetry the age is null
-            "telemetry_age_s": age if math.isfinite(age := h.bridge.telemetry_age_s()) else None,
-            "encoder_link": h.encoder.link.stats.as_dict(),
-            "decoder": h.encoder.pipeline.decoder.stats.as_dict(),
-            "detector": h.encoder.pipeline.detector.name,
-            "detector_status": getattr(h.encoder.pipeline.detector, "status", {"autopilot": "not used"}),
-            "motor_identification": None if h.encoder.identified is None else h.encoder.identified.as_dict(),
-            "esc": h.bridge.esc.as_dict(),
-            "esc_outputs": {"protocol": h.bridge.esc_outputs.protocol, "why": h.bridge.esc_outputs_reason},
-            "detections": len(h.encoder.stats.events),
-            "latency": {"last_stages_ms": last, "detected_to_handed": h.latency_summary()},
-            "command_failures": h.commander.failures,
-            "hands_off": h.commander.hands_off,
-            "store": h.records.as_dict(),
-        }
-
-    def health(self) -> dict[str, Any]:
-        """ok, and per check whether it is and why not: encoder link, MAVLink link, store, detector."""
-        h = self.hil
-        link = h.encoder.link.stats
-        age = h.bridge.telemetry_age_s()
-        silence = h.encoder.silence_s()
-        if not link.connected:
-            encoder_link = {"ok": False, "detail": "not connected"}
-        elif h.encoder.stalled_since_s is not None and silence is not None:
-            encoder_link = {"ok": False, "detail": f"no encoder frames for {silence * 1e3:.0f} ms ({link.url})"}
-        else:
-            encoder_link = {"ok": True, "detail": link.url}
-        checks: dict[str, dict[str, Any]] = {
-            "encoder_link": encoder_link,
-            "mavlink": {
-                "ok": age < MAVLINK_STALE_S,
-                "detail": f"telemetry {age:.2f} s old" if age != math.inf else "no telemetry yet",
-            },
-        }
-        rec = h.records
-        raw = h.encoder.link.raw_log
-        try:
-            h.store.db.execute("SELECT 1").fetchone()
-            checks["store"] = {"ok": True, "detail": str(h.store.path)}
-        except Exception as exc:  # a closed or broken database is what this check is for
-            checks["store"] = {"ok": False, "detail": f"{type(exc).__name__}: {exc}"}
-        if rec.failing is not None:
-            checks["store"] = {
-                "ok": False,
-                "detail": f"cannot be written ({rec.failing}): {rec.pending} records kept in memory",
-            }
-        if raw is not None and raw.failing is not None:
-            checks["raw_log"] = {
-                "ok": False,
-                "detail": f"cannot be written ({raw.failing}): {raw.chunks_lost} chunks missing",
-            }
-        if h.supervisor.deaths:
-            d = h.supervisor.deaths[-1]
-            checks["tasks"] = {"ok": False, "detail": f"{len(h.supervisor.deaths)} died; last {d.name}: {d.error!r}"}
-        last_t = h.encoder.pipeline.speed.last_t_s
-        checks["detector"] = {
-            "ok": last_t is not None,
-            "detail": f"{h.encoder.pipeline.detector.name}, fed up to board time {last_t:.3f} s"
-            if last_t is not None
-            else "no speeds yet",
-        }
-        return {"ok": all(c["ok"] for c in checks.values()), "checks": checks}
-
-    def events(self, since_id: int, limit: int) -> list[dict[str, Any]]:
-        return self.hil.store.events(self.hil.flight, since_id, limit)
-
-    def collision_map(self) -> list[dict[str, Any]]:
-        return [ob.as_dict() for ob in self.hil.planner.collision_map.obstacles]
-
-    def detector_config(self) -> dict[str, Any]:
-        det = self.hil.encoder.pipeline.detector
-        return {"detector": det.name, **det.config()}
-
-    def set_detector_config(self, values: dict[str, float]) -> dict[str, Any]:
-        self.hil.encoder.pipeline.detector.reconfigure(**values)
-        return self.detector_config()
-
-    def set_mission(self, waypoints_enu: list[list[float]]) -> None:
-        try:
-            self.hil.sequencer.replace_steps([Goto((w[0], w[1], w[2])) for w in waypoints_enu])
-        except RuntimeError as exc:
-            raise CommandRefused(str(exc)) from None
-
-    def mission_progress(self) -> dict[str, Any]:
-        return self.hil.mission_progress()
-
-    async def command(self, name: str, args: dict[str, Any] | None = None) -> str | None:
-        """An operator's command; ``args`` carries takeoff's ``altitude_m`` and goto's ``position_enu``
-        (validated by the API). Refused before it is sent when ``core.operator`` says it cannot go now
-        (with what to send first); anything that takes the vehicle over stops the mission first.
-        Returns what the command did beyond its name (a paused mission), for the operator."""
-        h = self.hil
-        args = args or {}
-        view = h.operator_view()
-        if (why := refusal(name, view)) is not None:
-            raise CommandRefused(why)
-        paused = h.sequencer.flying and name in ("hold", "land", "rtl", "kill")
-        if name == "start":
-            resumes = None if view.on_ground else h.sequencer.resumes_at()
-            h.start_mission()
-            return f"mission resumed at step {resumes}" if resumes else "mission started at step 1"
-        elif name == "abort":
-            await h.abort("REST abort")
-            return "mission aborted: the vehicle holds; start flies it again from the step it stopped in"
-        elif name == "takeoff":
-            await h.commander.run(Command("takeoff", float(args.get("altitude_m") or 1.0)))
-        elif name == "goto":
-            if h.sequencer.flying:
-                out = h.sequencer.abort("REST goto")
-                log.warning("%s", out.notices[0])
-                await asyncio.gather(h._mission_task, return_exceptions=True)  # type: ignore[arg-type]
-            x, y, z = (float(v) for v in args["position_enu"])
-            h.sequencer.replace_steps([Goto((x, y, z))])
-            h.start_mission(preflight_first=False)
-        elif name in ("arm", "disarm", "land", "hold", "rtl", "kill"):
-            if name not in ("arm", "disarm") and h.sequencer.flying:
-                h.sequencer.abort(f"REST {name}")
-            if name == "kill":
-                log.critical("KILL from the operator: motors off")
-            try:
-                await h.commander.run(Command(name))
-            finally:
-                if name == "kill":
-                    h.incident("operator", "kill", "motors off on the operator's command")
-            at = h.sequencer.resumes_at()
-            if paused and at is not None:
-                if name == "hold":
-                    return f"mission paused at step {at}: start resumes it there"
-                return (
-                    f"mission stopped at step {at} ({name}): a start in the air resumes it there, on the ground step 1"
-                )
-        return None
-
-
-def _embedded_server_class():  # type: ignore[no-untyped-def]
-    import contextlib
-
-    import uvicorn
-
-    class _EmbeddedServer(uvicorn.Server):
-        """uvicorn inside our service: the service owns SIGINT/SIGTERM and stops the server itself. (A
-        plain Server takes the signals over, and re-raises them when it ends, so one Ctrl-C reached
-        our handler twice and forced an exit before the store was flushed.)"""
-
-        @contextlib.contextmanager
-        def capture_signals(self):  # type: ignore[no-untyped-def,override]
-            yield
-
-    return _EmbeddedServer
-
-
-def embedded_server(config):  # type: ignore[no-untyped-def]
-    return _embedded_server_class()(config)
-
-
-#: How long the REST server may take from its socket to serving (then the start fails, with the reason).
-API_START_TIMEOUT_S = 10.0
-
-
-#: the REST socket's listen backlog (uvicorn's default)
-API_BACKLOG = 2048
-
-
-def bind_api(cfg: Config) -> socket.socket:
-    """The REST API's listening socket, bound as uvicorn binds (SO_REUSEADDR: a closed connection's
-    TIME-WAIT after a restart is no reason to refuse). Bound before anything else opens, so a port
-    that another program really holds ends the command before the vehicle is touched."""
-    try:
-        family, kind, proto, _, address = socket.getaddrinfo(cfg.api_host, cfg.api_port, type=socket.SOCK_STREAM)[0]
-    except socket.gaierror as exc:
-        raise ConfigError(f"api_host {cfg.api_host!r} is not an address of this machine ({exc.strerror})") from None
-    sock = socket.socket(family, kind, proto)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    try:
-        sock.bind(address)
-        # Listening at once claims the port: two services bound but not yet listening could otherwise
-        # both pass here, and the later one's server would end without a word of why.
-        sock.listen(API_BACKLOG)
-    except OSError as exc:
-        sock.close()
-        raise UnavailableError(
-            f"the REST API cannot listen on {cfg.api_host}:{cfg.api_port}: {exc.strerror} — another program "
-            f"listens there (`ss -ltnp 'sport = :{cfg.api_port}'` names it): stop it, or pass --api-port"
-        ) from None
-    sock.set_inheritable(True)
-    return sock
-
-
-@dataclass
-class ServedApi:
-    """What ``serve_api`` started, for ``stop_api``."""
-
-    server: Any
-    task: asyncio.Task[None]
-    token_file: TokenFile | None
-
-
-async def serve_api(hil: HILService, sock: socket.socket, geofence=None) -> ServedApi:  # type: ignore[no-untyped-def]
-    """Serve the REST API on ``sock`` (from ``bind_api``) inside this loop; the token file is written
-    once it serves, so no file names a token that nothing answers to."""
-    import uvicorn
-
-    from groundstation.io.api import create_app, make_token
-
-    cfg = hil.cfg
-    token = cfg.token or make_token()
-    protect_reads = cfg.api_host not in ("127.0.0.1", "localhost", "::1")
-    if protect_reads:
-        log.warning("REST API bound to %s: reads need the token too", cfg.api_host)
-    fence = geofence or hil.planner.geofence
-    app = create_app(ServiceAdapter(hil), token, fence, protect_reads, Config.endpoints(cfg.api_cors_origins))
-    server = embedded_server(uvicorn.Config(app, host=cfg.api_host, port=cfg.api_port, log_level="warning"))
-    task = asyncio.get_running_loop().create_task(server.serve(sockets=[sock]))
-    deadline = time.monotonic() + API_START_TIMEOUT_S
-    while not server.started:
-        if task.done() or time.monotonic() > deadline:
-            server.should_exit = True
-            reason = "it ended" if task.done() else f"not serving after {API_START_TIMEOUT_S:.0f} s"
-            try:
-                await asyncio.wait_for(task, 2.0)
-            except Exception as exc:  # uvicorn's own failure: the reason below, the detail in the log
-                log.warning("the REST server ended with %r", exc)
-            raise UnavailableError(f"the REST API on {cfg.api_host}:{cfg.api_port} did not start ({reason})")
-        await asyncio.sleep(0.01)
-    url = f"http://{cfg.api_host}:{cfg.api_port}"
-    token_file = None
-    if not cfg.token:  # never in the log: in a file only this user can read, where `command` looks for it
-        token_file = TokenFile(cfg.token_file(), token, cfg.api_port, url)
-        token_file.claim()
-    log.info("REST API on %s (docs at /docs)", url)
-    return ServedApi(server, task, token_file)
-
-
-async def stop_api(api: ServedApi | None) -> None:
-    """Stop what ``serve_api`` started (nothing if it did not start)."""
-    if api is None:
-        return
-    api.server.should_exit = True
-    try:
-        await api.task
-    finally:
-        if api.token_file is not None:
-            api.token_file.release()
-
-
-def open_bus(cfg: Config) -> Bus | NullBus:
-    """The Zenoh session for this service, or the null bus (logged) when it is off or cannot open."""
-    from groundstation.core.errors import UnavailableError
-    from groundstation.io.bus import BusConfig
-
-    if not cfg.bus:
-        return NullBus(cfg.vehicle_id)
-    bc = BusConfig(
-        listen=Config.endpoints(cfg.zenoh_listen),
-        connect=Config.endpoints(cfg.zenoh_connect),
-        protect_vehicle=cfg.vehicle_id if cfg.zenoh_protect else "",
-        base_file=cfg.zenoh_config,
-    )
-    try:
-        bus = Bus(cfg.vehicle_id, bc)
-    except UnavailableError as exc:
-        log.error("%s; running without the bus", exc)
-        return NullBus(cfg.vehicle_id)
-    log.info("Zenoh bus: tombo/%s/** (listen %s, connect %s)", cfg.vehicle_id, bc.listen, bc.connect)
-    return bus
-
-
-#: How long the view process may take to start and subscribe before the flight goes on without waiting.
-VIEW_START_TIMEOUT_S = 20.0
-#: Scheduling priority of the view process (the service's is 0; 19 is the lowest).
-VIEW_NICE = 10
-
-
-class ViewedBus:
-    """The service's bus with the Rerun view in a process of its own (``tombo-gs view``), subscribed to
-    this service's keys: the view's Rerun calls cost the reaction path nothing. Close stops the view,
-    which flushes its recording."""
-
-    def __init__(self, bus: Bus, proc: Any, log_path: Path) -> None:
-        self.bus = bus
-        self.proc = proc
-        self.log_path = log_path
-        self.vehicle_id = bus.vehicle_id
-
-    @property
-    def sent(self) -> int:
-        return int(self.bus.sent)
-
-    def publish(self, topic: str, body: dict[str, Any]) -> None:
-        self.bus.publish(topic, body)
-
-    def serve_status(self, status: Callable[[], dict[str, Any]]) -> None:
-        self.bus.serve_status(status)
-
-    def close(self) -> None:
-        import signal
-        import subprocess
-
-        self.bus.close()
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout=30.0)
-            except subprocess.TimeoutExpired:
-                log.error("the view process did not stop in 30 s; killed (its recording may be cut short)")
-                self.proc.kill()
-        if self.proc.returncode not in (0, None, 130, -signal.SIGINT):  # not the end our SIGINT asked for
-            log.error("the view process ended with %s: see %s", self.proc.returncode, self.log_path)
-
-
-def _start_view_process(cfg: Config, bus: Bus, rrd_path: Path | None) -> ViewedBus | None:
-    """``tombo-gs view`` on this service's listen endpoint, once it has subscribed; None if it cannot."""
-    import subprocess
-    import sys
-
-    listen = Config.endpoints(cfg.zenoh_listen)
-    if not listen:
-        return None
-    log_path = (rrd_path.parent if rrd_path is not None else Path(cfg.data_dir)) / "view.log"
-    log_path.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [
-        sys.executable, "-m", "groundstation.cli", "view", "--viewer", cfg.viewer, "--vehicle", cfg.vehicle_id,
-        "--zenoh-connect", listen[0].replace("0.0.0.0", "127.0.0.1"), "--log-level", "INFO",
-    ]  # fmt: skip
-    if rrd_path is not None:
-        cmd += ["--save", str(rrd_path)]
-    with log_path.open("wb") as out:
-        # An observer: below the service's priority, so drawing never takes a core the reactions need.
-        # Its own session: a terminal's Ctrl-C reaches the service alone, which stops the view itself
-        # (SIGINT, then its recording is flushed) instead of both racing to end it.
-        proc = subprocess.Popen(
-            cmd,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            preexec_fn=lambda: os.nice(VIEW_NICE),
-            start_new_session=True,
-        )
-    deadline = time.monotonic() + VIEW_START_TIMEOUT_S
-    while time.monotonic() < deadline and proc.poll() is None:
-        if b"viewing tombo/" in log_path.read_bytes():
-            return ViewedBus(bus, proc, log_path)
-        time.sleep(0.05)
-    log.error("the view process did not start (see %s): drawing in this process instead", log_path)
-    if proc.poll() is None:
-        proc.kill()
-    return None
-
-
-def open_bus_with_view(cfg: Config, rrd_path: Path | None) -> Bus | NullBus | RecordingBus | ViewedBus:
-    """The bus, with the Rerun view attached when ``cfg.viewer`` asks for one (rrd: written to
-    ``rrd_path``). With the bus on, the view is a process of its own subscribed to it; without, it
-    draws in this process. A view that cannot start is logged and the flight goes on without it."""
-    from groundstation.io.viewer import FlightView, RecordingBus, open_recording
-
-    bus = open_bus(cfg)
-    if cfg.viewer == "none":
-        return bus
-    if cfg.viewer == "native" and not has_display():
-        log.warning(
-            "no display here (DISPLAY and WAYLAND_DISPLAY unset): the web viewer instead of the native one "
-            "(--viewer web serves it on port 9090; --viewer rrd records a file)"
-        )
-        cfg = cfg.replace(viewer="web")
-    if isinstance(bus, Bus):
-        viewed = _start_view_process(cfg, bus, rrd_path)
-        if viewed is not None:
-            if cfg.viewer == "rrd":
-                log.info("Rerun recording: %s (open it with: rerun %s)", rrd_path, rrd_path)
-            return viewed
-    try:
-        rec = open_recording(cfg.viewer, rrd_path)
-    except Exception as exc:  # a viewer binary or port problem must not stop a flight
-        log.error("Rerun view (%s) not started: %s", cfg.viewer, exc)
-        return bus
-    if cfg.viewer == "rrd":
-        log.info("Rerun recording: %s (open it with: rerun %s)", rrd_path, rrd_path)
-    return RecordingBus(bus, FlightView(rec))
+            self.service.incident("encoder", event.kind, event.detail)

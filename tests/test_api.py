@@ -17,10 +17,11 @@ from emulators.px4 import PX4Emulator
 from groundstation.config import Config
 from groundstation.core.mission import Command
 from groundstation.core.reactions import Geofence, ReactionPlanner
-from groundstation.flight import HILService, ServiceAdapter
+from groundstation.flight import FlightService
 from groundstation.io.api import create_app
 from groundstation.io.autopilot import AutopilotBridge
 from groundstation.io.store import Store
+from groundstation.rest import ServiceAdapter
 
 TOKEN = "test-token-123"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -45,7 +46,7 @@ async def served(
     **settings: object,
 ):  # type: ignore[no-untyped-def]
     """The PX4 emulator (UDP), an encoder board (pty), the flight service and its REST API through
-    uvicorn. ``run_service``: the whole service (``HILService.run``, flying ``mission``) instead of its
+    uvicorn. ``run_service``: the whole service (``FlightService.run``, flying ``mission``) instead of its
     encoder path alone. ``board_faults``: the board's fault plan; ``settings``: Config fields."""
     mav_port = free_port(socket.SOCK_DGRAM)
     emu = PX4Emulator(target_port=mav_port, speed=speed).start()
@@ -58,7 +59,7 @@ async def served(
     bridge = AutopilotBridge(f"udpin://0.0.0.0:{mav_port}")
     await bridge.connect()
     cfg = Config(serial=board.path, detector=detector).replace(**settings)
-    hil = HILService(cfg, bridge, ReactionPlanner(), store, mission)
+    hil = FlightService(cfg, bridge, ReactionPlanner(), store, mission)
     stop = asyncio.Event()
     runner = asyncio.create_task(hil.run(stop, exit_after_mission=False) if run_service else hil.encoder.run(stop))
     fence = Geofence(lower=(-3, -3, 0), upper=(3, 3, 2.5))

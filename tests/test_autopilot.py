@@ -14,7 +14,7 @@ from groundstation.config import Config
 from groundstation.core.errors import LinkTimeoutError
 from groundstation.core.mission import Hover, Land, Takeoff
 from groundstation.core.reactions import ReactionPlanner
-from groundstation.flight import HILService
+from groundstation.flight import FlightService
 from groundstation.io.autopilot import AutopilotBridge
 from groundstation.io.store import Store
 from tests.mavclient import free_udp_port
@@ -41,7 +41,7 @@ async def test_a_service_restarted_in_flight_sees_the_vehicle_airborne_and_skips
         tel = bridge.telemetry
         assert tel.updated_s > 0.0 and tel.landed == "IN_AIR", tel
         assert tel.position_enu[2] == pytest.approx(1.0, abs=0.1)
-        hil = HILService(
+        hil = FlightService(
             Config(serial="socket://127.0.0.1:9"), bridge, ReactionPlanner(), store, [Takeoff(1.0), Hover(5.0), Land()]
         )
         out = hil.sequencer.start(hil.view())

@@ -339,7 +339,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
             for vehicle, one in enumerate(summaries, start=1):
                 print(one.render().replace("=== tombo-gs sim summary:", f"=== tombo{vehicle}:", 1))
             return 1 if args.check and not all(one.ok for one in summaries) else 0
-        from groundstation.flight import open_bus
+        from groundstation.publishing import open_bus
 
         bus = open_bus(cfg)
         try:

@@ -36,7 +36,7 @@ log = logging.getLogger("tombo.api")
 
 
 class Controlled(Protocol):
-    """What the API needs from the running service (HILService satisfies it through ServiceAdapter)."""
+    """What the API needs from the running service (FlightService satisfies it through ServiceAdapter)."""
 
     def status(self) -> dict[str, Any]: ...
 

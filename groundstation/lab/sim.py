@@ -254,7 +254,7 @@ async def run_fleet_sim(cfg: Config, opts: SimOptions, vehicles: int, *, quiet: 
     """``vehicles`` emulated boards and encoder services side by side (ids tombo1..N, each with its own
     board seed), all publishing on the bus under their own keys: the first service's Zenoh peer listens
     where ``cfg`` says, the others connect to it, as a fleet's ground stations would to a router."""
-    from groundstation.flight import open_bus
+    from groundstation.publishing import open_bus
 
     joined = ",".join(Config.endpoints(cfg.zenoh_listen))
     configs = [cfg.replace(vehicle_id=f"tombo{i + 1}") for i in range(vehicles)]
@@ -296,7 +296,7 @@ async def run_flight_sim(
         sim = BoardSim(FlightAngles(flight, MissionRunner(sc)), rate_hz=sc.rate_hz, ppr=sc.ppr, seed=sc.seed)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    from groundstation.flight import open_bus
+    from groundstation.publishing import open_bus
 
     bus = open_bus(cfg)
     try:

@@ -177,7 +177,7 @@ def run_link_bench(
             if server is not None and client is not None:
                 out_, _ = await loop.run_in_executor(None, client.communicate)
                 api_requests = int(out_.strip() or 0)
-                from groundstation.flight import stop_api
+                from groundstation.rest import stop_api
 
                 await stop_api(server)
             return used
@@ -224,7 +224,7 @@ async def _start_api(service: EncoderService, duration_s: float):  # type: ignor
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     app = create_app(EncoderStatus(service), "bench-token")  # type: ignore[arg-type]
-    from groundstation.flight import embedded_server
+    from groundstation.rest import embedded_server
 
     server = embedded_server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
     task = asyncio.get_running_loop().create_task(server.serve())
