@@ -26,7 +26,7 @@ venv: $(STAMP)
 # The emulator's compiled kernels (numba), compiled once per machine into their cache before anything
 # starts an emulator on a deadline; ~10 s the first time, ~1 s after.
 kernels: $(STAMP)
-	$(PY) -m emulators.physics.kernels
+	$(PY) -m emulators.physics.warmup
 
 firmware:
 	$(MAKE) -C $(HOST) all

@@ -42,8 +42,9 @@ from emulators.mavlink_esc import (
     EscStatus,
 )
 from emulators.physics.flight import Flight, Setpoint
-from emulators.physics.kernels import compile_all, expm_so3
+from emulators.physics.kernels import expm_so3
 from emulators.physics.params import VehicleConfig
+from emulators.physics.warmup import compile_all
 from groundstation.core.esc import ESC_PARAMS, EscOutputs
 from groundstation.core.esc import choose as choose_esc
 from groundstation.core.frames import euler_from_rot, quat_from_rot, rot_from_quat

@@ -626,37 +626,3 @@ def bar_contacts(  # type: ignore[no-untyped-def]
         torque_ned[2] += lx * f[1] - ly * f[0]
         rows[el, H_ON], rows[el, H_FX], rows[el, H_FY], rows[el, H_FZ] = 1.0, -f[0], -f[1], -f[2]
         rows[el, H_ALONG] = s_bar * length
-
-
-def compile_all() -> float:
-    """Compile (or load from the cache) every kernel by flying a few steps of each vehicle kind; seconds."""
-    import time
-
-    from emulators.physics.flight import Flight, Setpoint, circle_reference
-    from emulators.physics.params import VehicleConfig
-
-    t0 = time.perf_counter()
-    for cfg in (VehicleConfig(), VehicleConfig(rotor_model="bldc")):
-        f = Flight(cfg)
-        f.arm()
-        f.setpoint = Setpoint(p=np.array([0.0, 0.0, -1.0]))
-        f.step()
-        f.setpoint = Setpoint(reference=circle_reference(0.0, 1.0, 1.0, 1.0))
-        f.step()
-        f.setpoint = Setpoint(attitude=np.eye(3), thrust_n=10.0)
-        f.step()
-    # The propeller's fine steps run only through an impact: load them now, not at the first strike (in a
-    # HIL session that was a 0.5 s stall of the simulation clock at the worst moment).
-    pp = np.ones(PROP_PARAMS_LEN)
-    full_rk4(pp, np.zeros(7), 1e-5, 1.0, 0.0, np.zeros((2, CONTACT_ROW_LEN)))
-    # The world's queries and a swinging bar: one through the vehicle's centre, a rotor and the airframe.
-    from emulators.physics.world import Bar, World
-
-    f = Flight(VehicleConfig(rotor_model="bldc"), world=World(bars=[Bar(pivot=np.array([0.0, 0.1, -2.0]))]))
-    f.state.p[2] = -1.0
-    f.step()
-    return time.perf_counter() - t0
-
-
-if __name__ == "__main__":  # `make test` and `make sim` run this first, so that no emulator compiles mid-test
-    print(f"emulator kernels ready ({compile_all():.1f} s)")

@@ -102,7 +102,7 @@ class SpeedResult:
 def warm_up() -> float:
     """Load (or, on a machine's first run, compile) the emulator's compiled kernels outside the timing:
     a process pays it once, and it is not what a flight costs per second. Returns the seconds it took."""
-    from emulators.physics.kernels import compile_all
+    from emulators.physics.warmup import compile_all
 
     return compile_all()
 
