@@ -1,28 +1,11 @@
-"""A MAVLink 2 endpoint over UDP that behaves like PX4 to MAVSDK, MAVProxy and QGroundControl.
-
-It flies ``emulators.physics.flight.Flight`` (real physics, the chapter-3 controller)
-and speaks the parts of PX4's MAVLink interface that ground stations rely on:
-HEARTBEAT with PX4 custom modes, SYS_STATUS health bits, EXTENDED_SYS_STATE,
-positions, attitude, battery, motor outputs and ESC telemetry (PX4's
-onboard-link streams), AUTOPILOT_VERSION, the parameter protocol,
-COMMAND_LONG/INT with ACKs, message intervals and requests, and offboard
-control with PX4's rules (a setpoint stream before the switch; Hold when it
-stops for COM_OF_LOSS_T).
-
-Like PX4 SITL it sends to 127.0.0.1:14540 and answers wherever peers write
-from. The core (``PX4Core``) is pure: messages and a simulated clock in,
-messages out; ``PX4Emulator`` owns the socket and the real-time pacing.
-"""
+"""The emulated PX4, pure: MAVLink messages and a simulated clock in, messages out; it flies the physics and
+answers as PX4 does."""
 
 from __future__ import annotations
 
-import collections
 import logging
 import math
 import os
-import socket
-import struct
-import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -43,48 +26,14 @@ from emulators.mavlink_esc import (
 )
 from emulators.physics.flight import Flight, Setpoint
 from emulators.physics.kernels import expm_so3
-from emulators.physics.params import VehicleConfig
-from emulators.physics.warmup import compile_all
+from emulators.px4.modes import custom_mode, mode_from_custom
+from emulators.px4.params import Param, nan_to, param_from_wire, param_to_wire, px4_params
 from groundstation.core.esc import ESC_PARAMS, EscOutputs
 from groundstation.core.esc import choose as choose_esc
 from groundstation.core.frames import euler_from_rot, quat_from_rot, rot_from_quat
-from groundstation.core.preflight import PARAMS as PREFLIGHT_PARAMS
 from groundstation.core.preflight import offboard_loss_action
 
 log = logging.getLogger("tombo.emulator.px4")
-
-# PX4 custom mode: main mode in bits 16-23, sub mode in bits 24-31 (px4_custom_mode.h).
-MAIN_ALTCTL = 2
-MAIN_POSCTL = 3
-MAIN_AUTO = 4
-MAIN_OFFBOARD = 6
-SUB_AUTO_READY = 1
-SUB_AUTO_TAKEOFF = 2
-SUB_AUTO_LOITER = 3
-SUB_AUTO_RTL = 5
-SUB_AUTO_LAND = 6
-
-MODES: dict[str, tuple[int, int]] = {
-    "ALTCTL": (MAIN_ALTCTL, 0),
-    "POSCTL": (MAIN_POSCTL, 0),
-    "HOLD": (MAIN_AUTO, SUB_AUTO_LOITER),
-    "TAKEOFF": (MAIN_AUTO, SUB_AUTO_TAKEOFF),
-    "LAND": (MAIN_AUTO, SUB_AUTO_LAND),
-    "RTL": (MAIN_AUTO, SUB_AUTO_RTL),
-    "OFFBOARD": (MAIN_OFFBOARD, 0),
-}
-MODE_BY_CUSTOM = {v: k for k, v in MODES.items()}
-
-
-def custom_mode(name: str) -> int:
-    main, sub = MODES[name]
-    return (main << 16) | (sub << 24)
-
-
-def _mode_from_custom(main: int, sub: int) -> str | None:
-    if main == MAIN_AUTO and sub == SUB_AUTO_READY:
-        return "HOLD"
-    return MODE_BY_CUSTOM.get((main, sub)) or MODE_BY_CUSTOM.get((main, 0))
 
 
 # Sensors that MAVSDK's health and PX4's pre-flight checks look at, all present, enabled and healthy.
@@ -104,91 +53,6 @@ SENSORS = (
     | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
     | mavlink.MAV_SYS_STATUS_PREARM_CHECK
 )
-
-
-@dataclass
-class Param:
-    value: float
-    kind: int  # MAV_PARAM_TYPE_REAL32 or _INT32
-
-
-#: PX4's own defaults (v1.14+ parameter reference: commander, navigator/RTL, multicopter position
-#: control) for every parameter the emulation serves: what a freshly flashed Pixhawk answers. Those the
-#: station's preflight judges come from its table (``core.preflight.PARAMS``), one place for the fact.
-PX4_DEFAULTS: dict[str, tuple[float, bool]] = {  # name: (value, is INT32)
-    **{name: (default, is_int) for name, (is_int, default) in PREFLIGHT_PARAMS.items()},
-    "COM_DISARM_LAND": (2.0, False),
-    "COM_DISARM_PRFLT": (10.0, False),
-    "COM_DL_LOSS_T": (10, True),
-    # battery failsafe (PX4 v1.14+: battery_status / commander): warn at low, act per COM_LOW_BAT_ACT
-    "BAT_LOW_THR": (0.15, False),
-    "BAT_CRIT_THR": (0.07, False),
-    "BAT_EMERGEN_THR": (0.05, False),
-    "COM_LOW_BAT_ACT": (0, True),
-    "MAV_SYS_ID": (1, True),
-    "MIS_TAKEOFF_ALT": (2.5, False),
-    "MPC_LAND_SPEED": (0.7, False),
-    "MPC_Z_VEL_MAX_DN": (1.5, False),
-    "MPC_Z_VEL_MAX_UP": (3.0, False),
-    "NAV_ACC_RAD": (10.0, False),
-    "SYS_AUTOSTART": (4001, True),
-    "TOMBO_L1_EN": (1, True),  # ours: the chapter-3 L1 augmentation on/off
-    # the ESC outputs (PX4's DShot driver and the PWM outputs' ranges): DShot600 unless --esc pwm
-    "DSHOT_CONFIG": (600, True),
-    **{f"PWM_MAIN_{k}{n}": (v, True) for n in range(1, 5) for k, v in (("MIN", 1000), ("MAX", 2000), ("DIS", 900))},
-}
-#: The Tombo arena airframe, as a lab sets it once with `tombo-gs preflight --fix` (README, "Beside a
-#: real drone"), and what `tombo-gs emulate drone` serves unless told --px4-defaults: Hold when the
-#: station goes silent, no stick input, and the speeds the chapter-3/5 arena flights use.
-TOMBO_ARENA: dict[str, float] = {
-    "COM_OBL_RC_ACT": 5,
-    "COM_RC_IN_MODE": 4,
-    "MPC_XY_VEL_MAX": 2.0,
-    "MPC_Z_VEL_MAX_DN": 1.0,
-    "MPC_Z_VEL_MAX_UP": 1.0,
-    "NAV_ACC_RAD": 0.3,
-    "RTL_RETURN_ALT": 1.0,
-}
-
-
-def px4_params(airframe: dict[str, float] | None = None) -> dict[str, Param]:
-    f, i = mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32
-    values = {name: v for name, (v, _) in PX4_DEFAULTS.items()} | (TOMBO_ARENA if airframe is None else airframe)
-    return {name: Param(values[name], i if is_int else f) for name, (_, is_int) in PX4_DEFAULTS.items()}
-
-
-def set_params(params: dict[str, Param], assignments: list[str]) -> None:
-    """``NAME=VALUE`` assignments (``emulate drone --param``); an unknown name or a bad value is a
-    ValueError that lists what there is."""
-    for item in assignments:
-        name, sep, text = item.partition("=")
-        name = name.strip().upper()
-        if not sep or name not in params:
-            raise ValueError(f"--param {item!r}: expected NAME=VALUE with NAME one of {', '.join(sorted(params))}")
-        try:
-            value = float(text)
-        except ValueError:
-            raise ValueError(f"--param {item!r}: {text!r} is not a number") from None
-        if not math.isfinite(value):
-            raise ValueError(f"--param {item!r}: the value must be finite")
-        params[name].value = float(int(value)) if params[name].kind == mavlink.MAV_PARAM_TYPE_INT32 else value
-
-
-def _to_wire(p: Param) -> float:
-    """INT32 parameters travel bit-packed in the float field (PX4's and MAVSDK's convention)."""
-    if p.kind == mavlink.MAV_PARAM_TYPE_INT32:
-        return struct.unpack("<f", struct.pack("<i", int(p.value)))[0]
-    return float(p.value)
-
-
-def _from_wire(value: float, kind: int) -> float:
-    if kind == mavlink.MAV_PARAM_TYPE_INT32:
-        return float(struct.unpack("<i", struct.pack("<f", value))[0])
-    return float(value)
-
-
-def _nan_to(value: float, default: float) -> float:
-    return default if value is None or math.isnan(value) else float(value)
 
 
 @dataclass
@@ -214,8 +78,14 @@ class OffboardTarget:
 
 
 HOME_LAT = 47.397742  # PX4 SITL's default home (Zurich)
+
+
 HOME_LON = 8.545594
+
+
 HOME_ALT_M = 488.0
+
+
 EARTH_R = 6_378_137.0
 
 
@@ -494,14 +364,14 @@ class PX4Core:
     def param_value(self, name: str) -> Any:
         names = sorted(self.params)
         p = self.params[name]
-        return self.mav.param_value_encode(name.encode(), _to_wire(p), p.kind, len(names), names.index(name))
+        return self.mav.param_value_encode(name.encode(), param_to_wire(p), p.kind, len(names), names.index(name))
 
     def _hash_check(self) -> Any:
         crc = 0
         for name in sorted(self.params):
             crc = (crc * 31 + hash((name, self.params[name].value))) & 0x7FFFFFFF
         return self.mav.param_value_encode(
-            b"_HASH_CHECK", _to_wire(Param(crc, mavlink.MAV_PARAM_TYPE_INT32)), mavlink.MAV_PARAM_TYPE_INT32,
+            b"_HASH_CHECK", param_to_wire(Param(crc, mavlink.MAV_PARAM_TYPE_INT32)), mavlink.MAV_PARAM_TYPE_INT32,
             len(self.params), 65535,
         )  # fmt: skip
 
@@ -538,7 +408,7 @@ class PX4Core:
             name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id.decode()
             if name in self.params:
                 p = self.params[name]
-                p.value = _from_wire(msg.param_value, p.kind)
+                p.value = param_from_wire(msg.param_value, p.kind)
                 self._param_changed(name)
                 self.outbox.append(self.param_value(name))
         elif kind == "SET_MODE":
@@ -576,12 +446,12 @@ class PX4Core:
     def _command(self, msg: Any, kind: str) -> None:
         cmd = msg.command
         self.commands_rx.append(
-            (time.monotonic(), int(cmd), float(_nan_to(msg.param2, 0.0)), float(_nan_to(msg.param3, 0.0)))
+            (time.monotonic(), int(cmd), float(nan_to(msg.param2, 0.0)), float(nan_to(msg.param3, 0.0)))
         )
         log.debug("command %s %s", cmd, msg)
         p = [msg.param1, msg.param2, msg.param3, msg.param4]
         p7 = msg.param7 if kind == "COMMAND_LONG" else msg.z
-        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and _nan_to(p[0], 0.0) >= 0.5:
+        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and nan_to(p[0], 0.0) >= 0.5:
             self.arm_requests.append(time.monotonic())  # refused or not
         accepted = mavlink.MAV_RESULT_ACCEPTED
         left = self.deny_commands.get(int(cmd), 0)
@@ -591,8 +461,8 @@ class PX4Core:
             self._ack(cmd, mavlink.MAV_RESULT_DENIED)
             return
         if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            arm = _nan_to(p[0], 0.0) >= 0.5
-            force = int(_nan_to(p[1], 0.0)) == 21196
+            arm = nan_to(p[0], 0.0) >= 0.5
+            force = int(nan_to(p[1], 0.0)) == 21196
             if arm:
                 if self.mode not in ("HOLD", "POSCTL", "OFFBOARD", "TAKEOFF") or (
                     not self.flight.state.on_ground and not force
@@ -616,7 +486,7 @@ class PX4Core:
             if not self.armed:
                 self._ack(cmd, mavlink.MAV_RESULT_DENIED)
                 return
-            alt = _nan_to(p7, self.params["MIS_TAKEOFF_ALT"].value)
+            alt = nan_to(p7, self.params["MIS_TAKEOFF_ALT"].value)
             if kind == "COMMAND_LONG" and not math.isnan(p7 if p7 is not None else math.nan):
                 alt = alt - HOME_ALT_M if alt > HOME_ALT_M * 0.5 else alt  # AMSL from a GCS, relative from scripts
             self._ack(cmd, accepted)
@@ -634,14 +504,14 @@ class PX4Core:
             self._ack(cmd, accepted)
             self._hold()
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
-            base = int(_nan_to(p[0], 0))
+            base = int(nan_to(p[0], 0))
             if not base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 self._ack(cmd, mavlink.MAV_RESULT_UNSUPPORTED)
                 return
-            main, sub = int(_nan_to(p[1], 0)), int(_nan_to(p[2], 0))
+            main, sub = int(nan_to(p[1], 0)), int(nan_to(p[2], 0))
             self._set_mode_custom((main << 16) | (sub << 24), cmd, ack=True)
         elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            msg_id, interval = int(_nan_to(p[0], 0)), _nan_to(p[1], 0.0)
+            msg_id, interval = int(nan_to(p[0], 0)), nan_to(p[1], 0.0)
             stream = self.streams.get(msg_id)
             if stream is None:
                 if self.message(msg_id) is None:
@@ -657,7 +527,7 @@ class PX4Core:
             msg_id = (
                 mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
                 if cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES
-                else int(_nan_to(p[0], 0))
+                else int(nan_to(p[0], 0))
             )
             reply = self.message(msg_id)
             self._ack(cmd, accepted if reply is not None else mavlink.MAV_RESULT_UNSUPPORTED)
@@ -673,7 +543,7 @@ class PX4Core:
 
     def _set_mode_custom(self, custom: int, cmd: int, ack: bool) -> None:
         main, sub = (custom >> 16) & 0xFF, (custom >> 24) & 0xFF
-        name = _mode_from_custom(main, sub)
+        name = mode_from_custom(main, sub)
         result = mavlink.MAV_RESULT_ACCEPTED
         if name is None:
             result = mavlink.MAV_RESULT_UNSUPPORTED
@@ -838,213 +708,3 @@ class PX4Core:
             if m is not None:
                 out.append(m)
         return out
-
-
-class PX4Emulator:
-    """The UDP endpoint and the simulation clock of a ``PX4Core``: real time (times ``speed``), slowing
-    down uniformly when the host cannot keep up. ``run`` in a process of its own (``tombo-gs emulate``,
-    ``tombo-gs sim``), or ``start`` it in a thread beside a test."""
-
-    def __init__(
-        self,
-        config: VehicleConfig | None = None,
-        *,
-        target_port: int = 14540,
-        target_host: str = "127.0.0.1",
-        bind_port: int = 0,
-        speed: float = 1.0,
-        flight: Flight | None = None,
-        link_delay_s: float = 0.0,
-        link_jitter_s: float = 0.0,
-        jitter_seed: int = 0,
-    ) -> None:
-        """``link_delay_s``: what the vehicle sends leaves that much flight time later (a companion link's
-        serial and radio delay; UDP on one machine has none), +- ``link_jitter_s`` (uniform, in order: a
-        radio delivers in sequence). Commands in are not delayed."""
-        self.core = PX4Core(flight or Flight(config or VehicleConfig()))
-        self.speed = speed
-        self.link_delay_s = link_delay_s
-        self.link_jitter_s = min(link_jitter_s, link_delay_s)
-        self._jitter = np.random.default_rng(jitter_seed)
-        self._delayed: collections.deque[tuple[float, list[Any]]] = collections.deque()
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", bind_port))
-        self.sock.setblocking(False)
-        self.peers: set[tuple[str, int]] = {(target_host, target_port)}
-        self._parser = mavlink.MAVLink(None)
-        self._parser.robust_parsing = True
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.lock = threading.Lock()  # hold it to touch the core from another thread (e.g. the world)
-        self.packets_rx = 0
-        self.packets_tx = 0
-        self.hooks: list[Any] = []  # callables run after every physics step (encoder board, world)
-        self._muted_until = 0.0
-        self._uplink_open = False
-        self._uplink_muted_until = 0.0
-        self.clock = ClockStats()
-        self.clock_listeners: list[Any] = []  # called with (flight t_s, real-time factor) once a window
-
-    @property
-    def port(self) -> int:
-        return self.sock.getsockname()[1]
-
-    def start(self) -> PX4Emulator:
-        self._thread = threading.Thread(target=self.run, name="px4-emulator", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop_soon(self) -> None:
-        """Ask ``run`` to return after the step it is in (safe from a signal handler or another thread)."""
-        self._stop.set()
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(3.0)
-        self.sock.close()
-
-    def mute(self, seconds: float, downlink_only: bool = False) -> None:
-        """Fault injection: the link goes silent for ``seconds`` of wall time: both ways (a radio drop), or
-        only from the vehicle (a telemetry radio whose uplink still works)."""
-        self._muted_until = time.monotonic() + seconds
-        self._uplink_open = downlink_only
-
-    def mute_uplink(self, seconds: float) -> None:
-        """Fault injection: nothing the ground station sends arrives for ``seconds`` of wall time, while
-        the vehicle's telemetry still does (a radio whose uplink died)."""
-        self._uplink_muted_until = time.monotonic() + seconds
-
-    def _send(self, msgs: list[Any]) -> None:
-        if self.link_delay_s > 0.0 and msgs:
-            due = self.core.t_s + self.link_delay_s
-            if self.link_jitter_s > 0.0:
-                due += float(self._jitter.uniform(-self.link_jitter_s, self.link_jitter_s))
-                if self._delayed:
-                    due = max(due, self._delayed[-1][0])
-            self._delayed.append((due, msgs))
-            return
-        self._transmit(msgs)
-
-    def _send_due(self) -> None:
-        while self._delayed and self._delayed[0][0] <= self.core.t_s + 1e-9:
-            self._transmit(self._delayed.popleft()[1])
-
-    def _transmit(self, msgs: list[Any]) -> None:
-        if time.monotonic() < self._muted_until:
-            return
-        for msg in msgs:
-            buf = msg.pack(self.core.mav)
-            for peer in tuple(self.peers):
-                try:
-                    self.sock.sendto(buf, peer)
-                    self.packets_tx += 1
-                except OSError:
-                    pass  # nobody listening there yet, as with PX4 SITL
-
-    def _receive(self) -> None:
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(4096)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
-                return  # e.g. ICMP port unreachable surfaced as ECONNREFUSED
-            now = time.monotonic()
-            if (now < self._muted_until and not self._uplink_open) or now < self._uplink_muted_until:
-                continue  # the radio is down: what was sent is lost
-            self.peers.add(addr)
-            try:
-                msgs = self._parser.parse_buffer(data) or []
-            except mavlink.MAVError as exc:
-                log.debug("bad MAVLink from %s: %s", addr, exc)
-                continue
-            for msg in msgs:
-                if msg.get_type() == "BAD_DATA":
-                    continue
-                self.packets_rx += 1
-                with self.lock:
-                    replies = self.core.handle(msg)
-                self._send(replies)
-
-    def run(self, duration_s: float | None = None) -> None:
-        """Step the physics on one simulation clock, in fixed steps paced by the wall clock.
-
-        Before every step the socket is drained, so a setpoint that arrived before the step's wall time
-        is applied before it, in arrival order. When the host falls behind by more than ``MAX_LAG_S``
-        the schedule moves instead of being caught up: the simulation slows down (the real-time factor
-        in ``clock`` says by how much) and never runs a burst of steps that no setpoint could reach. Every
-        time inside the vehicle (MAVLink time_boot_ms, offboard loss, the board's t_us) is flight time.
-        """
-        # The compiled kernels load (or, on a machine's first run, compile) at their first call: do it
-        # before the clock starts, not as a stall in the first physics step (one slowdown in every session).
-        compile_all()
-        core = self.core
-        period_s = core.flight.ts / self.speed
-        sim0 = core.t_s
-        next_wall = time.monotonic()
-        window = (next_wall, core.t_s)
-        while not self._stop.is_set():
-            if duration_s is not None and core.t_s - sim0 >= duration_s - 1e-9:
-                break
-            self._receive()
-            with self.lock:
-                core.step()
-                for hook in self.hooks:
-                    hook(core)
-                out = core.due()
-            self._send(out)
-            self._send_due()
-            next_wall += period_s
-            now = time.monotonic()
-            if now - next_wall > MAX_LAG_S:
-                self.clock.slowdowns += 1
-                next_wall = now
-            elif next_wall > now:
-                time.sleep(next_wall - now)
-                now = time.monotonic()
-            if now - window[0] >= CLOCK_REPORT_S:
-                rtf = self.clock.add(now - window[0], core.t_s - window[1])
-                for listener in self.clock_listeners:
-                    listener(core.t_s, rtf)
-                window = (now, core.t_s)
-        now = time.monotonic()
-        if now - window[0] > 0.2 * CLOCK_REPORT_S:
-            self.clock.add(now - window[0], core.t_s - window[1])
-
-
-#: How far the physics may fall behind its wall-clock schedule and still step back to back to catch up
-#: (10 steps at 400 Hz, each after a receive); beyond it the schedule moves and the simulation slows down.
-MAX_LAG_S = 0.025
-#: The real-time factor is measured over windows of this many wall seconds.
-CLOCK_REPORT_S = 1.0
-
-
-@dataclass
-class ClockStats:
-    """The simulation clock's pace: flight seconds per wall second, per window and overall."""
-
-    wall_s: float = 0.0
-    sim_s: float = 0.0
-    rtf_min: float = math.inf
-    slowdowns: int = 0
-
-    def add(self, wall_s: float, sim_s: float) -> float:
-        rtf = sim_s / wall_s if wall_s > 0 else 1.0
-        self.wall_s += wall_s
-        self.sim_s += sim_s
-        self.rtf_min = min(self.rtf_min, rtf)
-        return rtf
-
-    @property
-    def rtf_mean(self) -> float:
-        return self.sim_s / self.wall_s if self.wall_s > 0 else 1.0
-
-    def as_dict(self) -> dict[str, float]:
-        return {
-            "rtf_min": round(self.rtf_min if self.wall_s > 0 else 1.0, 3),
-            "rtf_mean": round(self.rtf_mean, 3),
-            "wall_s": round(self.wall_s, 3),
-            "sim_s": round(self.sim_s, 3),
-            "slowdowns": self.slowdowns,
-        }
