@@ -19,14 +19,6 @@ def tombo_gs() -> list[str]:
     return [sys.executable, "-m", "groundstation.cli"]
 
 
-def free_tcp_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def rrd_entities(path: Path) -> set[str]:
     """Entity paths in a Rerun recording, read back through the rerun CLI (`rerun rrd stats`)."""
     import subprocess

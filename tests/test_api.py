@@ -21,16 +21,11 @@ from groundstation.flight import FlightService
 from groundstation.io.api import create_app
 from groundstation.io.autopilot import AutopilotBridge
 from groundstation.io.store import Store
+from groundstation.lab.net import free_port
 from groundstation.rest import ServiceAdapter
 
 TOKEN = "test-token-123"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @contextlib.asynccontextmanager

@@ -17,7 +17,7 @@ from groundstation.core.reactions import ReactionPlanner
 from groundstation.flight import FlightService
 from groundstation.io.autopilot import AutopilotBridge
 from groundstation.io.store import Store
-from tests.mavclient import free_udp_port
+from groundstation.lab.net import free_udp_port
 
 
 def _hovering_at_1_m() -> Flight:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -14,15 +13,10 @@ import pytest
 from emulators.encoder_board import BoardSim, EncoderBoardServer, ProfileAngles, PtyPort, make_profile
 from groundstation.config import Config
 from groundstation.io.bus import Bus, BusConfig, BusSink, decode, encode, key
+from groundstation.lab.net import free_port
 from groundstation.service import EncoderService
 
 LISTENER = str(Path(__file__).parent / "zenoh_listener.py")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_payloads_are_versioned_and_validated() -> None:

@@ -18,7 +18,8 @@ import pytest
 
 from groundstation.cli import build_parser
 from groundstation.core.detector import DETECTORS
-from tests.conftest import ROOT, free_tcp_port, rrd_entities
+from groundstation.lab.net import free_port
+from tests.conftest import ROOT, rrd_entities
 
 
 def all_subcommands(parser: argparse.ArgumentParser, prefix: tuple[str, ...] = ()) -> list[list[str]]:
@@ -217,7 +218,7 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
     import signal
     import sqlite3
 
-    zenoh_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    zenoh_ep = f"tcp/127.0.0.1:{free_port()}"
     listener = subprocess.Popen(
         [sys.executable, str(ROOT / "tests" / "zenoh_listener.py"), zenoh_ep, "170"], stdout=subprocess.PIPE, text=True
     )
@@ -225,7 +226,7 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
     try:
         out = subprocess.run(
             [*tombo_gs, "sim", "--quiet", "--detector", "ours",
-             "--log-level", "INFO", "--check", "--zenoh-listen", zenoh_ep, "--api-port", str(free_tcp_port())],
+             "--log-level", "INFO", "--check", "--zenoh-listen", zenoh_ep, "--api-port", str(free_port())],
             capture_output=True, text=True, timeout=150, cwd=tmp_path,
         )  # fmt: skip
     finally:
@@ -335,7 +336,7 @@ def test_sim_with_an_old_board_keeps_the_hub_rule_and_still_reacts(tombo_gs: lis
     never asked for them, no bearing, every reaction from the hub rule, as before."""
     out = subprocess.run(
         [*tombo_gs, "sim", "--quiet",
-         "--log-level", "INFO", "--no-index", "--no-bus", "--viewer", "none", "--api-port", str(free_tcp_port())],
+         "--log-level", "INFO", "--no-index", "--no-bus", "--viewer", "none", "--api-port", str(free_port())],
         capture_output=True, text=True, timeout=150, cwd=tmp_path,
     )  # fmt: skip
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
@@ -424,7 +425,7 @@ def test_sim_keep_running_stays_up_after_the_mission_until_interrupted(tombo_gs:
         '[scenario]\nname = "takeoff and hover"\nduration_s = 4.0\n[vehicle]\nuncertain = true\n'
         '[[mission]]\ndo = "takeoff"\naltitude_m = 1.0\n[[mission]]\ndo = "hover"\nseconds = 1.0\n'
     )
-    port = free_tcp_port()
+    port = free_port()
     proc = subprocess.Popen(
         [*tombo_gs, "sim", "--scenario", str(scenario), "--keep-running", "--quiet", "--log-level", "INFO", "--no-bus",
          "--viewer", "none", "--api-port", str(port)],
@@ -543,7 +544,7 @@ def test_view_connect_streams_the_bus_to_a_rerun_viewer_elsewhere(tombo_gs: list
     """`tombo-gs view --connect URL`: what a viewer on the operator's laptop receives (a headless `rerun`
     saving what reaches its port) holds the speeds and ratios of a session on the bus."""
     rrd = tmp_path / "laptop.rrd"
-    port, zenoh = free_tcp_port(), f"tcp/127.0.0.1:{free_tcp_port()}"
+    port, zenoh = free_port(), f"tcp/127.0.0.1:{free_port()}"
     rerun = Path(sys.executable).parent / "rerun"
     # `rerun` is a Python launcher that starts the viewer binary as its child: its own process group, so
     # the binary goes too at the end (terminating the launcher alone left one `rerun --save` per run).

@@ -55,7 +55,7 @@ def test_the_sources_are_what_the_target_imports_not_every_file_beside_it(tmp_pa
     assert "groundstation/io/api.py" not in sources and "groundstation/lab/bench/fidelity.py" not in sources
     # a module started as a subprocess (`python -m emulators.hil`) counts as imported
     sim = {p.relative_to(ROOT).as_posix() for p in _sources(ROOT, GENERATED["docs-sim"].sources)}
-    assert "emulators/hil.py" in sim and "emulators/px4.py" in sim
+    assert "emulators/hil.py" in sim and "emulators/px4/core.py" in sim
     _copy_tree_for("docs-step", tmp_path)
     stamp("docs-step", tmp_path)
     (tmp_path / "groundstation" / "core" / "unused_new_module.py").write_text("X = 1\n")

@@ -14,7 +14,7 @@ from emulators.physics.flight import Flight, Setpoint
 from emulators.px4 import PX4Emulator
 from groundstation.core.esc import DSHOT, PWM, EscOutputs, choose
 from groundstation.io.autopilot import AutopilotBridge
-from tests.mavclient import free_udp_port
+from groundstation.lab.net import free_udp_port
 
 
 @given(st.lists(st.floats(0.0, 100.0), min_size=4, max_size=4), st.sampled_from([DSHOT, PWM]))

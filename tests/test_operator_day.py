@@ -17,7 +17,7 @@ from typing import Any
 
 import pytest
 
-from tests.conftest import free_tcp_port
+from groundstation.lab.net import free_port
 from tests.test_cli import start_board
 
 SHORT = (
@@ -93,7 +93,7 @@ def _command(tombo_gs: list[str], cwd: Path, *args: str) -> subprocess.Completed
 def test_a_restart_on_the_same_port_serves_rest_again_at_once(tombo_gs: list[str], tmp_path: Path) -> None:
     """start, command, Ctrl-C, start again on the port at once: the closed connection's TIME-WAIT no
     longer keeps the REST API from starting, and a Ctrl-C does not end the view process with an error."""
-    port, zenoh = free_tcp_port(), free_tcp_port()
+    port, zenoh = free_port(), free_port()
     bus = ("--zenoh-listen", f"tcp/127.0.0.1:{zenoh}")  # the bus on, so the view is a process of its own
     for run in range(2):
         proc = _keep_running(tombo_gs, tmp_path, port, *bus)
@@ -125,7 +125,7 @@ def test_a_port_another_program_holds_ends_the_command_with_the_fix(tombo_gs: li
 
 
 def test_a_second_service_in_the_folder_leaves_the_first_ones_token(tombo_gs: list[str], tmp_path: Path) -> None:
-    first_port, second_port = free_tcp_port(), free_tcp_port()
+    first_port, second_port = free_port(), free_port()
     first = _keep_running(tombo_gs, tmp_path, first_port, "--no-bus", "--viewer", "none")
     second = None
     try:
@@ -270,7 +270,7 @@ def test_replay_json_and_config_show_into_head_end_quietly(tombo_gs: list[str], 
 def test_commands_after_a_landing_follow_the_state_machine_back_into_the_air(
     tombo_gs: list[str], tmp_path: Path
 ) -> None:
-    port = free_tcp_port()
+    port = free_port()
     proc = _keep_running(tombo_gs, tmp_path, port, "--no-bus", "--viewer", "none")
     api = ("--api", f"http://127.0.0.1:{port}")
     try:
@@ -327,7 +327,7 @@ def test_commands_after_a_landing_follow_the_state_machine_back_into_the_air(
 
 
 def test_the_docs_page_loads_nothing_from_another_host(tombo_gs: list[str], tmp_path: Path) -> None:
-    port = free_tcp_port()
+    port = free_port()
     proc = _keep_running(tombo_gs, tmp_path, port, "--no-bus", "--viewer", "none")
     try:
         assert _serving(port, 30)
@@ -357,10 +357,10 @@ def test_view_without_a_display_says_so_at_once_and_serves_the_web_viewer(tombo_
     )
     assert native.returncode == 2 and time.monotonic() - t0 < 10
     assert "no display" in native.stderr and "--viewer web" in native.stderr, native.stderr
-    web_port = free_tcp_port()
+    web_port = free_port()
     proc = subprocess.Popen(
         [*tombo_gs, "view", "--web-port", str(web_port), "--duration", "20", "--zenoh-connect",
-         f"tcp/127.0.0.1:{free_tcp_port()}"],
+         f"tcp/127.0.0.1:{free_port()}"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
     try:
@@ -387,7 +387,7 @@ def test_sim_quiet_prints_the_summary_alone(tombo_gs: list[str], tmp_path: Path)
     scenario.write_text(SHORT)
     out = subprocess.run(
         [*tombo_gs, "sim", "--scenario", str(scenario), "--quiet", "--no-bus", "--viewer", "none", "--api-port",
-         str(free_tcp_port())],
+         str(free_port())],
         capture_output=True, text=True, cwd=tmp_path, timeout=120,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr[-2000:]

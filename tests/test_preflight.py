@@ -103,10 +103,10 @@ def test_forwarding_lets_a_second_client_watch_and_command_the_vehicle_the_stati
 
     from pymavlink import mavutil
 
-    from tests.conftest import free_tcp_port
+    from groundstation.lab.net import free_port
     from tests.test_cli import start_board
 
-    drone_port, qgc_port, api_port = udp_port(), udp_port(), free_tcp_port()
+    drone_port, qgc_port, api_port = udp_port(), udp_port(), free_port()
     env = {**os.environ, "TOMBO_GS_TOKEN": "forward-test"}
     api = ["--api", f"http://127.0.0.1:{api_port}"]
     qgc = mavutil.mavlink_connection(f"udpin:127.0.0.1:{qgc_port}", source_system=255, source_component=190)

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from emulators.px4 import PX4Emulator
-from tests.mavclient import MavClient, free_udp_port, mavlink
+from groundstation.lab.net import free_udp_port
+from tests.mavclient import MavClient, mavlink
 
 
 @pytest.fixture

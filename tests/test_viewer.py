@@ -83,9 +83,9 @@ def test_view_command_subscribes_over_zenoh_and_records_one_vehicle(tmp_path: Pa
     import time
 
     from groundstation.io.bus import Bus, BusConfig
-    from tests.conftest import free_tcp_port
+    from groundstation.lab.net import free_port
 
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     buses = [Bus("tombo1", BusConfig(listen=[endpoint])), Bus("other", BusConfig(listen=[], connect=[endpoint]))]
     rrd = tmp_path / "live.rrd"
     viewer = subprocess.Popen(
@@ -117,12 +117,12 @@ def test_view_serves_the_web_viewer_on_localhost(tombo_gs: list[str]) -> None:
     import time
     import urllib.request
 
-    from tests.conftest import free_tcp_port
+    from groundstation.lab.net import free_port
 
-    port = free_tcp_port()
+    port = free_port()
     viewer = subprocess.Popen(
         [*tombo_gs, "view", "--viewer", "web", "--web-port", str(port), "--duration", "8",
-         "--zenoh-connect", f"tcp/127.0.0.1:{free_tcp_port()}"],
+         "--zenoh-connect", f"tcp/127.0.0.1:{free_port()}"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     status = None

@@ -14,7 +14,7 @@ from pathlib import Path
 import zenoh
 
 from groundstation.io.bus import Bus, BusConfig
-from tests.conftest import free_tcp_port
+from groundstation.lab.net import free_port
 
 
 def _session(connect: str, extra: dict[str, object] | None = None):  # type: ignore[no-untyped-def]
@@ -35,7 +35,7 @@ def _wait(cond, timeout_s: float = 5.0) -> bool:  # type: ignore[no-untyped-def]
 
 
 def test_a_stranger_cannot_publish_on_the_stations_keys_but_another_vehicle_can_on_its_own() -> None:
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     station = Bus("tombo1", BusConfig(listen=[endpoint], protect_vehicle="tombo1"))
     got: list[str] = []
     sub = station.session.declare_subscriber("tombo/**", lambda s: got.append(str(s.key_expr)))
@@ -55,7 +55,7 @@ def test_a_stranger_cannot_publish_on_the_stations_keys_but_another_vehicle_can_
         stranger.close()
         station.close()
     # Without the protection the same put is received: the test above tests the ACL, not the setup.
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     open_station = Bus("tombo1", BusConfig(listen=[endpoint]))
     got.clear()
     sub = open_station.session.declare_subscriber("tombo/**", lambda s: got.append(str(s.key_expr)))
@@ -112,7 +112,7 @@ def test_between_hosts_the_bus_runs_over_tls_and_a_client_without_the_ca_gets_no
     station_file.write_text(
         json.dumps({"transport": {"link": {"tls": {"listen_certificate": str(cert), "listen_private_key": str(key)}}}})
     )
-    port = free_tcp_port()
+    port = free_port()
     station = Bus("tombo1", BusConfig(listen=[f"tls/localhost:{port}"], base_file=str(station_file)))
     trusted_got: list[str] = []
     stranger_got: list[str] = []

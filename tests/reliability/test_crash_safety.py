@@ -18,8 +18,8 @@ import time
 from pathlib import Path
 
 from groundstation.lab.bench.soak import reported_events
-from tests.conftest import emulated_drone_and_board, free_tcp_port
-from tests.mavclient import free_udp_port
+from groundstation.lab.net import free_port, free_udp_port
+from tests.conftest import emulated_drone_and_board
 
 KILLS = 2
 
@@ -50,7 +50,7 @@ def test_kill_9_mid_flight_loses_nothing_and_the_restart_goes_on_with_the_same_f
     run: subprocess.Popen[str] | None = None
     try:
         for kill in range(KILLS + 1):
-            api_port = free_tcp_port()
+            api_port = free_port()
             run = _start_run(tombo_gs, pty, mav_port, api_port, store)
             seen_before = len(reported)
             deadline = time.monotonic() + 40.0

@@ -76,8 +76,8 @@ def test_the_service_survives_the_autopilot_restarting_mid_flight(tombo_gs: list
     import sqlite3
     import time
 
+    from groundstation.lab.net import free_udp_port
     from tests.conftest import emulated_drone_and_board
-    from tests.mavclient import free_udp_port
 
     port = free_udp_port()
 

@@ -49,6 +49,7 @@ from emulators.encoder_board import BoardSim, ProfileAngles, RpmProfile, Scripte
 from groundstation.config import Config
 from groundstation.core.errors import ConfigError
 from groundstation.core.protocol import encode_frame
+from groundstation.lab.net import free_port
 
 HOVER_RPM = 4600.0
 #: The drop: a wing caught, the rotor at 55 % at once, held 4 ms steps back up over 24 ms. Sharp on
@@ -85,12 +86,6 @@ altitude_m = 1.0
 do = "hover"
 seconds = 3600.0
 """
-
-
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 # --- the MAVLink relay (its own process) ---------------------------------------------------------
@@ -497,7 +492,7 @@ def run(
     steal_samples: list[tuple[int, int, int]] = []
     try:
         for i in range(vehicles):
-            relay_port, service_port = free_port(), free_port()
+            relay_port, service_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM)
             service_ports.append(service_port)
             q = setpoints_q if i == 0 else ctx.Queue()
             queues.append(q)

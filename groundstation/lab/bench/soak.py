@@ -31,6 +31,7 @@ from groundstation.config import Config
 from groundstation.core.detector import RotorResidualDetector
 from groundstation.core.pipeline import EncoderPipeline
 from groundstation.core.protocol import Counts, Frame, cobs_encode, crc16, encode_frame, encode_payload
+from groundstation.lab.net import free_port
 
 RATE_HZ = 1000
 COUNTS_PER_REV = 8192
@@ -144,16 +145,10 @@ def soak_serial(totals: SoakTotals, seed: int, n_bytes: int) -> None:
 # --- a HIL flight with replugs, REST fuzzing and a stranger on the bus -----------------------------
 
 
-def _free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def soak_flight(totals: SoakTotals, workdir: Path) -> None:
     import zenoh
 
-    api_port, zport = _free_tcp_port(), _free_tcp_port()
+    api_port, zport = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
     sim = subprocess.Popen(
         [*CLI, "sim", "--quiet", "--api-port", str(api_port), "--zenoh-listen", endpoint, "--viewer", "none",
@@ -239,7 +234,7 @@ def soak_kills(totals: SoakTotals, workdir: Path, kills: int, seed: int) -> None
     reported: dict[int, tuple[float, int]] = {}
     try:
         for _ in range(kills):
-            api_port = _free_tcp_port()
+            api_port = free_port()
             run = subprocess.Popen(
                 [*CLI, "run", "--serial", pty, "--mavlink", f"udpin://0.0.0.0:{mav_port}", "--store", str(store),
                  "--api-port", str(api_port), "--no-bus", "--viewer", "none", "--no-preflight", "--mission",
