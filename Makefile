@@ -50,6 +50,7 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check groundstation emulators tests
 	$(VENV)/bin/ruff format --check groundstation emulators tests
 	$(VENV)/bin/lint-imports
+	$(VENV)/bin/mypy
 
 format: $(STAMP)
 	$(VENV)/bin/ruff format groundstation emulators tests

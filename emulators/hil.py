@@ -270,8 +270,9 @@ def serve(
             ulog.close()
             if ulog.failed:
                 log.warning("PX4's log %s stopped: %s (the flight went on)", ulog_file, ulog.failed)
+        collisions_truth = [[t, p] for t, p in collisions(flight)]
         truth = {
-            "collisions": [[t, p] for t, p in collisions(flight)],
+            "collisions": collisions_truth,
             "obstacle_strikes": [[t, k] for t, k in obstacle_strikes],
             # every strike before the episodes are merged: (flight time, propeller 1..4)
             "strikes": sorted([t, i + 1] for i, prop in enumerate(flight.vehicle.props) for t in prop.impact_times),
@@ -290,7 +291,7 @@ def serve(
             tmp = Path(truth_file).with_suffix(".tmp")
             tmp.write_text(json.dumps(truth))
             tmp.replace(truth_file)
-        log.info("stopped at flight time %.2f s; %d collisions", flight.t_s, len(truth["collisions"]))
+        log.info("stopped at flight time %.2f s; %d collisions", flight.t_s, len(collisions_truth))
         _emit("truth", truth)
     return 0
 

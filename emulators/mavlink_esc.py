@@ -73,7 +73,7 @@ def _message_class(msg_id: int, name: str, fields: Sequence[tuple[str, str, int]
     wire_names = [f[1] for f in wire]
     unpacker = struct.Struct("<" + "".join(f"{n or ''}{_TYPES[k][1]}" for k, _, n in wire))
 
-    class Message(mavlink.MAVLink_message):  # type: ignore[misc]
+    class Message(mavlink.MAVLink_message):
         # What pymavlink's decoder reads off a generated message class (read-only tables).
         id = msg_id
         msgname = name
@@ -101,8 +101,8 @@ def _message_class(msg_id: int, name: str, fields: Sequence[tuple[str, str, int]
             flat: list[object] = []
             for _, field, length in wire:
                 value = getattr(self, field)
-                flat.extend(value if length else [value])  # type: ignore[call-overload]
-            return self._pack(mav, crc_extra, unpacker.pack(*flat), force_mavlink1=force_mavlink1)  # type: ignore[no-any-return]
+                flat.extend(value if length else [value])
+            return self._pack(mav, crc_extra, unpacker.pack(*flat), force_mavlink1=force_mavlink1)
 
     Message.crc_extra = crc_extra
     Message.unpacker = unpacker

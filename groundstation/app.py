@@ -21,6 +21,7 @@ from groundstation.core.mission import Step, as_steps
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner
 from groundstation.flight import FlightService, check_mission_fence
 from groundstation.io.autopilot import AutopilotBridge
+from groundstation.io.bus import BusLike
 from groundstation.io.store import Store
 from groundstation.publishing import open_bus_with_view
 from groundstation.rest import ServedApi, bind_api, serve_api, stop_api
@@ -85,7 +86,7 @@ async def fly_session(plan: SessionPlan, on_service: Callable[[FlightService], N
     install_signal_handlers(stop)
     store: Store | None = None
     bridge: AutopilotBridge | None = None
-    bus: Any = None
+    bus: BusLike | None = None
     api: ServedApi | None = None
     api_sock = bind_api(cfg)  # first: a taken port ends the command before the vehicle is touched
     hil: FlightService | None = None

@@ -95,7 +95,7 @@ class Config:
     geofence_upper: str = "2.85,2.0,2.2"
     min_altitude_m: float = 0.3
 
-    def geofence(self):  # type: ignore[no-untyped-def]
+    def geofence(self):
         from groundstation.core.reactions import Geofence
 
         def corner(name: str, text: str) -> tuple[float, float, float]:
@@ -110,7 +110,7 @@ class Config:
             raise ConfigError(f"geofence_lower {lo} must be below geofence_upper {hi} on every axis")
         return Geofence(lower=lo, upper=hi, min_altitude_m=self.min_altitude_m)
 
-    def planner(self):  # type: ignore[no-untyped-def]
+    def planner(self):
         """The reaction planner these settings describe."""
         from groundstation.core.reactions import ReactionPlanner
 
@@ -238,7 +238,7 @@ def read_toml(path: str | Path, what: str) -> dict[str, Any]:
         raise ConfigError(f"{what} {p}: {exc}") from None
 
 
-def load_mission_file(path: str | Path):  # type: ignore[no-untyped-def]
+def load_mission_file(path: str | Path):
     """The ``[[mission]]`` steps of a TOML file (a scenario file or a mission of its own), typed by the
     core's one mission parser."""
     from groundstation.core.mission import parse_mission

@@ -44,10 +44,9 @@ from groundstation.core.pipeline import FrameResult, ObstacleBearing
 from groundstation.core.preflight import Finding, Limits, judge, settling
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, Plan, ReactionPlanner
 from groundstation.io.autopilot import AutopilotBridge, AutopilotCommandError
-from groundstation.io.bus import Bus, BusSink, NullBus
+from groundstation.io.bus import BusLike, BusSink, NullBus
 from groundstation.io.link import LinkEvent
 from groundstation.io.store import Store
-from groundstation.io.viewer import RecordingBus
 from groundstation.recorder import Recorder, Ref
 from groundstation.service import EncoderService, Sink, StageStamps
 from groundstation.supervisor import Supervisor
@@ -115,7 +114,7 @@ class FlightService:
         mission: Sequence[dict[str, Any]] | Sequence[Step],
         sinks: list[Sink] | None = None,
         acceptance_m: float = WAYPOINT_ACCEPTANCE_M,
-        bus: Bus | NullBus | RecordingBus | None = None,
+        bus: BusLike | None = None,
         flight_id: str | None = None,
     ) -> None:
         self.cfg = cfg
@@ -282,7 +281,7 @@ class FlightService:
         obstacle = None if plan.obstacle is None else [float(v) for v in plan.obstacle.position]
         if plan.obstacle is not None:
             ob = plan.obstacle
-            self.records.add_obstacle(ob.t_s, ob.propeller, obstacle, ob.confidence, ob.hits)
+            self.records.add_obstacle(ob.t_s, ob.propeller, [float(v) for v in ob.position], ob.confidence, ob.hits)
         self.bus.publish(
             "reaction/setpoint",
             {

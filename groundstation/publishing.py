@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from groundstation.config import Config
-from groundstation.io.bus import Bus, NullBus
+from groundstation.io.bus import Bus, BusLike, NullBus
 from groundstation.io.viewer import RecordingBus, has_display
 
 log = logging.getLogger("tombo.flight")
@@ -122,11 +122,11 @@ def _start_view_process(cfg: Config, bus: Bus, rrd_path: Path | None) -> ViewedB
     return None
 
 
-def open_bus_with_view(cfg: Config, rrd_path: Path | None) -> Bus | NullBus | RecordingBus | ViewedBus:
+def open_bus_with_view(cfg: Config, rrd_path: Path | None) -> BusLike:
     """The bus, with the Rerun view attached when ``cfg.viewer`` asks for one (rrd: written to
     ``rrd_path``). With the bus on, the view is a process of its own subscribed to it; without, it
     draws in this process. A view that cannot start is logged and the flight goes on without it."""
-    from groundstation.io.viewer import FlightView, RecordingBus, open_recording
+    from groundstation.io.viewer import FlightView, open_recording
 
     bus = open_bus(cfg)
     if cfg.viewer == "none":

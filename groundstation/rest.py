@@ -153,7 +153,7 @@ class ServiceAdapter:
         return None
 
 
-def _embedded_server_class():  # type: ignore[no-untyped-def]
+def _embedded_server_class():
     import contextlib
 
     import uvicorn
@@ -164,13 +164,13 @@ def _embedded_server_class():  # type: ignore[no-untyped-def]
         our handler twice and forced an exit before the store was flushed.)"""
 
         @contextlib.contextmanager
-        def capture_signals(self):  # type: ignore[no-untyped-def,override]
+        def capture_signals(self):
             yield
 
     return _EmbeddedServer
 
 
-def embedded_server(config):  # type: ignore[no-untyped-def]
+def embedded_server(config):
     return _embedded_server_class()(config)
 
 
@@ -216,7 +216,7 @@ class ServedApi:
     token_file: TokenFile | None
 
 
-async def serve_api(service: FlightService, sock: socket.socket, geofence=None) -> ServedApi:  # type: ignore[no-untyped-def]
+async def serve_api(service: FlightService, sock: socket.socket, geofence=None) -> ServedApi:
     """Serve the REST API on ``sock`` (from ``bind_api``) inside this loop; the token file is written
     once it serves, so no file names a token that nothing answers to."""
     import uvicorn

@@ -23,7 +23,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, TypeVar
 
 import numpy as np
 
@@ -47,6 +47,8 @@ from groundstation.core.protocol import (
 )
 from groundstation.io.link import Chunk, LinkEvent, SerialLink
 from groundstation.io.rawlog import RawLogWriter
+
+T = TypeVar("T")
 
 log = logging.getLogger("tombo.service")
 
@@ -363,7 +365,7 @@ class EncoderService:
                 for sink in self.sinks:
                     self._feed(sink.on_event, result.event)
 
-    def _feed(self, handler: Callable[[object], None], item: object) -> None:
+    def _feed(self, handler: Callable[[T], None], item: T) -> None:
         """One sink's failure is logged (the first and then every 1000th) and counted, and the other
         sinks still get the item: a broken viewer must not keep a detection from the store or the bus."""
         try:

@@ -53,7 +53,7 @@ class RotorTrace:
                 if k > 0:
                     del ts[:k], aa[:k]
 
-    def add(self, vehicle) -> None:  # type: ignore[no-untyped-def]
+    def add(self, vehicle) -> None:
         self.add_step(vehicle.state.t_s, vehicle.state.rotor_angle, vehicle.rotor_trace)
 
     def angles_at(self, t_s: float) -> np.ndarray:
@@ -78,7 +78,7 @@ class FlightAngles:
     exactly what the physics did in between, collisions included.
     """
 
-    def __init__(self, flight, before_step=None) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, flight, before_step=None) -> None:
         self.flight = flight
         self.before_step = before_step  # e.g. the mission: a callable(flight) run before each control step
         self.trace = RotorTrace(flight.t_s, flight.state.rotor_angle)

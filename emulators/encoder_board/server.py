@@ -201,7 +201,7 @@ class PhysicsClockedBoard:
     The angles between steps come from the physics' own finer steps where it took them (``RotorTrace``).
     """
 
-    def __init__(  # type: ignore[no-untyped-def]
+    def __init__(
         self, flight, port: Port, rate_hz: int = 1000, ppr: int = 2048, seed: int = 0, index_wired: bool = True
     ) -> None:
         self.flight = flight

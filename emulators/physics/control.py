@@ -205,7 +205,7 @@ class FlightController:
         return self._step(k.MODE_ATTITUDE, v, v, r, omega, _NAN3, _NAN3, 0.0, self._given_ref,
                           self.smoother.limits(), r_d, float(thrust_n))  # fmt: skip
 
-    def _step(self, mode, p, v, r, omega, tp, tv, yaw, ref_arr, limits, r_d, thrust_n):  # type: ignore[no-untyped-def]
+    def _step(self, mode, p, v, r, omega, tp, tv, yaw, ref_arr, limits, r_d, thrust_n):
         k.control_step(self._state, self._params, self.allocator.a_inv, self.allocator.mix, mode, self.l1_enabled, p, v,
                        np.ascontiguousarray(r), omega, tp, tv, float(yaw), limits, ref_arr, r_d, thrust_n,
                        self._throttle, self._rotor_thrust)  # fmt: skip

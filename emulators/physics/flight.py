@@ -142,7 +142,7 @@ class Flight:
         return self.state
 
 
-def circle_reference(t: float, radius_m: float, speed_mps: float, altitude_m: float, center=(0.0, 0.0)) -> Reference:  # type: ignore[no-untyped-def]
+def circle_reference(t: float, radius_m: float, speed_mps: float, altitude_m: float, center=(0.0, 0.0)) -> Reference:
     """A horizontal circle in NED at constant speed (section 3.4.1's trajectory)."""
     w = speed_mps / radius_m
     c, s = math.cos(w * t), math.sin(w * t)

@@ -36,7 +36,7 @@ MODE_SMOOTHER, MODE_REFERENCE, MODE_ATTITUDE = 0, 1, 2
 
 
 @njit(cache=True)
-def _smoother(st, dt, wn, v_max_xy, v_max_z, a_max, tp, tv, ref):  # type: ignore[no-untyped-def]
+def _smoother(st, dt, wn, v_max_xy, v_max_z, a_max, tp, tv, ref):
     # p'' = 2 wn (wn/2 (target - p) - p'): critically damped; NaN position axes follow the velocity.
     vd = np.empty(3)
     for i in range(3):
@@ -65,7 +65,7 @@ def _smoother(st, dt, wn, v_max_xy, v_max_z, a_max, tp, tv, ref):  # type: ignor
 
 
 @njit(cache=True)
-def desired_rotation(f0, f1, f2, yaw, max_tilt):  # type: ignore[no-untyped-def]
+def desired_rotation(f0, f1, f2, yaw, max_tilt):
     """R_d = [b1 b2 b3], b3 = -F_d/|F_d| (tilt-limited), b1 from the yaw; row-major 9 values."""
     n = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
     if n == 0.0:
@@ -88,7 +88,7 @@ def desired_rotation(f0, f1, f2, yaw, max_tilt):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def attitude_moment(r, w, d, pr):  # type: ignore[no-untyped-def]
+def attitude_moment(r, w, d, pr):
     """Eq. 3.15 with Omega_d = 0: M = Omega x J Omega - K_R e_R - K_Omega Omega; r, d row-major 9 values."""
     e = np.empty((3, 3))  # E = R_d^T R
     for i in range(3):
@@ -105,7 +105,7 @@ def attitude_moment(r, w, d, pr):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _l1_adapt(st, pr, v, r, w):  # type: ignore[no-untyped-def]
+def _l1_adapt(st, pr, v, r, w):
     """Algorithm 3.1 steps 1-7: predictor, prediction error, sigma, the filters, u_ad (into the state).
     Returns sigma and the prediction error for the predictor's next derivative (``_l1_predict``)."""
     z = np.empty(6)
@@ -141,7 +141,7 @@ def _l1_adapt(st, pr, v, r, w):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _l1_predict(st, pr, v, r, w, u, sig, zt):  # type: ignore[no-untyped-def]
+def _l1_predict(st, pr, v, r, w, u, sig, zt):
     """The predictor's derivative for the next step (eq. 3.26), driven by ``u``: the (T, M) the rotors were
     asked for. Where the mixer saturated that is less than u_c + u_ad, and a predictor fed the demand
     instead sees the shortfall as an uncertainty, estimates it, asks for still more and winds up (a
@@ -162,7 +162,7 @@ def _l1_predict(st, pr, v, r, w, u, sig, zt):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def allocate(u, a_inv, pr, throttle, rotor_thrust):  # type: ignore[no-untyped-def]
+def allocate(u, a_inv, pr, throttle, rotor_thrust):
     """(T, M) -> rotor thrusts (eq. 3.8 inverted) -> throttle % (Table 3.3 inverted). Like PX4's mixer,
     yaw has the lowest priority: it gets only the headroom thrust, roll and pitch leave (a strike on one
     rotor must not make the mixer starve the opposite one to hold the heading)."""
@@ -199,7 +199,7 @@ def allocate(u, a_inv, pr, throttle, rotor_thrust):  # type: ignore[no-untyped-d
 
 
 @njit(cache=True)
-def control_step(  # type: ignore[no-untyped-def]
+def control_step(
     st, pr, a_inv, mix, mode, l1_on, p, v, r, w, tp, tv, yaw, smoother, ref, r_d_in, thrust_in, throttle, rotor_thrust
 ):
     """One controller step at T_s. ``mode``: MODE_SMOOTHER (the smoother turns the position/velocity target
@@ -243,9 +243,7 @@ def control_step(  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def body_step(  # type: ignore[no-untyped-def]
-    dt, m, j, thrust, rx, ry, torque_extra, motors_z, force_ned, contact_frd, r, v, p, w, drag_c
-):
+def body_step(dt, m, j, thrust, rx, ry, torque_extra, motors_z, force_ned, contact_frd, r, v, p, w, drag_c):
     """Eq. 3.6 (diagonal J) and the translational dynamics, one explicit step, in NED / FRD.
     ``torque_extra``: body torques besides the rotors' (external, hull, contact); ``force_ned``: external
     forces besides thrust and gravity; ``contact_frd``: the rotors' contact force in the body frame;
@@ -289,7 +287,7 @@ def body_step(  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def expm_so3(x, y, z):  # type: ignore[no-untyped-def]
+def expm_so3(x, y, z):
     """Rotation exp(w^) by Rodrigues' formula, I + a K + b K^2 written out (K = hat(w))."""
     theta2 = x * x + y * y + z * z
     out = np.empty((3, 3))
@@ -308,7 +306,7 @@ def expm_so3(x, y, z):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def simple_rotors(dt, throttle, w_old, ang, failed, brake, bias, slope, sag, rp):  # type: ignore[no-untyped-def]
+def simple_rotors(dt, throttle, w_old, ang, failed, brake, bias, slope, sag, rp):
     """Chapter-3 rotors: Table 3.3's throttle -> thrust curve at V_nom gives the commanded speed (scaled by
     the battery), a first-order motor lag, a brake torque knob, and each rotor's k_F bias and slope.
     ``rp``: thrust curve (low a, b, high a, b, split %), k_F, motor tau, hover speed, rotor inertia, spin
@@ -351,7 +349,7 @@ CONTACT_ROW_LEN = C_CRUSH + 1
 
 
 @njit(cache=True)
-def esc_voltage(pp, voltage, w):  # type: ignore[no-untyped-def]
+def esc_voltage(pp, voltage, w):
     """The ESC's voltage for a demanded one at rotor speed w, held within its current limit from the pack
     (propeller.py's TomboPropeller.esc_voltage says why)."""
     emf = pp[PP_KB] * w
@@ -362,19 +360,19 @@ def esc_voltage(pp, voltage, w):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def drag_rigid(pp, w):  # type: ignore[no-untyped-def]
+def drag_rigid(pp, w):
     """Both wings' air drag about the shaft at hub speed w, wings at rest relative to the hub."""
     return 2.0 * pp[PP_KAPPA] * w * abs(w) * pp[PP_R3]
 
 
 @njit(cache=True)
-def voltage_for_speed(pp, w):  # type: ignore[no-untyped-def]
+def voltage_for_speed(pp, w):
     """The steady voltage that holds the rigid propeller at speed w."""
     return pp[PP_KB] * w + pp[PP_R] * (pp[PP_BM] * w + drag_rigid(pp, w)) / pp[PP_KT]
 
 
 @njit(cache=True)
-def free_rotor(pp, dt, voltage, y):  # type: ignore[no-untyped-def]
+def free_rotor(pp, dt, voltage, y):
     """propeller.py's TomboPropeller.free_step (it says why), on a state row (RY_*) in place."""
     w = y[RY_W]
     voltage = esc_voltage(pp, voltage, w)
@@ -393,7 +391,7 @@ def free_rotor(pp, dt, voltage, y):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def rotor_drive(dt, throttle, sag, v_batt, curve, k_f, pp4, esc_pp4, free, y4, v_motor):  # type: ignore[no-untyped-def]
+def rotor_drive(dt, throttle, sag, v_batt, curve, k_f, pp4, esc_pp4, free, y4, v_motor):
     """Chapter-4.1 rotors, first half of a physics step (vehicle.py's Vehicle._step_bldc says why): each
     ESC's voltage for its throttle, and the free-running rotors (``free`` nonzero) stepped. ``curve``: the
     thrust curve's low a, b, high a, b and its split (percent). ``esc_pp4``: the rotors the ESCs were
@@ -408,7 +406,7 @@ def rotor_drive(dt, throttle, sag, v_batt, curve, k_f, pp4, esc_pp4, free, y4, v
 
 
 @njit(cache=True)
-def rotor_loads(pp4, y4, bias, slope, k_f, w_hover, c_mf, spin, w_out, angle_out, thrust):  # type: ignore[no-untyped-def]
+def rotor_loads(pp4, y4, bias, slope, k_f, w_hover, c_mf, spin, w_out, angle_out, thrust):
     """Second half: each rotor's speed and signed angle as the encoders see them, its thrust (a folded
     wing lifts less) and the motors' yaw reaction on the airframe, which is returned."""
     yaw = 0.0
@@ -426,7 +424,7 @@ def rotor_loads(pp4, y4, bias, slope, k_f, w_hover, c_mf, spin, w_out, angle_out
 
 
 @njit(cache=True)
-def _pulse(c, t):  # type: ignore[no-untyped-def]
+def _pulse(c, t):
     """Eq. 4.8's Maxwell force pulse of one wing's contact at time t (>= 0; 0 once it has ended), capped at
     the obstacle's crush force."""
     if c[C_ACTIVE] == 0.0:
@@ -438,7 +436,7 @@ def _pulse(c, t):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _deriv_full(pp, y, voltage, f0, f1, s0, s1, out):  # type: ignore[no-untyped-def]
+def _deriv_full(pp, y, voltage, f0, f1, s0, s1, out):
     """The three-link propeller's equations (propeller.py's module docstring), M's closed-form solve."""
     i, w1, th2, w2, th3, w3 = y[0], y[2], y[3], y[4], y[5], y[6]
     c2, s2 = math.cos(th2), math.sin(th2)
@@ -473,7 +471,7 @@ def _deriv_full(pp, y, voltage, f0, f1, s0, s1, out):  # type: ignore[no-untyped
 
 
 @njit(cache=True)
-def full_rk4(pp, y0, h, voltage, t0, contacts):  # type: ignore[no-untyped-def]
+def full_rk4(pp, y0, h, voltage, t0, contacts):
     """One RK4 step of the full model (state i, th1, w1, th2, w2, th3, w3) with both wings' contact pulses;
     returns the new state and each wing's contact force at its end."""
     s0, s1 = contacts[0, C_LEVER], contacts[1, C_LEVER]
@@ -501,7 +499,7 @@ H_ON, H_FX, H_FY, H_FZ, H_ALONG = range(5)
 
 
 @njit(cache=True)
-def pendulum_step(swing, rate, neg_g_over_l, damping, drag, dt):  # type: ignore[no-untyped-def]
+def pendulum_step(swing, rate, neg_g_over_l, damping, drag, dt):
     """A free-hanging bar's swing about the north and east axes (world.py's Bar.step), in place; ``drag``
     the air's quadratic drag on the swing (1/rad), along the swing's own direction."""
     speed = math.sqrt(rate[0] * rate[0] + rate[1] * rate[1])
@@ -512,7 +510,7 @@ def pendulum_step(swing, rate, neg_g_over_l, damping, drag, dt):  # type: ignore
 
 
 @njit(cache=True)
-def bar_end(pivot, swing, length, end):  # type: ignore[no-untyped-def]
+def bar_end(pivot, swing, length, end):
     """The free end of a bar hanging from ``pivot`` swung by (about north, about east), into ``end``."""
     sx, cx, sy, cy = math.sin(swing[0]), math.cos(swing[0]), math.sin(swing[1]), math.cos(swing[1])
     n = math.sqrt(sy * sy + sx * sx * cy * cy + cx * cx * cy * cy)
@@ -522,7 +520,7 @@ def bar_end(pivot, swing, length, end):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def bar_near(pivot, swing, length, bar_radius, p, reach, end):  # type: ignore[no-untyped-def]
+def bar_near(pivot, swing, length, bar_radius, p, reach, end):
     """Writes the bar's free end into ``end`` and says whether the bar could be within ``reach`` of p (the
     cheap check that runs every physics step for every bar)."""
     bar_end(pivot, swing, length, end)
@@ -536,7 +534,7 @@ def bar_near(pivot, swing, length, bar_radius, p, reach, end):  # type: ignore[n
 
 
 @njit(cache=True)
-def closest_segment_points(p1, q1, p2, q2):  # type: ignore[no-untyped-def]
+def closest_segment_points(p1, q1, p2, q2):
     """Parameters (s, t) in [0, 1] of the closest points of segments p1-q1 and p2-q2 (Ericson, 5.1.9)."""
     a = e = f = c = b = 0.0
     for k in range(3):
@@ -563,7 +561,7 @@ def closest_segment_points(p1, q1, p2, q2):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def bar_contacts(  # type: ignore[no-untyped-def]
+def bar_contacts(
     pivot, end, length, bar_radius, p, r, v, rotor_pos, disc_max_m, hull, force, torque_ned, disc, rows, mark
 ):
     """One bar against the vehicle (world.py's World.contacts says what and why). ``disc`` (4 x 4, D_*):

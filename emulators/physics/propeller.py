@@ -109,7 +109,7 @@ def _state(index: int, doc: str) -> property:
     vehicle carrying four propellers read and write in place."""
 
     def get(self: TomboPropeller) -> float:
-        return self._y.item(index)  # type: ignore[no-any-return]
+        return self._y.item(index)
 
     def put(self: TomboPropeller, value: float) -> None:
         self._y[index] = value
@@ -207,7 +207,7 @@ class TomboPropeller:
     # --- steady state -----------------------------------------------------------------
 
     def drag_torque_rigid(self, w: float) -> float:
-        return kernels.drag_rigid(self._pp, w)  # type: ignore[no-any-return]
+        return kernels.drag_rigid(self._pp, w)
 
     def free_run_speed(self, voltage: float) -> float:
         """Steady speed at a supply voltage: K_t (V - K_b w)/R = b_m w + drag(w)."""
@@ -218,7 +218,7 @@ class TomboPropeller:
         return (-a_lin + math.sqrt(a_lin * a_lin + 4.0 * c * rhs)) / (2.0 * c)
 
     def voltage_for_speed(self, w: float) -> float:
-        return kernels.voltage_for_speed(self._pp, w)  # type: ignore[no-any-return]
+        return kernels.voltage_for_speed(self._pp, w)
 
     def esc_voltage(self, voltage: float, w: float) -> float:
         """The voltage the ESC applies for a demanded one at rotor speed w: the demand, unless the current
@@ -226,7 +226,7 @@ class TomboPropeller:
         cycle, i V / V_batt (an ESC rated 20 A carries 20 A from the pack; BLHeli_32's current limit
         measures it there), so a slow, braked rotor may take more winding current than the rating, and
         a stalled one on full throttle no longer takes V_batt / R (93 A here)."""
-        return kernels.esc_voltage(self._pp, voltage, w)  # type: ignore[no-any-return]
+        return kernels.esc_voltage(self._pp, voltage, w)
 
     def motor_torque(self) -> float:
         """Torque the motor puts on the rotor, and so, reversed, on the airframe: K_t i - b_m w."""

@@ -568,7 +568,7 @@ class PX4Core:
         elif name in ("POSCTL", "ALTCTL"):
             self.set_mode(name)
             self.flight.hold_here()
-        else:
+        elif name is not None:
             self.set_mode(name)
 
     def _hold(self) -> None:

@@ -142,6 +142,7 @@ def cmd_emulate_encoder(args: argparse.Namespace) -> int:
         seed=args.seed,
     )
     link = args.link
+    port: TcpPort | PtyPort
     if args.tcp is not None:
         port = TcpPort("127.0.0.1", args.tcp)
     else:
@@ -199,7 +200,7 @@ def cmd_emulate_drone(args: argparse.Namespace) -> int:
         rc_mode = "ALTCTL" if args.rc_mode == "altitude" else "POSCTL"
         taken = [False]
 
-        def rc_switch(core) -> None:  # type: ignore[no-untyped-def]
+        def rc_switch(core) -> None:
             if not taken[0] and core.t_s >= args.rc_takeover_at:
                 taken[0] = True
                 core.rc_takeover(rc_mode)

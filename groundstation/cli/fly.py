@@ -27,6 +27,7 @@ from groundstation.core.errors import ConfigError
 
 if TYPE_CHECKING:
     from emulators.hil import VehicleVariant
+    from groundstation.lab.sim import HILSummary, SimSummary
 
 log = logging.getLogger("tombo.cli")
 
@@ -343,7 +344,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
         bus = open_bus(cfg)
         try:
-            summary = asyncio.run(run_sim(cfg, opts, quiet=args.quiet, bus=bus))
+            summary: SimSummary | HILSummary = asyncio.run(run_sim(cfg, opts, quiet=args.quiet, bus=bus))
         finally:
             bus.close()
     elif args.no_autopilot:

@@ -102,7 +102,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     return 0
 
 
-def _zenoh_session(mode: str, listen: list[str], connect: list[str]):  # type: ignore[no-untyped-def]
+def _zenoh_session(mode: str, listen: list[str], connect: list[str]):
     import zenoh
 
     from groundstation.core.errors import UnavailableError

@@ -314,7 +314,7 @@ def _ulog_commands(args: argparse.Namespace, cfg: config.Config, path: Path, pip
     esc, why = choose(cfg.esc_protocol, logged.params)
     pct = np.array([esc.to_pct(row) for row in logged.outputs])
     speeds = SpeedLog(OURS_PARAMS["speed_window_s"].default)
-    first = EncoderPipeline(speeds, cfg.window_ms / 1000.0, cfg.ppr)  # type: ignore[arg-type]
+    first = EncoderPipeline(speeds, cfg.window_ms / 1000.0, cfg.ppr)
     for record in read_raw_records(path):
         if isinstance(record, CommandRecord):
             raise ConfigError(

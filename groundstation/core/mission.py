@@ -442,10 +442,10 @@ class MissionSequencer:
         found = next(
             (r for r in reversed(self.reactions) if r[0] == detected_t_s and r[1] == propeller), None
         )  # fmt: skip
-        if found is None or found[3].obstacle is None or not self.planner.use_bearings:
+        ob = None if found is None else found[3].obstacle
+        if found is None or ob is None or not self.planner.use_bearings:
             return Output()
-        _, _, mode, plan, x_c, yaw = found
-        ob = plan.obstacle
+        _, _, mode, _, x_c, yaw = found
         located = [bearing_obstacle(x_c, propeller, c, sigma_rad, yaw, self.planner.l_a_m) for c in candidates_body_rad]
         if ob.sigma_m is not None:
             position, sigma_m = min(located, key=lambda c: float(np.linalg.norm(c[0][:2] - ob.position[:2])))

@@ -376,7 +376,7 @@ class DecoderStats:
         )
 
     def as_dict(self) -> dict[str, int]:
-        return {name: getattr(self, name) for name in self.__slots__} | {"errors": self.errors}  # type: ignore[attr-defined]
+        return {name: getattr(self, name) for name in self.__slots__} | {"errors": self.errors}
 
 
 _ERROR_FIELD = {

@@ -16,7 +16,7 @@ import logging
 import math
 import re
 import secrets
-from collections.abc import Callable, Sequence
+from collections.abc import AsyncIterator, Callable, Sequence
 from typing import Annotated, Any, Literal, Protocol
 
 import numpy as np
@@ -27,6 +27,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ConfigDict, Field, field_validator
+from starlette.types import Message, Receive, Scope, Send
 
 from groundstation.core.frames import ned_to_enu
 from groundstation.core.mission import OPERATOR_COMMANDS
@@ -143,7 +144,7 @@ class Guard:
         self.token = token
         self.protect_reads = protect_reads
 
-    async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
@@ -178,7 +179,7 @@ class Guard:
             return
         sent = False
 
-        async def replay() -> dict[str, Any]:
+        async def replay() -> Message:
             nonlocal sent
             if not sent:
                 sent = True
@@ -293,7 +294,7 @@ class CommandResult(_Open):
 DOCS_ASSETS = "/docs-assets"
 
 
-def _offline_docs(app: Any) -> None:
+def _offline_docs(app: FastAPI) -> None:
     """``/docs`` from the Swagger UI files installed with the package: FastAPI's default page loads
     them from a CDN, and many flight arenas have no internet (the page stayed blank there)."""
     import swagger_ui_bundle
@@ -305,7 +306,7 @@ def _offline_docs(app: Any) -> None:
     @app.get("/docs", include_in_schema=False)
     async def docs() -> Any:
         return get_swagger_ui_html(
-            openapi_url=app.openapi_url,
+            openapi_url=app.openapi_url or "/openapi.json",
             title=f"{app.title} — REST API",
             oauth2_redirect_url="/docs/oauth2-redirect",
             swagger_js_url=f"{DOCS_ASSETS}/swagger-ui-bundle.js",
@@ -397,7 +398,7 @@ def create_app(
                 since = page[-1]["id"]
         streams[0] += 1
 
-        async def frames():  # type: ignore[no-untyped-def]
+        async def frames() -> AsyncIterator[str]:
             nonlocal since
             loop = asyncio.get_running_loop()
             start = next_tick = loop.time()

@@ -8,6 +8,11 @@ boundary in ENU (the seed's frame); NED stays inside, converted by ``groundstati
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from mavsdk.asyncio import Mavsdk
+
 import asyncio
 import logging
 import math
@@ -125,16 +130,16 @@ class AutopilotBridge:
         self.target_velocity_enu: np.ndarray | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._stream: asyncio.Task[None] | None = None
-        self._mavsdk = None
-        self.system = None
+        self._mavsdk: Mavsdk | None = None
+        self.system: Any = None
         self.offboard_active = False
         #: setpoint sends that failed (the keep-alive stream retries within one period)
         self.setpoint_errors = 0
         self.last_setpoint_error: str | None = None
         #: the latest of MAVSDK's health, battery and RC status (None until the autopilot sent one)
-        self.health: object | None = None
-        self.battery: object | None = None
-        self.rc: object | None = None
+        self.health: Any = None  # MAVSDK's telemetry types (the binding has no type information)
+        self.battery: Any = None
+        self.rc: Any = None
         #: called on the event loop with (monotonic receipt time in s, four motor commands in %) for each
         #: ACTUATOR_OUTPUT_STATUS: the detector's command model (``EncoderService.autopilot_commands``)
         self.on_motor_commands: Callable[[float, list[float]], None] | None = None
@@ -164,13 +169,13 @@ class AutopilotBridge:
 
         route_mavsdk_logs()
         log.info("connecting to the autopilot at %s", self.url)
-        self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        mavsdk = self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         forwarding = ForwardingOption.ON if self.forward else ForwardingOption.OFF
         for url, what in ((self.url, "MAVLink connection"), (self.forward, "MAVLink forwarding")):
             if not url:
                 continue
             try:
-                await self._mavsdk.add_any_connection(url, forwarding)
+                await mavsdk.add_any_connection(url, forwarding)
             except MavsdkConnectionError as exc:
                 raise UnavailableError(
                     f"cannot open the {what} {url}: {exc} — URLs look like udpin://0.0.0.0:14540 (listen), "
@@ -178,7 +183,7 @@ class AutopilotBridge:
                 ) from None
             if url == self.forward:
                 log.info("forwarding MAVLink between %s and %s", self.url, url)
-        self.system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
+        self.system = await mavsdk.first_autopilot(timeout_s=timeout_s)
         if self.system is None:
             raise UnavailableError(
                 f"no autopilot on {self.url} within {timeout_s:.0f} s — is PX4 (or `tombo-gs emulate drone`) "
@@ -371,7 +376,7 @@ class AutopilotBridge:
 
     # --- preflight ------------------------------------------------------------------------
 
-    def _params_plugin(self):  # type: ignore[no-untyped-def]
+    def _params_plugin(self) -> Any:
         from mavsdk.asyncio.plugins.param import ParamAsync
 
         if self.__dict__.get("param") is None:

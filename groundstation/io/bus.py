@@ -8,12 +8,17 @@ events are in SQLite before they are published. ``NullBus`` stands in when the b
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import zenoh
+
 import json
 import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 log = logging.getLogger("tombo.bus")
 
@@ -106,7 +111,7 @@ class BusConfig:
     #: no ``access_control`` section
     base_file: str = ""
 
-    def zenoh_config(self):  # type: ignore[no-untyped-def]
+    def zenoh_config(self) -> zenoh.Config:
         import zenoh
 
         if self.base_file:
@@ -127,6 +132,19 @@ class BusConfig:
         if self.protect_vehicle and not json.loads(conf.get_json("access_control")).get("enabled"):
             conf.insert_json5("access_control", json.dumps(protect_keys_acl(self.protect_vehicle)))
         return conf
+
+
+class BusLike(Protocol):
+    """What every bus is (Zenoh's, the null one, one with the Rerun view attached): where a service publishes
+    each stage, and answers the status query."""
+
+    vehicle_id: str
+
+    def publish(self, topic: str, body: dict[str, Any]) -> None: ...
+
+    def serve_status(self, status: Callable[[], dict[str, Any]]) -> None: ...
+
+    def close(self) -> None: ...
 
 
 class Bus:
@@ -175,7 +193,7 @@ class Bus:
             p.undeclare()
         for q in self._queryables:
             q.undeclare()
-        self.session.close()
+        self.session.close()  # type: ignore[no-untyped-call]  # zenoh's stub leaves close() unannotated
 
 
 class NullBus:
@@ -198,7 +216,7 @@ class NullBus:
 class BusSink:
     """Service sink: encoder speeds per 20 ms window, every detection and its obstacle bearing, link changes."""
 
-    def __init__(self, bus: Bus | NullBus) -> None:
+    def __init__(self, bus: BusLike) -> None:
         self.bus = bus
 
     def on_frame(self, result) -> None:  # type: ignore[no-untyped-def]

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from rich.table import Table
+
 import json
 import logging
 import os
@@ -170,7 +175,7 @@ class TableSink:
             if self.on_closed is not None:
                 self.on_closed()
 
-    def _render(self):  # type: ignore[no-untyped-def]
+    def _render(self) -> Table:
         from rich.table import Table
 
         dec = self._get()

@@ -164,14 +164,14 @@ class FlightView:
             path = self._path.setdefault(vehicle, [])
             if not path or math.dist(path[-1], pos) > 0.01:
                 path.append(pos)
-                style = {"colors": [(200, 200, 200)], "radii": 0.008}
+                grey, radius = [(200, 200, 200)], 0.008
                 if len(path) >= TRAJECTORY_CHUNK_POINTS:
                     # A full strip is logged once, under its own entity, and the open one starts again where
                     # it ended: re-logging the whole path on every point made a long flight quadratic.
                     k = self._chunks[vehicle] = self._chunks.get(vehicle, 0) + 1
-                    rec.log(f"world/{vehicle}/trajectory/{k}", rr.LineStrips3D([path], **style))
+                    rec.log(f"world/{vehicle}/trajectory/{k}", rr.LineStrips3D([path], colors=grey, radii=radius))
                     del path[:-1]
-                rec.log(f"world/{vehicle}/trajectory", rr.LineStrips3D([path], **style))
+                rec.log(f"world/{vehicle}/trajectory", rr.LineStrips3D([path], colors=grey, radii=radius))
             rec.log(f"position/{vehicle}/z", rr.Scalars(pos[2]))
             target = body.get("target") or self._target.get(vehicle)
             if target is not None:

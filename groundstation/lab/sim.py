@@ -17,7 +17,7 @@ import logging
 import tempfile
 import time
 import tomllib
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -29,6 +29,7 @@ from emulators.hil import VehicleVariant
 from groundstation.config import Config
 from groundstation.core.detector import CollisionEvent
 from groundstation.core.errors import ConfigError, StartupError
+from groundstation.io.bus import BusLike
 from groundstation.io.sinks import ConsoleSink
 from groundstation.io.viewer import has_display
 from groundstation.lab.scoring import MATCH_WINDOW_S, match_detections, repeat_contacts, score_detections  # noqa: F401
@@ -39,7 +40,7 @@ from groundstation.service import EncoderService, install_signal_handlers
 ARENA_GEOFENCE = ("-3,-3,0", "3,6,2.5")
 
 
-def arena_planner(cfg: Config):  # type: ignore[no-untyped-def]
+def arena_planner(cfg: Config):
     """The reaction planner of an emulated session: the configuration's, fenced by the emulated arena."""
     return cfg.replace(geofence_lower=ARENA_GEOFENCE[0], geofence_upper=ARENA_GEOFENCE[1]).planner()
 
@@ -178,7 +179,7 @@ async def _stream_board_to_service(
     raw_log: Path,
     quiet: bool,
     faults: FaultPlan | None = None,
-    bus: Any = None,
+    bus: BusLike | None = None,
 ) -> SimSummary:
     """Run a board on a pty in real time, the encoder service on its other end, until the board is done;
     return the summary fields both sims share (impacts are filled in by the caller). With ``bus``, the
@@ -236,7 +237,7 @@ def _with_impacts(
     return summary
 
 
-async def run_sim(cfg: Config, opts: SimOptions, *, quiet: bool = False, bus: Any = None) -> SimSummary:
+async def run_sim(cfg: Config, opts: SimOptions, *, quiet: bool = False, bus: BusLike | None = None) -> SimSummary:
     try:
         profile = make_profile(opts.profile, opts.duration_s)
         sim = BoardSim(ProfileAngles(profile, seed=opts.seed), rate_hz=opts.rate_hz, ppr=opts.ppr, seed=opts.seed)
@@ -608,7 +609,7 @@ async def run_hil_sim(
     index_wired: bool = True,
     px4_params: list[str] | None = None,
     raw_log_dir: Path | None = None,
-    during: Callable[[VehicleProcess, Any], Awaitable[None]] | None = None,
+    during: Callable[[VehicleProcess, Any], Coroutine[Any, Any, None]] | None = None,
     variant: VehicleVariant | None = None,
 ) -> HILSummary:
     """The full service against the emulated vehicle in its own process (PX4 on UDP for MAVSDK, the

@@ -26,6 +26,7 @@ import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -100,7 +101,12 @@ def run_impact(seed: int, rate_hz: int) -> ImpactResult:
         samples.append(CountSample(t, count, index_count))
         t += 1.0 / rate_hz
     hub_err = math.degrees(angle_error_rad(arm, bearing))
-    common = {"seed": seed, "rate_hz": rate_hz, "rpm": round(w0 * 60.0 / TWO_PI), "radius_m": round(radius, 4)}
+    common: dict[str, Any] = {
+        "seed": seed,
+        "rate_hz": rate_hz,
+        "rpm": round(w0 * 60.0 / TWO_PI),
+        "radius_m": round(radius, 4),
+    }
     common |= {"material": material, "true_bearing_rad": bearing, "hub_rule_error_deg": hub_err}
     est = estimate_bearing(samples, cpr, prior_rad=(arm,)) if p.impact_times else None
     if est is None:
@@ -149,22 +155,20 @@ def table(results: list[ImpactResult]) -> str:
 # --- the pass flights: hub rule against the bearing ------------------------------------------------
 
 
-def _flight(job: tuple[int, str, str, int]):  # type: ignore[no-untyped-def]
+def _flight(job: tuple[int, str, str, int]):
     from groundstation.lab.bench.reaction import run_pass_trial
 
     seed, detector, rule, rate_hz = job
     return run_pass_trial(seed, detector, rate_hz, map_rule=rule)
 
 
-def run_flights(  # type: ignore[no-untyped-def]
-    flights: int, detectors: tuple[str, ...] = ("ours",), rate_hz: int = 1000, workers: int | None = None
-):
+def run_flights(flights: int, detectors: tuple[str, ...] = ("ours",), rate_hz: int = 1000, workers: int | None = None):
     jobs = [(seed, det, rule, rate_hz) for det in detectors for rule in ("hub", "bearing") for seed in range(flights)]
     with ProcessPoolExecutor(workers or os.cpu_count() or 1) as pool:
         return list(pool.map(_flight, jobs, chunksize=2))
 
 
-def flights_table(results) -> str:  # type: ignore[no-untyped-def]
+def flights_table(results) -> str:
     def spread(values: list[float], fmt: str) -> str:
         if not values:
             return "-"

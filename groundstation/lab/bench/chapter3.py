@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -197,7 +198,7 @@ def recovery_time(
     return None, None
 
 
-def _detect(f: Flight, t: list[float], angles: list[np.ndarray], seed: int) -> dict[str, object]:
+def _detect(f: Flight, t: list[float], angles: list[np.ndarray], seed: int) -> dict[str, Any]:
     """Both detectors on the trial's encoder stream at 50 Hz (the emulated board samples the recorded
     rotor angles), scored against the first impact."""
     from emulators.scenario import collisions

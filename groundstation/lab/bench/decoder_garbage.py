@@ -30,7 +30,16 @@ def main() -> int:
         junk = rng.randbytes(rng.randrange(1, 120))
         n_random += len(junk)
         frame = Frame(
-            i & 0xFFFF, (i * 1000) & 0xFFFFFFFF, Counts(tuple(rng.randrange(-(2**31), 2**31) for _ in range(4)))
+            i & 0xFFFF,
+            (i * 1000) & 0xFFFFFFFF,
+            Counts(
+                (
+                    rng.randrange(-(2**31), 2**31),
+                    rng.randrange(-(2**31), 2**31),
+                    rng.randrange(-(2**31), 2**31),
+                    rng.randrange(-(2**31), 2**31),
+                )
+            ),
         )
         sent.append(frame)
         # A zero ends the garbage, as a line glitch between two frames does.

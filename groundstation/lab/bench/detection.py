@@ -113,7 +113,7 @@ def hover_bar(rng: np.random.Generator) -> Bar:
     return bar
 
 
-def _record(f: Flight, seconds: float, t: list[float], a: list[np.ndarray], u: list[np.ndarray], setpoint=None) -> None:  # type: ignore[no-untyped-def]
+def _record(f: Flight, seconds: float, t: list[float], a: list[np.ndarray], u: list[np.ndarray], setpoint=None) -> None:
     for _ in range(round(seconds / f.ts)):
         if setpoint is not None:
             f.setpoint = setpoint(f.t_s)
@@ -388,7 +388,7 @@ def identify_vehicle(
             imperfections=EncoderImperfections.realistic() if realistic else None,
         )  # fmt: skip
         recorder = _SpeedRecorder()
-        pipe = EncoderPipeline(recorder)  # type: ignore[arg-type]
+        pipe = EncoderPipeline(recorder)
         for frame in board.sample_many(np.arange(int(rec.duration_s * rate_hz)) / rate_hz):
             pipe.process(frame)
         boot = board.boot_t_us / 1e6
@@ -525,7 +525,7 @@ def speed_noise(rate_hz: int = 1000, seed: int = 3) -> dict[str, float]:
     ):
         board = BoardSim(rec, rate_hz=rate_hz, ppr=2048, seed=seed, imperfections=imperfect)
         recorder = _SpeedRecorder()
-        pipe = EncoderPipeline(recorder)  # type: ignore[arg-type]
+        pipe = EncoderPipeline(recorder)
         if not periodic:
             pipe.periodic = None
         for frame in board.sample_many(times):

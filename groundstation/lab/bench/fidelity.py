@@ -20,6 +20,7 @@ carbon bar with the parameters as they are in the code, and checks the orderings
 from __future__ import annotations
 
 import argparse
+import functools
 import itertools
 import logging
 import math
@@ -204,7 +205,7 @@ def table_4_3() -> tuple[Section, Section]:
         f"12-20 ms (the model's hub slows within a few ms of the force pulse); the number of impacts differs in "
         f"case{'s' if len(miss_count) != 1 else ''} {', '.join(map(str, miss_count)) or 'none'}.",
     ]
-    forces = [c.gauge_peak_n for c in cases]
+    forces = tuple(c.gauge_peak_n for c in cases)
     s.orderings.append(
         ("peak force rises with speed over cases 1-4", all(a < b for a, b in itertools.pairwise(forces[:4])))
     )
@@ -223,11 +224,11 @@ def table_4_3() -> tuple[Section, Section]:
         "| impact covers | seed [rpm] | ours [rpm] | errors |",
         "|---|---|---|---|",
     ]
-    w0 = 4500.0 * 2.0 * math.pi / 60.0
-    worst = 0.0
+    w0_sequences = 4500.0 * 2.0 * math.pi / 60.0
+    worst: float = 0.0
     in_window = {}
     for frac, seed_seq in SEQUENCES.items():
-        ours = window_speeds(w0, frac, windows_after=len(seed_seq) - 1)
+        ours = window_speeds(w0_sequences, frac, windows_after=len(seed_seq) - 1)
         errs = [(o - x) / x * 100.0 for o, x in zip(ours[1:], seed_seq[1:], strict=True)]
         worst = max(worst, *(abs(e) for e in errs))
         in_window[frac] = ours[1]
@@ -394,7 +395,11 @@ def _order(values: dict[str, float]) -> list[str]:
     return sorted(values, key=values.__getitem__)
 
 
-def chapter_3(workers: int, trials: int, quick: bool) -> tuple[list[Section], dict[str, Any]]:
+def _with_air(air: float, wander: float) -> tuple[float, float]:
+    return air, wander
+
+
+def chapter_3(workers: int, trials: int, quick: bool) -> tuple[list[Section], dict[Any, Any]]:
     runs = Ch3Runs(workers)
     seeds = range(trials)
     directions = [("foam", "carbon")] if quick else [("foam", "carbon"), ("carbon", "foam")]
@@ -407,7 +412,7 @@ def chapter_3(workers: int, trials: int, quick: bool) -> tuple[list[Section], di
             fit_text = f"air {air} N, wander {wander} (the code's)"
         else:
             air, air_rmst = _fit_1d(runs, "rigid-off", calib, AIR_GRID_N, lambda v: (v, 0.0))
-            wander, w_rmst = _fit_1d(runs, "tombo-off", calib, WANDER_GRID, lambda v, a=air: (a, v))
+            wander, w_rmst = _fit_1d(runs, "tombo-off", calib, WANDER_GRID, functools.partial(_with_air, air))
             s.body += [
                 f"Fit on the {calib} bar, {len(FIT_SEEDS)} trials per candidate (seeds {FIT_SEEDS.start}-"
                 f"{FIT_SEEDS.stop - 1}, disjoint from the evaluation's): the arena air on rigid L1-off (the only "
@@ -613,7 +618,7 @@ def strike_in_flight(workers: int, trials: int) -> Section:
     for name, band in [*foam.items(), ("all three", foam_all)]:
         seqs = [r.struck_speed_ratios for r in band if r.struck_speed_ratios]
         n = min((len(q) for q in seqs), default=0)
-        med = np.median(np.array([q[:n] for q in seqs]), axis=0) if n else []
+        med: np.ndarray | list[float] = np.median(np.array([q[:n] for q in seqs]), axis=0) if n else []
         s.body.append(f"| foam, {name} | " + " | ".join(f"{x:.2f}" for x in med) + " |")
     crashed = sum(r.crashed for r in foam_all)
     s.summary = (

@@ -405,7 +405,7 @@ def _wait_hovering(
             if p.poll() is not None:
                 tail = log.read_text(errors="replace").strip().splitlines()[-5:] if log and log.exists() else []
                 raise RuntimeError(
-                    f"a bench process ended early (exit {p.returncode}): {p.args}" + "".join(f"\n  {t}" for t in tail)
+                    f"a bench process ended early (exit {p.returncode}): {p.args!r}" + "".join(f"\n  {t}" for t in tail)
                 )
         try:
             if httpx.get(f"http://127.0.0.1:{api_port}/status", timeout=1.0).json().get("step") == "hover":

@@ -86,7 +86,7 @@ class EncoderStatus:
 
     def events(self, since_id: int, limit: int) -> list[dict[str, object]]:
         items = [{"id": k + 1, **e.as_dict()} for k, e in enumerate(self.service.stats.events)]
-        return [e for e in items if int(e["id"]) > since_id][:limit]  # type: ignore[call-overload]
+        return [e for e in items if int(e["id"]) > since_id][:limit]
 
     def collision_map(self) -> list[dict[str, object]]:
         return []
@@ -212,7 +212,7 @@ def run_link_bench(
     )
 
 
-async def _start_api(service: EncoderService, duration_s: float):  # type: ignore[no-untyped-def]
+async def _start_api(service: EncoderService, duration_s: float):
     """uvicorn in this loop, serving the service; a client process polls it for the whole run."""
     import socket
 

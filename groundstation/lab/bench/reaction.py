@@ -125,7 +125,7 @@ class _Rig:
         self.link = v.link
         self._link_rng = np.random.default_rng(seed + 31)
         #: commands in flight on the link, a heap by arrival: (arrival on the board's clock, sent count, commands)
-        self._commands_due: list[tuple[float, int, np.ndarray]] = []
+        self._commands_due: list[tuple[float, int, list[float]]] = []
         self._sent = 0
 
     def _follow_strike(self) -> None:
@@ -194,7 +194,7 @@ class _Rig:
         while self.feed_commands is not None and self.next_command <= f.t_s:
             late = float(link.late_s(self._link_rng, 1)[0])
             self._sent += 1  # ties arrive in the order sent
-            commands = self.esc.to_pct(self.esc.from_pct(f.throttle))
+            commands = [float(c) for c in self.esc.to_pct(self.esc.from_pct([float(t) for t in f.throttle]))]
             heapq.heappush(self._commands_due, (self.next_command + self.t_boot + late, self._sent, commands))
             self.next_command += 1.0 / link.rate_hz
         events = []
@@ -259,7 +259,7 @@ class _Rig:
         impact_s, prop = episodes[0] if episodes else (None, None)
         detected, latency_ms = False, None
         if first_event is not None and impact_s is not None:
-            matched, _, _ = match_detections([(impact_s + self.t_boot, prop)], [first_event])
+            matched, _, _ = match_detections([(impact_s + self.t_boot, int(prop or 0))], [first_event])
             detected = bool(matched)
             latency_ms = round(matched[0][2] * 1e3, 2) if matched else None
         return ReactionResult(
@@ -451,7 +451,7 @@ def _trial(job: tuple[str, int, str, int, str, str, Variant | None]) -> Reaction
     return run_reaction_trial(seed, det, rate_hz, kind=kind, map_rule=map_rule, bar=bar, variant=variant)
 
 
-def run(  # type: ignore[no-untyped-def]
+def run(
     trials: int,
     detectors: tuple[str, ...] = tuple(DETECTORS),
     rate_hz: int = 1000,

@@ -80,8 +80,11 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
             seed_rec, seed_dev = SEED[material][cfg]
             detection = {}
             for det in DETECTORS:
-                flags = [r.get(f"{det}_detected") for r in mine if r["onset_s"] is not None]
-                flags = [f for f in flags if f is not None]
+                flags = [
+                    bool(r[f"{det}_detected"])
+                    for r in mine
+                    if r["onset_s"] is not None and r.get(f"{det}_detected") is not None
+                ]
                 lat = [r[f"{det}_latency_ms"] for r in mine if r.get(f"{det}_latency_ms") is not None]
                 detection[det] = {
                     "rate": sum(flags) / len(flags) if flags else float("nan"),
@@ -119,7 +122,8 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
             }
             means = {c: v for c, v in means.items() if not math.isnan(v)}
             ours = sorted(means, key=means.__getitem__)
-            seed = sorted(means, key=lambda c, m=metric: SEED[material][c][0 if m == "recovery_s" else 1])
+            column = 0 if metric == "recovery_s" else 1
+            seed = sorted(means, key=lambda c: SEED[material][c][column])
             order[metric] = {"ours": ours, "seed": seed, "same": ours == seed}
         out[material] = {"configs": per, "tests": tests, "order": order}
     return out

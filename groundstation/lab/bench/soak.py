@@ -245,7 +245,7 @@ def soak_kills(totals: SoakTotals, workdir: Path, kills: int, seed: int) -> None
             deadline = time.monotonic() + 40
             while time.monotonic() < deadline and len(reported) == before:
                 for e in reported_events(api_port) or []:
-                    reported[int(e["id"])] = (float(e["t_s"]), int(e["propeller"]))  # type: ignore[arg-type]
+                    reported[int(str(e["id"]))] = (float(str(e["t_s"])), int(str(e["propeller"])))
                 time.sleep(0.1)
             time.sleep(rng.uniform(0.0, 2.0))
             os.kill(run.pid, signal.SIGKILL)

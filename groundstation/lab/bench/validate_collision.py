@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 from emulators.physics.params import BENCH_ENCODER_WINDOW_S
 from emulators.physics.propeller import impact_experiment, window_speeds
@@ -74,7 +75,8 @@ def main() -> None:
     seed_gaps = [row[3] for row, r in zip(TABLE_4_3, results, strict=True) if len(r.impact_times_s) > 1]
     fewer = [str(i + 1) for i, (row, r) in enumerate(zip(TABLE_4_3, results, strict=True)) if r.impacts < row[1]]
 
-    def span(v: list[float], digits: int = 1) -> str:
+    def span(v: Sequence[float | None], digits: int = 1) -> str:
+        v = [x for x in v if x is not None]
         return f"{min(v):.{digits}f}-{max(v):.{digits}f}" if v else "-"
 
     print(
