@@ -300,7 +300,7 @@ class FlightService:
     def on_collision(self, event: CollisionEvent) -> None:
         """A detection from outside the encoder path (tests, replays): the same hot path, then the tap."""
         now = time.monotonic_ns()
-        self._on_detection(FrameResult(frame=None, event=event), StageStamps(now, now, now))  # type: ignore[arg-type]
+        self._on_detection(FrameResult(frame=None, event=event), StageStamps(now, now, now))  # type: ignore[arg-type]  # no frame
         self.record_detection(event)
 
     def record_detection(self, event: CollisionEvent) -> None:
@@ -310,8 +310,9 @@ class FlightService:
         before = [list(row) for row in self.recent_speeds]
         event_id = self.records.add_event(event, x_c, before, stages)
         self._own(self._complete_speeds_later(event_id, event.t_s, before))
-        if stages.get("handed") is not None:
-            self.latencies_ms.append(stages["handed"] - stages["detected"])  # type: ignore[operator]
+        handed, detected = stages.get("handed"), stages.get("detected")
+        if handed is not None and detected is not None:
+            self.latencies_ms.append(handed - detected)
         self._latency = self._summarise_latency()
         for notice in out.notices:
             log.warning("%s", notice)
@@ -747,8 +748,8 @@ class FlightService:
                     break
                 if mission is not None and mission in done:
                     pending.discard(mission)
-                    if mission.exception() is not None:
-                        raise mission.exception()  # type: ignore[misc]
+                    if (error := mission.exception()) is not None:
+                        raise error
                     if exit_after_mission:
                         break
                     mission = None

@@ -527,8 +527,8 @@ class EncoderService:
                         await task
                 self.drain()  # nothing decoded is lost at shutdown
             for task in (reader, stall_watch):
-                if task in done and task.exception() is not None:
-                    raise task.exception()  # type: ignore[misc]
+                if task in done and (error := task.exception()) is not None:
+                    raise error
         return self.stats
 
     async def _read(self) -> None:

@@ -68,8 +68,8 @@ class Supervisor:
         name = task.get_name()
         if task.cancelled():
             error: BaseException = RuntimeError(f"task {name} was cancelled while the service ran")
-        elif failed:
-            error = task.exception()  # type: ignore[assignment]
+        elif failed and (raised := task.exception()) is not None:
+            error = raised
         else:
             error = RuntimeError(f"task {name} ended while the service ran")
         log.error("service task %s died: %r", name, error, exc_info=error if failed else None)

@@ -208,14 +208,20 @@ class BoardSim:
     def step(self) -> Frame:
         return self.sample(self.t_s + self.period_s)
 
+    def _many(self, times_s: np.ndarray) -> np.ndarray:
+        many = getattr(self.source, "angles_at_many", None)
+        if many is None:
+            raise TypeError(f"{type(self.source).__name__} has no angles_at_many: sample one time at a time")
+        return np.asarray(many(times_s))
+
     def sample_many(self, times_s: np.ndarray) -> list[Frame]:
         """Counts frames at several increasing times at once, for a source with ``angles_at_many``
         (the same frames ``sample`` would give, to rounding)."""
         if self._imperfect is None:
-            angles = self.source.angles_at_many(times_s)  # type: ignore[attr-defined]
+            angles = self._many(times_s)
         else:
             latched = np.array([self._imperfect.latch_time(float(t)) for t in times_s])
-            angles = self._imperfect.measured(self.source.angles_at_many(latched), self.ppr)  # type: ignore[attr-defined]
+            angles = self._imperfect.measured(self._many(latched), self.ppr)
         raw = np.floor(angles / TWO_PI * counts_per_rev(self.ppr)).astype(np.int64)
         if self._offset is None:
             self._offset = raw[0].copy()

@@ -98,7 +98,7 @@ AIRFRAME = Airframe()
 #: hover speed (~4200 rpm) is what Algorithm 4.1's 3800 rpm gate was chosen for.
 S5_AIRFRAME = Airframe(
     mass_kg=1.28,
-    inertia_kgm2=tuple(j * 1.28 / 1.18 for j in (0.0126, 0.0081, 0.0181)),  # type: ignore[arg-type]
+    inertia_kgm2=(0.0126 * 1.28 / 1.18, 0.0081 * 1.28 / 1.18, 0.0181 * 1.28 / 1.18),
     l_m=0.233 * 2**0.5,
     d_m=0.233 * 2**0.5,
 )

@@ -260,7 +260,7 @@ class World:
                     if obs is not None:
                         hits[i] = DiscHit(i, obs, wall, 0.0)
                         break
-        return hits, (HullContact(force, r.T @ torque_ned, on_bars) if on_bars else None)  # type: ignore[arg-type]
+        return hits, (HullContact(force, r.T @ torque_ned, on_bars) if on_bars and force is not None else None)
 
     def hull_contact(
         self, p_ned: np.ndarray, r: np.ndarray, v_ned: np.ndarray, rotor_pos_frd: np.ndarray

@@ -6,14 +6,14 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 from groundstation import config, logs
 from groundstation.core.errors import ConfigError
 
 if TYPE_CHECKING:
-    from groundstation.service import EncoderService, ServiceStats
+    from groundstation.service import EncoderService, ServiceStats, Sink
 
 #: The configuration's defaults, for the help texts.
 DEFAULTS = config.Config()
@@ -156,7 +156,7 @@ def build_config(args: argparse.Namespace, **extra: object) -> config.Config:
 
 async def serve_until_stopped(
     cfg: config.Config,
-    sinks: list[object],
+    sinks: Sequence[Sink],
     duration_s: float | None,
     stop: asyncio.Event | None = None,
     started: Callable[[EncoderService], None] | None = None,
@@ -165,7 +165,7 @@ async def serve_until_stopped(
     ``monitor`` both are."""
     from groundstation.service import EncoderService, install_signal_handlers
 
-    service = EncoderService(cfg, sinks)  # type: ignore[arg-type]
+    service = EncoderService(cfg, sinks)
     if started is not None:
         started(service)
     stop = stop or asyncio.Event()

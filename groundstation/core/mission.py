@@ -67,8 +67,11 @@ Step = Takeoff | Hover | Goto | Circle | Land
 
 def as_steps(mission: Sequence[Step] | Sequence[Mapping[str, Any]]) -> list[Step]:
     """A mission as typed steps, whether it came typed or as tables (a file, REST, a scenario)."""
-    raw = list(mission)
-    return raw if all(not isinstance(s, Mapping) for s in raw) else parse_mission(raw)  # type: ignore[return-value,arg-type]
+    tables = [s for s in mission if isinstance(s, Mapping)]
+    steps = [s for s in mission if not isinstance(s, Mapping)]
+    if tables and steps:
+        raise ConfigError("a mission is typed steps or tables (a file, REST, a scenario), not both")
+    return parse_mission(tables) if tables else steps
 
 
 def fence_violations(steps: Sequence[Step], fence: Geofence) -> list[str]:

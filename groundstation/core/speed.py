@@ -129,7 +129,7 @@ class SpeedEstimator:
             now = (self._t_us, self._counts)
         else:
             k = self._counts
-            now = (self._t_us, (k[0] - correction[0], k[1] - correction[1], k[2] - correction[2], k[3] - correction[3]))  # type: ignore[assignment]
+            now = (self._t_us, (k[0] - correction[0], k[1] - correction[1], k[2] - correction[2], k[3] - correction[3]))  # type: ignore[assignment]  # fractional
         self._history.append(now)
 
         # Sliding window: base the estimate on the newest sample that is a window old

@@ -17,7 +17,7 @@ import asyncio
 import logging
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -454,7 +454,7 @@ class AutopilotBridge:
 
     # --- commands -------------------------------------------------------------------------
 
-    async def _call(self, name: str, coro, timeout_s: float = COMMAND_TIMEOUT_S) -> None:  # type: ignore[no-untyped-def]
+    async def _call(self, name: str, coro: Awaitable[Any], timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         log.info("%s", name)
         try:
             await asyncio.wait_for(coro, timeout_s)

@@ -13,6 +13,10 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     import zenoh
 
+    from groundstation.core.detector import CollisionEvent
+    from groundstation.core.pipeline import FrameResult
+    from groundstation.io.link import LinkEvent
+
 import json
 import logging
 import time
@@ -180,7 +184,7 @@ class Bus:
         self.sent += 1
 
     def serve_status(self, status: Callable[[], dict[str, Any]]) -> None:
-        def answer(query) -> None:  # type: ignore[no-untyped-def]
+        def answer(query: Any) -> None:  # a zenoh.Query
             query.reply(key(self.vehicle_id, "status"), encode(self.vehicle_id, "status", status()))
 
         self._queryables.append(self.session.declare_queryable(key(self.vehicle_id, "status"), answer))
@@ -219,19 +223,19 @@ class BusSink:
     def __init__(self, bus: BusLike) -> None:
         self.bus = bus
 
-    def on_frame(self, result) -> None:  # type: ignore[no-untyped-def]
+    def on_frame(self, result: FrameResult) -> None:
         sp = result.speed
         if sp is not None and sp.block_rpm is not None:
             self.bus.publish("encoders", {"t_s": sp.block_t_s, "rpm": [round(v, 2) for v in sp.block_rpm]})
         if result.bearing is not None:
             self.bus.publish("detector/bearing", result.bearing.as_dict())
 
-    def on_event(self, event) -> None:  # type: ignore[no-untyped-def]
+    def on_event(self, event: CollisionEvent) -> None:
         body = event.as_dict()
         self.bus.publish(
             "detector/event",
             {k: body[k] for k in ("t_s", "propeller", "ratio", "detector", "confidence", "rpm", "thresholds")},
         )
 
-    def on_link(self, event) -> None:  # type: ignore[no-untyped-def]
+    def on_link(self, event: LinkEvent) -> None:
         self.bus.publish("health", {"ok": event.kind == "connected", "link": event.kind, "t": time.time()})

@@ -219,10 +219,14 @@ def in_live_order(records: Iterable[Record], lookahead: int = LOOKAHEAD_RECORDS)
     disk). ``after`` 0: before any chunk of its session, where the file has it."""
     held: deque[Record] = deque()
     waiting: list[Record] = []  # records whose chunk has not come yet
+
+    def _after(record: Record) -> int:
+        return 0 if isinstance(record, tuple) else record.after_chunk_ns
+
     newest = -1  # receive time of the newest chunk read
 
     def place(record: Record) -> None:
-        after = record.after_chunk_ns  # type: ignore[union-attr]
+        after = 0 if isinstance(record, tuple) else record.after_chunk_ns
         at = len(held) if after <= 0 else 0
         if after > 0:
             for i in range(len(held) - 1, -1, -1):
@@ -236,12 +240,12 @@ def in_live_order(records: Iterable[Record], lookahead: int = LOOKAHEAD_RECORDS)
 
     for record in records:
         if isinstance(record, tuple):
-            for w in [w for w in waiting if w.after_chunk_ns < record[0]]:  # type: ignore[union-attr]
+            for w in [w for w in waiting if _after(w) < record[0]]:
                 waiting.remove(w)
                 held.append(w)  # its chunk never came: before this later one
             held.append(record)
             newest = max(newest, record[0])
-            for w in [w for w in waiting if w.after_chunk_ns == record[0]]:  # type: ignore[union-attr]
+            for w in [w for w in waiting if _after(w) == record[0]]:
                 waiting.remove(w)
                 held.append(w)
         elif record.after_chunk_ns > newest and record.after_chunk_ns > 0:

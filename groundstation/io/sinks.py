@@ -5,6 +5,9 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from groundstation.core.protocol import DecoderStats
+
+if TYPE_CHECKING:
     from rich.table import Table
 
 import json
@@ -137,7 +140,9 @@ class ConsoleSink(_LineWriter):
 class TableSink:
     """A live table (rich): rpm and ratio per rotor, frame rate, errors, last detection."""
 
-    def __init__(self, service_stats_getter, on_closed: Callable[[], None] | None = None) -> None:  # type: ignore[no-untyped-def]
+    def __init__(
+        self, service_stats_getter: Callable[[], DecoderStats], on_closed: Callable[[], None] | None = None
+    ) -> None:
         from rich.console import Console
         from rich.live import Live
 

@@ -75,6 +75,13 @@ MIGRATIONS: list[str] = [
 ]
 
 
+def _row_id(cur: sqlite3.Cursor) -> int:
+    """The id of the row an INSERT just wrote (sqlite3 types it Optional: None only after other statements)."""
+    if cur.lastrowid is None:
+        raise RuntimeError("an INSERT that wrote no row")
+    return int(cur.lastrowid)
+
+
 class Store:
     def __init__(self, path: str | Path, busy_timeout_s: float = 5.0) -> None:
         """``busy_timeout_s``: how long a write waits for another connection's lock before it fails (the
@@ -104,7 +111,7 @@ class Store:
             "INSERT INTO flights (flight_id, vehicle_id, started_s, raw_log, config_json) VALUES (?, ?, ?, ?, ?)",
             (flight_id, vehicle_id, time.time(), raw_log, json.dumps(config, default=str) if config else None),
         )
-        return int(cur.lastrowid)  # type: ignore[arg-type]
+        return _row_id(cur)
 
     def unfinished_flight(self, vehicle_id: str) -> tuple[int, str] | None:
         """The vehicle's newest flight that was never ended: its service stopped without closing it
@@ -155,7 +162,7 @@ class Store:
                 json.dumps(stages_ms) if stages_ms is not None else None,
             ),
         )
-        return int(cur.lastrowid)  # type: ignore[arg-type]
+        return _row_id(cur)
 
     def event_stages(self, event_id: int) -> dict[str, float | None] | None:
         """Ms after the frame was read: decoded, detected, planned, handed (the setpoint to the transport)."""
@@ -193,7 +200,7 @@ class Store:
                 reason,
             ),
         )
-        return int(cur.lastrowid)  # type: ignore[arg-type]
+        return _row_id(cur)
 
     def add_obstacle(
         self, flight: int, t_s: float, propeller: int, xyz: list[float], confidence: float, hits: int

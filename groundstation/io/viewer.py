@@ -56,7 +56,7 @@ def propeller_points_enu(position: list[float], attitude: dict[str, float], arm_
 RATIO_AXIS = (0.4, 1.3)
 
 
-def blueprint(vehicles: list[str] | None = None):  # type: ignore[no-untyped-def]
+def blueprint(vehicles: list[str] | None = None) -> Any:  # a rerun.blueprint.Blueprint
     """3D scene on the left; speeds, ratios and position on the right; the event log below them."""
     import rerun.blueprint as rrb
 
@@ -320,7 +320,7 @@ def subscribe(session: Any, selector: str, view: FlightView, loop_call: Callable
     directly unless ``loop_call`` (e.g. ``loop.call_soon_threadsafe``) asks for a hand-over."""
     from groundstation.io.bus import decode
 
-    def on_sample(sample) -> None:  # type: ignore[no-untyped-def]
+    def on_sample(sample: Any) -> None:  # a zenoh.Sample
         try:
             vehicle, topic, body = decode(str(sample.key_expr), sample.payload.to_bytes())
         except ValueError as exc:

@@ -189,7 +189,8 @@ def step_responses(png: str) -> str:
         target[i] += 1.0 if axis != "z" else -1.0
         f.setpoint = Setpoint(p=target)
         f.run(6.0)
-        t, p, p_ref = f.log.arrays()  # type: ignore[union-attr]
+        assert f.log is not None  # a Flight logs unless told not to
+        t, p, p_ref = f.log.arrays()
         m = t >= start - 0.5
         sign = 1.0 if axis != "z" else -1.0
         y = sign * (p[m, i] - p[m, i][0])

@@ -223,7 +223,7 @@ async def _start_api(service: EncoderService, duration_s: float):
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
-    app = create_app(EncoderStatus(service), "bench-token")  # type: ignore[arg-type]
+    app = create_app(EncoderStatus(service), "bench-token")  # type: ignore[arg-type]  # serves /status only
     from groundstation.rest import embedded_server
 
     server = embedded_server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))

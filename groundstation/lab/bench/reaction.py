@@ -191,7 +191,8 @@ class _Rig:
         self._follow_strike()
         self.live.add(f.vehicle)
         link = self.link
-        while self.feed_commands is not None and self.next_command <= f.t_s:
+        feed = self.feed_commands
+        while feed is not None and self.next_command <= f.t_s:
             late = float(link.late_s(self._link_rng, 1)[0])
             self._sent += 1  # ties arrive in the order sent
             commands = [float(c) for c in self.esc.to_pct(self.esc.from_pct([float(t) for t in f.throttle]))]
@@ -202,7 +203,8 @@ class _Rig:
             due = self._commands_due
             while due and due[0][0] <= self.next_sample + self.t_boot:
                 rx, _, commands = heapq.heappop(due)
-                self.feed_commands(rx, list(commands))  # type: ignore[misc]
+                if feed is not None:  # (only pushed when it is)
+                    feed(rx, list(commands))
             res = self.pipe.process(self.board.sample(self.next_sample))
             index = self.board.index_frame()
             if index is not None:
@@ -521,13 +523,14 @@ def table(results: list[ReactionResult], wall_s: float | None = None, variant: V
             if not mine:
                 continue
 
-            def spread(values: list[float], fmt: str) -> str:
-                return " / ".join(format(float(v), fmt) for v in np.percentile(values, [50, 90, 100]))
+            def spread(values: list[float | None], fmt: str) -> str:
+                known = [v for v in values if v is not None]
+                return " / ".join(format(float(v), fmt) for v in np.percentile(known, [50, 90, 100]))
 
             lines.append(
-                f"{kind:<6} {det:<9} {spread([r.yaw_dev_deg for r in mine], '.1f'):>20} "  # type: ignore[misc]
-                f"{spread([r.tilt_deg for r in mine], '.1f'):>20} "  # type: ignore[misc]
-                f"{spread([r.height_loss_m for r in mine], '.3f'):>22}"  # type: ignore[misc]
+                f"{kind:<6} {det:<9} {spread([r.yaw_dev_deg for r in mine], '.1f'):>20} "
+                f"{spread([r.tilt_deg for r in mine], '.1f'):>20} "
+                f"{spread([r.height_loss_m for r in mine], '.3f'):>22}"
             )
     lines.append(
         f"reached: hover, the reaction's x_r within {ACCEPT_RADIUS_M} m (sent only after a detection); pass, "

@@ -24,6 +24,7 @@ import sys
 import tempfile
 import time
 import urllib.request
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,6 +42,12 @@ HOVER_MISSION = Path(__file__).resolve().parents[3] / "scenarios" / "hover_missi
 
 
 # --- damaged serial bytes --------------------------------------------------------------------
+
+
+def _wrapped(counts: Sequence[int], jump: int) -> tuple[int, int, int, int]:
+    """Four counts moved by ``jump``, wrapped to int32 as the board's counters wrap."""
+    a, b, c, d = ((((x + jump) + 2**31) % 2**32) - 2**31 for x in counts)
+    return a, b, c, d
 
 
 def _reframe(payload: bytes) -> bytes:
@@ -98,7 +105,7 @@ def damaged_stream(seed: int, n_bytes: int) -> tuple[bytes, list[Frame], dict[st
             bogus = Frame(
                 seq & 0xFFFF,
                 (t_us + (jump_t if jump_c == 0 else 500)) & 0xFFFF_FFFF,
-                Counts(tuple((((c + jump_c) + 2**31) % 2**32) - 2**31 for c in counts)),  # type: ignore[arg-type]
+                Counts(_wrapped(counts, jump_c)),
             )
             out += encode_frame(bogus)
             seq += 1
