@@ -81,6 +81,8 @@ def find_onset(samples: Sequence[CountSample]) -> Onset | None:
     rates = [(b.count - a.count) / (b.t_s - a.t_s) for a, b in itertools.pairwise(samples) if b.t_s > a.t_s]
     if len(rates) != len(samples) - 1:
         return None  # time did not advance: not a stream to read
+    if not all(math.isfinite(r) for r in rates):
+        return None  # times a hair apart (a damaged stream's): rates beyond any rotor's
     base = sorted(rates[:BASELINE_INTERVALS])[BASELINE_INTERVALS // 2]
     if base <= 0.0 or any(abs(r - base) > BASELINE_SPREAD * base for r in rates[:BASELINE_INTERVALS]):
         return None  # not a steadily turning rotor before it: no onset to time
@@ -141,12 +143,14 @@ def _pulse_origin(t: list[float], d: list[float], t_min: float, t_max: float) ->
     starts = (t_min + (t_max - t_min) * np.arange(steps + 1) / steps)[None, :, None]
     x = np.asarray(t, dtype=float)[None, None, :]
     y = np.asarray(d, dtype=float)[None, None, :]
-    g = _pulse_deficit((x - starts) / lengths) * lengths
-    gg = (g * g).sum(axis=2)
-    gy = (g * y).sum(axis=2)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    # A stream of nonsense counts (a corrupted board's) can overflow the sums: those candidates end at an
+    # infinite residual below, and the fit picks among the others (or none fits).
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        g = _pulse_deficit((x - starts) / lengths) * lengths
+        gg = (g * g).sum(axis=2)
+        gy = (g * y).sum(axis=2)
         scale = np.where(gg > 0.0, gy / gg, 0.0)
-    res = ((scale[:, :, None] * g - y) ** 2).sum(axis=2)
+        res = ((scale[:, :, None] * g - y) ** 2).sum(axis=2)
     res = np.where((gg > 0.0) & (scale > 0.0), res, np.inf)
     k = int(np.argmin(res))  # the first of equal minima, in (length, start) order, as a loop would keep
     i, j = divmod(k, steps + 1)
