@@ -27,7 +27,8 @@ from groundstation.core.errors import ConfigError
 
 if TYPE_CHECKING:
     from emulators.hil import VehicleVariant
-    from groundstation.lab.sim import HILSummary, SimSummary
+    from groundstation.lab.hil_session import HILSummary
+    from groundstation.lab.sim import SimSummary
 
 log = logging.getLogger("tombo.cli")
 
@@ -350,7 +351,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     elif args.no_autopilot:
         summary = asyncio.run(run_flight_sim(cfg, args.scenario, quiet=args.quiet, duration_s=args.duration))
     else:
-        from groundstation.lab.sim import run_hil_sim
+        from groundstation.lab.hil_session import run_hil_sim
 
         summary = asyncio.run(
             run_hil_sim(

@@ -51,7 +51,9 @@ GENERATED: dict[str, Generated] = {
     g.target: g
     for g in (
         Generated(
-            "docs-sim", ("docs/sim/summary.txt", "docs/sim/repeat.txt"), ("groundstation/lab/sim.py", *SCENARIOS)
+            "docs-sim",
+            ("docs/sim/summary.txt", "docs/sim/repeat.txt"),
+            ("groundstation/lab/sim.py", "groundstation/lab/hil_session.py", *SCENARIOS),
         ),
         Generated("docs-faults", ("docs/faults/summary.txt",), ("groundstation/lab/bench/faults.py", *SCENARIOS)),
         Generated(
@@ -82,7 +84,11 @@ GENERATED: dict[str, Generated] = {
                 "docs/campaign/boxplot_foam.png",
                 "docs/campaign/boxplot_carbon.png",
             ),
-            ("groundstation/lab/bench/campaign.py", "groundstation/lab/bench/report.py"),
+            (
+                "groundstation/lab/bench/collision.py",
+                "groundstation/lab/bench/campaign.py",
+                "groundstation/lab/bench/report.py",
+            ),
         ),
         Generated(
             "docs-detector",
@@ -93,7 +99,7 @@ GENERATED: dict[str, Generated] = {
                 "docs/detector/unseen_air.txt",
                 "docs/detector/variants.txt",
             ),
-            ("groundstation/lab/bench/detection.py",),
+            ("groundstation/lab/bench/detector.py", "groundstation/lab/bench/detection.py"),
         ),
         Generated(
             "docs-fidelity",
@@ -108,7 +114,7 @@ GENERATED: dict[str, Generated] = {
                 "docs/drone/speed_collisions.txt",
                 "docs/drone/step.txt",
             ),
-            ("groundstation/lab/bench/drone.py",),
+            ("groundstation/lab/bench/drone.py", "groundstation/lab/bench/step.py"),
         ),
     )
 }

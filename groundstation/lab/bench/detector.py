@@ -1,5 +1,6 @@
-"""``tombo-gs bench detector``: its flags and its tables, and the vehicle-variant flags it shares with ``bench
-reaction``; the flights and their scoring are ``detection``'s."""
+"""``tombo-gs bench detector``: its flags, its tables (with the false alarms' Poisson bounds and the identification
+against the truth), and the vehicle-variant flags it shares with ``bench reaction``; the flights and their
+scoring are ``detection``'s."""
 
 from __future__ import annotations
 
@@ -13,16 +14,16 @@ from groundstation.config import Config
 from groundstation.core.detector import DETECTORS
 from groundstation.core.errors import ConfigError
 from groundstation.lab.bench.detection import (
+    IDENTIFY_SEEDS,
     AutopilotLink,
+    Identified,
     Score,
     Variant,
-    as_rows,
     evaluate,
     identify_vehicle,
     parse_variants,
-    render,
-    render_variants,
     speed_noise,
+    true_motor_lag_s,
 )
 
 
@@ -61,6 +62,141 @@ def variant_from_args(args: argparse.Namespace) -> Variant:
     variant = Variant("custom", link, args.rotor_inertia_scale, args.motor_kv_scale, args.esc)
     default = Variant()
     return default if variant == Variant("custom", default.link, 1.0, 1.0, default.esc) else variant
+
+
+def poisson_interval(count: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Exact (Garwood) interval on a Poisson count: the false alarms' rate bounds."""
+    from scipy.stats import chi2
+
+    a = 1.0 - confidence
+    lo = 0.0 if count == 0 else float(chi2.ppf(a / 2, 2 * count)) / 2
+    return lo, float(chi2.ppf(1 - a / 2, 2 * count + 2)) / 2
+
+
+def render(
+    results: dict[tuple[str, int], Score], flights: int, wall_s: float, clean_flights: int | None = None,
+    realistic: bool = True, variant: Variant | None = None, identified: Identified | None = None,
+    identify: bool = False,
+) -> str:  # fmt: skip
+    first = next(iter(results.values()))
+    hours = first.flight_s / 3600.0
+    clean = flights if clean_flights is None else clean_flights
+    encoders = "realistic encoders (EncoderImperfections.realistic)" if realistic else "ideal encoders"
+    v = variant or Variant()
+    vehicle_text = (
+        f"ours fed the motor commands at {v.link.describe()}"
+        if v == Variant()
+        else f"vehicle variant {v.name}: {v.describe()}"
+    )
+    lines = [
+        f"Detector evaluation: {flights} flights each of hover strikes and bar passes, {clean} collision-free "
+        f"hard flights ({hours:.2f} h of flight, {first.impacts} impacts), {encoders}; "
+        f"{vehicle_text}; {wall_s:.0f} s",
+    ]
+    if identify:
+        lines.append("ours reads the commands through the command model the station identified on the vehicle:")
+        lines.append(identification_line(v, identified))
+    lines.append(HEADER)
+    lines += rows(results)
+    return "\n".join(lines)
+
+
+HEADER = (
+    f"{'detector':<10}{'rate':>6}{'recall':>8}{'precision':>10}{'F1':>7}{'localised':>11}"
+    f"{'FP/h':>8}{'latency p50':>13}{'p99 [ms]':>10}   false alarms (FP/h 95 % interval)"
+)
+
+
+def rows(results: dict[tuple[str, int], Score], prefix: str = "") -> list[str]:
+    """One line per detector and rate, under ``HEADER`` (``prefix``: a column before it)."""
+    lines = []
+    for (det, rate), s in results.items():
+        loc, seen = s.localised_of_seen
+        lo, hi = poisson_interval(s.false_positives)
+        per_h = 3600.0 / s.flight_s if s.flight_s else 0.0
+        lines.append(
+            f"{det:<10}{rate:>6}{s.recall:8.3f}{s.precision:10.3f}{s.f1:7.3f}{(loc / seen if seen else 1.0):11.3f}"
+            f"{s.fp_per_hour:8.1f}{s.latency_ms(50):13.1f}{s.latency_ms(99):10.1f}"
+            f"   {s.false_positives} ({lo * per_h:.1f} - {hi * per_h:.1f})"
+        )
+    return [prefix + line for line in lines]
+
+
+#: What the identification must reach against the truth (issue targets): the lag within 20 %, the
+#: link's delay within 5 ms.
+LAG_TOLERANCE = 0.2
+
+
+DELAY_TOLERANCE_S = 0.005
+
+
+def identification_line(variant: Variant, identified: Identified | None) -> str:
+    """The identified command model against the emulated vehicle's truth, one line."""
+    if identified is None:
+        return f"  {variant.name}: not identified (too little data on the identification flights)"
+    fit = identified.fit
+    true_lag, true_delay = true_motor_lag_s(variant), variant.link.delay_s
+    lag_err = fit.tau_s / true_lag - 1.0
+    delay_err = identified.link_delay_s - true_delay
+    ok = abs(lag_err) <= LAG_TOLERANCE and abs(delay_err) <= DELAY_TOLERANCE_S and fit.converged
+    return (
+        f"  {variant.name}: identified on {len(IDENTIFY_SEEDS)} clean flights: motor lag {fit.tau_s * 1e3:.0f} ms "
+        f"(true {true_lag * 1e3:.0f} ms, {lag_err:+.0%}), link delay {identified.link_delay_s * 1e3:.1f} ms (true "
+        f"{true_delay * 1e3:.1f} ms, {delay_err * 1e3:+.1f}), exponent {fit.exponent:.2f}, R2 {fit.r2:.2f}"
+        + ("" if fit.converged else " NOT CONVERGED: ours kept its configured model")
+        + ("" if ok else f"  MISS (targets: lag within {LAG_TOLERANCE:.0%}, delay within "
+           f"{DELAY_TOLERANCE_S * 1e3:.0f} ms)")
+    )  # fmt: skip
+
+
+def render_variants(
+    results: list[tuple[Variant, dict[tuple[str, int], Score]]], flights: int, wall_s: float,
+    clean_flights: int | None = None, realistic: bool = True,
+    identified: dict[str, Identified | None] | None = None,
+) -> str:  # fmt: skip
+    """One table for every variant: the same rows per variant, the variant's name first."""
+    first = next(iter(results[0][1].values()))
+    clean = flights if clean_flights is None else clean_flights
+    encoders = "realistic encoders" if realistic else "ideal encoders"
+    width = max(len(v.name) for v, _ in results) + 2
+    lines = [
+        f"Detector evaluation by vehicle variant: {flights} flights each of hover strikes and bar passes, {clean} "
+        f"collision-free hard flights per variant ({first.flight_s / 3600.0:.2f} h of flight each), {encoders}; "
+        f"the same detector configuration for every variant; {wall_s:.0f} s",
+    ]
+    lines += [f"  {v.name}: {v.describe()}" for v, _ in results]
+    if identified is not None:
+        lines.append("ours reads the commands through the command model the station identified on each vehicle:")
+        lines += [identification_line(v, identified.get(v.name)) for v, _ in results]
+    lines.append(f"{'variant':<{width}}" + HEADER)
+    for v, res in results:
+        lines += rows(res, f"{v.name:<{width}}")
+    return "\n".join(lines)
+
+
+def run(flights: int = 10) -> str:
+    t0 = time.perf_counter()
+    results = evaluate(flights)
+    return render(results, flights, time.perf_counter() - t0)
+
+
+def as_rows(results: dict[tuple[str, int], Score]) -> list[dict[str, Any]]:
+    return [
+        {
+            "detector": det,
+            "rate_hz": rate,
+            "false_positives": s.false_positives,
+            "flight_h": s.flight_s / 3600.0,
+            "fp_per_hour_95": [b * 3600.0 / s.flight_s for b in poisson_interval(s.false_positives)],
+            "recall": s.recall,
+            "precision": s.precision,
+            "f1": s.f1,
+            "fp_per_hour": s.fp_per_hour,
+            "latency_p50_ms": s.latency_ms(50),
+            "latency_p99_ms": s.latency_ms(99),
+        }
+        for (det, rate), s in results.items()
+    ]
 
 
 # --- tombo-gs bench detector --------------------------------------------------

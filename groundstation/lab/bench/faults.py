@@ -174,7 +174,7 @@ async def _wait_for_hover(service: Any, timeout_s: float = 60.0) -> bool:
 
 
 async def run_trial(fault: str, seed: int, rate_hz: int, folder: Path) -> Trial:
-    from groundstation.lab.sim import run_hil_sim
+    from groundstation.lab.hil_session import run_hil_sim
 
     rng = random.Random(seed)
     trial = Trial(fault, seed)
