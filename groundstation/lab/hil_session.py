@@ -23,7 +23,7 @@ from groundstation.core.detector import CollisionEvent
 from groundstation.core.errors import StartupError
 from groundstation.io.sinks import ConsoleSink
 from groundstation.io.viewer import has_display
-from groundstation.lab.scoring import MATCH_WINDOW_S, match_detections, repeat_contacts, score_detections  # noqa: F401
+from groundstation.lab.scoring import repeat_contacts, score_detections
 from groundstation.lab.sim import REPLUG_RECOVERY_S, LinkTimes, flight_dir_of, replug_recoveries
 
 #: The emulated HIL arena (ENU corners), larger than the default fence (the seed's 5.7 x 4 m room): the

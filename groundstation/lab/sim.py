@@ -25,7 +25,7 @@ from groundstation.core.detector import CollisionEvent
 from groundstation.core.errors import ConfigError
 from groundstation.io.bus import BusLike
 from groundstation.io.sinks import ConsoleSink
-from groundstation.lab.scoring import MATCH_WINDOW_S, match_detections, repeat_contacts, score_detections  # noqa: F401
+from groundstation.lab.scoring import score_detections
 from groundstation.service import EncoderService, install_signal_handlers
 
 #: The emulated HIL arena (ENU corners), larger than the default fence (the seed's 5.7 x 4 m room): the

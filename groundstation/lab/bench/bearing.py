@@ -22,9 +22,7 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -36,6 +34,7 @@ from groundstation.config import Config
 from groundstation.core import protocol
 from groundstation.core.bearing import TWO_PI, CountSample, angle_error_rad, estimate_bearing
 from groundstation.lab.bench.detector import detector_list
+from groundstation.lab.pool import map_jobs
 
 RATES_HZ = (50, 250, 1000)
 RPM_RANGE = (3000.0, 5500.0)
@@ -128,8 +127,7 @@ def _job(job: tuple[int, int]) -> ImpactResult:
 
 def run(impacts: int, rates_hz: tuple[int, ...] = RATES_HZ, workers: int | None = None) -> list[ImpactResult]:
     jobs = [(seed, rate) for rate in rates_hz for seed in range(impacts)]
-    with ProcessPoolExecutor(workers or os.cpu_count() or 1) as pool:
-        return list(pool.map(_job, jobs, chunksize=8))
+    return list(map_jobs(_job, jobs, workers, chunksize=8))
 
 
 def table(results: list[ImpactResult]) -> str:
@@ -164,8 +162,7 @@ def _flight(job: tuple[int, str, str, int]):
 
 def run_flights(flights: int, detectors: tuple[str, ...] = ("ours",), rate_hz: int = 1000, workers: int | None = None):
     jobs = [(seed, det, rule, rate_hz) for det in detectors for rule in ("hub", "bearing") for seed in range(flights)]
-    with ProcessPoolExecutor(workers or os.cpu_count() or 1) as pool:
-        return list(pool.map(_flight, jobs, chunksize=2))
+    return list(map_jobs(_flight, jobs, workers, chunksize=2))
 
 
 def flights_table(results) -> str:

@@ -22,10 +22,11 @@ import os
 import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from groundstation.lab.pool import map_jobs, worker_count
 
 log = logging.getLogger("tombo.bench.campaign")
 
@@ -89,17 +90,10 @@ class LocalExecutor:
     """Worker processes on this machine (one per core by default)."""
 
     def __init__(self, workers: int | None = None) -> None:
-        self.workers = workers or os.cpu_count() or 1
+        self.workers = worker_count(workers)
 
     def run(self, fn: Callable[[TrialSpec], dict[str, Any]], specs: list[TrialSpec]) -> Iterator[dict[str, Any]]:
-        if self.workers == 1:
-            for s in specs:
-                yield fn(s)
-            return
-        with ProcessPoolExecutor(max_workers=self.workers) as pool:
-            futures = [pool.submit(fn, s) for s in specs]
-            for fut in as_completed(futures):
-                yield fut.result()
+        yield from map_jobs(fn, specs, self.workers, ordered=False)
 
 
 class DaskExecutor:

@@ -20,12 +20,8 @@ the wrong rotor is one, and its impact is missed), per flight hour over all flig
 
 from __future__ import annotations
 
-import contextlib
 import math
-import multiprocessing
-import os
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -41,6 +37,7 @@ from groundstation.core.esc import DSHOT, EscOutputs, esc_outputs
 from groundstation.core.frames import PROPELLERS
 from groundstation.core.identify import MotorFit, fit_motor
 from groundstation.core.pipeline import EncoderPipeline
+from groundstation.lab.pool import map_jobs
 from groundstation.lab.scoring import MATCH_WINDOW_S, score_detections
 
 KINDS = ("hover", "pass", "clean")
@@ -467,18 +464,9 @@ def evaluate(
     ]
     keys = [(row, rate) for row, _, _ in ROWS for rate in rates]
     out = {key: Score() for key in keys}
-    n_workers = workers or os.cpu_count() or 1
-    with (
-        ProcessPoolExecutor(n_workers, mp_context=multiprocessing.get_context("spawn"))
-        if n_workers > 1
-        else (contextlib.nullcontext()) as pool
-    ):
-        results = pool.map(_one_flight, jobs) if pool is not None else map(_one_flight, jobs)
-        for done, scores in enumerate(results, 1):
-            for key, sc in zip(keys, scores, strict=True):
-                out[key].add(sc)
-            if progress is not None:
-                progress(done, len(jobs))
+    for scores in map_jobs(_one_flight, jobs, workers, progress, start_method="spawn"):
+        for key, sc in zip(keys, scores, strict=True):
+            out[key].add(sc)
     return out
 
 

@@ -31,7 +31,6 @@ import heapq
 import math
 import time
 from collections import deque
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -60,6 +59,7 @@ from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner
 from groundstation.flight import TICK_S
 from groundstation.lab.bench.detection import AutopilotLink, Variant, hover_bar, vehicle
 from groundstation.lab.bench.detector import add_variant_arguments, detector_list, variant_from_args
+from groundstation.lab.pool import map_jobs
 from groundstation.lab.scoring import match_detections, repeat_contacts
 from groundstation.lab.sim import arena_planner
 
@@ -476,8 +476,7 @@ def run(
         for det in detectors
         for seed in range(trials)
     ]
-    with ProcessPoolExecutor(workers) as pool:
-        return list(pool.map(_trial, jobs, chunksize=2))
+    return list(map_jobs(_trial, jobs, workers, chunksize=2))
 
 
 def table(results: list[ReactionResult], wall_s: float | None = None, variant: Variant | None = None) -> str:
