@@ -29,51 +29,37 @@ import logging
 import math
 import multiprocessing as mp
 import os
-import select
 import socket
 import sqlite3
-import struct
 import subprocess
 import sys
 import tempfile
 import threading
 import time
-import tty
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from emulators.encoder_board import BoardSim, ProfileAngles, RpmProfile, ScriptedImpact
 from groundstation.config import Config
 from groundstation.core.errors import ConfigError
-from groundstation.core.protocol import encode_frame
+from groundstation.lab.bench.latency_rig import (
+    EMULATED_HARDWARE_NICE,
+    board_process,
+    probe_process,
+    relay_process,
+    sample_steal,
+    steal_pct,
+)
 from groundstation.lab.net import free_port
 
-HOVER_RPM = 4600.0
-#: The drop: a wing caught, the rotor at 55 % at once, held 4 ms steps back up over 24 ms. Sharp on
-#: purpose: the bench measures the path from the first frame of a drop to the socket, not how early a
-#: detector can tell a graze (``bench detector`` does that).
-DROP_SHAPE = (0.55, 0.5, 0.6, 0.75, 0.9, 0.97)
-DROP_STEP_S = 0.004
 #: Between impacts: longer than either detector's hold-off (1 s) and the reaction's flight.
 SPACING_S = 1.3
-SET_POSITION_TARGET_LOCAL_NED = 84
-#: Linux's socket option for kernel receive timestamps (struct timespec); Python does not name it
-SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 #: How long the service waits for its autopilot: the emulated drones start at the hardware's low priority
 #: (below), and on a loaded machine loading their imports and compiled kernels took longer than the
 #: service's 20 s default (a `make test` beside a full regeneration of the figures: "no autopilot").
 CONNECT_TIMEOUT_S = 60.0
-#: Scheduling priority of the emulated hardware, the drones and the boards (0 = the service's own; 19 =
-#: lowest). They stand in for separate hardware: at a lower priority they cannot take the ground
-#: station's cores (a board process alone takes half a core at 1 kHz, a drone a fifth).
-EMULATED_HARDWARE_NICE = 10
-#: Frames the board computes at once: one at a time a 1 kHz board took 0.2 ms of CPU a frame, most
-#: of it numpy call overhead, and two thirds of a core in all; ten at a time, 0.06 ms.
-CHUNK_FRAMES = 10
-CHUNK_S = 0.01  # ... and at most this far ahead: impacts are put in the profile 49 ms before they begin
 #: An impact counts as quiet when the hypervisor took less than this share of the CPU around it [%]
 QUIET_STEAL_PCT = 10.0
 #: A setpoint this far from the previous one carries a new target [m] (a hover reaction moves 0.7 m).
@@ -91,173 +77,13 @@ seconds = 3600.0
 # --- the MAVLink relay (its own process) ---------------------------------------------------------
 
 
-def _relay(drone_side_port: int, service_port: int, out: Any, stop: Any) -> None:
-    """Forward UDP between the drone (which sends to ``drone_side_port``) and the service (listening on
-    ``service_port``); report (monotonic ns, north, east, down) of every position setpoint."""
-    from pymavlink.dialects.v20 import common as mavlink
-
-    # The network between station and drone: it forwards at the emulated hardware's priority, and the
-    # kernel stamps each setpoint's arrival, so its own scheduling is in neither figure.
-    os.nice(EMULATED_HARDWARE_NICE)
-    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    a.bind(("127.0.0.1", drone_side_port))
-    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    b.bind(("127.0.0.1", 0))
-    # The kernel stamps each datagram from the service as it arrives (SO_TIMESTAMPNS, CLOCK_REALTIME):
-    # the relay's own wake-up on a busy machine is then not part of the figure.
-    b.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-    drone_addr: tuple[str, int] | None = None
-    parser = mavlink.MAVLink(None)
-    parser.robust_parsing = True
-    while not stop.is_set():
-        ready, _, _ = select.select([a, b], [], [], 0.1)
-        for s in ready:
-            data, anc, _, addr = s.recvmsg(65536, socket.CMSG_SPACE(16))
-            t = time.monotonic_ns()
-            for level, kind, stamp in anc:
-                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(stamp) >= 16:
-                    sec, nsec = struct.unpack("qq", stamp[:16])
-                    t = sec * 1_000_000_000 + nsec - (time.time_ns() - time.monotonic_ns())
-            if s is a:
-                drone_addr = addr
-                b.sendto(data, ("127.0.0.1", service_port))
-                continue
-            if drone_addr is not None:
-                a.sendto(data, drone_addr)
-            try:
-                msgs = parser.parse_buffer(data) or []
-            except Exception:  # a packet pymavlink cannot read is still forwarded; it is not a setpoint
-                msgs = []
-            for m in msgs:
-                if m.get_msgId() == SET_POSITION_TARGET_LOCAL_NED:
-                    out.put((t, float(m.x), float(m.y), float(m.z)))
-    a.close()
-    b.close()
-
-
 # --- the board (its own process, as a real board is its own hardware) ------------------------------
-
-
-def _board(
-    rate_hz: int, seed: int, impacts: int, spacing_s: float, out: Any, start: Any, stop: Any, probe_fd: int = -1
-) -> None:
-    """Write frames into a pty at ``rate_hz`` until ``stop``; once ``start`` is set, a drop every
-    ``spacing_s`` on the rotors in turn. Reports the pty path first, then per impact (when the drop
-    began, when its first frame was written, propeller), then (frames written,). With ``probe_fd``,
-    each frame's write stamp also goes down that pipe to the control reader (``_probe``)."""
-    os.nice(EMULATED_HARDWARE_NICE)
-    if probe_fd >= 0:
-        os.set_blocking(probe_fd, False)
-    master, slave = os.openpty()
-    tty.setraw(master)
-    tty.setraw(slave)
-    os.set_blocking(master, False)  # a UART sends whether anyone listens: a full pty drops the frame
-    out.put(os.ttyname(slave))
-    base_t = np.array([0.0, 0.3, 1.8, 1e6])
-    level = np.array([0.0, 0.0, HOVER_RPM, HOVER_RPM])
-    profile = RpmProfile("latency", base_t, np.repeat(level[:, None], 4, axis=1), duration_s=1e6)
-    sim = BoardSim(ProfileAngles(profile, seed=seed), rate_hz=rate_hz, seed=seed)
-    rng = np.random.default_rng(seed)
-    t0 = time.monotonic()
-    period = 1.0 / rate_hz
-    pending: list[tuple[float, int]] = []  # (board time the drop begins, propeller), not yet written
-    next_impact_s: float | None = None
-    done_impacts = 0
-    frames = 0
-    k = 0
-    chunk: list[bytes] = []
-    chunk_frames = max(1, min(CHUNK_FRAMES, round(CHUNK_S * rate_hz)))  # never past the impacts scheduled
-    while not stop.is_set():
-        t_board = k * period
-        wait = t_board - (time.monotonic() - t0)
-        if wait > 0:
-            time.sleep(wait)
-        if start.is_set() and next_impact_s is None:
-            next_impact_s = t_board + 0.5
-        if next_impact_s is not None and done_impacts < impacts and t_board + 0.05 >= next_impact_s:
-            # at a random phase of the frame period, so the wait for the next frame is part of the figure
-            t_imp = next_impact_s + float(rng.uniform(0.0, period))
-            prop = 1 + done_impacts % 4
-            profile.impacts[:] = [i for i in profile.impacts if i.t_s > t_board - 1.0]  # each is evaluated per sample
-            profile.impacts.append(ScriptedImpact(t_imp, prop, DROP_SHAPE, DROP_STEP_S, mode="hold"))
-            pending.append((t_imp, prop))
-            done_impacts += 1
-            next_impact_s += spacing_s
-        if not chunk:  # the next frames, computed together (impacts are scheduled >= 49 ms ahead)
-            chunk = [encode_frame(f) for f in sim.sample_many(period * np.arange(k, k + chunk_frames))][::-1]
-        wire = chunk.pop()
-        # Stamped before the write: this process runs below the service's priority, and a stamp taken
-        # after it could land after the service had already answered the frame.
-        written = time.monotonic_ns()
-        try:
-            os.write(master, wire)
-            frames += 1
-        except BlockingIOError:
-            pass
-        except OSError:
-            break
-        if probe_fd >= 0:
-            with contextlib.suppress(BlockingIOError):  # a control reader that fell behind loses a stamp
-                os.write(probe_fd, struct.pack("q", written))
-        for item in [p for p in pending if p[0] < t_board]:
-            pending.remove(item)
-            out.put((int((t0 + item[0]) * 1e9), written, item[1]))
-        k += 1
-    out.put((frames,))
-    for fd in (master, slave):
-        with contextlib.suppress(OSError):  # already closed
-            os.close(fd)
 
 
 # --- the control: a bare reader at the service's priority --------------------------------------------
 
 
-def _probe(read_fd: int, out: Any, stop: Any) -> None:
-    """Read the board's write stamps from a pipe and note when each arrived: the wake-up of a process
-    that does nothing else, at the service's priority, on this machine under this load. Reports an
-    int64 array of (write stamp, arrival) pairs at the end."""
-    stamps: list[int] = []
-    buf = b""
-    while not stop.is_set():
-        ready, _, _ = select.select([read_fd], [], [], 0.1)
-        if not ready:
-            continue
-        data = os.read(read_fd, 4096)
-        t = time.monotonic_ns()
-        if not data:
-            break
-        buf += data
-        whole = len(buf) // 8 * 8
-        for (w,) in struct.iter_unpack("q", buf[:whole]):
-            stamps += (w, t)
-        buf = buf[whole:]
-    out.put(np.asarray(stamps, dtype=np.int64).tobytes())
-
-
 # --- one run ---------------------------------------------------------------------------------------
-
-
-def _cpu_ticks() -> tuple[int, int]:
-    """(all, stolen) CPU ticks of the machine so far, from /proc/stat (0, 0 where there is none)."""
-    try:
-        with open("/proc/stat") as f:
-            values = [int(v) for v in f.readline().split()[1:]]
-    except (OSError, ValueError):
-        return 0, 0
-    return sum(values[:8]), (values[7] if len(values) > 7 else 0)
-
-
-def _sample_steal(stop: threading.Event, out: list[tuple[int, int, int]], period_s: float = 0.05) -> None:
-    while not stop.is_set():
-        out.append((time.monotonic_ns(), *_cpu_ticks()))
-        stop.wait(period_s)
-
-
-def _steal_pct(samples: list[tuple[int, int, int]], t0_ns: int, t1_ns: int) -> float:
-    inside = [s for s in samples if t0_ns <= s[0] <= t1_ns]
-    if len(inside) < 2 or inside[-1][1] == inside[0][1]:
-        return math.nan
-    return 100.0 * (inside[-1][2] - inside[0][2]) / (inside[-1][1] - inside[0][1])
 
 
 @dataclass
@@ -466,13 +292,13 @@ def run(
     probe_q, probe_stop = ctx.Queue(), ctx.Event()
     board_procs = [
         ctx.Process(
-            target=_board,
+            target=board_process,
             args=(rate_hz, i, impacts, spacing_s, q, start_impacts, stop_boards, probe_w if i == 0 else -1),
             daemon=True,
         )
         for i, q in enumerate(board_qs)
     ]
-    probe = ctx.Process(target=_probe, args=(probe_r, probe_q, probe_stop), daemon=True)
+    probe = ctx.Process(target=probe_process, args=(probe_r, probe_q, probe_stop), daemon=True)
     probe.start()
     for bp in board_procs:
         bp.start()
@@ -496,7 +322,7 @@ def run(
             service_ports.append(service_port)
             q = setpoints_q if i == 0 else ctx.Queue()
             queues.append(q)
-            r = ctx.Process(target=_relay, args=(relay_port, service_port, q, stop_relay), daemon=True)
+            r = ctx.Process(target=relay_process, args=(relay_port, service_port, q, stop_relay), daemon=True)
             r.start()
             relays.append(r)
             procs.append(
@@ -543,7 +369,7 @@ def run(
             poller.start()
         time.sleep(1.0 if vehicles == 1 else 5.0)  # the other vehicles take off too
         steal_stop = threading.Event()
-        sampler = threading.Thread(target=_sample_steal, args=(steal_stop, steal_samples), daemon=True)
+        sampler = threading.Thread(target=sample_steal, args=(steal_stop, steal_samples), daemon=True)
         sampler.start()
         start_impacts.set()
         for k in range(impacts):
@@ -603,7 +429,7 @@ def run(
         if i == 0:  # the control reads vehicle 1's board
             own_cost = [ms - control[t] for t, ms in pairs if t in control]
         lat += [ms for _, ms in pairs]
-        impact_steal += [_steal_pct(steal_samples, t - 50_000_000, t + 50_000_000) for t, _ in pairs]
+        impact_steal += [steal_pct(steal_samples, t - 50_000_000, t + 50_000_000) for t, _ in pairs]
         true_lat += [ms for _, ms in _match([r[0] for r in reports if len(r) == 3], sps)]
     stages, detections, read_ns = _stages_from_store([s for s in stores if s.exists()])
     first_written = [r[1] for r in board_reports[0] if len(r) == 3]
@@ -635,7 +461,7 @@ def run(
         frames_received=int(decoder.get("frames", -1)),
         wall_s=time.monotonic() - t_start,
         api_polls=polls.value if load else 0,
-        steal_pct=_steal_pct(steal_samples, 0, time.monotonic_ns()),
+        steal_pct=steal_pct(steal_samples, 0, time.monotonic_ns()),
         impact_steal_pct=impact_steal,
         control_ms=list(control.values()),
         control_at_impacts_ms=control_at_impacts,
