@@ -18,9 +18,7 @@ import json
 import logging
 import math
 import time
-from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -42,20 +40,18 @@ from groundstation.core.mission import (
 from groundstation.core.operator import OperatorView, next_steps
 from groundstation.core.pipeline import FrameResult, ObstacleBearing
 from groundstation.core.preflight import Finding, Limits, judge, settling
-from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, Plan, ReactionPlanner
+from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner
+from groundstation.flight_records import FlightRecords
 from groundstation.io.autopilot import AutopilotBridge, AutopilotCommandError
 from groundstation.io.bus import BusLike, BusSink, NullBus
 from groundstation.io.link import LinkEvent
 from groundstation.io.store import Store
-from groundstation.recorder import Recorder, Ref
+from groundstation.recorder import Recorder
 from groundstation.service import EncoderService, Sink, StageStamps
 from groundstation.supervisor import Supervisor
+from groundstation.watchdogs import publish_state, watch_autopilot_link, watch_store
 
 log = logging.getLogger("tombo.flight")
-
-
-#: How long after a detection the stored speed window reaches (section 4.3.2.2's sequences span ~0.2 s).
-SPEEDS_AFTER_S = 0.5
 
 
 #: The sequencer's tick: arrival checks and the circle's moving setpoint (reactions do not wait for it).
@@ -66,33 +62,12 @@ TICK_S = 0.05
 MAVLINK_STALE_S = 1.5
 
 
-#: PX4's COM_OF_LOSS_T default [s]: after a silence this long the vehicle has left offboard.
-OFFBOARD_LOSS_S = 1.0
-
-
-#: Detection -> setpoint-handed latencies kept for the histogram on the bus and in /status.
-LATENCY_WINDOW = 1000
-
-
-#: How often the store watch writes records kept while the store failed, and looks at the raw log [s].
-STORE_WATCH_S = 0.5
-
-
 #: How long an acknowledged arm counts as armed before telemetry reports it [s] (PX4's heartbeat is 1 Hz).
 TELEMETRY_LAG_S = 2.0
 
 
 #: Manual modes: a change to one of them comes from the RC transmitter's mode switch.
 RC_MODES = frozenset({"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE"})
-
-
-@dataclass
-class ReactionRecord:
-    event: CollisionEvent
-    x_c: list[float]
-    plan: Plan
-    mode: str
-    stages_ms: dict[str, float | None]
 
 
 def check_mission_fence(steps: Sequence[Step], planner: ReactionPlanner) -> None:
@@ -146,14 +121,12 @@ class FlightService:
         self.link_recoveries = 0
         #: the watchdog holds MAVLink silent (set at the silence, cleared once it handled the return)
         self.mavlink_silent = False
-        self.reactions: list[ReactionRecord] = []
-        self.latencies_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
-        #: 20 ms window speeds [t_s, rpm x4] of the last second, for the stored window around a detection
-        self.recent_speeds: deque[tuple[float, ...]] = deque(maxlen=50)
         self.flight, self.flight_id, resumed = store.open_flight(
             flight_id or time.strftime("%Y%m%d-%H%M%S"), cfg.vehicle_id, cfg.raw_log
         )
-        self.records = Recorder(store, self.flight, on_failure=self._store_failed)
+        self.records = Recorder(store, self.flight, on_failure=self.store_failed)
+        self.flight_records = FlightRecords(self.records, self.bus, self._own)
+        self.reactions = self.flight_records.reactions  # the summaries' and the benches' read
         if resumed:
             log.warning(
                 "flight %s was never closed (the service before this one was killed or crashed): recording goes on "
@@ -167,7 +140,6 @@ class FlightService:
         self._tasks: set[asyncio.Task[Any]] = set()
         self._mission_task: asyncio.Task[None] | None = None
         self.failure: str | None = None
-        self._latency: dict[str, Any] = {"n": 0}
 
     # --- state the API and the summary read -------------------------------------------------
 
@@ -221,29 +193,15 @@ class FlightService:
         self._pending_bearings[id(bearing)] = ([float(x) for x in v.position_enu], out)
 
     def record_bearing(self, bearing: ObstacleBearing) -> None:
-        """After its setpoint left: the located obstacle and the detour planned from it, stored and published."""
         x_now, out = self._pending_bearings.pop(id(bearing), ([], Output()))
-        for notice in out.notices:
-            log.info("%s", notice)
-        if out.reaction is None:
-            return
-        mode, plan = out.reaction
-        event = next(
-            (r.event for r in reversed(self.reactions)
-             if r.event.t_s == bearing.detected_t_s and r.event.propeller == bearing.propeller),
-            None,
-        )  # fmt: skip
-        if event is not None:
-            self.reactions.append(ReactionRecord(event, x_now, plan, mode, {}))
-        extra = {"obstacle_sigma_m": None if plan.obstacle is None else plan.obstacle.sigma_m}
-        self._store_and_publish(None, mode, plan, bearing.detected_t_s, bearing.propeller, x_now, extra)
-        log.info(
-            "obstacle of propeller %d located from its bearing at %s (+-%.3f m): detour via %s",
-            bearing.propeller,
-            None if plan.obstacle is None else np.round(plan.obstacle.position, 3).tolist(),
-            math.nan if plan.obstacle is None or plan.obstacle.sigma_m is None else plan.obstacle.sigma_m,
-            [np.round(w, 3).tolist() for w in plan.waypoints],
-        )
+        self.flight_records.bearing(bearing, x_now, out)
+
+    def record_detection(self, event: CollisionEvent) -> None:
+        x_c, out, stamps = self._pending.pop(id(event), (None, Output(), None))
+        self.flight_records.detection(event, x_c, out, stamps)
+
+    def latency_summary(self) -> dict[str, Any]:
+        return self.flight_records.latency_summary()
 
     def _react(self, event: CollisionEvent, stamps: StageStamps) -> None:
         v = self.view()
@@ -265,72 +223,11 @@ class FlightService:
         self._own(self._commands(out.commands))
         return handed
 
-    def _store_and_publish(
-        self,
-        event_id: Ref | None,
-        mode: str,
-        plan: Plan,
-        t_s: float,
-        propeller: int,
-        x_c: list[float] | None,
-        extra: dict[str, Any],
-    ) -> None:
-        """A reaction into the store (with the obstacle it planned round) and onto reaction/setpoint."""
-        wps = [[float(v) for v in w] for w in plan.waypoints]
-        self.records.add_reaction(event_id, mode, wps, plan.hold, plan.reason)
-        obstacle = None if plan.obstacle is None else [float(v) for v in plan.obstacle.position]
-        if plan.obstacle is not None:
-            ob = plan.obstacle
-            self.records.add_obstacle(ob.t_s, ob.propeller, [float(v) for v in ob.position], ob.confidence, ob.hits)
-        self.bus.publish(
-            "reaction/setpoint",
-            {
-                "kind": mode,
-                "waypoints": wps,
-                "hold": plan.hold,
-                "reason": plan.reason,
-                "t_s": t_s,
-                "propeller": propeller,
-                "x_c": x_c,
-                "obstacle": obstacle,
-                **extra,
-            },
-        )
-
     def on_collision(self, event: CollisionEvent) -> None:
         """A detection from outside the encoder path (tests, replays): the same hot path, then the tap."""
         now = time.monotonic_ns()
         self._on_detection(FrameResult(frame=None, event=event), StageStamps(now, now, now))  # type: ignore[arg-type]  # no frame
         self.record_detection(event)
-
-    def record_detection(self, event: CollisionEvent) -> None:
-        """After the setpoint left: store the event with its stage times, the reaction, the map; publish."""
-        x_c, out, stamps = self._pending.pop(id(event), (None, Output(), None))
-        stages = stamps.as_ms() if stamps is not None else {}
-        before = [list(row) for row in self.recent_speeds]
-        event_id = self.records.add_event(event, x_c, before, stages)
-        self._own(self._complete_speeds_later(event_id, event.t_s, before))
-        handed, detected = stages.get("handed"), stages.get("detected")
-        if handed is not None and detected is not None:
-            self.latencies_ms.append(handed - detected)
-        self._latency = self._summarise_latency()
-        for notice in out.notices:
-            log.warning("%s", notice)
-        if out.reaction is None:
-            self._publish_latency()
-            return
-        mode, plan = out.reaction
-        self._store_and_publish(event_id, mode, plan, event.t_s, event.propeller, x_c, {"stages_ms": stages})
-        self.reactions.append(ReactionRecord(event, x_c or [], plan, mode, stages))
-        self._publish_latency()
-        log.info(
-            "collision on propeller %d at %s: %s via %s (detected -> handed %.3f ms)",
-            event.propeller,
-            np.round(x_c or [0, 0, 0], 3).tolist(),
-            mode,
-            [np.round(w, 3).tolist() for w in plan.waypoints],
-            (stages.get("handed") or math.nan) - (stages.get("detected") or 0.0),
-        )
 
     def status(self) -> dict[str, Any]:
         """What /status and the bus's status query answer."""
@@ -357,40 +254,6 @@ class FlightService:
             "hands_off": h.commander.hands_off,
             "store": h.records.as_dict(),
         }
-
-    def latency_summary(self) -> dict[str, Any]:
-        """Detected -> handed over the last LATENCY_WINDOW detections (computed once per detection: the
-        REST status and the bus read it often)."""
-        return self._latency
-
-    def _summarise_latency(self) -> dict[str, Any]:
-        lat = np.asarray(self.latencies_ms, dtype=float)
-        if lat.size == 0:
-            return {"n": 0}
-        edges = [0.0, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, math.inf]
-        counts, _ = np.histogram(lat, bins=edges)
-        return {
-            "n": int(lat.size),
-            "p50_ms": round(float(np.percentile(lat, 50)), 4),
-            "p99_ms": round(float(np.percentile(lat, 99)), 4),
-            "max_ms": round(float(lat.max()), 4),
-            "histogram": {"edges_ms": edges[:-1], "counts": [int(c) for c in counts]},
-        }
-
-    def _publish_latency(self) -> None:
-        self.bus.publish("detector/latency", {"stage": "detected->handed", **self.latency_summary()})
-
-    async def _complete_speeds_later(self, event_id: Ref, t_s: float, before: list[list[float]]) -> None:
-        """Store the window once the board's clock has passed SPEEDS_AFTER_S after the detection (it can
-        lag the wall clock); checked every 0.1 s for 3 s, then stored with what there is."""
-        for _ in range(30):
-            after = [r for r in self.recent_speeds if r[0] > t_s]
-            if after and after[-1][0] >= t_s + SPEEDS_AFTER_S:
-                break
-            await asyncio.sleep(0.1)
-        last = before[-1][0] if before else -math.inf
-        after_rows = [list(r) for r in self.recent_speeds if r[0] > max(t_s, last)]
-        self.records.set_event_speeds(event_id, before + after_rows)
 
     # --- tasks ------------------------------------------------------------------------------
 
@@ -546,11 +409,11 @@ class FlightService:
                 self.incident(*fault)
             self.incident("failsafe", action, reason)
 
-    def _run_failsafe(self, action: str, reason: str, fault: tuple[str, str, str] | None = None) -> None:
+    def run_failsafe(self, action: str, reason: str, fault: tuple[str, str, str] | None = None) -> None:
         """``failsafe`` as an owned task, from a callback (a link event, a task's death)."""
-        self._own(self._failsafe_quietly(action, reason, fault))
+        self._own(self.failsafe_quietly(action, reason, fault))
 
-    async def _failsafe_quietly(self, action: str, reason: str, fault: tuple[str, str, str] | None = None) -> None:
+    async def failsafe_quietly(self, action: str, reason: str, fault: tuple[str, str, str] | None = None) -> None:
         # A command that failed every try is logged and stored by the commander; the task ends there.
         with contextlib.suppress(AutopilotCommandError):
             await self.failsafe(action, reason, fault)
@@ -561,12 +424,12 @@ class FlightService:
         action = self.cfg.on_encoder_loss
         log.warning("encoder link %s during flight: detection is OFF until it returns (action %s)", event.kind, action)
         fault = ("encoder", event.kind, f"{event.detail}; action {action}")
-        self._run_failsafe(action, f"encoder link {event.kind}: {event.detail}", fault)
+        self.run_failsafe(action, f"encoder link {event.kind}: {event.detail}", fault)
 
-    def _store_failed(self, reason: str) -> None:
+    def store_failed(self, reason: str) -> None:
         action = self.cfg.on_store_failure
         if action != "continue":
-            self._run_failsafe(action, f"the store cannot be written ({reason})")
+            self.run_failsafe(action, f"the store cannot be written ({reason})")
         self.bus.publish("health", {"ok": False, "link": "store", "kind": "failing", "detail": reason})
 
     # --- who flies the vehicle --------------------------------------------------------------
@@ -616,7 +479,7 @@ class FlightService:
     def _on_bridge_task_died(self, name: str, error: BaseException) -> None:
         """A telemetry stream of the bridge ended: what the station sees of the vehicle is incomplete."""
         fault = ("autopilot", "task_died", f"{name}: {error!r}")
-        self._run_failsafe("hold", f"the autopilot bridge's {name} stream died ({error!r})", fault)
+        self.run_failsafe("hold", f"the autopilot bridge's {name} stream died ({error!r})", fault)
 
     def _task_died(self, action: str) -> Callable[[str, BaseException], None]:
         def answer(name: str, error: BaseException) -> None:
@@ -624,102 +487,9 @@ class FlightService:
             if action == "none":
                 self.incident(*fault)
                 return
-            self._run_failsafe(action, f"the service's {name} task died ({error!r})", fault)
+            self.run_failsafe(action, f"the service's {name} task died ({error!r})", fault)
 
         return answer
-
-    async def _watch_store(self, stop: asyncio.Event) -> None:
-        """Writes the records kept while the store failed, and reports a raw log that cannot be written
-        (logged once per few seconds with what it is losing)."""
-        raw = self.encoder.link.raw_log
-        reported: tuple[float, int] = (0.0, 0)
-        while not stop.is_set():
-            if self.records.pending:
-                self.records.flush()
-            if raw is not None and raw.failing is not None:
-                now = time.monotonic()
-                if reported[0] == 0.0:
-                    self._store_failed(f"raw log {raw.path}: {raw.failing}")
-                    self.incident("raw_log", "failing", f"{raw.path}: {raw.failing}")
-                if now - reported[0] >= 5.0:
-                    log.error(
-                        "the raw log %s cannot be written (%s): %d chunks (%d bytes) missing from it; detection goes "
-                        "on — free the disk (df -h %s)",
-                        raw.path, raw.failing, raw.chunks_lost, raw.bytes_lost, raw.path.parent,
-                    )  # fmt: skip
-                    reported = (now, raw.chunks_lost)
-            elif raw is not None and reported[0] != 0.0:
-                log.warning("the raw log %s is written again; %d chunks are missing from it", raw.path, raw.chunks_lost)
-                self.incident("raw_log", "restored", f"{raw.path}: {raw.chunks_lost} chunks missing")
-                reported = (0.0, 0)
-            await asyncio.sleep(STORE_WATCH_S)
-
-    async def _watch_autopilot_link(self, stop: asyncio.Event) -> None:
-        """Failsafe: MAVLink silence (telemetry stops) is recorded after ``mavlink_silence_s``; when the link
-        returns after more than PX4's offboard-loss time, command Hold, since whatever the vehicle did
-        meanwhile (PX4 left offboard) is unknown; a silence of ``mavlink_land_after_s`` commands Land. The
-        commands go out before anything is recorded; a vehicle someone else flies is left to them."""
-        silence_s, land_after_s = self.cfg.mavlink_silence_s, self.cfg.mavlink_land_after_s
-        lost_at: float | None = None
-        landing = False
-        loop = asyncio.get_running_loop()
-        while not stop.is_set():
-            age = self.bridge.telemetry_age_s()
-            if lost_at is None and math.isfinite(age) and age > silence_s:
-                lost_at = loop.time() - age
-                landing = False
-                self.mavlink_silent = True
-                log.warning("MAVLink silent for %.2f s: recording, will command Hold when it returns", age)
-                self.records.add_incident("mavlink", "silence", f"no telemetry for {age:.2f} s")
-                self.bus.publish("health", {"ok": False, "link": "mavlink silent"})
-            elif lost_at is not None and not landing and loop.time() - lost_at >= land_after_s:
-                landing = True
-                log.error("MAVLink silent for %.0f s: commanding Land (mavlink_land_after_s)", land_after_s)
-                self._run_failsafe("land", f"MAVLink silent for {land_after_s:.0f} s")
-            elif lost_at is not None and age < silence_s / 2:
-                down = loop.time() - lost_at
-                self.link_recoveries += 1
-                lost_at = None
-                self.mavlink_silent = False
-                hands_off = self.commander.hands_off is not None
-                if landing or down < OFFBOARD_LOSS_S or not self.bridge.offboard_active or hands_off:
-                    # A short gap (PX4 still flew our setpoints), a landing under way, PX4 in a mode of its
-                    # own (takeoff, land, hold), or a vehicle someone else flies: a Hold now would cut a
-                    # takeoff or a landing short, or fight the pilot.
-                    why = (
-                        "landing" if landing else "short" if down < OFFBOARD_LOSS_S else
-                        "hands off" if hands_off else "not offboard"
-                    )  # fmt: skip
-                    log.warning("MAVLink back after %.2f s (%s): no action", down, why)
-                    self.records.add_incident("mavlink", "restored", f"back after {down:.2f} s; {why}, no action")
-                    continue
-                log.warning("MAVLink back after %.1f s: commanding Hold", down)
-                await self._failsafe_quietly("hold", f"MAVLink link lost for {down:.1f} s and back")
-                self.records.add_incident("mavlink", "restored", f"back after {down:.1f} s; Hold")
-            await asyncio.sleep(0.05)
-
-    async def _publish_state(self, stop: asyncio.Event, rate_hz: float = 60.0) -> None:
-        """State at ``rate_hz`` on a fixed schedule (sleeping to the next tick, not for a period, so the
-        rate holds however long a publish takes). ``t_s`` is the flight clock: the board time of the
-        latest encoder frame, so state lines up with the speeds and detections it came with."""
-        loop = asyncio.get_running_loop()
-        period = 1.0 / rate_hz
-        next_tick = loop.time()
-        while not stop.is_set():
-            target = self.bridge.target_enu
-            body = {
-                **self.bridge.telemetry.as_dict(),
-                "t_s": self._flight_clock_s(),
-                "target": None if target is None else [round(float(v), 4) for v in target],
-            }
-            self.bus.publish("state", body)
-            self.bus.publish("link/stats", {**self.encoder.link.stats.as_dict(), "t_s": body["t_s"]})
-            next_tick += period
-            await asyncio.sleep(max(0.0, next_tick - loop.time()))
-
-    def _flight_clock_s(self) -> float:
-        t = self.encoder.pipeline.speed.last_t_s
-        return round(t, 4) if t is not None else 0.0
 
     async def run(self, stop: asyncio.Event, exit_after_mission: bool = True) -> None:
         """Fly the mission while the encoder path runs; with ``exit_after_mission`` False (``tombo-gs run``)
@@ -730,9 +500,9 @@ class FlightService:
         sup = self.supervisor
         sup.stop_event = stop
         encoder = sup.start("encoder", self.encoder.run(stop), self._task_died(self.cfg.on_encoder_loss))
-        sup.start("state publisher", self._publish_state(stop), self._task_died("none"))
-        sup.start("mavlink watchdog", self._watch_autopilot_link(stop), self._task_died("hold"))
-        sup.start("store watch", self._watch_store(stop), self._task_died(self.cfg.on_store_failure))
+        sup.start("state publisher", publish_state(self, stop), self._task_died("none"))
+        sup.start("mavlink watchdog", watch_autopilot_link(self, stop), self._task_died("hold"))
+        sup.start("store watch", watch_store(self, stop), self._task_died(self.cfg.on_store_failure))
         stopper = asyncio.get_running_loop().create_task(stop.wait(), name="stop")
         self.bus.serve_status(self.status)
         mission = self.start_mission() if self.sequencer.steps else None
@@ -813,9 +583,7 @@ class _EventTap:
         self.service = service
 
     def on_frame(self, result: FrameResult) -> None:
-        sp = result.speed
-        if sp is not None and sp.block_rpm is not None and sp.block_t_s is not None:
-            self.service.recent_speeds.append((round(sp.block_t_s, 4), *(round(v, 1) for v in sp.block_rpm)))
+        self.service.flight_records.speeds(result)
         if result.bearing is not None:
             self.service.record_bearing(result.bearing)
 
