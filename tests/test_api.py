@@ -23,6 +23,7 @@ from groundstation.io.autopilot import AutopilotBridge
 from groundstation.io.store import Store
 from groundstation.lab.net import free_port
 from groundstation.rest import ServiceAdapter
+from groundstation.watchdogs import watch_autopilot_link
 
 TOKEN = "test-token-123"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -233,7 +234,7 @@ async def silence_then_recovery(hil, emu, seconds: float, downlink_only: bool = 
     """Mute the emulated link for ``seconds`` (wall time) with the service's MAVLink watchdog running,
     until the watchdog has seen the link come back; the link incidents it stored."""
     stop = asyncio.Event()
-    watchdog = asyncio.create_task(hil._watch_autopilot_link(stop))
+    watchdog = asyncio.create_task(watch_autopilot_link(hil, stop))
     await asyncio.sleep(0.5)
     emu.mute(seconds, downlink_only=downlink_only)
     deadline = time.monotonic() + seconds + 10
@@ -284,7 +285,7 @@ async def test_a_long_mavlink_silence_lands_the_vehicle_blind(api) -> None:  # t
     await take_off_into_offboard(client, hil, emu)
     hil.cfg = hil.cfg.replace(mavlink_land_after_s=1.5)
     stop = asyncio.Event()
-    watchdog = asyncio.create_task(hil._watch_autopilot_link(stop))
+    watchdog = asyncio.create_task(watch_autopilot_link(hil, stop))
     emu.mute(4.0, downlink_only=True)
     deadline = time.monotonic() + 4.0
     while time.monotonic() < deadline and emu.core.mode != "LAND":
