@@ -39,9 +39,8 @@ firmware-test: firmware firmware-main
 	$(MAKE) -C $(HOST) test
 
 # The core for a 32-bit freestanding target like the ESP32's; installs the cross compiler if missing.
-firmware-cross:
-	command -v riscv64-linux-gnu-gcc >/dev/null || (apt-get update -qq && apt-get install -y -qq gcc-riscv64-linux-gnu)
-	$(MAKE) -C $(HOST) cross-rv32
+firmware-cross: $(STAMP)
+	$(MAKE) -C $(HOST) cross-rv32 ZIG="$(abspath $(PY)) -m ziglang"
 
 pytest: $(STAMP) firmware kernels
 	RERUN_ANALYTICS=0 $(PY) -m pytest -q -n 2

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import importlib.util
 import itertools
 import shutil
 import subprocess
+import sys
 
 import pytest
 
@@ -97,9 +99,10 @@ def test_sil_board_answers_commands_and_rejects_corrupt_ones(host_build: None) -
 
 
 def test_core_compiles_for_a_32_bit_freestanding_target() -> None:
-    if shutil.which("riscv64-linux-gnu-gcc") is None:
-        pytest.skip("riscv64-linux-gnu-gcc not installed: run `make firmware-cross` (installs gcc-riscv64-linux-gnu)")
-    out = subprocess.run(["make", "-s", "-C", str(HOST), "cross-rv32"], capture_output=True, text=True)
+    # zig's clang from the dev extra's ziglang wheel, or a riscv64-linux-gnu-gcc on the PATH if there is one.
+    assert importlib.util.find_spec("ziglang") or shutil.which("riscv64-linux-gnu-gcc"), "pip install -e '.[dev]'"
+    zig = f"{sys.executable} -m ziglang"
+    out = subprocess.run(["make", "-s", "-C", str(HOST), "cross-rv32", f"ZIG={zig}"], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     obj = HOST_BUILD / "tombo_proto.rv32.o"
     header = obj.read_bytes()[:5]

@@ -41,12 +41,21 @@ $(BUILD)/main.o: ../main/main.c ../main/board_config.h $(CORE)/tombo_proto.h $(w
 	$(CC) $(MAIN_CFLAGS) -Iidf_shim -I$(CORE) -I../main -c ../main/main.c -o $@
 	@echo "main/ compiles against the ESP-IDF v5 API shim: $@"
 
-# The core alone for a 32-bit freestanding RISC-V target (ESP32-C3 class):
-# catches int-width assumptions. Needs Debian's gcc-riscv64-linux-gnu.
+# The core alone for a 32-bit freestanding RISC-V target (ESP32-C3 class), which catches int-width
+# assumptions: a cross gcc if one is on the PATH, else zig's clang (the `ziglang` wheel of the dev
+# extra, which a fresh machine gets without root).
+ZIG ?= python3 -m ziglang
+ifneq ($(shell command -v riscv64-linux-gnu-gcc),)
 RV32_CC ?= riscv64-linux-gnu-gcc
+RV32_TARGET ?= -march=rv32imac -mabi=ilp32
+else
+RV32_CC ?= $(ZIG) cc
+RV32_TARGET ?= -target riscv32-freestanding-none -mcpu=generic_rv32+m+a+c
+endif
+
 cross-rv32: | $(BUILD)
-	$(RV32_CC) -std=c11 -Wall -Wextra -Werror -pedantic -Wconversion -Wsign-conversion \
-	  -march=rv32imac -mabi=ilp32 -ffreestanding -nostdlib -O2 -c $(CORE)/tombo_proto.c -o $(BUILD)/tombo_proto.rv32.o
+	$(RV32_CC) $(RV32_TARGET) -std=c11 -Wall -Wextra -Werror -pedantic -Wconversion -Wsign-conversion \
+	  -ffreestanding -nostdlib -O2 -c $(CORE)/tombo_proto.c -o $(BUILD)/tombo_proto.rv32.o
 	@echo "rv32 build OK: $(BUILD)/tombo_proto.rv32.o"
 
 clean:
