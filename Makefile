@@ -183,7 +183,8 @@ docs-step: $(STAMP) kernels
 	$(PY) -m groundstation.lab.docs stamp docs-step
 
 # Every generated file in docs/ (tens of minutes: the benches run), then the check that they match the code.
-docs: docs-sim docs-reaction docs-bearing docs-latency docs-campaign docs-detector docs-fidelity docs-step docs-faults docs-check
+# docs-fidelity first: it writes the fitted parameters (emulators/physics/fitted.json) the others fly with.
+docs: docs-fidelity docs-sim docs-reaction docs-bearing docs-latency docs-campaign docs-detector docs-step docs-faults docs-check
 
 # Fast, no bench runs (part of make test): fails and names the file when a generated file is older than
 # the code it depends on (groundstation/lab/docs.py lists what depends on what).

@@ -304,7 +304,7 @@ def test_sim_with_the_autopilot_link_detects_reacts_records_publishes_and_writes
     assert summary_ulog["motor_commands"] > 500
     assert [p for _, p, _ in events_ulog] == [p for _, p, _ in stored], (events_ulog, stored)
     early = [a[0] - b[0] for a, b in zip(events_ulog, stored, strict=True)]
-    print('ulog replay minus flight [s]:', early)
+    print("ulog replay minus flight [s]:", early)
     assert all(-0.12 <= d <= 0.02 for d in early), (events_ulog, stored)
     both = subprocess.run(
         [*tombo_gs, "replay", str(flight / "frames.tomboraw"), "--ulog", str(flight / "px4.ulg")],

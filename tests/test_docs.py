@@ -6,6 +6,8 @@ import re
 import shutil
 from pathlib import Path
 
+import pytest
+
 from groundstation.lab.docs import GENERATED, ROOT, _sources, stale, stamp
 
 
@@ -106,3 +108,31 @@ def test_a_generated_file_newer_than_its_block_and_a_lost_block_are_named(tmp_pa
     lines = drifted_blocks(tmp_path)
     assert any(line.startswith("README.md: block sim is not what docs/sim/summary.txt say") for line in lines)
     assert any(line.startswith("README.md: no <!-- sim-repeat:begin -->") for line in lines), lines
+
+
+def test_a_fit_that_changed_stales_every_figure_made_with_it(tmp_path: Path) -> None:
+    """The fitted parameters are data the physics reads (emulators/physics/fitted.json, which `bench fidelity`
+    writes): a new value there names the figures made with the old one."""
+    from emulators.physics.fitted import Fit, read_fitted, write_fitted
+
+    _copy_tree_for("docs-step", tmp_path)
+    fitted = tmp_path / "emulators" / "physics" / "fitted.json"
+    assert fitted.is_file()  # copied as one of the target's sources
+    stamp("docs-step", tmp_path)
+    assert not [line for line in stale(tmp_path) if "step_response" in line]
+    old = read_fitted(fitted)["arena_air_force_n"]
+    assert not write_fitted({"arena_air_force_n": old}, fitted)  # the same fit: nothing changed
+    assert not [line for line in stale(tmp_path) if "step_response" in line]
+    assert write_fitted({"arena_air_force_n": Fit(old.value + 0.01, old.unit, old.fitted_to, old.method)}, fitted)
+    assert [line for line in stale(tmp_path) if "step_response" in line and "run make docs-step" in line]
+    assert read_fitted(fitted)["arena_air_force_n"].value == old.value + 0.01
+    assert read_fitted(fitted).keys() == read_fitted().keys()  # the other fits kept
+
+
+def test_a_broken_fitted_file_names_the_fix(tmp_path: Path) -> None:
+    from emulators.physics.fitted import read_fitted
+
+    bad = tmp_path / "fitted.json"
+    bad.write_text('{"fits": {"x": {"value": 1}}}')
+    with pytest.raises(RuntimeError, match="restore it from git or run `make docs-fidelity`"):
+        read_fitted(bad)

@@ -12,7 +12,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from emulators.physics.fitted import read_fitted
 from groundstation.core.frames import ARM_LENGTH_M  # noqa: F401  (one place: the frames module)
+
+#: The fitted parameters (fitted.json, written by ``tombo-gs bench fidelity``): each says what it was fitted to.
+FITTED = read_fitted()
 
 G = 9.81  # m/s^2, Table 3.4
 
@@ -208,13 +212,13 @@ class VehicleConfig:
 #: (docs/fidelity.md). A PD position loop leaves a force F as an error F / K_p (16 N/m on z), so a slow
 #: push of this size is ~1 cm of altitude wander, half of section 3.4.2's 0.02 m recovery band. L1 removes
 #: it (a matched uncertainty inside its 30 rad/s bandwidth). The correlation time is chosen.
-ARENA_AIR_FORCE_N = 0.168
+ARENA_AIR_FORCE_N = FITTED["arena_air_force_n"].value
 ARENA_AIR_TAU_S = 1.0
 #: Section 3.3.3, eqs. 3.19-3.21: each hand-made Tombo propeller's thrust coefficient has a variable part
 #: Delta k_F,i that the seed treats as an unknown mapping; rigid propellers have none. Here it is a slow
 #: random wander: relative sigma fitted as ARENA_AIR's, to the foam bar's Tombo L1-off mean recovery with
 #: that air; correlation time chosen.
-TOMBO_K_F_WANDER = 0.039
+TOMBO_K_F_WANDER = FITTED["tombo_k_f_wander"].value
 TOMBO_K_F_WANDER_TAU_S = 2.0
 
 
@@ -236,7 +240,7 @@ def arena_noise(
 
 def uncertain_tombo(l1: bool) -> VehicleConfig:
     """The chapter-3 uncertainties of a hand-made Tombo set (section 3.3.3): weaker, uneven, speed-dependent.
-    The slow wander (TOMBO_K_F_WANDER) is added by the chapter-3 experiment only, for now."""
+    The slow wander (TOMBO_K_F_WANDER) is added by the chapter-3 experiment only."""
     return VehicleConfig(
         propeller="tombo",
         l1=l1,
@@ -282,9 +286,9 @@ class TomboLinks:
     b: float = 0.005  # N m s / rad, joint damping
     k: float = 0.1  # N m / rad, joint stiffness
     link_length: float = 0.086  # m, joint to wing tip (230 mm overall, section 4.1.1.2)
-    #: Quadratic drag per wing F = kappa v|v| at l_d from the wing joint. Calibrated so that the
-    #: free-running speed matches the seed's voltages: 157 rad/s at 1.83 V and ~313 rad/s at 4.3 V.
-    kappa: float = 6.4e-4  # N s^2 / m^2
+    #: Quadratic drag per wing F = kappa v|v| at l_d from the wing joint. Fitted (fitted.json, by hand) so
+    #: that the free-running speed matches the seed's voltages: 157 rad/s at 1.83 V and ~313 rad/s at 4.3 V.
+    kappa: float = FITTED["wing_drag_kappa"].value  # N s^2 / m^2
     l_d: float = 0.05  # m
 
 
@@ -293,10 +297,10 @@ class ContactParams:
     """Maxwell contact (section 4.1.1.4): spring k_c in series with dashpot b_c, at l_c on the wing."""
 
     b_c: float = 200.0  # N s / m (seed)
-    #: Fitted, not the seed's 18 000 N/m (which gives peak forces 1.5-1.8x Table 4.3's): the value whose
-    #: peak forces, read through the bench's 2 kHz gauge, best match Table 4.3's cases 1-3; cases 4-5 are
-    #: predicted with it. ``tombo-gs bench fidelity`` does the fit and says if this is no longer its result.
-    k_c: float = 8000.0  # N / m
+    #: Fitted (fitted.json), not the seed's 18 000 N/m (which gives peak forces 1.5-1.8x Table 4.3's): the
+    #: value whose peak forces, read through the bench's 2 kHz gauge, best match Table 4.3's cases 1-3;
+    #: cases 4-5 are predicted with it. ``tombo-gs bench fidelity`` does the fit and writes it.
+    k_c: float = FITTED["contact_k_c_n_per_m"].value  # N / m
     l_c: float = 0.071  # m from the wing joint (seed)
     #: A crushable obstacle (a free foam bar) holds the wing with at most this force: eq. 4.8's pulse is
     #: capped at it, and the contact ends once the blade has cut across the obstacle's width or folded past

@@ -4,7 +4,8 @@ section), fitted (to which of the seed's figures, by which command), or chosen (
 Why a table of its own: a figure the emulator produces is a prediction only if nothing was tuned to it.
 ``tombo-gs bench fidelity`` prints this table beside its comparisons, so a reader can see for every row
 of the seed's results whether a parameter was fitted to it. The values are read from the modules that use
-them, so this table cannot drift from the code; the origins are stated here once.
+them (the fitted ones, with what they were fitted to, from fitted.json), so this table cannot drift from
+the code; the other origins are stated here once.
 """
 
 from __future__ import annotations
@@ -34,10 +35,15 @@ def _v(x: object, unit: str = "") -> str:
     return f"{text} {unit}".strip()
 
 
+def _fitted(name: str, key: str, note: str = "") -> Provenance:
+    """A fitted row, as fitted.json says: its value, what it was fitted to and how."""
+    fit = params.FITTED[key]
+    return Provenance(name, _v(fit.value, fit.unit), FITTED, f"{fit.fitted_to} ({fit.method}){note}")
+
+
 def parameters() -> list[Provenance]:
     a, s5, g, s5g = params.AIRFRAME, params.S5_AIRFRAME, params.GAINS, params.S5_GAINS
     m, lk, c, ut = params.MOTOR, params.TOMBO_LINKS, params.CONTACT, params.uncertain_tombo(True)
-    fid = "tombo-gs bench fidelity"
     return [
         # chapter 3 airframe and propellers
         Provenance("airframe mass", _v(a.mass_kg, "kg"), SEED, "Table 3.4"),
@@ -71,19 +77,9 @@ def parameters() -> list[Provenance]:
             CHOSEN,
             "illustrating section 3.3.3's uneven, speed-dependent k_F,i; not fitted",
         ),
-        Provenance(
-            "arena air force sigma",
-            _v(params.ARENA_AIR_FORCE_N, "N"),
-            FITTED,
-            f"chapter 3 foam bar, rigid L1-off mean recovery ({fid})",
-        ),
+        _fitted("arena air force sigma", "arena_air_force_n"),
         Provenance("arena air correlation time", _v(params.ARENA_AIR_TAU_S, "s"), CHOSEN, "slow recirculation"),
-        Provenance(
-            "Tombo k_F wander sigma",
-            _v(params.TOMBO_K_F_WANDER),
-            FITTED,
-            f"chapter 3 foam bar, Tombo L1-off mean recovery ({fid}); Tombo only, from section 3.3.3",
-        ),
+        _fitted("Tombo k_F wander sigma", "tombo_k_f_wander", "; Tombo only, from section 3.3.3"),
         Provenance("Tombo k_F wander time", _v(params.TOMBO_K_F_WANDER_TAU_S, "s"), CHOSEN, "slow against L1"),
         # chapter 4 vehicle
         Provenance("S5 mass, arm", _v((s5.mass_kg, params.ARM_LENGTH_M), "kg, m"), SEED, "section 4.2.1"),
@@ -106,20 +102,10 @@ def parameters() -> list[Provenance]:
             "circuit resistance", _v(m.r_eff, "ohm"), SEED, "Table 4.1; also the fit to 157 and 313 rad/s free running"
         ),
         Provenance("Tombo links m, J, l, b, k", "Table 4.2", SEED, "Table 4.2"),
-        Provenance(
-            "wing drag kappa",
-            _v(lk.kappa, "N s^2/m^2"),
-            FITTED,
-            "free-running speeds 157 rad/s at 1.83 V and 313 rad/s at 4.3 V (section 4.1.2.3)",
-        ),
+        _fitted("wing drag kappa", "wing_drag_kappa"),
         Provenance("wing drag lever l_d", _v(lk.l_d, "m"), CHOSEN, "mid-wing"),
         Provenance("bench contact b_c, l_c", _v((c.b_c, c.l_c)), SEED, "section 4.1.1.4"),
-        Provenance(
-            "bench contact k_c",
-            _v(c.k_c, "N/m"),
-            FITTED,
-            f"Table 4.3 peak forces of cases 1-3 through the 2 kHz gauge ({fid}); the seed has 18000",
-        ),
+        _fitted("bench contact k_c", "contact_k_c_n_per_m", "; the seed has 18000"),
         Provenance("bench encoder window", _v(params.BENCH_ENCODER_WINDOW_S, "s"), SEED, "section 4.1.2.3 (250 Hz)"),
         # obstacles
         Provenance("foam bar 52 mm x 1250 mm, carbon 8 x 8 x 1000 mm", "sections 3.4.2-3.4.3", SEED, "3.4.2, 3.4.3"),
@@ -133,14 +119,7 @@ def parameters() -> list[Provenance]:
         Provenance(
             "foam contact b_c, k_c", _v((world.FOAM.b_c, world.FOAM.k_c)), CHOSEN, "a yielding, nearly plastic pad"
         ),
-        Provenance(
-            "foam crush force",
-            _v(world.FOAM.crush_n, "N"),
-            FITTED,
-            f"section 4.3.2.2's struck rotor, its first two 20 ms windows (0.88, 0.74 of hover; {fid}); by hand, "
-            "20-60 N tried (under the earlier yaw loop); a PE foam's ~80 kPa plateau over the blade edge gives as "
-            "much",
-        ),
+        _fitted("foam crush force", "foam_crush_n"),
         Provenance(
             "heavy bar's padding",
             _v((world.PADDED.b_c, world.PADDED.k_c)),
@@ -157,13 +136,8 @@ def parameters() -> list[Provenance]:
             CHOSEN,
             "between two seed facts: survives 3.4.3's wrapped bar, breaks on 4.3.2.2's bare pole",
         ),
-        Provenance(
-            "airframe hull stiffness, damping",
-            _v((world.HULL_STIFFNESS_N_PER_M, world.HULL_DAMPING_N_S_PER_M)),
-            FITTED,
-            "section 4.3.2.2's tilt and height lost after a strike in flight (by hand, two values tried, "
-            "before L1 stopped winding up against the saturated mixer; not refitted since)",
-        ),
+        _fitted("airframe hull stiffness", "hull_stiffness_n_per_m"),
+        _fitted("airframe hull damping", "hull_damping_n_s_per_m"),
     ]
 
 

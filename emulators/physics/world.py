@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from emulators.physics import kernels
-from emulators.physics.params import ContactParams, G
+from emulators.physics.params import FITTED, ContactParams, G
 from emulators.physics.propeller import PlanarObstacle
 from groundstation.core.frames import prop_angle_to_body
 
@@ -38,7 +38,7 @@ CYLINDER_DRAG_COEFF = 1.2
 #: The crush force is fitted to section 4.3.2.2's struck rotor (its first two 20 ms windows, 0.88 and
 #: 0.74 of the hover speed; `tombo-gs bench fidelity` prints ours beside them); without it one blade pass
 #: took 27 % of the rotor's speed, where the seed's rotor lost 12-16 % per 20 ms window.
-FOAM = ContactParams(b_c=1.2, k_c=2500.0, l_c=0.071, crush_n=30.0)
+FOAM = ContactParams(b_c=1.2, k_c=2500.0, l_c=0.071, crush_n=FITTED["foam_crush_n"].value)
 #: A rigid bar under a foam pad (the reaction bench's heavy bar): the pad gives as the foam does, but the
 #: blade bottoms out on the core and cannot cut through, so eq. 4.8's pulse runs in full.
 PADDED = dataclasses.replace(FOAM, crush_n=None)
@@ -177,8 +177,8 @@ HULL_ARM_RADIUS_M = 0.02
 #: drop it 0.4 m; this one gave the seed's 4.3.2.2 response to a strike in flight (0.09 m lost, 21 deg
 #: tilt, against 0.11 m and 22 deg) while L1 still wound up against the saturated mixer. Since that was
 #: fixed the vehicle loses less height with it; `tombo-gs bench fidelity` prints what it gives today.
-HULL_STIFFNESS_N_PER_M = 1500.0
-HULL_DAMPING_N_S_PER_M = 25.0
+HULL_STIFFNESS_N_PER_M = FITTED["hull_stiffness_n_per_m"].value
+HULL_DAMPING_N_S_PER_M = FITTED["hull_damping_n_s_per_m"].value
 HULL = np.array([HULL_STIFFNESS_N_PER_M, HULL_DAMPING_N_S_PER_M, HULL_CENTRE_RADIUS_M, HULL_ARM_RADIUS_M])
 #: A bar farther than this from the vehicle's centre (beyond its rotors' reach) cannot touch it.
 NEAR_REACH_M = 0.45

@@ -3,10 +3,12 @@
 Every generated file in ``docs/`` is listed in ``GENERATED`` with the make target that writes it and the
 modules it runs; the sources whose code it ran are those modules and every project module they import,
 found by reading their imports (so a new module that nothing imports does not make a figure stale, and
-an edit to any module it ran does). ``stamp`` (called by each target after it wrote its files) records the commit
-and a hash of those sources in ``docs/generated.json``; ``check`` (``make docs-check``, part of
-``make test``) recomputes the hashes and names every file whose sources changed since, with the command
-that regenerates it. It reads files only: no bench runs.
+an edit to any module it ran does), with the data files beside them that they name (the emulator's
+fitted parameters, ``emulators/physics/fitted.json``: a fit that changed names every figure it changes).
+``stamp`` (called by each target after it wrote its files) records the commit and a hash of those
+sources in ``docs/generated.json``; ``check`` (``make docs-check``, part of ``make test``) recomputes the
+hashes and names every file whose sources changed since, with the command that regenerates it. It reads
+files only: no bench runs.
 
 The pages' generated blocks (``<!-- NAME:begin -->`` ... ``<!-- NAME:end -->``, filled by
 ``lab.bench.readme_block`` from a target's files) are checked too: each must be exactly what its files
@@ -35,6 +37,11 @@ SCENARIOS = ("emulators/scenarios/*.toml", "scenarios/*.toml")
 #: The packages whose modules a generated figure can depend on.
 PACKAGES = ("groundstation", "emulators")
 _MODULE_NAME = re.compile(r"^(?:groundstation|emulators)(?:\.[A-Za-z_][A-Za-z0-9_]*)*$")
+_DATA_NAME = re.compile(r"^[A-Za-z0-9_-]+\.(?:json|toml|csv)$")
+#: Modules whose module-name strings are a table of commands, each imported only when it is the one asked
+#: for (``tombo-gs bench NAME``): a figure made by running the CLI does not run every bench. A target that
+#: runs a bench names that bench's module among its own sources.
+LAZY_TABLES = frozenset({"groundstation/cli/bench.py"})
 
 
 @dataclass(frozen=True)
@@ -147,9 +154,25 @@ def _imported(root: Path, path: Path) -> set[str]:
                 module = ".".join([*pkg, module] if module else pkg)
             names.add(module)
             names.update(f"{module}.{a.name}" for a in node.names)  # `from pkg import submodule`
-        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and _MODULE_NAME.match(node.value):
+        elif (
+            isinstance(node, ast.Constant)
+            and isinstance(node.value, str)
+            and _MODULE_NAME.match(node.value)
+            and path.relative_to(root).as_posix() not in LAZY_TABLES
+        ):
             names.add(node.value)
     return {n for n in names if n.split(".")[0] in PACKAGES}
+
+
+def _data_files(path: Path) -> set[Path]:
+    """The files beside a module that it names in a string constant (``Path(__file__).with_name(
+    "fitted.json")``): data it reads, so a figure made with it goes stale when the data changes."""
+    names = {
+        node.value
+        for node in ast.walk(ast.parse(path.read_text(), str(path)))
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and _DATA_NAME.match(node.value)
+    }
+    return {path.parent / n for n in names if (path.parent / n).is_file()}
 
 
 def _closure(root: Path, entries: list[Path]) -> set[Path]:
@@ -160,6 +183,7 @@ def _closure(root: Path, entries: list[Path]) -> set[Path]:
         if path in seen:
             continue
         seen.add(path)
+        seen.update(_data_files(path))
         for name in _imported(root, path):
             parts = name.split(".")
             for k in range(1, len(parts) + 1):  # the module and the packages it sits in

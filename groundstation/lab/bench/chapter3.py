@@ -36,6 +36,16 @@ SEED = {
     },
 }
 CONFIGS = ("tombo-off", "rigid-off", "rigid-on", "tombo-on")
+#: The seed's mean recoveries the emulator's arena air and Tombo wander are fitted to (``bench fidelity``,
+#: emulators/physics/fitted.json): the foam bar without L1, rigid (the air) and Tombo (the wander). Reports
+#: mark these cells fitted: agreement there is no evidence of fidelity.
+FIT_BAR = "foam"
+FIT_CONFIGS = ("rigid-off", "tombo-off")
+
+
+def is_fitted(material: str, config: str) -> bool:
+    """Whether this cell's mean recovery is one the emulator was fitted to."""
+    return material == FIT_BAR and config in FIT_CONFIGS
 
 
 def vehicle_for(config: str, seed: int = 0, noise: dict[str, float] | None = None) -> VehicleConfig:

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from emulators.physics import params, provenance
+from emulators.physics.fitted import FITTED_FILE, Fit, write_fitted
 from emulators.physics.params import BENCH_ENCODER_WINDOW_S, ContactParams
 from emulators.physics.propeller import TomboPropeller, impact_experiment, window_speeds
 from groundstation.config import Config
@@ -113,6 +114,17 @@ def _force_loss(cases: list[BenchCase]) -> float:
     return float(np.mean(np.square(errs)))
 
 
+def k_c_fit(k_c: float) -> Fit:
+    """The bench contact's stiffness fitted to Table 4.3, as fitted.json keeps it."""
+    return Fit(
+        k_c,
+        "N/m",
+        f"Table 4.3 cases {', '.join(str(i + 1) for i in CALIBRATION_CASES)}, peak force",
+        "tombo-gs bench fidelity: the least mean squared log error of the 2 kHz gauge's peak over "
+        f"{K_C_GRID_N_PER_M[0]:.0f}-{K_C_GRID_N_PER_M[-1]:.0f} N/m",
+    )
+
+
 def table_4_3() -> tuple[Section, Section]:
     grid = {k: [bench_case(float(row[0]), k) for row in TABLE_4_3] for k in K_C_GRID_N_PER_M}
     losses = {k: _force_loss(cases) for k, cases in grid.items()}
@@ -120,6 +132,7 @@ def table_4_3() -> tuple[Section, Section]:
     cases = grid[k_fit]
     in_code = params.CONTACT.k_c
     s = Section("Table 4.3: the propeller struck on the bench", "")
+    s.fits["contact_k_c_n_per_m"] = k_c_fit(k_fit)
     s.body += [
         f"The bench target's contact stiffness k_c is fitted to the peak forces of cases "
         f"{', '.join(str(i + 1) for i in CALIBRATION_CASES)} as the 2 kHz gauge reads them (the least mean "
@@ -129,8 +142,8 @@ def table_4_3() -> tuple[Section, Section]:
         "|---|" + "---|" * len(K_C_GRID_N_PER_M),
         "| loss | " + " | ".join(f"{losses[k]:.3f}" for k in K_C_GRID_N_PER_M) + " |",
         "",
-        f"Fitted: **k_c = {k_fit:.0f} N/m** (the seed's section 4.1.1.4 value is 18000; the code's "
-        f"`CONTACT.k_c` is {in_code:.0f}{'' if k_fit == in_code else ': NOT the fit, update params.py'}).",
+        f"Fitted: **k_c = {k_fit:.0f} N/m** (the seed's section 4.1.1.4 value is 18000; "
+        f"`emulators/physics/fitted.json` held {in_code:.0f} before this run).",
         "",
         "| case | w0 [rad/s] | split | peak force seed [N] | ours, 2 kHz gauge | error | instantaneous | "
         "min speed seed [rad/s] | ours, 250 Hz encoder (phase range) | error | impacts seed / ours | "
@@ -341,7 +354,12 @@ def parameters_section() -> Section:
 
 
 def run(
-    out: Path, quick: bool = False, trials: int | None = None, workers: int | None = None, png: bool | None = None
+    out: Path,
+    quick: bool = False,
+    trials: int | None = None,
+    workers: int | None = None,
+    png: bool | None = None,
+    fitted_file: Path = FITTED_FILE,
 ) -> list[Section]:
     t0 = time.perf_counter()
     workers = workers or (1 if quick else os.cpu_count() or 1)
@@ -352,6 +370,10 @@ def run(
     ch3, curves = chapter_3(workers, trials, quick)
     sections += ch3
     sections.append(strike_in_flight(workers, 2 if quick else 20))
+    if not quick:  # the full run's fits are the emulator's: a changed one stales every figure made with it
+        fits = {name: fit for s in sections for name, fit in s.fits.items()}
+        changed = write_fitted(fits, fitted_file)
+        log.info("fitted parameters %s %s", "changed, written to" if changed else "unchanged in", fitted_file)
     wall = time.perf_counter() - t0
     if png if png is not None else not quick:
         recovery_png(curves, out.with_name(out.stem + "_recovery.png"))
@@ -405,10 +427,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="docs/fidelity.md", help="the report (default docs/fidelity.md)")
     p.add_argument("--trials", type=int, default=None, help="chapter-3 trials per configuration (30; quick 4)")
     p.add_argument("--workers", type=int, default=None, help="worker processes (all cores; quick 1)")
+    p.add_argument(
+        "--fitted",
+        default=str(FITTED_FILE),
+        help="where the full run writes the parameters it fitted (default: the emulator's own fitted.json)",
+    )
 
 
 def main(args: argparse.Namespace, cfg: Config) -> int:
-    sections = run(Path(args.out), quick=args.quick, trials=args.trials, workers=args.workers)
+    sections = run(
+        Path(args.out), quick=args.quick, trials=args.trials, workers=args.workers, fitted_file=Path(args.fitted)
+    )
     for s in sections:
         print(s.summary)
     for what, ok in orderings(sections):

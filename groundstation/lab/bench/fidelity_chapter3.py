@@ -16,7 +16,17 @@ from typing import Any
 import numpy as np
 
 from emulators.physics import params
-from groundstation.lab.bench.chapter3 import AFTER_ONSET_S, CENSOR_AT_S, CONFIGS, RECOVERY_DWELL_S, SEED, run_trial
+from emulators.physics.fitted import Fit
+from groundstation.lab.bench.chapter3 import (
+    AFTER_ONSET_S,
+    CENSOR_AT_S,
+    CONFIGS,
+    FIT_BAR,
+    FIT_CONFIGS,
+    RECOVERY_DWELL_S,
+    SEED,
+    run_trial,
+)
 from groundstation.lab.bench.fidelity_section import Section, pct_off, pool_map
 from groundstation.lab.survival import Survival, kaplan_meier
 
@@ -142,6 +152,29 @@ def _fit_1d(
     return min(grid, key=lambda v: abs(math.log(rmst[v]) - target)), rmst
 
 
+def chapter3_fits(calib: str, air: float, wander: float) -> dict[str, Fit]:
+    """The arena air and the Tombo wander fitted on the ``calib`` bar, as fitted.json keeps them."""
+    how = (
+        f"tombo-gs bench fidelity: {len(FIT_SEEDS)} trials per candidate (seeds {FIT_SEEDS.start}-"
+        f"{FIT_SEEDS.stop - 1}), restricted mean recovery interpolated in log over"
+    )
+    return {
+        "arena_air_force_n": Fit(
+            air,
+            "N",
+            f"the {calib} bar's rigid L1-off mean recovery, section 3.4.2 ({SEED[calib]['rigid-off'][0]:.2f} s)",
+            f"{how} {', '.join(f'{v:g}' for v in AIR_GRID_N)} N",
+        ),
+        "tombo_k_f_wander": Fit(
+            wander,
+            "relative sigma",
+            f"the {calib} bar's Tombo L1-off mean recovery, section 3.4.2 ({SEED[calib]['tombo-off'][0]:.2f} s), "
+            "with the fitted air",
+            f"{how} {', '.join(f'{v:g}' for v in WANDER_GRID)}",
+        ),
+    }
+
+
 def _ch3_table(
     runs: Chapter3Runs, material: str, seeds: range, air: float, wander: float, split: str
 ) -> tuple[list[str], dict[str, float], float]:
@@ -165,7 +198,8 @@ def _ch3_table(
         ci = f"{_t(med)} [{_t(lo)}–{_t(hi, f'> {CENSOR_AT_S:.0f}')}]"
         dev = float(np.mean([r["max_deviation_m"] for r in flying])) if flying else float("nan")
         lines.append(
-            f"| {material} | {cfg} | {split} | {len(struck)} / {len(flying)} / {len(struck) - len(flying)}"
+            f"| {material} | {cfg} | {split}{', fitted' if split == 'calibration' and cfg in FIT_CONFIGS else ''} | "
+            f"{len(struck)} / {len(flying)} / {len(struck) - len(flying)}"
             f"{f' ({diverged} diverged)' if (diverged := sum(bool(r.get('diverged')) for r in rows)) else ''} | "
             f"{surv.events}/{surv.n} | {s_rec:.2f} | {m:.2f} | {pct_off(m, s_rec)} | {ci} | {s_dev:.3f} | {dev:.3f} | "
             f"{pct_off(dev, s_dev)} |"
@@ -197,8 +231,8 @@ def chapter_3(workers: int, trials: int, quick: bool) -> tuple[list[Section], di
             s.body += [f"Quick run: no fit; the code's air {air} N and wander {wander} (fitted by the full run)."]
             fit_text = f"air {air} N, wander {wander} (the code's)"
         else:
-            air, air_rmst = _fit_1d(runs, "rigid-off", calib, AIR_GRID_N, lambda v: (v, 0.0))
-            wander, w_rmst = _fit_1d(runs, "tombo-off", calib, WANDER_GRID, functools.partial(_with_air, air))
+            air, air_rmst = _fit_1d(runs, FIT_CONFIGS[0], calib, AIR_GRID_N, lambda v: (v, 0.0))
+            wander, w_rmst = _fit_1d(runs, FIT_CONFIGS[1], calib, WANDER_GRID, functools.partial(_with_air, air))
             s.body += [
                 f"Fit on the {calib} bar, {len(FIT_SEEDS)} trials per candidate (seeds {FIT_SEEDS.start}-"
                 f"{FIT_SEEDS.stop - 1}, disjoint from the evaluation's): the arena air on rigid L1-off (the only "
@@ -214,9 +248,12 @@ def chapter_3(workers: int, trials: int, quick: bool) -> tuple[list[Section], di
                 "|---|" + "---|" * len(WANDER_GRID),
                 "| tombo-off [s] | " + " | ".join(f"{w_rmst[v]:.2f}" for v in WANDER_GRID) + " |",
                 "",
-                f"Fitted: **air {air} N, wander {wander}** (the code has {params.ARENA_AIR_FORCE_N} N and "
-                f"{params.TOMBO_K_F_WANDER}).",
+                f"Fitted: **air {air} N, wander {wander}** (`emulators/physics/fitted.json` held "
+                f"{params.ARENA_AIR_FORCE_N} N and {params.TOMBO_K_F_WANDER} before this run"
+                f"{'; the emulator takes this fit' if calib == FIT_BAR else ''}).",
             ]
+            if calib == FIT_BAR:
+                s.fits.update(chapter3_fits(calib, air, wander))
             fit_text = f"fitted air {air} N, wander {wander}"
             log.info("chapter 3 fit on the %s bar: air %s N, wander %s", calib, air, wander)
         materials = (held,) if quick else (calib, held)

@@ -8,6 +8,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from emulators.physics.fitted import Fit
 from groundstation.lab.pool import map_jobs
 
 log = logging.getLogger("tombo.bench.fidelity")
@@ -19,6 +20,8 @@ class Section:
     summary: str  # one line, printed
     body: list[str] = field(default_factory=list)  # Markdown
     orderings: list[tuple[str, bool]] = field(default_factory=list)  # (what the seed shows, holds here)
+    #: the parameters this section fitted, for emulators/physics/fitted.json (a full run writes them)
+    fits: dict[str, Fit] = field(default_factory=dict)
 
 
 def pct_off(ours: float, seed: float) -> str:

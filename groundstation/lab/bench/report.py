@@ -21,7 +21,7 @@ from groundstation.config import Config
 from groundstation.core.detector import DETECTORS
 from groundstation.core.errors import ConfigError
 from groundstation.lab.bench.campaign import LocalExecutor, grid, read_trials, run_spec
-from groundstation.lab.bench.chapter3 import AFTER_ONSET_S, CENSOR_AT_S, CONFIGS, SEED
+from groundstation.lab.bench.chapter3 import AFTER_ONSET_S, CENSOR_AT_S, CONFIGS, FIT_BAR, SEED, is_fitted
 from groundstation.lab.survival import kaplan_meier
 
 
@@ -189,6 +189,15 @@ def box_plots(rows: list[dict[str, Any]], out_dir: Path) -> list[Path]:
     return paths
 
 
+#: The mark of a cell the emulator was fitted to, and what it means.
+FITTED_MARK = " (fitted)"
+FITTED_NOTE = (
+    "fitted: the emulator's arena air and Tombo thrust wander were fitted to these means of the seed "
+    "(tombo-gs bench fidelity, on other random seeds; emulators/physics/fitted.json), so agreement there "
+    "is no evidence; every other cell is predicted"
+)
+
+
 def markdown(summary: dict[str, Any], wall_s: float | None = None, command: str = "") -> str:
     lines = ["# Collision campaign", ""]
     if command:
@@ -209,7 +218,8 @@ def markdown(summary: dict[str, Any], wall_s: float | None = None, command: str 
             lo, hi = k["ci95"]
             lines.append(
                 f"| {cfg} | {c['trials']} | {c.get('no_contact', 0)} | {c['crashed']} | {c.get('not_recovered', 0)} | "
-                f"{c['seed']['recovery_s']:.2f} | {k['restricted_mean']:.2f} | {_s(k['median'])} "
+                f"{c['seed']['recovery_s']:.2f} | {k['restricted_mean']:.2f}{FITTED_MARK * is_fitted(material, cfg)} | "
+                f"{_s(k['median'])} "
                 f"[{_s(lo)}–{_s(hi, f'> {CENSOR_AT_S:.0f}')}] | "
                 f"{r['mean']:.2f} ± {r['std']:.2f}, "
                 f"{r['median']:.2f} [{r['iqr'][0]:.2f}–{r['iqr'][1]:.2f}] | {c['seed']['max_deviation_m']:.3f} | "
@@ -228,6 +238,8 @@ def markdown(summary: dict[str, Any], wall_s: float | None = None, command: str 
             "dwell), not dropped. The restricted mean (the area under the Kaplan-Meier curve up to then) is "
             "what is compared with the seed's mean and ordered; it is a lower bound when trials are censored"
         )
+        if material == FIT_BAR:
+            lines.append(f"- {FITTED_MARK.strip()}: {FITTED_NOTE}")
         sig = [t for t in m["tests"] if t["p"] < 0.05]
         lines.append(f"- Mann-Whitney U, p < 0.05 in {len(sig)} of {len(m['tests'])} configuration pairs x metrics")
         lines += ["", f"![{material}](boxplot_{material}.png)", ""]
@@ -268,13 +280,15 @@ def chapter3_table(trials: int = 30, workers: int | None = None) -> str:
             rec, dev = c["recovery_censored"]["restricted_mean"], c["max_deviation_m"]["mean"]
             s_rec, s_dev = SEED[material][cfg]
             lines.append(
-                f"{material:<7} {cfg:<10} {s_rec:13.2f} {rec:6.2f} {100 * (rec / s_rec - 1):+5.0f}% "
+                f"{material:<7} {cfg:<10} {s_rec:13.2f} {rec:6.2f} {100 * (rec / s_rec - 1):+5.0f}%"
+                f"{FITTED_MARK.strip() if is_fitted(material, cfg) else ' '}"
                 f"{c['not_recovered']:8d} {s_dev:13.3f} {dev:6.3f} {c['crashed']:8d}"
             )
         for metric, name in (("recovery_s", "recovery"), ("max_deviation_m", "max deviation")):
             o = m["order"][metric]
             verdict = "same as the seed" if o["same"] else f"NOT the seed's ({' < '.join(o['seed'])})"
             lines.append(f"  {material} {name} ordering: {' < '.join(o['ours'])}: {verdict}")
+    lines.append(f"{FITTED_MARK.strip()}: {FITTED_NOTE}")
     lines.append(
         f"ours: the restricted mean recovery (Kaplan-Meier, up to {CENSOR_AT_S:.0f} s); not rec.: struck and "
         f"flying but not back in the band {AFTER_ONSET_S:.0f} s after the impact, censored there, not dropped"
