@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from groundstation import logs
+from groundstation.commander import retry_command
 from groundstation.config import Config
 from groundstation.core.mission import Step, as_steps
 from groundstation.core.reactions import WAYPOINT_ACCEPTANCE_M, ReactionPlanner
@@ -67,14 +68,10 @@ async def shutdown_action(cfg: Config, bridge: AutopilotBridge, hands_off: str |
         return
     log.warning("service stopping while the vehicle flies: commanding %s (on_shutdown)", cfg.on_shutdown)
     command = bridge.hold if cfg.on_shutdown == "hold" else bridge.land
-    for attempt in range(1, 4):
-        try:
-            await command()
-            return
-        except Exception as exc:  # the link may be what failed: say so, never hide the stop
-            log.error("could not command %s on shutdown (try %d/3): %s", cfg.on_shutdown, attempt, exc)
-            await asyncio.sleep(0.3)
-    log.error("vehicle NOT told to %s: take it over with the RC transmitter", cfg.on_shutdown)
+    try:  # any error: the link may be what failed; say so, never hide the stop
+        await retry_command(command, errors=(Exception,), what=f"could not command {cfg.on_shutdown} on shutdown")
+    except Exception as exc:
+        log.error("vehicle NOT told to %s (%s): take it over with the RC transmitter", cfg.on_shutdown, exc)
 
 
 async def fly_session(plan: SessionPlan, on_service: Callable[[FlightService], None] | None = None) -> FlightService:

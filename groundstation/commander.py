@@ -6,12 +6,10 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 
 from groundstation.core.errors import GroundStationError
-from groundstation.core.mission import (
-    Command,
-)
+from groundstation.core.mission import Command
 from groundstation.core.operator import DESCENDING_MODES
 from groundstation.io.autopilot import AutopilotBridge, AutopilotCommandError
 
@@ -24,9 +22,31 @@ log = logging.getLogger("tombo.flight")
 
 #: Hold / Land: tries before the failure is raised as an incident, and the pause between them.
 SAFETY_TRIES = 3
-
-
 SAFETY_RETRY_S = 0.3
+
+
+async def retry_command(
+    send: Callable[[], Awaitable[None]],
+    tries: int = SAFETY_TRIES,
+    errors: tuple[type[BaseException], ...] = (AutopilotCommandError,),
+    on_error: Callable[[BaseException], None] | None = None,
+    what: str = "",
+) -> int:
+    """The one retry loop of safety commands (the Commander's Hold and Land, the stop's hold or land):
+    ``send`` awaited up to ``tries`` times, ``SAFETY_RETRY_S`` apart, each failure logged with its try.
+    Returns the try that was acknowledged; the last failure is raised."""
+    for attempt in range(1, tries + 1):
+        try:
+            await send()
+            return attempt
+        except errors as exc:
+            if on_error is not None:
+                on_error(exc)
+            log.error("%s%s (try %d/%d)", f"{what}: " if what else "", exc, attempt, tries)
+            if attempt == tries:
+                raise
+            await asyncio.sleep(SAFETY_RETRY_S)
+    raise ValueError(f"tries must be at least 1, not {tries}")
 
 
 #: The flight modes (MAVSDK's names) each command of this station leads to, PX4's own next steps
@@ -84,21 +104,18 @@ class Commander:
             if cmd.name in MODES_AFTER:
                 self.expect(MODES_AFTER[cmd.name])
             tries = SAFETY_TRIES if cmd.safety else 1
-            for attempt in range(1, tries + 1):
-                try:
-                    await self._send(cmd)
-                    self.acked_s[cmd.name] = time.monotonic()
-                    self._grace_from_now()
-                    if attempt > 1:
-                        self.incident("autopilot", "command_retried", f"{cmd.name} acknowledged on try {attempt}")
-                    return
-                except AutopilotCommandError as exc:
-                    self.failures += 1
-                    log.error("%s (try %d/%d)", exc, attempt, tries)
-                    if attempt == tries:
-                        self.incident("autopilot", "command_failed", f"{exc} after {tries} tries")
-                        raise
-                    await asyncio.sleep(SAFETY_RETRY_S)
+            try:
+                attempt = await retry_command(lambda: self._send(cmd), tries, on_error=self._failed)
+            except AutopilotCommandError as exc:
+                self.incident("autopilot", "command_failed", f"{exc} after {tries} tries")
+                raise
+            self.acked_s[cmd.name] = time.monotonic()
+            self._grace_from_now()
+            if attempt > 1:
+                self.incident("autopilot", "command_retried", f"{cmd.name} acknowledged on try {attempt}")
+
+    def _failed(self, exc: BaseException) -> None:
+        self.failures += 1
 
     def expect(self, modes: frozenset[str]) -> None:
         if self.expected_modes is not None:

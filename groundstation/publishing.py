@@ -5,14 +5,16 @@ from __future__ import annotations
 
 import logging
 import os
+import selectors
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from groundstation.config import Config
 from groundstation.io.bus import Bus, BusLike, NullBus
-from groundstation.io.viewer import RecordingBus, has_display
+from groundstation.io.viewer import RecordingBus, has_display, is_ready_line
 
 log = logging.getLogger("tombo.flight")
 
@@ -85,7 +87,8 @@ class ViewedBus:
 
 
 def _start_view_process(cfg: Config, bus: Bus, rrd_path: Path | None) -> ViewedBus | None:
-    """``tombo-gs view`` on this service's listen endpoint, once it has subscribed; None if it cannot."""
+    """``tombo-gs view`` on this service's listen endpoint, once it says (its JSON ready line) that it has
+    subscribed; None if it cannot."""
     import subprocess
     import sys
 
@@ -100,26 +103,51 @@ def _start_view_process(cfg: Config, bus: Bus, rrd_path: Path | None) -> ViewedB
     ]  # fmt: skip
     if rrd_path is not None:
         cmd += ["--save", str(rrd_path)]
-    with log_path.open("wb") as out:
+    log_path.write_bytes(b"")
+    with log_path.open("ab") as out:  # appended to: the view's stderr, then the rest of its stdout
         # An observer: below the service's priority, so drawing never takes a core the reactions need.
         # Its own session: a terminal's Ctrl-C reaches the service alone, which stops the view itself
         # (SIGINT, then its recording is flushed) instead of both racing to end it.
         proc = subprocess.Popen(
             cmd,
-            stdout=out,
-            stderr=subprocess.STDOUT,
+            stdout=subprocess.PIPE,
+            stderr=out,
             preexec_fn=lambda: os.nice(VIEW_NICE),
             start_new_session=True,
         )
-    deadline = time.monotonic() + VIEW_START_TIMEOUT_S
-    while time.monotonic() < deadline and proc.poll() is None:
-        if b"viewing tombo/" in log_path.read_bytes():
-            return ViewedBus(bus, proc, log_path)
-        time.sleep(0.05)
+    assert proc.stdout is not None
+    ready = _wait_for_ready(proc.stdout, time.monotonic() + VIEW_START_TIMEOUT_S)
+    # The rest of its stdout (the recording's name at its end) goes to its log, read by a thread of the view's
+    # own: a pipe nobody reads would stall the view once full.
+    threading.Thread(target=_copy_rest, args=(proc.stdout, log_path), name="view-stdout", daemon=True).start()
+    if ready:
+        return ViewedBus(bus, proc, log_path)
     log.error("the view process did not start (see %s): drawing in this process instead", log_path)
     if proc.poll() is None:
         proc.kill()
     return None
+
+
+def _wait_for_ready(stdout: IO[bytes], deadline: float) -> bool:
+    """Reads the view's stdout until its ready line (``io.viewer.VIEW_READY``), its end, or ``deadline``."""
+    with selectors.DefaultSelector() as sel:
+        sel.register(stdout, selectors.EVENT_READ)
+        while (left := deadline - time.monotonic()) > 0.0:
+            if not sel.select(timeout=left):
+                return False
+            line = stdout.readline()
+            if not line:
+                return False  # the view ended before it was ready
+            if is_ready_line(line):
+                return True
+    return False
+
+
+def _copy_rest(stdout: IO[bytes], log_path: Path) -> None:
+    with stdout, log_path.open("ab") as out:
+        for line in stdout:
+            out.write(line)
+            out.flush()
 
 
 def open_bus_with_view(cfg: Config, rrd_path: Path | None) -> BusLike:

@@ -212,3 +212,34 @@ def test_a_heavier_rotor_answers_its_command_later_and_a_weaker_motor_turns_slow
     assert 2.0 < tau_heavy / tau < 3.0 and 0.4 < tau_light / tau < 0.6, (tau, tau_heavy, tau_light)
     assert abs(w40_heavy / w40 - 1.0) < 0.01  # inertia changes the lag, not the steady speed
     assert w40_weak < 0.99 * w40
+
+
+async def test_safety_commands_have_one_retry_loop_that_says_each_try_and_raises_the_last(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """The Commander's Hold/Land and the stop's hold or land go through ``retry_command``: a command that
+    fails twice is acknowledged on its third try; one that never succeeds raises its last error."""
+    from groundstation.commander import SAFETY_TRIES, retry_command
+    from groundstation.io.autopilot import AutopilotCommandError
+
+    calls: list[int] = []
+
+    async def flaky() -> None:
+        calls.append(len(calls))
+        if len(calls) < 3:
+            raise AutopilotCommandError("hold", f"no ack {len(calls)}")
+
+    seen: list[BaseException] = []
+    assert await retry_command(flaky, on_error=seen.append) == 3 and len(seen) == 2 and len(calls) == 3
+
+    async def dead() -> None:
+        raise ConnectionError("link down")
+
+    with pytest.raises(ConnectionError, match="link down"):
+        await retry_command(dead, errors=(Exception,), what="could not command land on shutdown")
+    tries = [r.getMessage() for r in caplog.records if "could not command land on shutdown" in r.getMessage()]
+    assert len(tries) == SAFETY_TRIES and tries[-1].endswith(f"(try {SAFETY_TRIES}/{SAFETY_TRIES})")
+    with pytest.raises(AutopilotCommandError):  # an error outside ``errors`` is not retried
+        calls.clear()
+        await retry_command(flaky, errors=(ConnectionError,))
+    assert len(calls) == 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -83,6 +84,7 @@ def test_view_command_subscribes_over_zenoh_and_records_one_vehicle(tmp_path: Pa
     import time
 
     from groundstation.io.bus import Bus, BusConfig
+    from groundstation.io.viewer import is_ready_line
     from groundstation.lab.net import free_port
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -95,7 +97,10 @@ def test_view_command_subscribes_over_zenoh_and_records_one_vehicle(tmp_path: Pa
         text=True,
     )
     try:
-        time.sleep(3.0)  # the viewer's interpreter and Rerun import, then its subscription
+        # The viewer's interpreter and Rerun import, then its subscription: it says when (a JSON line).
+        assert viewer.stdout is not None
+        first = viewer.stdout.readline()
+        assert is_ready_line(first) and json.loads(first)["selector"] == "tombo/tombo1/**", first
         for k in range(100):
             for bus in buses:
                 bus.publish("encoders", {"t_s": k * 0.02, "rpm": [4400.0, 4410.0, 4420.0, 4430.0]})

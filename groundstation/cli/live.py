@@ -49,7 +49,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
-    from groundstation.io.viewer import FlightView, has_display, open_recording, subscribe
+    from groundstation.io.viewer import FlightView, has_display, open_recording, ready_line, subscribe
 
     cfg = build_config(args)
     if args.connect and (args.viewer or args.save):
@@ -78,6 +78,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     view = FlightView(rec)
     sub_ = subscribe(session, selector, view)
     log.info("viewing %s from %s (%s)", selector, connect, "connect " + args.connect if args.connect else args.viewer)
+    print(ready_line(selector, config.Config.endpoints(connect), args.connect or args.viewer), flush=True)
     try:
         _wait(args.duration)
     finally:

@@ -21,6 +21,7 @@ recording of a replay lines up with the live one.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
@@ -223,6 +224,23 @@ class FlightView:
             f"world/{vehicle}/collisions/{prop}",
             rr.Points3D([[float(v) for v in x_c]], colors=[PROPELLER_RGB[prop - 1]], radii=0.04, labels=[f"P{prop}"]),
         )
+
+
+#: The first line ``tombo-gs view`` prints on stdout, once it has subscribed: a JSON object whose ``view``
+#: is this. A service that starts the view waits for it (not for a log message, which may change).
+VIEW_READY = "ready"
+
+
+def ready_line(selector: str, connect: list[str], viewer: str) -> str:
+    return json.dumps({"view": VIEW_READY, "selector": selector, "connect": connect, "viewer": viewer})
+
+
+def is_ready_line(line: str | bytes) -> bool:
+    try:
+        obj = json.loads(line)
+    except ValueError:
+        return False
+    return isinstance(obj, dict) and obj.get("view") == VIEW_READY
 
 
 def has_display() -> bool:
