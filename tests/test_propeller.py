@@ -7,16 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from emulators.physics.impact_bench import encoder_window_minimum, impact_experiment, window_speeds
 from emulators.physics.params import MOTOR, TOMBO_LINKS, scaled_rotor
-from emulators.physics.propeller import (
-    PlanarObstacle,
-    PropellerLog,
-    RigidPropeller,
-    TomboPropeller,
-    encoder_window_minimum,
-    impact_experiment,
-    window_speeds,
-)
+from emulators.physics.propeller import PlanarObstacle, PropellerLog, RigidPropeller, TomboPropeller
 
 RPM = 60.0 / (2.0 * math.pi)
 

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from emulators.encoder_board import RotorTrace
-from groundstation.lab.bench.reaction import ACCEPT_RADIUS_M, run_pass_trial, run_reaction_trial
+from groundstation.lab.bench.reaction import run_pass_trial, run_reaction_trial
+from groundstation.lab.bench.reaction_outcome import ACCEPT_RADIUS_M
 
 
 def test_a_detected_hover_strike_sends_the_vehicle_to_x_r_and_it_gets_there() -> None:

@@ -13,17 +13,7 @@ real-time pacing."""
 
 from __future__ import annotations
 
-from emulators.px4.core import (
-    EARTH_R,
-    HOME_ALT_M,
-    HOME_LAT,
-    HOME_LON,
-    OUTPUT_MESSAGES,
-    SENSORS,
-    OffboardTarget,
-    PX4Core,
-    Stream,
-)
+from emulators.px4.core import OUTPUT_MESSAGES, OffboardTarget, PX4Core, Stream
 from emulators.px4.endpoint import CLOCK_REPORT_S, MAX_LAG_S, ClockStats, PX4Emulator
 from emulators.px4.modes import (
     MAIN_ALTCTL,
@@ -40,6 +30,7 @@ from emulators.px4.modes import (
     custom_mode,
 )
 from emulators.px4.params import PX4_DEFAULTS, TOMBO_ARENA, Param, px4_params, set_params
+from emulators.px4.telemetry import EARTH_R, HOME_ALT_M, HOME_LAT, HOME_LON, SENSORS
 
 __all__ = [
     "CLOCK_REPORT_S",

@@ -1,6 +1,6 @@
 """The vehicle's motors and command link identified from the station's own data: how the rotors' speeds
 follow the autopilot's motor commands (the exponent of the steady map, the motors' lag) and how late
-the commands arrive, for the detector's command model (``detector.CommandModel``).
+the commands arrive, for the detector's command model (``command_model.CommandModel``).
 
 The model is the detector's: a command ``u`` asks for a steady speed ``~ u^exponent``; the rotor follows
 it through a first-order lag ``tau_s``; a command received at ``t_rx`` was sent at ``t_rx - delay_s``.

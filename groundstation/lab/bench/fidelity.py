@@ -33,13 +33,15 @@ import numpy as np
 
 from emulators.physics import params, provenance
 from emulators.physics.fitted import FITTED_FILE, Fit, write_fitted
+from emulators.physics.impact_bench import impact_experiment, window_speeds
 from emulators.physics.params import BENCH_ENCODER_WINDOW_S, ContactParams
-from emulators.physics.propeller import TomboPropeller, impact_experiment, window_speeds
+from emulators.physics.propeller import TomboPropeller
 from groundstation.config import Config
 from groundstation.lab.bench.chapter3 import AFTER_ONSET_S, RECOVERY_DWELL_S
 from groundstation.lab.bench.fidelity_chapter3 import chapter_3, recovery_png, table_3_5
 from groundstation.lab.bench.fidelity_section import Section, pct_off, pool_map
-from groundstation.lab.bench.reaction import SEED_STRIKE, SEED_STRUCK_RPM
+from groundstation.lab.bench.reaction import SEED_STRUCK_RPM
+from groundstation.lab.bench.reaction_outcome import SEED_STRIKE
 from groundstation.lab.bench.validate_collision import SEQUENCES, TABLE_4_3
 
 log = logging.getLogger("tombo.bench.fidelity")

@@ -13,8 +13,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+from emulators.physics.impact_bench import impact_experiment, window_speeds
 from emulators.physics.params import BENCH_ENCODER_WINDOW_S
-from emulators.physics.propeller import impact_experiment, window_speeds
 
 SEQUENCES = {0.1: [4500, 4366, 1710, 1624], 0.5: [4500, 3487, 1357], 1.0: [4500, 1901, 1557]}
 # Table 4.3: (w0 rad/s, impacts, peak forces N, time between ms, shape recovery ms, time to min ms, min rad/s)
