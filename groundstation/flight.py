@@ -125,7 +125,7 @@ class FlightService:
             flight_id or time.strftime("%Y%m%d-%H%M%S"), cfg.vehicle_id, cfg.raw_log
         )
         self.records = Recorder(store, self.flight, on_failure=self.store_failed)
-        self.flight_records = FlightRecords(self.records, self.bus, self._own)
+        self.flight_records = FlightRecords(self.records, self.bus, self._start_owned)
         self.reactions = self.flight_records.reactions  # the summaries' and the benches' read
         if resumed:
             log.warning(
@@ -220,7 +220,7 @@ class FlightService:
                 handed = self.bridge.send_setpoint(out.setpoint)
             except AutopilotCommandError as exc:
                 out.notices.append(f"{what} setpoint not sent: {exc} (the keep-alive stream resends it)")
-        self._own(self._commands(out.commands))
+        self._start_owned(self._commands(out.commands))
         return handed
 
     def on_collision(self, event: CollisionEvent) -> None:
@@ -257,7 +257,7 @@ class FlightService:
 
     # --- tasks ------------------------------------------------------------------------------
 
-    def _own(self, coro: Any) -> None:
+    def _start_owned(self, coro: Any) -> None:
         """Start a task that the service keeps, awaits on stop, and whose failure is logged."""
         task = asyncio.get_running_loop().create_task(coro)
         self._tasks.add(task)
@@ -411,7 +411,7 @@ class FlightService:
 
     def run_failsafe(self, action: str, reason: str, fault: tuple[str, str, str] | None = None) -> None:
         """``failsafe`` as an owned task, from a callback (a link event, a task's death)."""
-        self._own(self.failsafe_quietly(action, reason, fault))
+        self._start_owned(self.failsafe_quietly(action, reason, fault))
 
     async def failsafe_quietly(self, action: str, reason: str, fault: tuple[str, str, str] | None = None) -> None:
         # A command that failed every try is logged and stored by the commander; the task ends there.

@@ -46,7 +46,7 @@ class FlightRecords:
         """``own`` starts a task the flight service keeps and awaits on stop (the speed window stored later)."""
         self.records = records
         self.bus = bus
-        self._own = own
+        self._start_owned = own
         self.reactions: list[ReactionRecord] = []
         self.latencies_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         #: 20 ms window speeds [t_s, rpm x4] of the last second, for the stored window around a detection
@@ -122,7 +122,7 @@ class FlightRecords:
         stages = stamps.as_ms() if stamps is not None else {}
         before = [list(row) for row in self.recent_speeds]
         event_id = self.records.add_event(event, x_c, before, stages)
-        self._own(self._complete_speeds_later(event_id, event.t_s, before))
+        self._start_owned(self._complete_speeds_later(event_id, event.t_s, before))
         handed, detected = stages.get("handed"), stages.get("detected")
         if handed is not None and detected is not None:
             self.latencies_ms.append(handed - detected)

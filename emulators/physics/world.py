@@ -173,10 +173,9 @@ class Wall:
 HULL_CENTRE_RADIUS_M = 0.08
 HULL_ARM_RADIUS_M = 0.02
 #: Penalty contact of the airframe with a foam-padded bar: stops the vehicle at flight speed (0.5 m/s)
-#: within 3 cm. Stiffer (4 kN/m was tried) and an arm striking the pole spun the vehicle hard enough to
-#: drop it 0.4 m; this one gave the seed's 4.3.2.2 response to a strike in flight (0.09 m lost, 21 deg
-#: tilt, against 0.11 m and 22 deg) while L1 still wound up against the saturated mixer. Since that was
-#: fixed the vehicle loses less height with it; `tombo-gs bench fidelity` prints what it gives today.
+#: within 3 cm. Fitted by hand (fitted.json) to the seed's 4.3.2.2 response to a strike in flight (tilt
+#: and height lost); a stiffer one lets an arm striking the pole spin the vehicle. `tombo-gs bench
+#: fidelity` prints what it gives beside the seed's.
 HULL_STIFFNESS_N_PER_M = FITTED["hull_stiffness_n_per_m"].value
 HULL_DAMPING_N_S_PER_M = FITTED["hull_damping_n_s_per_m"].value
 HULL = np.array([HULL_STIFFNESS_N_PER_M, HULL_DAMPING_N_S_PER_M, HULL_CENTRE_RADIUS_M, HULL_ARM_RADIUS_M])

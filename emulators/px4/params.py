@@ -68,19 +68,19 @@ def px4_params(airframe: dict[str, float] | None = None) -> dict[str, Param]:
 
 
 def set_params(params: dict[str, Param], assignments: list[str]) -> None:
-    """``NAME=VALUE`` assignments (``emulate drone --param``); an unknown name or a bad value is a
+    """``NAME=VALUE`` assignments (``emulate drone --px4-param``); an unknown name or a bad value is a
     ValueError that lists what there is."""
     for item in assignments:
         name, sep, text = item.partition("=")
         name = name.strip().upper()
         if not sep or name not in params:
-            raise ValueError(f"--param {item!r}: expected NAME=VALUE with NAME one of {', '.join(sorted(params))}")
+            raise ValueError(f"--px4-param {item!r}: expected NAME=VALUE with NAME one of {', '.join(sorted(params))}")
         try:
             value = float(text)
         except ValueError:
-            raise ValueError(f"--param {item!r}: {text!r} is not a number") from None
+            raise ValueError(f"--px4-param {item!r}: {text!r} is not a number") from None
         if not math.isfinite(value):
-            raise ValueError(f"--param {item!r}: the value must be finite")
+            raise ValueError(f"--px4-param {item!r}: the value must be finite")
         params[name].value = float(int(value)) if params[name].kind == mavlink.MAV_PARAM_TYPE_INT32 else value
 
 

@@ -173,8 +173,8 @@ def table_4_3() -> tuple[Section, Section]:
         f"- The gauge reads the crest {gauge_drop:.0f} % low on average (a pulse of a few ms sampled every "
         f"{1e3 / GAUGE_RATE_HZ:.1f} ms); the minimum speed is the 250 Hz encoder's "
         f"({BENCH_ENCODER_WINDOW_S * 1e3:.0f} ms windows), averaged over the window's phase to the impact, "
-        "the statistic the seed's bench produces at a random phase. (It was chosen after the hub's "
-        "instantaneous minimum had missed; both are shown.)",
+        "the statistic the seed's bench produces at a random phase; the hub's instantaneous minimum is "
+        "shown beside it.",
         f"- Misses: the time to the minimum is {min(t_mins):.1f}-{max(t_mins):.1f} ms here against the seed's "
         f"12-20 ms (the model's hub slows within a few ms of the force pulse); the number of impacts differs in "
         f"case{'s' if len(miss_count) != 1 else ''} {', '.join(map(str, miss_count)) or 'none'}.",

@@ -195,7 +195,7 @@ def _ch3_table(
         worst = max(worst, abs(m / s_rec - 1.0))
         med = surv.median_s()
         lo, hi = surv.median_ci95()
-        ci = f"{_t(med)} [{_t(lo)}–{_t(hi, f'> {CENSOR_AT_S:.0f}')}]"
+        ci = f"{_seconds_text(med)} [{_seconds_text(lo)}–{_seconds_text(hi, f'> {CENSOR_AT_S:.0f}')}]"
         dev = float(np.mean([r["max_deviation_m"] for r in flying])) if flying else float("nan")
         lines.append(
             f"| {material} | {cfg} | {split}{', fitted' if split == 'calibration' and cfg in FIT_CONFIGS else ''} | "
@@ -207,7 +207,7 @@ def _ch3_table(
     return lines, rmst, worst
 
 
-def _t(x: float | None, missing: str = "-") -> str:
+def _seconds_text(x: float | None, missing: str = "-") -> str:
     return missing if x is None else f"{x:.2f}"
 
 
