@@ -192,7 +192,7 @@ def box_plots(rows: list[dict[str, Any]], out_dir: Path) -> list[Path]:
 #: The mark of a cell the emulator was fitted to, and what it means.
 FITTED_MARK = " (fitted)"
 FITTED_NOTE = (
-    "fitted: the emulator's arena air and Tombo thrust wander were fitted to these means of the seed "
+    "the emulator's arena air and Tombo thrust wander were fitted to these means of the seed "
     "(tombo-gs bench fidelity, on other random seeds; emulators/physics/fitted.json), so agreement there "
     "is no evidence; every other cell is predicted"
 )
