@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from emulators.physics import kernels
+from emulators.physics import world_kernels
 from emulators.physics.params import FITTED, ContactParams, G
 from emulators.physics.propeller import PlanarObstacle
 from groundstation.core.frames import prop_angle_to_body
@@ -89,7 +89,7 @@ class Bar:
     def endpoints(self) -> tuple[np.ndarray, np.ndarray]:
         """Pivot and free end."""
         end = np.empty(3)
-        kernels.bar_end(self.pivot, self.swing, self.length_m, end)
+        world_kernels.bar_end(self.pivot, self.swing, self.length_m, end)
         return self.pivot, end
 
     @property
@@ -103,7 +103,9 @@ class Bar:
         # Small-angle-free pendulum about two axes (a spherical pendulum, decoupled for these swings). The
         # rod's own: gravity's moment m g L/2 over the inertia that ``push`` uses, so omega^2 = 3 g / (2 L)
         # (a point mass at the end would swing 22 % slower and come back into the vehicle's path later).
-        kernels.pendulum_step(self.swing, self.swing_rate, self._neg_g_over_l, self.damping, self._drag_per_rad, dt)
+        world_kernels.pendulum_step(
+            self.swing, self.swing_rate, self._neg_g_over_l, self.damping, self._drag_per_rad, dt
+        )
 
     @property
     def drag_per_rad(self) -> float:
@@ -207,7 +209,7 @@ class World:
     def __init__(self, bars: list[Bar] | None = None, walls: list[Wall] | None = None) -> None:
         self.bars = bars or []
         self.walls = walls or []
-        self._disc = np.zeros((4, 4))  # scratch of the compiled queries (kernels.D_*, kernels.H_*)
+        self._disc = np.zeros((4, 4))  # scratch of the compiled queries (world_kernels.D_*, world_kernels.H_*)
         self._rows = np.zeros((5, 5))
 
     def step(self, dt: float) -> None:
@@ -228,25 +230,31 @@ class World:
         on_bars: list[tuple[Bar, np.ndarray, float]] = []
         for n, bar in enumerate(self.bars):
             end = bar._end
-            if not kernels.bar_near(bar.pivot, bar.swing, bar.length_m, bar.radius_m, p_ned, NEAR_REACH_M, end):
+            if not world_kernels.bar_near(bar.pivot, bar.swing, bar.length_m, bar.radius_m, p_ned, NEAR_REACH_M, end):
                 continue
             if force is None:
-                disc[:, kernels.D_HIT] = 0.0
+                disc[:, world_kernels.D_HIT] = 0.0
                 force, torque_ned = np.zeros(3), np.zeros(3)
-            kernels.bar_contacts(
+            world_kernels.bar_contacts(
                 bar.pivot, end, bar.length_m, bar.radius_m, p_ned, r, v_ned, rotor_pos_frd, BLADE_TIP_M, HULL,
                 force, torque_ned, disc, rows, float(n + 1),
             )  # fmt: skip
             for row in rows:
-                if row[kernels.H_ON] != 0.0:
-                    on_bars.append((bar, row[kernels.H_FX : kernels.H_FZ + 1].copy(), float(row[kernels.H_ALONG])))
+                if row[world_kernels.H_ON] != 0.0:
+                    on_bars.append(
+                        (
+                            bar,
+                            row[world_kernels.H_FX : world_kernels.H_FZ + 1].copy(),
+                            float(row[world_kernels.H_ALONG]),
+                        )
+                    )
         if force is None and not self.walls:
             return hits, None
         for i in range(4):
-            mark = int(disc[i, kernels.D_HIT]) if force is not None else 0
+            mark = int(disc[i, world_kernels.D_HIT]) if force is not None else 0
             if mark:
                 bar = self.bars[mark - 1]
-                x, y, along = disc[i, kernels.D_X : kernels.D_ALONG + 1].tolist()
+                x, y, along = disc[i, world_kernels.D_X : world_kernels.D_ALONG + 1].tolist()
                 radius, angle = self._to_prop(x, y, float(spin[i]))
                 hits[i] = DiscHit(
                     i, PlanarObstacle(radius, angle, contact=bar.contact, width_m=2.0 * bar.radius_m), bar, along
