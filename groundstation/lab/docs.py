@@ -139,10 +139,14 @@ def _package_of(root: Path, path: Path) -> str:
     return ".".join(path.relative_to(root).parts[:-1])  # a/b/c.py and a/b/__init__.py are both in a.b
 
 
-def _imported(root: Path, path: Path) -> set[str]:
-    """The project modules ``path`` names: its imports anywhere in the file (relative ones resolved), and
-    string constants that are module names (``[sys.executable, "-m", "emulators.hil"]``)."""
+def _imported(root: Path, path: Path) -> tuple[set[str], set[Path]]:
+    """What ``path`` names, from one parse: the project modules (its imports anywhere in the file, relative
+    ones resolved, and string constants that are module names: ``[sys.executable, "-m", "emulators.hil"]``)
+    and the data files beside it that a string constant names (``Path(__file__).with_name("fitted.json")``:
+    data it reads, so a figure made with it goes stale when the data changes)."""
     names: set[str] = set()
+    data: set[Path] = set()
+    lazy = path.relative_to(root).as_posix() in LAZY_TABLES
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.Import):
             names.update(a.name for a in node.names)
@@ -154,25 +158,12 @@ def _imported(root: Path, path: Path) -> set[str]:
                 module = ".".join([*pkg, module] if module else pkg)
             names.add(module)
             names.update(f"{module}.{a.name}" for a in node.names)  # `from pkg import submodule`
-        elif (
-            isinstance(node, ast.Constant)
-            and isinstance(node.value, str)
-            and _MODULE_NAME.match(node.value)
-            and path.relative_to(root).as_posix() not in LAZY_TABLES
-        ):
-            names.add(node.value)
-    return {n for n in names if n.split(".")[0] in PACKAGES}
-
-
-def _data_files(path: Path) -> set[Path]:
-    """The files beside a module that it names in a string constant (``Path(__file__).with_name(
-    "fitted.json")``): data it reads, so a figure made with it goes stale when the data changes."""
-    names = {
-        node.value
-        for node in ast.walk(ast.parse(path.read_text(), str(path)))
-        if isinstance(node, ast.Constant) and isinstance(node.value, str) and _DATA_NAME.match(node.value)
-    }
-    return {path.parent / n for n in names if (path.parent / n).is_file()}
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str):
+            if _MODULE_NAME.match(node.value) and not lazy:
+                names.add(node.value)
+            elif _DATA_NAME.match(node.value) and (path.parent / node.value).is_file():
+                data.add(path.parent / node.value)
+    return {n for n in names if n.split(".")[0] in PACKAGES}, data
 
 
 def _closure(root: Path, entries: list[Path]) -> set[Path]:
@@ -183,8 +174,9 @@ def _closure(root: Path, entries: list[Path]) -> set[Path]:
         if path in seen:
             continue
         seen.add(path)
-        seen.update(_data_files(path))
-        for name in _imported(root, path):
+        modules, data = _imported(root, path)
+        seen.update(data)
+        for name in modules:
             parts = name.split(".")
             for k in range(1, len(parts) + 1):  # the module and the packages it sits in
                 found = _module_file(root, ".".join(parts[:k]))
