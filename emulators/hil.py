@@ -33,6 +33,7 @@ from typing import Any
 from pymavlink.dialects.v20.common import MAV_PARAM_TYPE_INT32 as INT32
 
 from emulators.encoder_board import PhysicsClockedBoard, PtyPort
+from emulators.physics.retune import retuned_for_rotors
 from emulators.px4 import PX4Emulator, px4_params, set_params
 from emulators.scenario import FAULT_KINDS, FaultSpec, collisions, load, release_bars
 from emulators.ulog import ULogWriter
@@ -191,7 +192,9 @@ def serve(
 ) -> int:
     sc = load(scenario, hil=True)
     v = variant or VehicleVariant()
-    sc.vehicle = replace(sc.vehicle, rotor_inertia_scale=v.rotor_inertia_scale, motor_kv_scale=v.motor_kv_scale)
+    sc.vehicle = retuned_for_rotors(
+        replace(sc.vehicle, rotor_inertia_scale=v.rotor_inertia_scale, motor_kv_scale=v.motor_kv_scale)
+    )
     flight = sc.make_flight()
     emu = PX4Emulator(
         flight=flight, target_port=udp_port, link_delay_s=v.link_delay_s, link_jitter_s=v.link_jitter_s,

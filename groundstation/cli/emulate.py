@@ -166,6 +166,7 @@ def cmd_emulate_encoder(args: argparse.Namespace) -> int:
 
 def cmd_emulate_drone(args: argparse.Namespace) -> int:
     from emulators.physics.params import VehicleConfig
+    from emulators.physics.retune import retuned_for_rotors
     from emulators.px4 import PX4Emulator, px4_params, set_params
 
     build_config(args)
@@ -173,11 +174,13 @@ def cmd_emulate_drone(args: argparse.Namespace) -> int:
         raise ConfigError(f"--props {args.props!r}: choose tombo or rigid")
     if not (args.rotor_inertia_scale > 0.0 and args.motor_kv_scale > 0.0):
         raise ConfigError("--rotor-inertia-scale and --motor-kv-scale must be positive")
-    config = VehicleConfig(
-        propeller=args.props,
-        l1=args.l1 == "on",
-        rotor_inertia_scale=args.rotor_inertia_scale,
-        motor_kv_scale=args.motor_kv_scale,
+    config = retuned_for_rotors(
+        VehicleConfig(
+            propeller=args.props,
+            l1=args.l1 == "on",
+            rotor_inertia_scale=args.rotor_inertia_scale,
+            motor_kv_scale=args.motor_kv_scale,
+        )
     )
     if not 0.0 <= args.link_delay_ms <= 1000.0:
         raise ConfigError(f"--link-delay-ms {args.link_delay_ms}: choose 0..1000 ms")

@@ -266,7 +266,9 @@ class RotorResidualDetector(_Configurable):
         self._history: deque[tuple[float, tuple[float, ...]]] = deque()
         self._last_fire: list[float] = [-math.inf] * 4
         self.commands = CommandModel()
-        self._saturated_t: list[float] = [-math.inf] * 4  # newest command at the floor or the ceiling
+        #: per rotor, the spans [first, last] of its commands at its ESC's floor or ceiling, oldest first
+        self._limited: list[deque[list[float]]] = [deque() for _ in range(4)]
+        self._previous_command_t = -math.inf
         #: the recent size of the command-driven yaw-mode change (a decaying peak): what the commands not yet
         #: received may still do to the speeds
         self._command_peak = 0.0
@@ -320,7 +322,8 @@ class RotorResidualDetector(_Configurable):
     def _rebuild_commands(self) -> None:
         samples = self.commands.samples
         self.commands = CommandModel()
-        self._saturated_t = [-math.inf] * 4
+        self._limited = [deque() for _ in range(4)]
+        self._previous_command_t = -math.inf
         self._command_peak, self._peak_t = 0.0, -math.inf
         t_rx, pct = self.motor_data.recent_commands(CommandModel.KEEP_S)
         for t, row in zip(t_rx, pct, strict=True):
@@ -346,8 +349,15 @@ class RotorResidualDetector(_Configurable):
         proxy = [max(float(c), self.command_floor_pct, 0.1) ** self.command_exponent for c in command_pct]
         if self.commands.add(t_s, proxy, self.motor_tau_s):
             for i, c in enumerate(command_pct):
+                spans = self._limited[i]
                 if not self.command_floor_pct < c < self.command_ceiling_pct:
-                    self._saturated_t[i] = t_s
+                    if spans and spans[-1][1] == self._previous_command_t:
+                        spans[-1][1] = t_s  # the same span goes on
+                    else:
+                        spans.append([t_s, t_s])
+                while spans and spans[0][1] < t_s - CommandModel.KEEP_S:
+                    spans.popleft()
+            self._previous_command_t = t_s
 
     @property
     def status(self) -> dict[str, object]:
@@ -430,6 +440,18 @@ class RotorResidualDetector(_Configurable):
         for t_k, speeds in reversed(self._history):
             if t_k <= t_s - self.BEYOND_LOOKBACK_S:
                 return t_k > t_ref and now / speeds[rotor] < math.exp(-rate * (t_s - t_k))
+        return False
+
+    #: which rotors' ESC limits stop ``hit`` being named on the model's word: "any" or "pair" (experiment)
+    ESC_GATE = "any"
+
+    def _esc_limited(self, t_s: float, hit: int, span_s: float) -> bool:
+        """Whether a rotor's command was at its ESC's floor or ceiling in the ``span_s`` before ``t_s``."""
+        for i in range(4):
+            if self.ESC_GATE == "pair" and _SPIN[i] != _SPIN[hit]:
+                continue
+            if any(a <= t_s and b > t_s - span_s for a, b in self._limited[i]):
+                return True
         return False
 
     #: at most this many moments wait at once (a strike's drop passes at every frame for tens of ms)
@@ -533,7 +555,7 @@ class RotorResidualDetector(_Configurable):
         if drop < self.pattern_share * -rel[hit] or drop < self.mode_share * 2.0 * norm:
             return None  # (mode_share: of all four rotors' change, one rotor alone gives 0.5)
         limit_span_s = self.horizon_s + 2.0 * self.motor_tau_s
-        esc_limited = any(0.0 <= t_s - t_sat < limit_span_s for t_sat in self._saturated_t)
+        esc_limited = self._esc_limited(t_s, hit, limit_span_s)
         if with_commands and not beyond and (measured[hit] > -0.5 * threshold or esc_limited):
             # Not slowing, or an ESC at a limit: that rotor's speed neither follows its command nor the
             # controller's, and the mixer, clipping it, moves the others out of their modes too.

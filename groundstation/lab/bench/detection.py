@@ -30,6 +30,7 @@ import numpy as np
 from emulators.encoder_board import BoardSim, EncoderImperfections
 from emulators.physics.flight import Flight, Setpoint, circle_reference
 from emulators.physics.params import S5_AIRFRAME, S5_GAINS, VehicleConfig, arena_noise, uncertain_tombo
+from emulators.physics.retune import retuned_for_rotors, rotor_lag_s
 from emulators.physics.world import Bar, World
 from emulators.scenario import collisions
 from groundstation.core.detector import OURS_PARAMS, make_detector
@@ -48,10 +49,11 @@ def vehicle(
 ) -> VehicleConfig:
     """The chapter-4 S5 drone with the hand-made Tombo set (hover ~4400 rpm, like the seed's flights);
     ``arena_air`` adds the chapter-3 arena's slow air and the set's thrust wander (``params.ARENA_AIR_*``);
-    the scales make it another vehicle's rotors (``VehicleConfig.rotor_inertia_scale``)."""
+    the scales make it another vehicle's rotors (``VehicleConfig.rotor_inertia_scale``), with its attitude
+    gains retuned for them (``retune.retuned_for_rotors``)."""
     base = uncertain_tombo(True)
     noise = arena_noise("tombo", seed) if arena_air else {}
-    return VehicleConfig(
+    config = VehicleConfig(
         **{
             **base.__dict__,
             "rotor_model": "bldc",
@@ -63,6 +65,7 @@ def vehicle(
             **noise,
         }
     )
+    return retuned_for_rotors(config)
 
 
 @dataclass
@@ -402,23 +405,11 @@ def identify_vehicle(
     return Identified(fit, float(np.median(np.diff(t_cmd[0]))))
 
 
-def true_motor_lag_s(variant: Variant | None = None, step_pct: tuple[float, float] = (42.0, 46.0)) -> float:
-    """The emulated motor's lag about hover, measured as the bench's truth: the 63 % rise time of one
-    rotor's speed after a small command step (the physics' own answer, not a parameter of it)."""
-    from emulators.physics.vehicle import Vehicle
-
+def true_motor_lag_s(variant: Variant | None = None) -> float:
+    """The emulated motor's lag about hover, the bench's truth (``retune.rotor_lag_s``: the physics'
+    own answer to a small step, not a parameter of it)."""
     v = variant or Variant()
-    config = vehicle(False, 0, v.rotor_inertia_scale, v.motor_kv_scale)
-    motor = Vehicle(config)
-    dt, before_s = 0.00025, 1.5
-    w = []
-    for k in range(int((before_s + 1.0) / dt)):
-        motor.step(dt, [step_pct[0] if k * dt < before_s else step_pct[1]] * 4)
-        w.append(motor.state.rotor_w[0])
-    k0 = int(before_s / dt)
-    w0, w1 = w[k0 - 1], w[-1]
-    rise = next(k for k in range(k0, len(w)) if (w[k] - w0) >= 0.632 * (w1 - w0))
-    return (rise - k0 + 1) * dt
+    return rotor_lag_s(vehicle(False, 0, v.rotor_inertia_scale, v.motor_kv_scale))
 
 
 def _one_flight(
