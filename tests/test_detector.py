@@ -405,3 +405,57 @@ def test_a_heavy_rotor_struck_while_the_escs_are_at_their_limits_is_named_at_onc
     struck = fired_on(rows)
     assert [p for _, p in struck] == [3], struck
     assert 1.200 < struck[0][0] <= 1.210
+
+
+def test_a_moment_decided_again_later_still_sees_the_esc_limit_it_was_in() -> None:
+    """Rotor 4 has been at its floor since 1.00 s and stays there. A moment at 1.05 s, decided again once
+    newer commands (still at the floor) have come, is inside that limit: every command of the span counts,
+    not only the newest, which lies after the moment."""
+    det = RotorResidualDetector()
+    for k in range(0, 30):
+        t = 0.8 + k * 0.01
+        rotor_4 = 0.0 if t >= 1.0 else HOVER_PCT
+        det.autopilot_sample(t + det.autopilot_delay_s, [HOVER_PCT, HOVER_PCT, HOVER_PCT, rotor_4])
+    span_s = det.horizon_s + 2.0 * det.motor_tau_s
+    assert det._esc_limited(1.05, span_s)
+    assert det._esc_limited(0.99, span_s) is False  # before the limit began
+    assert det._esc_limited(1.09 + span_s + 0.001, span_s) is False  # a span past its last command
+
+
+def test_a_vehicle_with_slower_rotors_flies_attitude_gains_retuned_for_them() -> None:
+    """The S5's gains on rotors with 2.5 times its inertia limit-cycle at hover; the variant's vehicle is
+    retuned by the lag it measures (K_Omega / r, K_R / r^2), and faster rotors keep the S5's gains."""
+    from emulators.physics.retune import lag_ratio, retuned_for_rotors
+    from groundstation.lab.bench.detection import vehicle
+
+    nominal, heavy, light = vehicle(), vehicle(rotor_inertia_scale=2.5), vehicle(rotor_inertia_scale=0.5)
+    r = lag_ratio(heavy)
+    assert 2.2 < r < 2.8, r  # the lag follows the inertia
+    assert heavy.gains.k_omega[0] == pytest.approx(nominal.gains.k_omega[0] / r)
+    assert heavy.gains.k_r[0] == pytest.approx(nominal.gains.k_r[0] / r**2)
+    assert light.gains == nominal.gains and retuned_for_rotors(nominal) is nominal
+
+
+def test_the_retune_stops_the_heavy_rotors_hover_limit_cycle() -> None:
+    """Hovering at 1 m on rotors with 2.5 times the inertia: on the S5's gains the motor commands swing by
+    several % (a limit cycle, before anything strikes it); on the retuned gains they hold still."""
+    from dataclasses import replace
+
+    from emulators.physics.flight import Flight, Setpoint
+    from emulators.physics.params import S5_GAINS
+    from groundstation.lab.bench.detection import vehicle
+
+    def command_swing_pct(config) -> float:  # type: ignore[no-untyped-def]
+        f = Flight(config)
+        f.arm()
+        f.setpoint = Setpoint(p=np.array([0.0, 0.0, -1.0]))
+        u = []
+        for _ in range(round(5.0 / f.ts)):
+            f.step()
+            if f.t_s >= 3.0:
+                u.append(f.throttle.copy())
+        return float(np.std(np.array(u), axis=0).mean())
+
+    retuned = vehicle(rotor_inertia_scale=2.5)
+    assert command_swing_pct(replace(retuned, gains=S5_GAINS)) > 4.0
+    assert command_swing_pct(retuned) < 2.0

@@ -442,17 +442,11 @@ class RotorResidualDetector(_Configurable):
                 return t_k > t_ref and now / speeds[rotor] < math.exp(-rate * (t_s - t_k))
         return False
 
-    #: which rotors' ESC limits stop ``hit`` being named on the model's word: "any" or "pair" (experiment)
-    ESC_GATE = "any"
-
-    def _esc_limited(self, t_s: float, hit: int, span_s: float) -> bool:
-        """Whether a rotor's command was at its ESC's floor or ceiling in the ``span_s`` before ``t_s``."""
-        for i in range(4):
-            if self.ESC_GATE == "pair" and _SPIN[i] != _SPIN[hit]:
-                continue
-            if any(a <= t_s and b > t_s - span_s for a, b in self._limited[i]):
-                return True
-        return False
+    def _esc_limited(self, t_s: float, span_s: float) -> bool:
+        """Whether any rotor's command was at its ESC's floor or ceiling in the ``span_s`` before ``t_s``:
+        spans of such commands, not only the newest, so that a moment decided again once its commands
+        came still sees the limit it was in when newer commands are at the limit too."""
+        return any(a <= t_s and b > t_s - span_s for spans in self._limited for a, b in spans)
 
     #: at most this many moments wait at once (a strike's drop passes at every frame for tens of ms)
     MAX_DEFERRED = 64
@@ -555,7 +549,7 @@ class RotorResidualDetector(_Configurable):
         if drop < self.pattern_share * -rel[hit] or drop < self.mode_share * 2.0 * norm:
             return None  # (mode_share: of all four rotors' change, one rotor alone gives 0.5)
         limit_span_s = self.horizon_s + 2.0 * self.motor_tau_s
-        esc_limited = self._esc_limited(t_s, hit, limit_span_s)
+        esc_limited = self._esc_limited(t_s, limit_span_s)
         if with_commands and not beyond and (measured[hit] > -0.5 * threshold or esc_limited):
             # Not slowing, or an ESC at a limit: that rotor's speed neither follows its command nor the
             # controller's, and the mixer, clipping it, moves the others out of their modes too.
