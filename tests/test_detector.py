@@ -408,32 +408,47 @@ def test_a_heavy_rotor_struck_while_the_escs_are_at_their_limits_is_named_at_onc
 
 
 def test_a_moment_decided_again_later_still_sees_the_esc_limit_it_was_in() -> None:
-    """Rotor 4 has been at its floor since 1.00 s and stays there. A moment at 1.05 s, decided again once
-    newer commands (still at the floor) have come, is inside that limit: every command of the span counts,
-    not only the newest, which lies after the moment."""
+    """Rotor 4 is at its floor from 1.00 to 1.09 s and again from 1.50 s; rotor 1 at its ceiling at 1.04 s
+    alone; one command arrives out of order. A moment at 1.05 s, decided again once newer commands (still
+    at the floor) have come, is inside the first limit: every command of a span counts, not only the
+    newest, which lies after the moment. Each run of commands at a limit is one span."""
     det = RotorResidualDetector()
-    for k in range(0, 30):
-        t = 0.8 + k * 0.01
-        rotor_4 = 0.0 if t >= 1.0 else HOVER_PCT
-        det.autopilot_sample(t + det.autopilot_delay_s, [HOVER_PCT, HOVER_PCT, HOVER_PCT, rotor_4])
+
+    def send(t: float, rotor_1: float, rotor_4: float) -> None:
+        det.autopilot_sample(t + det.autopilot_delay_s, [rotor_1, HOVER_PCT, HOVER_PCT, rotor_4])
+
+    for k in range(80):
+        t = round(0.8 + k * 0.01, 3)
+        rotor_4 = 0.0 if 1.0 <= t < 1.095 or t >= 1.5 else HOVER_PCT
+        send(t, 100.0 if t == 1.04 else HOVER_PCT, rotor_4)
+        if t == 1.2:
+            send(1.05, HOVER_PCT, HOVER_PCT)  # late: dropped, it neither ends nor starts a span
+    spans_4 = [(round(a, 3), round(b, 3)) for a, b in det._limited[3]]
+    assert spans_4 == [(1.0, 1.09), (1.5, 1.59)], spans_4
+    assert [(round(a, 3), round(b, 3)) for a, b in det._limited[0]] == [(1.04, 1.04)]
     span_s = det.horizon_s + 2.0 * det.motor_tau_s
     assert det._esc_limited(1.05, span_s)
     assert det._esc_limited(0.99, span_s) is False  # before the limit began
     assert det._esc_limited(1.09 + span_s + 0.001, span_s) is False  # a span past its last command
+    assert det._esc_limited(1.55, span_s)
 
 
 def test_a_vehicle_with_slower_rotors_flies_attitude_gains_retuned_for_them() -> None:
     """The S5's gains on rotors with 2.5 times its inertia limit-cycle at hover; the variant's vehicle is
     retuned by the lag it measures (K_Omega / r, K_R / r^2), and faster rotors keep the S5's gains."""
-    from emulators.physics.retune import lag_ratio, retuned_for_rotors
+    from dataclasses import replace
+
+    from emulators.physics.params import S5_GAINS
+    from emulators.physics.retune import lag_ratio
     from groundstation.lab.bench.detection import vehicle
 
-    nominal, heavy, light = vehicle(), vehicle(rotor_inertia_scale=2.5), vehicle(rotor_inertia_scale=0.5)
-    r = lag_ratio(heavy)
+    heavy, light = vehicle(rotor_inertia_scale=2.5), vehicle(rotor_inertia_scale=0.5)
+    r = lag_ratio(replace(heavy, gains=S5_GAINS))
     assert 2.2 < r < 2.8, r  # the lag follows the inertia
-    assert heavy.gains.k_omega[0] == pytest.approx(nominal.gains.k_omega[0] / r)
-    assert heavy.gains.k_r[0] == pytest.approx(nominal.gains.k_r[0] / r**2)
-    assert light.gains == nominal.gains and retuned_for_rotors(nominal) is nominal
+    assert heavy.gains.k_omega[0] == pytest.approx(S5_GAINS.k_omega[0] / r)
+    assert heavy.gains.k_r[0] == pytest.approx(S5_GAINS.k_r[0] / r**2)
+    assert heavy.gains.k_r[2] == pytest.approx(S5_GAINS.k_r[2] / r)
+    assert lag_ratio(light) < 0.6 and light.gains == S5_GAINS
 
 
 def test_the_retune_stops_the_heavy_rotors_hover_limit_cycle() -> None:
