@@ -77,10 +77,16 @@ def _end(board: subprocess.Popen[str]) -> None:
     if board.poll() is None:
         board.send_signal(signal.SIGINT)
     # It exits in well under a second. (A suite started in the background by a non-interactive shell
-    # inherits SIGINT ignored: then this waits in vain, as it should tell.)
-    board.wait(timeout=10)
-    if board.stdout is not None:
-        board.stdout.close()
+    # inherits SIGINT ignored: then this waits in vain, as it should tell, and the board is killed so that
+    # it does not outlive the test.)
+    try:
+        board.wait(timeout=10)
+    finally:
+        if board.poll() is None:
+            board.kill()
+            board.wait(timeout=10)
+        if board.stdout is not None:
+            board.stdout.close()
 
 
 def _command(tombo_gs: list[str], cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
